@@ -1,0 +1,69 @@
+"""The ``rda`` command: one console script, one module per subcommand.
+
+Each module in :mod:`rda.commands` has ``add_subparser(subparsers)``, which registers its
+parser and sets ``func`` to a callable ``(argparse.Namespace) -> int``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import sys
+import traceback
+from collections.abc import Sequence
+
+from rda.errors import RdaError
+
+#: subcommand modules, in the order ``rda --help`` lists them
+COMMANDS = ("simulate", "design", "vehicle", "gateway", "run", "replay", "report", "hil")
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="rda",
+        description=(
+            "Road-departure avoidance: a CAN gateway running the Driver Decision Estimator and a "
+            "robust H-infinity controller (Alirezaei et al., IFAC 2011), a vehicle simulator, "
+            "and the tools to design, simulate, run, log and replay them."
+        ),
+    )
+    parser.add_argument(
+        "--debug", action="store_true", help="show a full traceback on errors"
+    )
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND", required=True)
+    for name in COMMANDS:
+        try:
+            module = importlib.import_module(f"rda.commands.{name}")
+        except ImportError as exc:  # an optional dependency is missing: the rest keep working
+            p = sub.add_parser(name, help=f"(unavailable: {exc})")
+            p.set_defaults(func=_unavailable(name, exc))
+            continue
+        module.add_subparser(sub)
+    return parser
+
+
+def _unavailable(name: str, exc: Exception):  # type: ignore[no-untyped-def]
+    def run(_: argparse.Namespace) -> int:
+        print(f"rda {name}: unavailable: {exc}", file=sys.stderr)
+        return 2
+
+    return run
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    argv = list(sys.argv[1:] if argv is None else argv)
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    try:
+        return int(args.func(args) or 0)
+    except RdaError as exc:
+        if args.debug:
+            traceback.print_exc()
+        print(f"rda {args.command}: error: {exc}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())
