@@ -1,0 +1,260 @@
+"""The road-departure avoidance control law, written once.
+
+The same object runs in the offline simulator, the batch Monte-Carlo and the real-time
+gateway. It takes numbers in and gives numbers out: no I/O, no clock, no globals. It works on
+a scalar (one vehicle) or on numpy arrays of ``N`` vehicles, and ``step`` allocates no new
+arrays for the batch (all work goes into buffers made at construction).
+
+Per step, with the sample time ``dt`` of the controller bank:
+
+* ``proposed`` (Fig. 5, the Driver Decision Estimator)::
+
+      y_la_d_hat = y_la - G_hat delta_C                     (15)
+      y_d        = eta y_la_d_hat + lambda = sat(y_la_d_hat)  (14), (16)
+
+* ``direct`` (Fig. 4): ``y_la_d_hat = G_hat delta_d``, ``y_d = sat(y_la_d_hat)``.
+* ``indirect`` (Fig. 3): ``y_d = sat(y_la)``.
+* ``none``: ``delta_C = 0``.
+
+and then ``delta_C = G_C (y_d - y_la)`` (13). ``G_hat`` is the nominal reduced model of
+eq. (20) at the measured speed, discretised with a zero-order hold (exact for the
+piecewise-constant ``delta_C``). ``G_C`` is the band controller for the measured speed.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from enum import StrEnum
+
+import numpy as np
+from numpy.typing import NDArray
+
+from gateway.controller import ControllerBank
+from gateway.reduced import understeer_gradient
+from rda.errors import UsageError
+from vehicle_sim.params import NOMINAL, VehicleParams
+
+FloatArray = NDArray[np.float64]
+
+
+class Method(StrEnum):
+    PROPOSED = "proposed"
+    DIRECT = "direct"
+    INDIRECT = "indirect"
+    NONE = "none"
+
+
+@dataclass(frozen=True)
+class LawConfig:
+    method: Method = Method.PROPOSED
+    y_L_m: float = 3.75  #: half-width of the safe region for y_la (see vehicle_sim.road)
+    calibration: VehicleParams = NOMINAL  #: the ECU's nominal car, for G_hat
+    #: keep ``m_r u / Cr`` in f1 (eq. 20)? The paper drops it, eq. (21), and so do we by default
+    estimator_mass_term: bool = False
+
+    def __post_init__(self) -> None:
+        if not self.y_L_m > 0:
+            raise UsageError(f"safe limit y_L must be > 0 m, got {self.y_L_m}")
+
+
+class ControlLaw:
+    """One step of the RDA law for ``n`` vehicles (``n=None``: one vehicle, float results).
+
+    Parameters
+    ----------
+    bank
+        The discrete controllers, scheduled on speed.
+    config
+        Method, safe limit ``y_L`` and the nominal parameters the estimator uses.
+    n
+        Number of vehicles for batch use, or None for a scalar law.
+    """
+
+    def __init__(self, bank: ControllerBank, config: LawConfig, n: int | None = None) -> None:
+        self.bank = bank
+        self.config = config
+        self.dt_s = bank.dt_s
+        self.scalar = n is None
+        self.n = 1 if n is None else int(n)
+        N = self.n
+        order = max(b.order for b in bank.bands)
+        # Bank matrices padded to a common order, stacked on a leading band axis.
+        nb = len(bank.bands)
+        self._Ab = np.zeros((nb, order, order))
+        self._Bb = np.zeros((nb, order))
+        self._Cb = np.zeros((nb, order))
+        self._Db = np.zeros(nb)
+        for i, b in enumerate(bank.bands):
+            k = b.order
+            self._Ab[i, :k, :k] = b.discrete.A
+            self._Bb[i, :k] = b.discrete.B[:, 0]
+            self._Cb[i, :k] = b.discrete.C[0, :]
+            self._Db[i] = b.discrete.D[0, 0]
+        self._edges = bank.edges_mps[:-1].copy()
+        # Per-vehicle controller: matrices of its current band, and its state.
+        self.band = np.zeros(N, dtype=np.intp)
+        self._A = np.empty((N, order, order))
+        self._B = np.empty((N, order))
+        self._C = np.empty((N, order))
+        self._D = np.empty(N)
+        self.x = np.zeros((N, order))
+        self._ax = np.empty((N, order))
+        self._cx = np.empty((N, order))
+        # G_hat states [y, psi-like] for G_hat*delta_C (proposed) or G_hat*delta_d (direct).
+        self.xg = np.zeros((N, 2))
+        self._g1 = np.empty(N)
+        self._g2 = np.empty(N)
+        self._tmp = np.empty(N)
+        # Inputs and outputs.
+        self._y_la = np.empty(N)
+        self._dd = np.empty(N)
+        self._dap = np.empty(N)
+        self._u = np.empty(N)
+        self.y_la_desired_est_m = np.zeros(N)
+        self.y_d_m = np.zeros(N)
+        self.error_m = np.zeros(N)
+        self.delta_C_rad = np.zeros(N)
+        self._last_speed = np.full(N, np.nan)
+        self._speed_changed = np.empty(N, dtype=bool)
+        self._band_initialised = False
+        self._direct_initialised = False
+        p = config.calibration
+        self._kus = understeer_gradient(p)
+        self._l = p.l
+        self._lead_num = p.x_la + p.b
+        self._mr_over_cr = p.m * p.a / p.l / p.Cr if config.estimator_mass_term else 0.0
+
+    def reset(self) -> None:
+        """Return every vehicle to rest: zero controller and estimator states."""
+        self.x.fill(0.0)
+        self.xg.fill(0.0)
+        self.delta_C_rad.fill(0.0)
+        self.y_la_desired_est_m.fill(0.0)
+        self._last_speed.fill(np.nan)
+        self._band_initialised = False
+        self._direct_initialised = False
+
+    # ------------------------------------------------------------------ helpers
+    def _schedule(self, speed: FloatArray) -> None:
+        """Pick each vehicle's band. A vehicle changes band only while its controller is at
+        rest (state exactly zero), so switching never bumps the correction."""
+        if self._band_initialised:
+            np.not_equal(speed, self._last_speed, out=self._speed_changed)
+            if not self._speed_changed.any():
+                return
+        self._last_speed[...] = speed
+        want = np.searchsorted(self._edges, speed, side="right")
+        if not self._band_initialised:
+            change = np.ones(self.n, dtype=bool)
+            self._band_initialised = True
+        else:
+            # Keep re-checking next step while a vehicle waits to switch.
+            change = (want != self.band) & ~self.x.any(axis=1)
+            if np.any((want != self.band) & ~change):
+                self._last_speed.fill(np.nan)
+            if not change.any():
+                return
+        idx = np.flatnonzero(change)
+        self.band[idx] = want[idx]
+        self._A[idx] = self._Ab[want[idx]]
+        self._B[idx] = self._Bb[want[idx]]
+        self._C[idx] = self._Cb[want[idx]]
+        self._D[idx] = self._Db[want[idx]]
+
+    def _ghat_coefficients(self, speed: FloatArray) -> None:
+        """ZOH discretisation of eq. (20) at each vehicle's speed, in closed form.
+
+        ``A_hat = [[0, u], [0, 0]]`` gives ``Ad = [[1, u dt], [0, 1]]`` and
+        ``Bd = [b1 dt + u b2 dt^2 / 2, b2 dt]`` with ``b1 = lead f0``, ``b2 = f0 / u``.
+        """
+        dt = self.dt_s
+        f0, lead = self._g1, self._g2
+        np.square(speed, out=f0)
+        np.divide(self._l, f0, out=f0)
+        f0 += self._kus
+        np.divide(1.0, f0, out=f0)  # f0 = 1 / (l/u^2 + K_us)        (21)
+        np.divide(self._lead_num, speed, out=lead)
+        np.multiply(speed, self._mr_over_cr, out=self._tmp)
+        lead -= self._tmp  # (x_la + b)/u - m_r u / Cr            (20)
+        # b1 dt + u b2 dt^2/2 = f0 dt (lead + dt/2);  b2 dt = f0 dt / u
+        lead += 0.5 * dt
+        lead *= f0
+        lead *= dt  # -> first Bd entry
+        np.divide(f0, speed, out=f0)
+        f0 *= dt  # -> second Bd entry
+
+    def _ghat_advance(self, speed: FloatArray, u: FloatArray) -> None:
+        """x <- Ad x + Bd u for the G_hat states."""
+        bd1, bd2 = self._g2, self._g1
+        np.multiply(speed, self.xg[:, 1], out=self._tmp)
+        self._tmp *= self.dt_s
+        self.xg[:, 0] += self._tmp
+        np.multiply(bd1, u, out=self._tmp)
+        self.xg[:, 0] += self._tmp
+        np.multiply(bd2, u, out=self._tmp)
+        self.xg[:, 1] += self._tmp
+
+    # --------------------------------------------------------------------- step
+    def step(
+        self,
+        y_la_m: float | FloatArray,
+        delta_driver_rad: float | FloatArray,
+        delta_applied_rad: float | FloatArray,
+        speed_mps: float | FloatArray,
+    ) -> float | FloatArray:
+        """Advance one sample and return the correction ``delta_C`` [rad] to apply now.
+
+        Parameters
+        ----------
+        y_la_m
+            Camera look-ahead offset ``y_la`` at this sample [m].
+        delta_driver_rad
+            Driver's front-wheel angle ``delta_d`` at this sample [rad].
+        delta_applied_rad
+            The correction actually applied by the actuator over the *previous* sample
+            period [rad]; the DDE's ``G_hat delta_C`` (eq. 15) integrates this.
+        speed_mps
+            Measured speed [m/s]; schedules ``G_hat`` and ``G_C``.
+        """
+        y, dd, dap, u = self._y_la, self._dd, self._dap, self._u
+        y[...] = y_la_m
+        dd[...] = delta_driver_rad
+        dap[...] = delta_applied_rad
+        u[...] = speed_mps
+        method = self.config.method
+        out = self.delta_C_rad
+        if method is Method.NONE:
+            out.fill(0.0)
+            self.y_la_desired_est_m[...] = y
+            return self._result(out)
+        self._schedule(u)
+        est = self.y_la_desired_est_m
+        if method is Method.PROPOSED:
+            self._ghat_coefficients(u)
+            self._ghat_advance(u, dap)  # G_hat delta_C up to this sample
+            np.subtract(y, self.xg[:, 0], out=est)  # (15)
+        elif method is Method.DIRECT:
+            if not self._direct_initialised:  # open loop from the first camera sample
+                self.xg[:, 0] = y
+                self._direct_initialised = True
+            self._ghat_coefficients(u)
+            est[...] = self.xg[:, 0]  # y_la_d_hat = G_hat delta_d (Fig. 4)
+            self._ghat_advance(u, dd)  # D = 0: this sample's delta_d acts from now on
+        else:  # INDIRECT (Fig. 3)
+            est[...] = y
+        yL = self.config.y_L_m
+        np.clip(est, -yL, yL, out=self.y_d_m)  # (14), (16): eta*y + lambda == sat(y)
+        e = self.error_m
+        np.subtract(self.y_d_m, y, out=e)
+        # delta_C = C x + D e ;  x <- A x + B e                         (13)
+        np.multiply(self._C, self.x, out=self._cx)
+        np.sum(self._cx, axis=1, out=out)
+        np.multiply(self._D, e, out=self._tmp)
+        out += self._tmp
+        np.matmul(self._A, self.x[:, :, None], out=self._ax[:, :, None])
+        np.multiply(self._B, e[:, None], out=self._cx)
+        np.add(self._ax, self._cx, out=self.x)
+        return self._result(out)
+
+    def _result(self, out: FloatArray) -> float | FloatArray:
+        return float(out[0]) if self.scalar else out

@@ -1,0 +1,164 @@
+"""The "truth" plant the vehicle simulator integrates, linear (eq. 8) or nonlinear (eq. 3).
+
+Both carry one extra state, the CG's lateral offset ``y_cg`` from the road centreline, which
+is what decides whether the car has left the road: ``y_cg' = v + u psi_VR`` (linear) or
+``u sin psi_VR + v cos psi_VR`` (nonlinear).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Protocol
+
+import numpy as np
+import scipy.linalg as sla
+from numpy.typing import NDArray
+
+from vehicle_sim.model import bicycle_coefficients, vehicle_road_model
+from vehicle_sim.params import VehicleParams
+
+FloatArray = NDArray[np.float64]
+
+
+@dataclass
+class PlantState:
+    v_mps: float = 0.0  #: lateral velocity
+    r_rad_s: float = 0.0  #: yaw rate
+    y_la_m: float = 0.0  #: look-ahead offset
+    psi_vr_rad: float = 0.0  #: heading relative to the road
+    y_cg_m: float = 0.0  #: CG offset from the centreline
+
+
+class Plant(Protocol):
+    params: VehicleParams
+    dt_s: float
+
+    def reset(self, y0_m: float = 0.0) -> None: ...
+
+    def step(self, delta_rad: float, curvature_per_m: float) -> None: ...
+
+    @property
+    def y_la_m(self) -> float: ...
+
+    @property
+    def y_cg_m(self) -> float: ...
+
+    def state(self) -> PlantState: ...
+
+
+class LinearPlant:
+    """Eq. (8) plus ``y_cg``, stepped exactly (zero-order hold on the inputs)."""
+
+    def __init__(self, params: VehicleParams, dt_s: float) -> None:
+        self.params = params
+        self.dt_s = dt_s
+        mdl = vehicle_road_model(params)
+        A = np.zeros((5, 5))
+        A[:4, :4] = mdl.A
+        A[4, :] = [1.0, 0.0, 0.0, params.u, 0.0]  # y_cg' = v + u psi_VR
+        B = np.zeros((5, 2))
+        B[:4, 0:1] = mdl.B
+        B[:4, 1:2] = mdl.E
+        # exp([[A, B], [0, 0]] dt) = [[Ad, Bd], [0, I]]
+        M = np.zeros((7, 7))
+        M[:5, :5] = A * dt_s
+        M[:5, 5:] = B * dt_s
+        E = sla.expm(M)
+        self._Ad = E[:5, :5].copy()
+        self._Bd = E[:5, 5:].copy()
+        self.x = np.zeros(5)
+
+    def reset(self, y0_m: float = 0.0) -> None:
+        self.x[:] = 0.0
+        self.x[2] = y0_m
+        self.x[4] = y0_m
+
+    def step(self, delta_rad: float, curvature_per_m: float) -> None:
+        self.x = self._Ad @ self.x + self._Bd @ np.array([delta_rad, curvature_per_m])
+
+    @property
+    def y_la_m(self) -> float:
+        return float(self.x[2])
+
+    @property
+    def y_cg_m(self) -> float:
+        return float(self.x[4])
+
+    def state(self) -> PlantState:
+        return PlantState(*(float(v) for v in self.x))
+
+
+class NonlinearPlant:
+    """The single-track handling model with the look-ahead kinematics of eq. (3), RK4.
+
+    States ``[v, r, y_la, psi_V, psi_R, y_cg]`` with ``psi_V' = r`` and ``psi_R' = -u w``
+    (eqs. 6-7), so ``psi_VR = psi_V + psi_R`` matches the linear model.
+    """
+
+    def __init__(self, params: VehicleParams, dt_s: float) -> None:
+        self.params = params
+        self.dt_s = dt_s
+        self._coef = bicycle_coefficients(params)
+        self.x = np.zeros(6)
+
+    def reset(self, y0_m: float = 0.0) -> None:
+        self.x[:] = 0.0
+        self.x[2] = y0_m
+        self.x[5] = y0_m
+
+    def _f(self, x: FloatArray, delta: float, w: float) -> FloatArray:
+        a11, a12, a21, a22, b11, b21 = self._coef
+        u, x_la = self.params.u, self.params.x_la
+        v, r, _, psi_v, psi_r, _ = x
+        s_v, c_v, s_r, c_r = np.sin(psi_v), np.cos(psi_v), np.sin(psi_r), np.cos(psi_r)
+        # (3), plus the look-ahead point's own motion along a curved road (see model.py: E)
+        y_la_dot = (-v * s_v + u * c_v) * s_r + (u * s_v + v * c_v + x_la * r) * c_r
+        y_la_dot -= x_la * u * w
+        psi = psi_v + psi_r
+        return np.array(
+            [
+                a11 * v + a12 * r + b11 * delta,
+                a21 * v + a22 * r + b21 * delta,
+                y_la_dot,
+                r,
+                -u * w,  # (7)
+                u * np.sin(psi) + v * np.cos(psi),
+            ]
+        )
+
+    def step(self, delta_rad: float, curvature_per_m: float) -> None:
+        h = self.dt_s
+        x = self.x
+        k1 = self._f(x, delta_rad, curvature_per_m)
+        k2 = self._f(x + 0.5 * h * k1, delta_rad, curvature_per_m)
+        k3 = self._f(x + 0.5 * h * k2, delta_rad, curvature_per_m)
+        k4 = self._f(x + h * k3, delta_rad, curvature_per_m)
+        self.x = x + (h / 6.0) * (k1 + 2 * k2 + 2 * k3 + k4)
+
+    @property
+    def y_la_m(self) -> float:
+        return float(self.x[2])
+
+    @property
+    def y_cg_m(self) -> float:
+        return float(self.x[5])
+
+    def state(self) -> PlantState:
+        v, r, y_la, psi_v, psi_r, y_cg = (float(q) for q in self.x)
+        return PlantState(v, r, y_la, psi_v + psi_r, y_cg)
+
+
+PLANTS = {"linear": LinearPlant, "nonlinear": NonlinearPlant}
+
+
+def make_plant(kind: str, params: VehicleParams, dt_s: float) -> Plant:
+    try:
+        cls = PLANTS[kind]
+    except KeyError:
+        from rda.errors import UsageError
+
+        raise UsageError(
+            f"unknown plant {kind!r}; expected one of: {', '.join(PLANTS)}"
+        ) from None
+    plant: Plant = cls(params, dt_s)
+    return plant
