@@ -1,0 +1,131 @@
+"""Fixtures of the HIL tier, which runs on a real SocketCAN ``vcan0``.
+
+Every test in this folder is marked ``hil`` here, and skips when ``vcan0`` is absent, so a
+plain ``pytest`` on a host without CAN still passes. ``rda hil`` sets ``RDA_HIL_REQUIRE_VCAN=1``,
+which turns that skip into a failure: a HIL run that tested nothing must not look green.
+"""
+
+from __future__ import annotations
+
+import os
+import re
+import shutil
+import signal
+import subprocess
+import time
+from collections.abc import Iterator
+from pathlib import Path
+
+import pytest
+
+from rda.hil_vm import host_has_vcan
+
+CHANNEL = "vcan0"
+HERE = Path(__file__).resolve().parent
+
+
+@pytest.hookimpl(tryfirst=True)  # before `-m hil` deselects by marker
+def pytest_collection_modifyitems(items: list[pytest.Item]) -> None:
+    for item in items:
+        if HERE in item.path.resolve().parents:
+            item.add_marker(pytest.mark.hil)
+
+
+@pytest.fixture(scope="session")
+def vcan_channel() -> str:
+    """The SocketCAN channel the HIL tests use."""
+    return CHANNEL
+
+
+@pytest.fixture(scope="session")
+def _vcan_present(vcan_channel: str) -> bool:
+    return host_has_vcan(vcan_channel)
+
+
+@pytest.fixture(autouse=True)
+def _needs_vcan(_vcan_present: bool, vcan_channel: str) -> None:
+    if _vcan_present:
+        return
+    reason = f"no SocketCAN {vcan_channel} on this host (`rda hil` boots a VM with one)"
+    if os.environ.get("RDA_HIL_REQUIRE_VCAN"):
+        pytest.fail(reason)
+    pytest.skip(reason)
+
+
+@pytest.fixture(scope="session")
+def hil_out(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """Where artefacts go: ``$RDA_HIL_OUT`` (set by ``rda hil``), else a temporary folder."""
+    env = os.environ.get("RDA_HIL_OUT")
+    out = Path(env) if env else tmp_path_factory.mktemp("hil")
+    out.mkdir(parents=True, exist_ok=True)
+    return out
+
+
+class Candump:
+    """A real ``candump -L`` on one channel, logging to :attr:`path`."""
+
+    def __init__(self, channel: str, path: Path) -> None:
+        exe = shutil.which("candump")
+        if exe is None:
+            pytest.fail("candump is not on PATH (Debian package can-utils)")
+        self.channel = channel
+        self.path = path
+        path.parent.mkdir(parents=True, exist_ok=True)
+        before = _receivers(channel)
+        with path.open("wb") as log:
+            self._proc = subprocess.Popen([exe, "-L", channel], stdout=log, stderr=subprocess.PIPE)
+        self._wait_bound(before)
+
+    def _wait_bound(self, before: int | None) -> None:
+        """Return once candump's socket is bound, so no frame sent after this is missed."""
+        deadline = time.monotonic() + 30.0  # python and candump start slowly under emulation
+        while time.monotonic() < deadline:
+            if self._proc.poll() is not None:
+                err = self._proc.stderr.read().decode() if self._proc.stderr else ""
+                pytest.fail(f"candump exited with {self._proc.returncode}: {err.strip()}")
+            now = _receivers(self.channel)
+            if before is None or now is None:  # no /proc/net/can here: give it a moment
+                time.sleep(0.5)
+                return
+            if now > before:
+                return
+            time.sleep(0.01)
+        self.stop()
+        pytest.fail(f"candump did not bind to {self.channel} within 30 s")
+
+    def stop(self) -> Path:
+        """SIGINT candump, as a user's Ctrl-C would, and wait for it to flush its log."""
+        if self._proc.poll() is None:
+            self._proc.send_signal(signal.SIGINT)
+            try:
+                self._proc.wait(timeout=10)
+            except subprocess.TimeoutExpired:
+                self._proc.kill()
+                self._proc.wait()
+        if self._proc.stderr is not None:
+            self._proc.stderr.close()
+        return self.path
+
+
+def _receivers(channel: str) -> int | None:
+    """How many sockets receive everything on ``channel``, per the kernel's CAN proc file."""
+    try:
+        text = Path("/proc/net/can/rcvlist_all").read_text()
+    except OSError:
+        return None
+    return sum(1 for line in text.splitlines() if line.split()[:1] == [channel])
+
+
+@pytest.fixture
+def candump(request: pytest.FixtureRequest, hil_out: Path, vcan_channel: str) -> Iterator[Candump]:
+    """A running ``candump -L vcan0`` logging to ``hil_out/candump/<test>.log``.
+
+    ``candump.stop()`` ends it and returns the log's path; teardown stops it if the test
+    did not.
+    """
+    name = re.sub(r"[^A-Za-z0-9_.-]+", "_", request.node.name)
+    dump = Candump(vcan_channel, hil_out / "candump" / f"{name}.log")
+    try:
+        yield dump
+    finally:
+        dump.stop()

@@ -1,0 +1,352 @@
+"""``rda hil``'s decisions and plumbing, on the host, with no VM and no install.
+
+The machine is behind :class:`rda.commands.hil.Probes`; where a test uses the real probes,
+``RDA_HIL_NO_INSTALL=1`` and an empty ``PATH`` make sure nothing is installed or booted.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import stat
+import subprocess
+import sys
+import time
+from collections.abc import Callable, Mapping
+from pathlib import Path
+from typing import Any, NoReturn
+
+import pytest
+
+from rda import hil_vm
+from rda.commands import hil
+from rda.errors import UsageError
+
+
+def parse(*argv: str) -> argparse.Namespace:
+    parser = argparse.ArgumentParser(prog="rda")
+    hil.add_subparser(parser.add_subparsers(dest="command"))
+    return parser.parse_args(["hil", *argv])
+
+
+def fake_assets(tmp_path: Path) -> hil_vm.VmAssets:
+    return hil_vm.VmAssets(
+        cache_dir=tmp_path / "cache",
+        kernel_version="6.1.0-0-amd64",
+        vmlinuz=tmp_path / "vmlinuz",
+        vng=tmp_path / "vng",
+    )
+
+
+def never(*_: Any, **__: Any) -> NoReturn:
+    raise AssertionError("must not be called")
+
+
+def no_vcan(_: str) -> bool:
+    return False
+
+
+class Recorder:
+    """A fake runner: remembers its call, returns ``rc`` (or raises ``exc``)."""
+
+    def __init__(self, rc: int = 0, exc: Exception | None = None) -> None:
+        self.rc, self.exc = rc, exc
+        self.args: tuple[Any, ...] = ()
+        self.kwargs: dict[str, Any] = {}
+
+    def __call__(self, *args: Any, **kwargs: Any) -> int:
+        self.args, self.kwargs = args, kwargs
+        if self.exc is not None:
+            raise self.exc
+        return self.rc
+
+
+@pytest.fixture
+def bare_host(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> Path:
+    """A PATH with nothing on it (so no qemu), installing off, and CI unset."""
+    empty = tmp_path / "empty-bin"
+    empty.mkdir()
+    monkeypatch.setenv("PATH", str(empty))
+    monkeypatch.setenv("RDA_HIL_NO_INSTALL", "1")
+    monkeypatch.delenv("CI", raising=False)
+    return tmp_path
+
+
+def vm_probes(**overrides: Callable[..., Any]) -> hil.Probes:
+    base: dict[str, Callable[..., Any]] = {
+        "host_has_vcan": no_vcan,
+        "try_create_vcan": no_vcan,
+        "run_on_host": never,
+    }
+    return hil.Probes(**{**base, **overrides})
+
+
+# -- the decisions -------------------------------------------------------------------------
+
+
+def test_skipped_with_one_line_when_the_vm_cannot_be_prepared(
+    bare_host: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    args = parse("--out", str(bare_host / "out"), "--cache", str(bare_host / "cache"))
+    rc = hil.execute(args, vm_probes(), os.environ)
+    out = capsys.readouterr().out.splitlines()
+    assert rc == 0
+    skipped = [line for line in out if line.startswith("HIL tier skipped: ")]
+    assert len(skipped) == 1
+    assert "qemu-system-x86" in skipped[0]
+
+
+def test_ci_fails_with_the_reason_when_the_vm_cannot_be_prepared(
+    bare_host: Path, monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]
+) -> None:
+    monkeypatch.setenv("CI", "true")
+    args = parse("--out", str(bare_host / "out"), "--cache", str(bare_host / "cache"))
+    rc = hil.execute(args, vm_probes(), os.environ)
+    err = capsys.readouterr().err
+    assert rc == 1
+    assert err.startswith("HIL tier could not run: ")
+    assert "RDA_HIL_NO_INSTALL" in err
+
+
+@pytest.mark.skipif(hil_vm.host_has_vcan("vcan0"), reason="this host has vcan0: it would run")
+@pytest.mark.parametrize(("ci", "expected_rc", "expected"), [
+    (None, 0, "HIL tier skipped: "),
+    ("true", 1, "HIL tier could not run: "),
+])  # fmt: skip
+def test_the_command_line_without_qemu(
+    tmp_path: Path, ci: str | None, expected_rc: int, expected: str
+) -> None:
+    empty = tmp_path / "empty-bin"
+    empty.mkdir()
+    env = {k: v for k, v in os.environ.items() if k != "CI"}
+    env.update(PATH=str(empty), RDA_HIL_NO_INSTALL="1", **({"CI": ci} if ci else {}))
+    argv = ["hil", "--out", str(tmp_path / "out"), "--cache", str(tmp_path / "cache")]
+    proc = subprocess.run(
+        [sys.executable, "-m", "rda.cli", *argv],
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=60,
+        check=False,
+    )
+    assert proc.returncode == expected_rc, proc.stdout + proc.stderr
+    assert expected in proc.stdout + proc.stderr
+
+
+def test_host_with_vcan_runs_pytest_here(tmp_path: Path) -> None:
+    on_host = Recorder(rc=0)
+    probes = hil.Probes(
+        host_has_vcan=lambda ch: ch == "vcan0",
+        try_create_vcan=never,
+        prepare=never,
+        run_on_host=on_host,
+        run_in_vm=never,
+    )
+    out = tmp_path / "out"
+    rc = hil.execute(parse("--out", str(out), "--pytest-args", "-k smoke -x"), probes, {})
+    assert rc == 0
+    (argv,) = on_host.args
+    assert argv[:6] == [sys.executable, "-m", "pytest", "-m", "hil", "tests/hil"]
+    assert argv[-3:] == ["-k", "smoke", "-x"]
+    assert ["--junitxml", str(out / "report.xml")] == argv[argv.index("--junitxml") :][:2]
+    assert on_host.kwargs["env"]["RDA_HIL_OUT"] == str(out)
+    assert on_host.kwargs["log_path"] == out / "pytest.log"
+
+
+def test_host_where_vcan0_can_be_created_runs_here(tmp_path: Path) -> None:
+    on_host = Recorder(rc=3)
+    probes = hil.Probes(host_has_vcan=no_vcan, try_create_vcan=lambda ch: True,
+                        prepare=never, run_on_host=on_host, run_in_vm=never)  # fmt: skip
+    assert hil.execute(parse("--out", str(tmp_path)), probes, {}) == 3
+
+
+def test_vm_gets_the_pytest_command_the_out_dir_and_the_venv_path(tmp_path: Path) -> None:
+    in_vm = Recorder(rc=0)
+    cache = tmp_path / "cache"
+    prepared: list[Path] = []
+
+    def prepare(path: Path) -> hil_vm.VmAssets:
+        prepared.append(path)
+        return fake_assets(tmp_path)
+
+    out = tmp_path / "out"
+    args = parse("--out", str(out), "--cache", str(cache))
+    rc = hil.execute(args, vm_probes(prepare=prepare, run_in_vm=in_vm), {"CI": "true"})
+    assert rc == 0
+    assert prepared == [cache]
+    _, command, rwdirs, timeout_s = in_vm.args
+    assert "-m pytest -m hil tests/hil" in command
+    assert rwdirs == [out]
+    assert 0 < timeout_s <= hil.DEFAULT_TIMEOUT_S
+    env = in_vm.kwargs["env"]
+    assert env["PATH"].split(os.pathsep)[0] == str(Path(sys.executable).parent)
+    assert env["RDA_HIL_OUT"] == str(out)
+    assert env["CI"] == "true"
+    assert in_vm.kwargs["cwd"] == hil.repo_root()
+
+
+def test_cache_defaults_to_the_environment_variable(tmp_path: Path) -> None:
+    prepared: list[Path] = []
+
+    def prepare(path: Path) -> hil_vm.VmAssets:
+        prepared.append(path)
+        raise hil_vm.VmUnavailableError("stop here")
+
+    environ = {"RDA_HIL_CACHE": str(tmp_path / "c")}
+    assert hil.execute(parse("--out", str(tmp_path)), vm_probes(prepare=prepare), environ) == 0
+    assert prepared == [tmp_path / "c"]
+
+
+@pytest.mark.parametrize("rc", [1, hil.NO_TESTS_COLLECTED])
+def test_pytest_failures_and_no_tests_are_the_exit_status(
+    tmp_path: Path, rc: int, capsys: pytest.CaptureFixture[str]
+) -> None:
+    probes = vm_probes(prepare=lambda _: fake_assets(tmp_path), run_in_vm=Recorder(rc=rc))
+    assert hil.execute(parse("--out", str(tmp_path)), probes, {"CI": "true"}) == rc
+    if rc == hil.NO_TESTS_COLLECTED:
+        assert "collected no test" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize(("environ", "expected_rc"), [({}, 0), ({"CI": "true"}, 1)])
+def test_vm_that_does_not_boot_is_skipped_locally_and_fails_in_ci(
+    tmp_path: Path, environ: Mapping[str, str], expected_rc: int
+) -> None:
+    in_vm = Recorder(exc=hil_vm.VmUnavailableError("the VM did not run the command"))
+    probes = vm_probes(prepare=lambda _: fake_assets(tmp_path), run_in_vm=in_vm)
+    assert hil.execute(parse("--out", str(tmp_path)), probes, environ) == expected_rc
+
+
+def test_timeout_fails_even_outside_ci(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    in_vm = Recorder(exc=hil_vm.HilTimeoutError("vng ran longer than 5 s and was stopped"))
+    probes = vm_probes(prepare=lambda _: fake_assets(tmp_path), run_in_vm=in_vm)
+    assert hil.execute(parse("--out", str(tmp_path), "--timeout", "5"), probes, {}) == 1
+    assert "HIL tier failed: vng ran longer" in capsys.readouterr().err
+
+
+def test_no_vm_insists_on_host_vcan(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    probes = vm_probes(prepare=never, run_in_vm=never)
+    assert hil.execute(parse("--out", str(tmp_path), "--no-vm"), probes, {}) == 1
+    assert "--no-vm" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("argv", [["--pytest-args", "-k 'unclosed"], ["--timeout", "0"]])
+def test_bad_options_are_usage_errors(tmp_path: Path, argv: list[str]) -> None:
+    with pytest.raises(UsageError):
+        hil.execute(parse("--out", str(tmp_path), *argv), vm_probes(), {})
+
+
+# -- the library ---------------------------------------------------------------------------
+
+
+def test_prepare_without_install_says_what_is_missing(bare_host: Path) -> None:
+    lines: list[str] = []
+    with pytest.raises(hil_vm.VmUnavailableError, match=r"qemu-system-x86.*RDA_HIL_NO_INSTALL"):
+        hil_vm.prepare(bare_host / "cache", progress=lines.append)
+    assert lines == []
+
+
+def test_default_cache_dir() -> None:
+    assert hil_vm.default_cache_dir({"RDA_HIL_CACHE": "/x/y"}) == Path("/x/y")
+    assert hil_vm.default_cache_dir({}) == Path("~/.cache/rda-hil").expanduser()
+
+
+def test_run_streamed_tees_output_and_returns_the_status(tmp_path: Path) -> None:
+    log = tmp_path / "log.txt"
+    rc = hil_vm.run_streamed(["sh", "-c", "echo hello; exit 4"], timeout_s=30, log_path=log)
+    assert rc == 4
+    assert log.read_text() == "hello\n"
+
+
+def _alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    return Path(f"/proc/{pid}/stat").read_text().split()[2] != "Z"
+
+
+def test_run_streamed_leaves_nothing_running(tmp_path: Path) -> None:
+    pid_file = tmp_path / "pid"
+    script = f"sleep 60 >/dev/null 2>&1 & echo $! > {pid_file}; exit 0"
+    assert hil_vm.run_streamed(["sh", "-c", script], timeout_s=30) == 0
+    grandchild = int(pid_file.read_text())
+    deadline = time.monotonic() + 5
+    while _alive(grandchild) and time.monotonic() < deadline:
+        time.sleep(0.05)
+    assert not _alive(grandchild)
+
+
+def test_run_streamed_times_out_and_kills(tmp_path: Path) -> None:
+    pid_file = tmp_path / "pid"
+    started = time.monotonic()
+    with pytest.raises(hil_vm.HilTimeoutError, match="longer than"):
+        hil_vm.run_streamed(["sh", "-c", f"echo $$ > {pid_file}; sleep 60"], timeout_s=0.5)
+    assert time.monotonic() - started < 10
+    assert not _alive(int(pid_file.read_text()))
+
+
+# run_in_vm against a fake vng that runs the guest script on the host, with fake modprobe/ip
+
+FAKE_VNG = """#!/bin/sh
+while [ $# -gt 0 ]; do
+    if [ "$1" = --exec ]; then exec sh -c "$2"; fi
+    shift
+done
+exit 64
+"""
+
+
+def _executable(path: Path, text: str) -> Path:
+    path.write_text(text)
+    path.chmod(path.stat().st_mode | stat.S_IXUSR)
+    return path
+
+
+@pytest.fixture
+def fake_vm(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> Callable[[str], hil_vm.VmAssets]:
+    def make(vcan_setup: str) -> hil_vm.VmAssets:
+        bin_dir = tmp_path / "bin"
+        bin_dir.mkdir(exist_ok=True)
+        for tool in ("modprobe", "ip"):
+            _executable(bin_dir / tool, f"#!/bin/sh\n{vcan_setup}\n")
+        _executable(bin_dir / "vng", FAKE_VNG)
+        monkeypatch.setenv("PATH", os.pathsep.join([str(bin_dir), os.environ["PATH"]]))
+        assets = fake_assets(tmp_path)
+        return hil_vm.VmAssets(assets.cache_dir, assets.kernel_version, assets.vmlinuz,
+                               vng=bin_dir / "vng")  # fmt: skip
+
+    return make
+
+
+def test_run_in_vm_returns_the_guest_status_and_passes_env(
+    fake_vm: Callable[[str], hil_vm.VmAssets], tmp_path: Path
+) -> None:
+    out = tmp_path / "out"
+    out.mkdir()
+    command = f'echo "$RDA_HIL_OUT" > {out}/seen; exit 3'
+    rc = hil_vm.run_in_vm(fake_vm("exit 0"), command, [out], 30, env={"RDA_HIL_OUT": "x y"})
+    assert rc == 3
+    assert (out / "seen").read_text() == "x y\n"
+
+
+def test_run_in_vm_reports_a_vcan_setup_failure(
+    fake_vm: Callable[[str], hil_vm.VmAssets], tmp_path: Path
+) -> None:
+    with pytest.raises(hil_vm.VmUnavailableError, match="vcan0 could not be set up"):
+        hil_vm.run_in_vm(fake_vm("exit 1"), "true", [], 30)
+
+
+def test_run_in_vm_reports_a_vm_that_ran_nothing(tmp_path: Path) -> None:
+    vng = _executable(tmp_path / "vng", "#!/bin/sh\nexit 255\n")
+    assets = hil_vm.VmAssets(tmp_path / "cache", "6.1.0-0-amd64", tmp_path / "vmlinuz", vng)
+    with pytest.raises(hil_vm.VmUnavailableError, match="did not run the command"):
+        hil_vm.run_in_vm(assets, "true", [], 30)
+
+
+def test_run_in_vm_refuses_paths_vng_cannot_quote(
+    fake_vm: Callable[[str], hil_vm.VmAssets], tmp_path: Path
+) -> None:
+    spaced = tmp_path / "with space"
+    spaced.mkdir()
+    with pytest.raises(hil_vm.VmUnavailableError, match="characters vng cannot pass"):
+        hil_vm.run_in_vm(fake_vm("exit 0"), "true", [spaced], 30)
