@@ -7,6 +7,7 @@ is what decides whether the car has left the road: ``y_cg' = v + u psi_VR`` (lin
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from typing import Protocol
 
@@ -106,34 +107,39 @@ class NonlinearPlant:
         self.x[2] = y0_m
         self.x[5] = y0_m
 
-    def _f(self, x: FloatArray, delta: float, w: float) -> FloatArray:
+    def _f(self, x: tuple[float, ...], delta: float, w: float) -> tuple[float, ...]:
+        # Plain floats: six states do not pay numpy's per-call overhead.
         a11, a12, a21, a22, b11, b21 = self._coef
         u, x_la = self.params.u, self.params.x_la
         v, r, _, psi_v, psi_r, _ = x
-        s_v, c_v, s_r, c_r = np.sin(psi_v), np.cos(psi_v), np.sin(psi_r), np.cos(psi_r)
+        s_v, c_v, s_r, c_r = math.sin(psi_v), math.cos(psi_v), math.sin(psi_r), math.cos(psi_r)
         # (3), plus the look-ahead point's own motion along a curved road (see model.py: E)
         y_la_dot = (-v * s_v + u * c_v) * s_r + (u * s_v + v * c_v + x_la * r) * c_r
         y_la_dot -= x_la * u * w
         psi = psi_v + psi_r
-        return np.array(
-            [
-                a11 * v + a12 * r + b11 * delta,
-                a21 * v + a22 * r + b21 * delta,
-                y_la_dot,
-                r,
-                -u * w,  # (7)
-                u * np.sin(psi) + v * np.cos(psi),
-            ]
+        return (
+            a11 * v + a12 * r + b11 * delta,
+            a21 * v + a22 * r + b21 * delta,
+            y_la_dot,
+            r,
+            -u * w,  # (7)
+            u * math.sin(psi) + v * math.cos(psi),
         )
 
     def step(self, delta_rad: float, curvature_per_m: float) -> None:
         h = self.dt_s
-        x = self.x
-        k1 = self._f(x, delta_rad, curvature_per_m)
-        k2 = self._f(x + 0.5 * h * k1, delta_rad, curvature_per_m)
-        k3 = self._f(x + 0.5 * h * k2, delta_rad, curvature_per_m)
-        k4 = self._f(x + h * k3, delta_rad, curvature_per_m)
-        self.x = x + (h / 6.0) * (k1 + 2 * k2 + 2 * k3 + k4)
+        x = tuple(float(q) for q in self.x)
+        d, w = delta_rad, curvature_per_m
+        k1 = self._f(x, d, w)
+        k2 = self._f(tuple(a + 0.5 * h * b for a, b in zip(x, k1, strict=True)), d, w)
+        k3 = self._f(tuple(a + 0.5 * h * b for a, b in zip(x, k2, strict=True)), d, w)
+        k4 = self._f(tuple(a + h * b for a, b in zip(x, k3, strict=True)), d, w)
+        self.x = np.array(
+            [
+                a + (h / 6.0) * (p + 2 * q + 2 * r + s)
+                for a, p, q, r, s in zip(x, k1, k2, k3, k4, strict=True)
+            ]
+        )
 
     @property
     def y_la_m(self) -> float:

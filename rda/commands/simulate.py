@@ -1,0 +1,134 @@
+"""``rda simulate``: the offline closed loop, no bus."""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+from typing import Any
+
+from rda.errors import UsageError
+
+METHODS = ("proposed", "direct", "indirect", "none")
+
+
+def parse_param(text: str) -> tuple[str, float]:
+    name, sep, value = text.partition("=")
+    if not sep or not name:
+        raise UsageError(f"--param expects NAME=VALUE (e.g. Cf=60000), got {text!r}")
+    try:
+        return name.strip(), float(value)
+    except ValueError:
+        raise UsageError(f"--param {name}: expected a number, got {value!r}") from None
+
+
+def parse_params(items: list[str] | None) -> Any:
+    from vehicle_sim.params import NOMINAL
+
+    return NOMINAL.with_overrides(dict(parse_param(t) for t in items or []))
+
+
+def add_subparser(sub: Any) -> None:
+    p = sub.add_parser(
+        "simulate",
+        help="offline closed-loop simulation of a scenario (no bus)",
+        description=(
+            "Simulate a scenario in closed loop: the truth plant at 1 kHz, the control law at "
+            "the gateway rate with zero-order hold, a 25 Hz camera, the steering actuator, and "
+            "a shadow plant driven by the driver alone (the driver's true desired path)."
+        ),
+        epilog="examples:  rda simulate --list\n"
+        "           rda simulate --scenario fig10 --method proposed --plot fig10.png\n"
+        "           rda simulate --compare fig10 --plot fig10-compare.png",
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    p.add_argument("--list", action="store_true", help="list the scenarios and exit")
+    p.add_argument("--scenario", default="fig10", help="scenario name (see --list)")
+    p.add_argument(
+        "--profile", type=Path, help="CSV steering profile (t_s,delta_driver_rad) instead"
+    )
+    p.add_argument("--method", choices=METHODS, default="proposed", help="how y_d is made")
+    p.add_argument(
+        "--compare",
+        metavar="SCENARIO",
+        help="run proposed, direct and indirect on SCENARIO and plot them together",
+    )
+    p.add_argument(
+        "--param",
+        action="append",
+        metavar="NAME=VALUE",
+        help="override a TRUE plant parameter (m, Iz, Cf, Cr, a, b, u, x_la); repeatable. "
+        "The estimator keeps the nominal model, as in the paper",
+    )
+    p.add_argument("--plant", choices=["linear", "nonlinear"], default="linear",
+                   help="truth plant: eq. (8) or the eq. (3) kinematics (default linear)")
+    p.add_argument("--duration", type=float, help="override the scenario duration [s]")
+    p.add_argument("--controller", type=Path, help="controller JSON (default: packaged bank)")
+    p.add_argument("--csv", type=Path, help="write the time series (SI units) to this CSV")
+    p.add_argument("--summary-json", type=Path, help="write the summary metrics as JSON")
+    p.add_argument("--plot", type=Path, help="write a Fig. 10-style PNG plot")
+    p.set_defaults(func=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    from gateway.controller import load_bank
+    from rda.simulation import simulate
+    from vehicle_sim.driver import load_profile
+    from vehicle_sim.road import HIGHWAY
+    from vehicle_sim.scenarios import SCENARIOS, get_scenario, profile_scenario
+
+    if args.list:
+        width = max(len(n) for n in SCENARIOS)
+        for name, sc in SCENARIOS.items():
+            tag = "dangerous" if sc.dangerous else "safe"
+            print(f"{name:<{width}}  {sc.duration_s:4g} s  {tag:9}  {sc.summary}")
+        return 0
+    params = parse_params(args.param)
+    bank = load_bank(args.controller)
+    if args.profile:
+        scenario = profile_scenario(load_profile(args.profile), args.duration)
+    else:
+        scenario = get_scenario(args.compare or args.scenario)
+    methods = ["proposed", "direct", "indirect"] if args.compare else [args.method]
+    results = {
+        m: simulate(scenario, m, params, bank, plant=args.plant, duration_s=args.duration)
+        for m in methods
+    }
+    for m, res in results.items():
+        print(format_summary(res.summary))
+    main = results[methods[0]]
+    if args.csv:
+        main.trace.write_csv(args.csv)
+    if args.summary_json:
+        payload = (
+            {m: r.summary for m, r in results.items()} if args.compare else main.summary
+        )
+        args.summary_json.write_text(json.dumps(payload, indent=1) + "\n")
+    if args.plot:
+        from rda.plots import plot_traces
+
+        plot_traces(
+            {m: r.trace for m, r in results.items()},
+            args.plot,
+            HIGHWAY.safe_limit_m,
+            HIGHWAY.road_border_m,
+            title=f"{scenario.name}: {scenario.summary}",
+        )
+        print(f"plot written to {args.plot}")
+    return 0
+
+
+def format_summary(s: dict[str, Any]) -> str:
+    deg = 57.29577951308232
+    verdict = "LEFT THE ROAD" if s["departed"] else "stayed on the road"
+    unsafe = s["first_unsafe_s"]
+    return (
+        f"{s['scenario']} / {s['method']}: {verdict} "
+        f"(max |y_cg| {s['max_abs_y_cg_m']:.2f} m, border {s['road_border_m']:.2f} m)\n"
+        f"  max |y_la| {s['max_abs_y_la_m']:.2f} m (y_L {s['y_L_m']:.2f} m); "
+        f"max |delta_C| {s['max_abs_correction_rad'] * deg:.3f} deg; "
+        f"residual {s['residual_correction_rad'] * deg:.4f} deg\n"
+        f"  driver's path first unsafe at {'never' if unsafe is None else f'{unsafe:.2f} s'}; "
+        f"|delta_C| before that {s['correction_before_first_unsafe_rad'] * deg:.4f} deg; "
+        f"acting for {s['intervention_time_s']:.2f} s; wall time {s['wall_time_s'] * 1e3:.0f} ms"
+    )

@@ -1,0 +1,60 @@
+"""Fig. 10-style plots: driver steering, y_la, Y (= y_cg) and the correction, over time."""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping
+from pathlib import Path
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+
+from rda.trace import Trace  # noqa: E402
+
+DEG = 180.0 / math.pi
+
+
+def plot_traces(
+    traces: Mapping[str, Trace],
+    path: str | Path,
+    y_L_m: float,
+    road_border_m: float,
+    title: str = "",
+    desired: Trace | None = None,
+) -> None:
+    """Four stacked panels sharing the time axis, one line per trace (method).
+
+    ``desired`` draws the driver's true desired path (the shadow plant) as a dashed line.
+    """
+    fig, axes = plt.subplots(4, 1, figsize=(9, 10), sharex=True)
+    ax_dd, ax_la, ax_y, ax_dc = axes
+    for i, (label, tr) in enumerate(traces.items()):
+        color = f"C{i}"
+        if i == 0:
+            ax_dd.plot(tr.t_s, tr.delta_driver_rad * DEG, color="k", label="driver")
+        ax_la.plot(tr.t_s, tr.y_la_m, color=color, label=label)
+        ax_y.plot(tr.t_s, tr.y_cg_m, color=color, label=label)
+        ax_dc.plot(tr.t_s, tr.delta_correction_rad * DEG, color=color, label=label)
+    ref = desired if desired is not None else next(iter(traces.values()))
+    ax_la.plot(ref.t_s, ref.y_la_desired_true_m, "k--", lw=1, label="driver's desired path")
+    if "y_cg_desired_true_m" in ref.extra:
+        ax_y.plot(ref.t_s, ref.extra["y_cg_desired_true_m"], "k--", lw=1, label="desired")
+    for ax, limit, name in ((ax_la, y_L_m, "safety limit y_L"), (ax_y, road_border_m, "road border")):
+        ax.axhline(limit, color="tab:orange", ls=":", lw=1.5, label=name)
+        ax.axhline(-limit, color="tab:orange", ls=":", lw=1.5)
+        ax.set_ylim(-1.6 * road_border_m, 1.6 * road_border_m)
+    ax_dd.set_ylabel("driver steering\ndelta_d [deg]")
+    ax_la.set_ylabel("look-ahead offset\ny_la [m]")
+    ax_y.set_ylabel("lateral position\nY = y_cg [m]")
+    ax_dc.set_ylabel("correction\ndelta_C [deg]")
+    ax_dc.set_xlabel("time [s]")
+    for ax in axes:
+        ax.grid(True, alpha=0.3)
+        ax.legend(loc="best", fontsize=8)
+    if title:
+        fig.suptitle(title)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)

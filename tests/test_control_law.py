@@ -1,0 +1,100 @@
+"""The control law: the same object for one vehicle and for N, exact zeros, no allocation."""
+
+from __future__ import annotations
+
+import tracemalloc
+
+import numpy as np
+import pytest
+
+from gateway.control_law import ControlLaw, LawConfig, Method
+from gateway.controller import load_bank
+
+BANK = load_bank()
+
+
+def drive(law: ControlLaw, y: np.ndarray, dd: np.ndarray, u: float | np.ndarray) -> list:
+    out = []
+    applied = 0.0 if law.scalar else np.zeros(law.n)
+    for k in range(y.shape[0]):
+        dc = law.step(y[k], dd[k], applied, u)
+        applied = dc if law.scalar else dc.copy()
+        out.append(dc if law.scalar else dc.copy())
+    return out
+
+
+@pytest.mark.parametrize("method", list(Method))
+def test_batch_equals_scalar(method: Method) -> None:
+    rng = np.random.default_rng(1)
+    steps, n = 300, 5
+    y = np.cumsum(rng.normal(0, 0.05, (steps, n)), axis=0) + np.linspace(0, 6, n)
+    dd = rng.normal(0, 1e-3, (steps, n))
+    speeds = np.array([15.0, 19.0, 25.0, 31.0, 35.0])
+    batch = ControlLaw(BANK, LawConfig(method=method), n=n)
+    got = np.array(drive(batch, y, dd, speeds))
+    for i in range(n):
+        one = ControlLaw(BANK, LawConfig(method=method))
+        ref = np.array(drive(one, y[:, i], dd[:, i], float(speeds[i])))
+        np.testing.assert_array_equal(got[:, i], ref)  # bit-identical, not merely close
+
+
+def test_proposed_is_exactly_zero_inside_the_safe_region() -> None:
+    law = ControlLaw(BANK, LawConfig(method=Method.PROPOSED, y_L_m=3.75))
+    t = np.arange(1000) * BANK.dt_s
+    for k, tk in enumerate(t):
+        y = 3.7 * np.sin(0.5 * tk)  # anywhere inside +-y_L, whatever the driver does
+        assert law.step(y, 0.01 * np.cos(tk), 0.0, 25.0) == 0.0, k
+    assert np.all(law.x == 0.0)
+
+
+def test_proposed_acts_outside_and_releases() -> None:
+    law = ControlLaw(BANK, LawConfig(method=Method.PROPOSED, y_L_m=3.75))
+    dc = law.step(4.5, 0.0, 0.0, 25.0)
+    assert dc < 0.0  # steer back toward the centre (y_la positive = left of the centreline)
+    assert law.y_d_m[0] == 3.75 and law.error_m[0] == pytest.approx(-0.75)
+
+
+def test_indirect_and_none() -> None:
+    ind = ControlLaw(BANK, LawConfig(method=Method.INDIRECT))
+    assert ind.step(1.0, 0.5, 0.0, 25.0) == 0.0
+    assert ind.step(5.0, 0.0, 0.0, 25.0) != 0.0
+    none = ControlLaw(BANK, LawConfig(method=Method.NONE))
+    assert none.step(50.0, 0.1, 0.0, 25.0) == 0.0
+
+
+def test_direct_acts_on_model_error_in_the_safe_region() -> None:
+    law = ControlLaw(BANK, LawConfig(method=Method.DIRECT))
+    out = [law.step(0.0, 0.001, 0.0, 25.0) for _ in range(100)]
+    # G_hat delta_d grows while the measured y_la stays 0: that difference becomes action
+    assert max(abs(v) for v in out) > 0.0
+
+
+def test_band_switch_only_at_rest() -> None:
+    law = ControlLaw(BANK, LawConfig())
+    law.step(5.0, 0.0, 0.0, 17.0)
+    band = int(law.band[0])
+    law.step(5.0, 0.0, 0.0, 33.0)  # controller state is nonzero: keep the band
+    assert int(law.band[0]) == band
+    law.reset()
+    law.step(0.0, 0.0, 0.0, 33.0)
+    assert int(law.band[0]) == BANK.band_index(33.0)
+
+
+def test_step_allocates_no_per_vehicle_arrays() -> None:
+    n = 200_000
+    law = ControlLaw(BANK, LawConfig(method=Method.PROPOSED), n=n)
+    y = np.linspace(-6, 6, n)
+    dd = np.zeros(n)
+    ap = np.zeros(n)
+    u = np.full(n, 25.0)
+    for _ in range(3):
+        law.step(y, dd, ap, u)
+    tracemalloc.start()
+    tracemalloc.reset_peak()
+    for _ in range(20):
+        law.step(y, dd, ap, u)
+    _, peak = tracemalloc.get_traced_memory()
+    tracemalloc.stop()
+    # One float array of n vehicles is 1.6 MB. numpy's ufunc iterator keeps a fixed 64 kB
+    # buffer for broadcasting, which does not grow with n; nothing per-vehicle may appear.
+    assert peak < 8 * n / 4, peak
