@@ -111,7 +111,7 @@ def load_bank(path: str | Path | None = None) -> ControllerBank:
             text = Path(path).read_text()
             where = str(path)
         obj = json.loads(text)
-        bands_json = obj["bands"] if "bands" in obj else [obj]
+        bands_json = obj.get("bands", [obj])
         bands = tuple(band_from_export(b) for b in bands_json)
     except FileNotFoundError as exc:
         raise UsageError(f"controller file {exc.filename or path} does not exist") from exc

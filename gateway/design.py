@@ -19,6 +19,7 @@ Two variants:
 from __future__ import annotations
 
 import importlib.metadata
+import itertools
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from typing import Any
@@ -26,7 +27,7 @@ from typing import Any
 import control as ct
 import numpy as np
 
-from gateway.controller import BandController, ControllerBank, StateSpaceMatrices
+from gateway.controller import StateSpaceMatrices
 from gateway.reduced import reduced_model
 from gateway.reduction import discretise, residualise_fast_modes
 from gateway.synthesis import sensitivity_peaks, synthesize
@@ -292,18 +293,14 @@ def design(
     say = progress or (lambda _msg: None)
     if variant == "paper":
         say("synthesising the paper's controller (nominal G_hat at 25 m/s, eq. 23 W_m)")
-        bands = [
-            design_band(15.0, 35.0, NOMINAL.u, paper_weights(), dt_s, fit=False, centre=False)
-        ]
+        bands = [design_band(15.0, 35.0, NOMINAL.u, paper_weights(), dt_s, fit=False, centre=False)]
         # The paper's claim, checked as stated: one G_hat, Table 1 including speed.
-        bands[0].bound = check_bound(
-            paper_weights().W_m, bands[0].G_hat, list(table1_grid(3))
-        )
+        bands[0].bound = check_bound(paper_weights().W_m, bands[0].G_hat, list(table1_grid(3)))
         report = DesignReport(variant, dt_s, bands)
     elif variant == "scheduled":
         bands = []
         edges = SCHEDULED_EDGES_MPS
-        for lo, hi in zip(edges[:-1], edges[1:], strict=True):
+        for lo, hi in itertools.pairwise(edges):
             say(f"synthesising band {lo:.0f}-{hi:.0f} m/s")
             bands.append(
                 design_band(lo, hi, 0.5 * (lo + hi), scheduled_weights(), dt_s, True, True)

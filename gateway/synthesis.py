@@ -65,9 +65,7 @@ def generalized_plant(
         blocks.append(ct.summing_junction(["y_d", "-y_la", "-n_w"], "e", name="camera"))
     else:
         blocks.append(ct.tf2ss(rs_weight * w.W_m, inputs="y_la", outputs="z_rs", name="W_m"))
-        blocks.append(
-            ct.summing_junction(["y_d", "-y_la", "-n_w", "-w_rs"], "e", name="camera")
-        )
+        blocks.append(ct.summing_junction(["y_d", "-y_la", "-n_w", "-w_rs"], "e", name="camera"))
         inputs.append("w_rs")
         outputs.append("z_rs")
     P = ct.interconnect(
@@ -79,9 +77,7 @@ def generalized_plant(
     return ct.minreal(ct.ss(P), verbose=False)
 
 
-def synthesize(
-    G_hat: ct.StateSpace, w: Weights, rs_weight: float | None = None
-) -> Synthesis:
+def synthesize(G_hat: ct.StateSpace, w: Weights, rs_weight: float | None = None) -> Synthesis:
     """Solve the H-infinity problem with python-control's ``hinfsyn`` (needs slycot)."""
     P = generalized_plant(G_hat, w, rs_weight)
     K, _, gamma, _ = ct.hinfsyn(P, 1, 1)

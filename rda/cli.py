@@ -27,9 +27,7 @@ def build_parser() -> argparse.ArgumentParser:
             "and the tools to design, simulate, run, log and replay them."
         ),
     )
-    parser.add_argument(
-        "--debug", action="store_true", help="show a full traceback on errors"
-    )
+    parser.add_argument("--debug", action="store_true", help="show a full traceback on errors")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND", required=True)
     for name in COMMANDS:
         try:

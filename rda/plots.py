@@ -9,9 +9,9 @@ from pathlib import Path
 import matplotlib
 
 matplotlib.use("Agg")
-import matplotlib.pyplot as plt  # noqa: E402
+import matplotlib.pyplot as plt
 
-from rda.trace import Trace  # noqa: E402
+from rda.trace import Trace
 
 DEG = 180.0 / math.pi
 
@@ -41,7 +41,10 @@ def plot_traces(
     ax_la.plot(ref.t_s, ref.y_la_desired_true_m, "k--", lw=1, label="driver's desired path")
     if "y_cg_desired_true_m" in ref.extra:
         ax_y.plot(ref.t_s, ref.extra["y_cg_desired_true_m"], "k--", lw=1, label="desired")
-    for ax, limit, name in ((ax_la, y_L_m, "safety limit y_L"), (ax_y, road_border_m, "road border")):
+    for ax, limit, name in (
+        (ax_la, y_L_m, "safety limit y_L"),
+        (ax_y, road_border_m, "road border"),
+    ):
         ax.axhline(limit, color="tab:orange", ls=":", lw=1.5, label=name)
         ax.axhline(-limit, color="tab:orange", ls=":", lw=1.5)
         ax.set_ylim(-1.6 * road_border_m, 1.6 * road_border_m)

@@ -71,13 +71,9 @@ def summarize(
     """
     t = trace.t_s
     dc = np.abs(trace.delta_correction_rad)
-    y_cg_max = (
-        float(np.nanmax(np.abs(trace.y_cg_m))) if max_abs_y_cg_m is None else max_abs_y_cg_m
-    )
+    y_cg_max = float(np.nanmax(np.abs(trace.y_cg_m))) if max_abs_y_cg_m is None else max_abs_y_cg_m
     true_path = trace.y_la_desired_true_m
-    unsafe_at = (
-        first_time(np.abs(true_path) > y_L_m, t) if np.isfinite(true_path).any() else None
-    )
+    unsafe_at = first_time(np.abs(true_path) > y_L_m, t) if np.isfinite(true_path).any() else None
     before = dc if unsafe_at is None else dc[t < unsafe_at]
     acting = dc > 0.0
     dt = float(np.median(np.diff(t))) if t.size > 1 else 0.0

@@ -24,8 +24,19 @@ def test_list_shows_every_scenario_with_a_description() -> None:
 def test_simulate_writes_csv_summary_and_plot(tmp_path: Path) -> None:
     csv_path, js, png = tmp_path / "r.csv", tmp_path / "s.json", tmp_path / "p.png"
     out = rda(
-        "simulate", "--scenario", "fig10", "--method", "proposed", "--param", "Cf=60000",
-        "--csv", str(csv_path), "--summary-json", str(js), "--plot", str(png),
+        "simulate",
+        "--scenario",
+        "fig10",
+        "--method",
+        "proposed",
+        "--param",
+        "Cf=60000",
+        "--csv",
+        str(csv_path),
+        "--summary-json",
+        str(js),
+        "--plot",
+        str(png),
     )
     assert out.returncode == 0, out.stderr
     assert "wall time" in out.stdout
@@ -34,9 +45,16 @@ def test_simulate_writes_csv_summary_and_plot(tmp_path: Path) -> None:
     assert tuple(header[: len(CSV_COLUMNS)]) == CSV_COLUMNS
     s = json.loads(js.read_text())
     for key in (
-        "departed", "max_abs_y_cg_m", "max_abs_y_la_m", "max_abs_correction_rad",
-        "correction_before_first_unsafe_rad", "residual_correction_rad",
-        "intervention_time_s", "y_L_m", "road_border_m", "wall_time_s",
+        "departed",
+        "max_abs_y_cg_m",
+        "max_abs_y_la_m",
+        "max_abs_correction_rad",
+        "correction_before_first_unsafe_rad",
+        "residual_correction_rad",
+        "intervention_time_s",
+        "y_L_m",
+        "road_border_m",
+        "wall_time_s",
     ):
         assert key in s
     assert s["params"]["Cf"] == 60000 and s["departed"] is False
@@ -107,8 +125,12 @@ def test_design_json_and_export(tmp_path: Path) -> None:
     assert out.returncode == 0, out.stderr
     j = json.loads(out.stdout)
     for key in (
-        "gamma", "robust_stability_peak", "controller_order", "sample_time_s",
-        "stable_at_all_corners", "uncertainty_bound_holds",
+        "gamma",
+        "robust_stability_peak",
+        "controller_order",
+        "sample_time_s",
+        "stable_at_all_corners",
+        "uncertainty_bound_holds",
     ):
         assert key in j
     k = json.loads(exp.read_text())

@@ -33,6 +33,7 @@ from dbc import (
     VehicleSpeed,
     load_database,
 )
+from dbc.codec import SimTruth
 from rda.errors import UsageError
 
 DBC_PATH = Path(__file__).resolve().parents[1] / "dbc" / "rda.dbc"
@@ -47,6 +48,8 @@ HALF_LSB = {
     "y_la_desired_est_m": 0.0005,
     "look_ahead_m": 0.05,
     "speed_mps": 0.005,
+    "y_cg_m": 0.0005,
+    "y_la_desired_true_m": 0.0005,
 }
 MAX_ANGLE_RAD = 32.767 * DEG
 MIN_ANGLE_RAD = -32.768 * DEG
@@ -60,6 +63,7 @@ CYCLE_TIMES_MS = {
     "GatewayCorrection": 10,
     "GatewayStatus": 100,
     "SimSync": 10,
+    "SimTruth": 10,
 }
 
 ROUND_TRIP: list[Frame] = [
@@ -92,6 +96,10 @@ ROUND_TRIP: list[Frame] = [
     SimSync(0),
     SimSync(1),
     SimSync(2**32 - 1),
+    SimTruth(0.0, 0.0),
+    SimTruth(-0.4321, 3.9876),
+    SimTruth(299.999, -299.999),  # a car that left the road far behind: still in range
+    SimTruth(8388.607, -8388.608),
 ]
 
 
@@ -167,6 +175,7 @@ def test_every_frame_type_is_covered() -> None:
             GatewayStatus(GatewayMode.ACTIVE, Faults.NONE, 65535, 32.767),
         ),
         (SimSync(2**32 + 5), SimSync(5)),
+        (SimTruth(1e4, -1e4), SimTruth(8388.607, -8388.608)),
     ],
     ids=repr,
 )
@@ -233,6 +242,10 @@ def test_cantools_decodes_encoded_frames(codec: Codec, db: cantools.database.can
     assert signals["GWS_LaneOffsetDesEst"] == pytest.approx(0.5)
 
     assert cantools_decode(db, codec.encode(SimSync(4242), 3))["SYNC_Cycle"] == 4242
+
+    signals = cantools_decode(db, codec.encode(SimTruth(-123.456, 0.789), 6))
+    assert signals["TRU_LateralOffsetCG"] == pytest.approx(-123.456, abs=5e-4)
+    assert signals["TRU_LaneOffsetLADesired"] == pytest.approx(0.789, abs=5e-4)
 
 
 @pytest.mark.parametrize("frame", ROUND_TRIP[::3], ids=repr)
@@ -384,6 +397,9 @@ def test_nodes(db: cantools.database.can.Database) -> None:
     assert senders["GatewayCorrection"] == ["GATEWAY"]
     assert senders["GatewayStatus"] == ["GATEWAY"]
     assert senders["SimSync"] == ["SIM"]
+    assert senders["SimTruth"] == ["SIM"]
+    truth = db.get_message_by_name("SimTruth")
+    assert all(not signal.receivers for signal in truth.signals)  # no node uses truth
 
 
 def test_cantools_dump_exits_zero() -> None:

@@ -11,13 +11,13 @@ import pytest
 
 pytest.importorskip("slycot", reason="the design tests need the design extra (slycot)")
 
-import control as ct  # noqa: E402
+import control as ct
 
-from gateway.controller import load_bank  # noqa: E402
-from gateway.design import DesignReport, design  # noqa: E402
-from gateway.reduction import residualise_fast_modes  # noqa: E402
-from gateway.synthesis import generalized_plant  # noqa: E402
-from gateway.weights import paper_weights  # noqa: E402
+from gateway.controller import load_bank
+from gateway.design import DesignReport, design
+from gateway.reduction import residualise_fast_modes
+from gateway.synthesis import generalized_plant
+from gateway.weights import paper_weights
 
 pytestmark = pytest.mark.design
 
@@ -37,7 +37,11 @@ def paper() -> DesignReport:
 
 
 def freq_response(ss: dict, dt: float | None, omega: np.ndarray) -> np.ndarray:
-    sys = ct.ss(*(np.atleast_2d(ss[k]) for k in "ABCD"), dt) if dt else ct.ss(*(np.atleast_2d(ss[k]) for k in "ABCD"))
+    sys = (
+        ct.ss(*(np.atleast_2d(ss[k]) for k in "ABCD"), dt)
+        if dt
+        else ct.ss(*(np.atleast_2d(ss[k]) for k in "ABCD"))
+    )
     return np.squeeze(sys(np.exp(1j * omega * dt) if dt else 1j * omega))
 
 
@@ -75,8 +79,8 @@ def test_fast_poles_are_removed(scheduled: DesignReport) -> None:
 
 
 def test_interconnection_has_the_named_channels() -> None:
-    from vehicle_sim.params import NOMINAL
     from gateway.reduced import reduced_model
+    from vehicle_sim.params import NOMINAL
 
     r = reduced_model(NOMINAL)
     with warnings.catch_warnings():

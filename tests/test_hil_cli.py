@@ -204,7 +204,7 @@ def test_pytest_failures_and_no_tests_are_the_exit_status(
     probes = vm_probes(prepare=lambda _: fake_assets(tmp_path), run_in_vm=Recorder(rc=rc))
     assert hil.execute(parse("--out", str(tmp_path)), probes, {"CI": "true"}) == rc
     if rc == hil.NO_TESTS_COLLECTED:
-        assert "collected no test" in capsys.readouterr().err
+        assert "ran no test" in capsys.readouterr().err
 
 
 @pytest.mark.parametrize(("environ", "expected_rc"), [({}, 0), ({"CI": "true"}, 1)])

@@ -15,7 +15,14 @@ from vehicle_sim.plant import LinearPlant, NonlinearPlant
 def test_table1_nominal_values() -> None:
     p = NOMINAL
     assert (p.m, p.Iz, p.Cf, p.Cr, p.a, p.b, p.u, p.x_la) == (
-        1300, 3000, 100_000, 160_000, 1, 1.5, 25, 45
+        1300,
+        3000,
+        100_000,
+        160_000,
+        1,
+        1.5,
+        25,
+        45,
     )
     assert TABLE1_RANGES["Cf"] == (50_000, 100_000)
     assert len(list(table1_corners())) == 16 * 3
@@ -61,7 +68,9 @@ def test_dc_behaviour_of_full_and_reduced_models_agree(p: VehicleParams) -> None
     assert m[2] / n[2] == pytest.approx(r.f0, rel=1e-12)
     assert r.f0 == pytest.approx(1 / (p.l / p.u**2 + understeer_gradient(p)))
     # 1/s coefficient of G: d/ds [s^2 G] at 0 = (m1 n0 - m0 n1) / n0^2
-    assert (m[1] * n[2] - m[2] * n[1]) / n[2] ** 2 == pytest.approx(r.f1, rel=0.25)  # up to ~20 % at Table 1 corners
+    assert (m[1] * n[2] - m[2] * n[1]) / n[2] ** 2 == pytest.approx(
+        r.f1, rel=0.25
+    )  # up to ~20 % at Table 1 corners
 
 
 def test_reduced_model_eq20_structure() -> None:
@@ -73,9 +82,7 @@ def test_reduced_model_eq20_structure() -> None:
     simplified = reduced_model(NOMINAL, keep_mass_term=False)
     assert simplified.f1 == pytest.approx((45 + 1.5) / 25 * f0)  # eq. (21)'s simplification
     G = ct.ss(r.A, r.B, r.C, 0)
-    np.testing.assert_allclose(
-        np.ravel(ct.ss2tf(G).num[0][0])[-2:], [r.f1, r.f0], rtol=1e-12
-    )
+    np.testing.assert_allclose(np.ravel(ct.ss2tf(G).num[0][0])[-2:], [r.f1, r.f0], rtol=1e-12)
 
 
 def test_nonlinear_plant_agrees_with_linear_for_small_angles() -> None:

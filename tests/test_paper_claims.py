@@ -31,7 +31,10 @@ def test_fig9_asleep_proposed_never_departs_anywhere_in_table1(p: VehicleParams)
 
 @pytest.fixture(scope="module")
 def fig10() -> dict[str, dict]:
-    return {m: simulate(SCENARIOS["fig10"], m, bank=BANK).summary for m in ("proposed", "direct", "indirect", "none")}
+    return {
+        m: simulate(SCENARIOS["fig10"], m, bank=BANK).summary
+        for m in ("proposed", "direct", "indirect", "none")
+    }
 
 
 def test_fig10_all_three_methods_stay_on_the_road(fig10: dict[str, dict]) -> None:
@@ -64,7 +67,9 @@ def test_fig10_proposed_exact_zero_before_unsafe_off_nominal(p: VehicleParams) -
 SAFE_CASES = [("gentle-weave", p) for p in [NOMINAL, *CORNERS]] + [("lane-change", NOMINAL)]
 
 
-@pytest.mark.parametrize(("name", "p"), SAFE_CASES, ids=lambda v: v if isinstance(v, str) else corner_id(v))
+@pytest.mark.parametrize(
+    ("name", "p"), SAFE_CASES, ids=lambda v: v if isinstance(v, str) else corner_id(v)
+)
 def test_safe_driver_gets_exactly_zero_correction(name: str, p: VehicleParams) -> None:
     """The lane change is safe only for the nominal car: on a light car with stiff front
     tyres at 35 m/s the same steering takes the look-ahead point past y_L."""

@@ -6,6 +6,7 @@ Each model is vectorised over time and carries a one-line description.
 from __future__ import annotations
 
 import csv
+import itertools
 import math
 from dataclasses import dataclass
 from pathlib import Path
@@ -91,7 +92,7 @@ class HoldThenReturn(Driver):
         pts_t = [0.0, t0, t0 + r, t1, t1 + r, t2, t2 + r]
         a, b, c = self.angle_rad, self.return_rad, self.straighten_rad
         pts_v = [a, a, b, b, c, c, 0.0]
-        return np.interp(np.asarray(t_s, dtype=float), pts_t, pts_v)
+        return np.asarray(np.interp(np.asarray(t_s, dtype=float), pts_t, pts_v), dtype=float)
 
 
 @dataclass(frozen=True)
@@ -130,7 +131,9 @@ class ProfileDriver(Driver):
         return f"steering profile from {self.source} ({len(self.times_s)} points)"
 
     def __call__(self, t_s: FloatArray) -> FloatArray:
-        return np.interp(np.asarray(t_s, dtype=float), self.times_s, self.angles_rad)
+        return np.asarray(
+            np.interp(np.asarray(t_s, dtype=float), self.times_s, self.angles_rad), dtype=float
+        )
 
 
 #: accepted CSV columns: time, and the angle in rad or deg
@@ -176,6 +179,6 @@ def load_profile(path: str | Path) -> ProfileDriver:
         raise UsageError(f"steering profile {path} cannot be read: {exc}") from None
     if len(times) < 2:
         raise UsageError(f"steering profile {path}: expected at least 2 rows, got {len(times)}")
-    if any(b <= a for a, b in zip(times, times[1:], strict=False)):
+    if any(b <= a for a, b in itertools.pairwise(times)):
         raise UsageError(f"steering profile {path}: times must be strictly increasing")
     return ProfileDriver(tuple(times), tuple(angles), source=path.name)

@@ -51,9 +51,8 @@ class VehicleParams:
         known = {f.name for f in dataclasses.fields(self)}
         for name in overrides:
             if name not in known:
-                raise UsageError(
-                    f"unknown vehicle parameter {name!r}; expected one of: {', '.join(sorted(known))}"
-                )
+                names = ", ".join(sorted(known))
+                raise UsageError(f"unknown vehicle parameter {name!r}; expected one of: {names}")
         return dataclasses.replace(self, **overrides)
 
 

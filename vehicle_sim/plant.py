@@ -163,8 +163,6 @@ def make_plant(kind: str, params: VehicleParams, dt_s: float) -> Plant:
     except KeyError:
         from rda.errors import UsageError
 
-        raise UsageError(
-            f"unknown plant {kind!r}; expected one of: {', '.join(PLANTS)}"
-        ) from None
-    plant: Plant = cls(params, dt_s)
+        raise UsageError(f"unknown plant {kind!r}; expected one of: {', '.join(PLANTS)}") from None
+    plant: Plant = cls(params, dt_s)  # type: ignore[assignment]  # both satisfy Plant
     return plant

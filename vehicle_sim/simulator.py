@@ -11,12 +11,14 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
+from numpy.typing import NDArray
 
 from vehicle_sim.actuator import Actuator, ActuatorConfig, ActuatorOutput
 from vehicle_sim.params import VehicleParams
 from vehicle_sim.plant import make_plant
 from vehicle_sim.scenarios import Scenario
 
+FloatArray = NDArray[np.float64]
 PLANT_DT_S = 1e-3  #: plant integration step [s] (1 kHz)
 
 
@@ -51,7 +53,7 @@ class VehicleSimulator:
     ) -> None:
         from rda.errors import UsageError
 
-        sub = int(round(dt_s / plant_dt_s))
+        sub = round(dt_s / plant_dt_s)
         if sub < 1 or abs(sub * plant_dt_s - dt_s) > 1e-12:
             raise UsageError(f"plant step {plant_dt_s} s must divide the period {dt_s} s")
         self.scenario = scenario
@@ -60,7 +62,7 @@ class VehicleSimulator:
         self.sub = sub
         self.plant_dt_s = plant_dt_s
         self.sensors = sensors or SensorConfig()
-        self.camera_every = max(1, int(round(self.sensors.camera_period_s / dt_s)))
+        self.camera_every = max(1, round(self.sensors.camera_period_s / dt_s))
         self.car = make_plant(plant, params, plant_dt_s)
         self.shadow = make_plant(plant, params, plant_dt_s)
         self.actuator = Actuator(actuator or ActuatorConfig(), dt_s)
@@ -73,7 +75,7 @@ class VehicleSimulator:
         self.actuator.reset()
         self._camera_y = self.car.y_la_m
         self.max_abs_y_cg_m = abs(self.car.y_cg_m)
-        self._t_sub = np.arange(self.sub) * self.plant_dt_s
+        self._t_sub: FloatArray = np.arange(self.sub, dtype=float) * self.plant_dt_s
 
     @property
     def t_s(self) -> float:
@@ -98,7 +100,7 @@ class VehicleSimulator:
         """Apply this period's correction command (None: none arrived) and integrate one
         gateway period of the truth and shadow plants."""
         out = self.actuator.step(command_rad)
-        t = self.t_s + self._t_sub
+        t: FloatArray = self._t_sub + self.t_s
         delta_d = self.scenario.driver(t)
         w = self.scenario.road.curvature_at(t)
         dc = out.delta_applied_rad
@@ -117,4 +119,4 @@ class VehicleSimulator:
 
     def duration_steps(self, duration_s: float | None = None) -> int:
         d = self.scenario.duration_s if duration_s is None else duration_s
-        return int(math.floor(d / self.dt_s + 1e-9))
+        return math.floor(d / self.dt_s + 1e-9)

@@ -32,7 +32,9 @@ def add_subparser(sub: Any) -> None:
         "(default): speed-scheduled bands with a fitted W_m, certified over Table 1",
     )
     p.add_argument("--dt", type=float, default=0.01, help="gateway sample time [s] (default 0.01)")
-    p.add_argument("--json", action="store_true", help="print one JSON object instead of the report")
+    p.add_argument(
+        "--json", action="store_true", help="print one JSON object instead of the report"
+    )
     p.add_argument(
         "--export", type=Path, metavar="PATH.json", help="write the controller used at --speed"
     )
@@ -40,7 +42,10 @@ def add_subparser(sub: Any) -> None:
         "--speed", type=float, default=None, help="speed [m/s] for --export (default: nominal 25)"
     )
     p.add_argument(
-        "--bank", type=Path, metavar="PATH.json", help="write all speed bands (the gateway's format)"
+        "--bank",
+        type=Path,
+        metavar="PATH.json",
+        help="write all speed bands (the gateway's format)",
     )
     p.set_defaults(func=run)
 
@@ -83,7 +88,9 @@ def run(args: argparse.Namespace) -> int:
 
 
 def format_report(j: dict[str, Any]) -> str:
-    ok = lambda b: "yes" if b else "NO"  # noqa: E731
+    def ok(flag: object) -> str:
+        return "yes" if flag else "NO"
+
     lines = [
         f"Controller design, variant '{j['variant']}'",
         f"  sample time            {j['sample_time_s'] * 1e3:g} ms (Tustin)",
@@ -98,9 +105,7 @@ def format_report(j: dict[str, Any]) -> str:
         f"{ok(j['stable_at_all_corners_discrete'])})",
     ]
     for c in j["unstable_corners"]:
-        lines.append(
-            "    unstable: " + ", ".join(f"{k}={v:g}" for k, v in c.items())
-        )
+        lines.append("    unstable: " + ", ".join(f"{k}={v:g}" for k, v in c.items()))
     if j.get("paper_W_m_bound"):
         pb = j["paper_W_m_bound"]
         lines.append(

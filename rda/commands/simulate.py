@@ -60,8 +60,12 @@ def add_subparser(sub: Any) -> None:
         help="override a TRUE plant parameter (m, Iz, Cf, Cr, a, b, u, x_la); repeatable. "
         "The estimator keeps the nominal model, as in the paper",
     )
-    p.add_argument("--plant", choices=["linear", "nonlinear"], default="linear",
-                   help="truth plant: eq. (8) or the eq. (3) kinematics (default linear)")
+    p.add_argument(
+        "--plant",
+        choices=["linear", "nonlinear"],
+        default="linear",
+        help="truth plant: eq. (8) or the eq. (3) kinematics (default linear)",
+    )
     p.add_argument("--duration", type=float, help="override the scenario duration [s]")
     p.add_argument("--controller", type=Path, help="controller JSON (default: packaged bank)")
     p.add_argument("--csv", type=Path, help="write the time series (SI units) to this CSV")
@@ -94,15 +98,13 @@ def run(args: argparse.Namespace) -> int:
         m: simulate(scenario, m, params, bank, plant=args.plant, duration_s=args.duration)
         for m in methods
     }
-    for m, res in results.items():
+    for _m, res in results.items():
         print(format_summary(res.summary))
     main = results[methods[0]]
     if args.csv:
         main.trace.write_csv(args.csv)
     if args.summary_json:
-        payload = (
-            {m: r.summary for m, r in results.items()} if args.compare else main.summary
-        )
+        payload = {m: r.summary for m, r in results.items()} if args.compare else main.summary
         args.summary_json.write_text(json.dumps(payload, indent=1) + "\n")
     if args.plot:
         from rda.plots import plot_traces
