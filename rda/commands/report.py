@@ -1,0 +1,82 @@
+"""``rda report LOG``: decode a candump log into the simulator's CSV columns and plot."""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+from typing import Any
+
+
+def add_subparser(sub: Any) -> None:
+    p = sub.add_parser(
+        "report",
+        help="decode a CAN log (candump .log, .asc, .blf, ...) into CSV, summary and plot",
+        description=(
+            "Decode a log written by 'rda run' (or candump -L) with the project's DBC: one row "
+            "per gateway correction frame, in the same CSV columns as 'rda simulate', the same "
+            "summary metrics, frame counts per ID and E2E errors."
+        ),
+    )
+    p.add_argument("log", type=Path, help="the log file")
+    p.add_argument("--dbc", type=Path, help="DBC file (default: the packaged dbc/rda.dbc)")
+    p.add_argument("--csv", type=Path, help="write the decoded time series here")
+    p.add_argument("--plot", type=Path, help="write a Fig. 10-style PNG here")
+    p.add_argument("--summary-json", type=Path, help="write the summary metrics as JSON")
+    p.set_defaults(func=run)
+
+
+def log_summary(log: Path, dbc: Path | None = None) -> tuple[Any, dict[str, Any]]:
+    """Decode ``log`` and compute the run summary from the bus alone."""
+    from dbc.codec import Codec, load_database
+    from rda.logs import decode_log, read_log
+    from rda.trace import summarize
+    from vehicle_sim.road import HIGHWAY
+
+    codec = Codec(load_database(dbc)) if dbc else Codec.default()
+    trace, stats = decode_log(read_log(log), codec)
+    summary = summarize(trace, HIGHWAY.safe_limit_m, HIGHWAY.road_border_m)
+    summary.update(
+        frames=stats.frames,
+        frames_per_id=stats.by_name(codec),
+        e2e_errors={f"0x{k:03X}": v for k, v in stats.e2e_errors.items()},
+        unknown_ids={f"0x{k:03X}": v for k, v in stats.unknown_ids.items()},
+        overruns=stats.max_overrun_count,
+        duration_s=float(trace.t_s[-1] - trace.t_s[0]) if trace.t_s.size else 0.0,
+    )
+    return trace, summary
+
+
+def format_log_summary(s: dict[str, Any]) -> str:
+    deg = 57.29577951308232
+    verdict = "LEFT THE ROAD" if s["departed"] else "stayed on the road"
+    lines = [
+        f"{verdict}: max |y_cg| {s['max_abs_y_cg_m']:.2f} m (border {s['road_border_m']:.2f} m), "
+        f"max |y_la| {s['max_abs_y_la_m']:.2f} m (y_L {s['y_L_m']:.2f} m)",
+        f"correction: max {s['max_abs_correction_rad'] * deg:.3f} deg, before the driver's path "
+        f"was unsafe {s['correction_before_first_unsafe_rad'] * deg:.4f} deg, residual "
+        f"{s['residual_correction_rad'] * deg:.4f} deg, acting {s['intervention_time_s']:.2f} s",
+        f"{s['frames']} frames over {s['duration_s']:.2f} s; E2E errors: "
+        f"{sum(s['e2e_errors'].values())}; gateway overruns: {s['overruns']}",
+    ]
+    lines += [f"  {name:<24} {n:>7}" for name, n in s["frames_per_id"].items()]
+    return "\n".join(lines)
+
+
+def run(args: argparse.Namespace) -> int:
+    trace, summary = log_summary(args.log, args.dbc)
+    print(format_log_summary(summary))
+    if args.csv:
+        trace.write_csv(args.csv)
+    if args.summary_json:
+        args.summary_json.write_text(json.dumps(summary, indent=1) + "\n")
+    if args.plot:
+        from rda.plots import plot_traces
+        from vehicle_sim.road import HIGHWAY
+
+        plot_traces(
+            {"bus": trace}, args.plot, HIGHWAY.safe_limit_m, HIGHWAY.road_border_m,
+            title=f"decoded from {args.log.name}",
+        )
+        print(f"plot written to {args.plot}")
+    return 0

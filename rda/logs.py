@@ -1,0 +1,137 @@
+"""Reading candump logs back: frame counts per ID, E2E health, and the run's time series.
+
+The log is read with python-can's ``can.LogReader`` (candump ``.log``, ``.asc``, ``.blf``
+...) and every frame decoded with the shared codec, so a log tells the whole story without
+the nodes' own reports.
+"""
+
+from __future__ import annotations
+
+import math
+from collections import Counter
+from collections.abc import Iterator
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import can
+import numpy as np
+
+from dbc.codec import (
+    CameraLane,
+    Codec,
+    GatewayCorrection,
+    GatewayMode,
+    GatewayStatus,
+    SimSync,
+    SimTruth,
+    SteeringAngle,
+    VehicleSpeed,
+)
+from rda.errors import UsageError
+from rda.trace import Trace
+
+
+def read_log(path: str | Path) -> list[can.Message]:
+    """All frames of a log file; a missing or corrupt file is a UsageError."""
+    p = Path(path)
+    if not p.is_file():
+        raise UsageError(f"log file {p} does not exist")
+    try:
+        with can.LogReader(str(p)) as reader:
+            frames = [m for m in reader if not m.is_error_frame]
+    except (ValueError, OSError, IndexError, KeyError, TypeError) as exc:
+        raise UsageError(f"log file {p} is not a readable CAN log: {exc}") from exc
+    if not frames:
+        raise UsageError(f"log file {p} holds no CAN frames")
+    return frames
+
+
+@dataclass
+class LogStats:
+    frames: int = 0
+    per_id: Counter[int] = field(default_factory=Counter)
+    e2e_errors: Counter[int] = field(default_factory=Counter)
+    unknown_ids: Counter[int] = field(default_factory=Counter)
+    max_overrun_count: int = 0
+
+    def by_name(self, codec: Codec) -> dict[str, int]:
+        out: dict[str, int] = {}
+        for fid, n in sorted(self.per_id.items()):
+            ft = codec.frame_type(fid)
+            out[f"0x{fid:03X} {ft.__name__ if ft else 'unknown'}"] = n
+        return out
+
+
+def _decoded(frames: list[can.Message], codec: Codec) -> Iterator[tuple[can.Message, Any]]:
+    for m in frames:
+        yield m, codec.decode(m)
+
+
+def decode_log(
+    frames: list[can.Message], codec: Codec, dt_s: float = 0.01
+) -> tuple[Trace, LogStats]:
+    """One trace row per gateway correction frame, with the latest value of everything else.
+
+    In lock-step logs the time is the SimSync cycle times ``dt_s``; otherwise the frame's
+    timestamp from the start of the log.
+    """
+    stats = LogStats()
+    latest: dict[str, float] = {
+        k: math.nan for k in ("dd", "yla", "est", "ycg", "true", "cycle", "speed")
+    }
+    rows: list[tuple[float, ...]] = []
+    t0 = frames[0].timestamp if frames else 0.0
+    answered = True  # lock-step: only the first correction after each SimSync is the cycle's
+    last_mode_off = False
+    for msg, dec in _decoded(frames, codec):
+        stats.frames += 1
+        stats.per_id[msg.arbitration_id] += 1
+        if dec is None:
+            stats.unknown_ids[msg.arbitration_id] += 1
+            continue
+        if not dec.ok or dec.frame is None:
+            stats.e2e_errors[msg.arbitration_id] += 1
+            continue
+        f = dec.frame
+        if isinstance(f, SteeringAngle):
+            latest["dd"] = f.delta_driver_rad
+        elif isinstance(f, CameraLane):
+            latest["yla"] = f.y_la_m
+        elif isinstance(f, VehicleSpeed):
+            latest["speed"] = f.speed_mps
+        elif isinstance(f, GatewayStatus):
+            latest["est"] = f.y_la_desired_est_m
+            last_mode_off = f.mode == GatewayMode.OFF
+            stats.max_overrun_count = max(stats.max_overrun_count, f.overrun_count)
+        elif isinstance(f, SimTruth):
+            latest["ycg"] = f.y_cg_m
+            latest["true"] = f.y_la_desired_true_m
+        elif isinstance(f, SimSync):
+            latest["cycle"] = f.cycle
+            answered = False
+        elif isinstance(f, GatewayCorrection):
+            cyc = latest["cycle"]
+            if not math.isnan(cyc):
+                if answered:
+                    continue  # the shutdown frame, or a second answer to one sync
+                answered = True
+            t = cyc * dt_s if not math.isnan(cyc) else msg.timestamp - t0
+            rows.append(
+                (
+                    t,
+                    latest["dd"],
+                    f.delta_correction_rad,
+                    latest["ycg"],
+                    latest["yla"],
+                    latest["est"],
+                    latest["true"],
+                )
+            )
+    if last_mode_off and math.isnan(latest["cycle"]) and rows:
+        rows.pop()  # wall clock: the gateway's last zero correction at shutdown
+    if not rows:
+        raise UsageError("the log holds no GatewayCorrection frames to build a trace from")
+    a = np.array(rows, dtype=float)
+    trace = Trace(*(a[:, i].copy() for i in range(7)))
+    return trace, stats
