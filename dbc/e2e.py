@@ -16,7 +16,7 @@ import enum
 from collections.abc import Sequence
 from typing import Final, Protocol
 
-from cantools.autosar.end_to_end import compute_profile2_crc
+from e2e.crc import calculate_crc8_h2f
 
 COUNTER_MODULO: Final = 16  # profile 2 alive counter: 4 bits, 0..15, wraps
 DATA_ID_LIST_LENGTH: Final = 16  # one Data ID per counter value
@@ -49,11 +49,17 @@ def parse_data_id_list(text: str) -> tuple[int, ...]:
 
 
 def crc(payload: bytes | bytearray, data_id: int) -> int:
-    """Profile 2 CRC of a whole payload (byte 0, the CRC itself, is excluded)."""
-    value = compute_profile2_crc(bytes(payload), data_id)
-    if value is None:  # cantools returns None for payloads shorter than 2 bytes
+    """Profile 2 CRC of a whole payload (byte 0, the CRC itself, is excluded).
+
+    CRC-8H2F over bytes 1.. and then the Data ID, as AUTOSAR's E2E Profile 2 defines it,
+    computed by the autosar-e2e package's C implementation (about 0.3 us a frame, against
+    about 5 us for cantools' pure-Python ``compute_profile2_crc``; the tests check the two
+    agree).
+    """
+    if len(payload) < 2:
         raise ValueError(f"expected a payload of at least 2 bytes, but got {len(payload)}")
-    return value
+    partial = calculate_crc8_h2f(bytes(payload[1:]))
+    return calculate_crc8_h2f(bytes((data_id,)), partial, False)
 
 
 def protect(payload: bytearray, data_ids: Sequence[int]) -> None:

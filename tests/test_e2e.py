@@ -159,3 +159,18 @@ def test_data_id_list_parsing() -> None:
     for bad in ("", "01 02", " ".join(["100"] * 16), " ".join(["zz"] * 16), "01 " * 17):
         with pytest.raises(ValueError, match="16 hex bytes"):
             parse_data_id_list(bad)
+
+
+def test_crc_agrees_with_cantools_reference_implementation() -> None:
+    """The fast C CRC (autosar-e2e) equals cantools' Profile 2 CRC on random payloads."""
+    import random
+
+    from cantools.autosar.end_to_end import compute_profile2_crc
+
+    from dbc.e2e import crc
+
+    rng = random.Random(7)
+    for _ in range(5000):
+        payload = bytes(rng.randrange(256) for _ in range(8))
+        data_id = rng.randrange(256)
+        assert crc(payload, data_id) == compute_profile2_crc(payload, data_id)
