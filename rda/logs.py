@@ -133,5 +133,6 @@ def decode_log(
     if not rows:
         raise UsageError("the log holds no GatewayCorrection frames to build a trace from")
     a = np.array(rows, dtype=float)
-    trace = Trace(*(a[:, i].copy() for i in range(7)))
+    cols = [np.ascontiguousarray(a[:, i]) for i in range(7)]
+    trace = Trace(cols[0], cols[1], cols[2], cols[3], cols[4], cols[5], cols[6])
     return trace, stats

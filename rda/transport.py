@@ -60,10 +60,8 @@ from __future__ import annotations
 import argparse
 import collections
 import contextlib
-import ctypes
 import os
 import re
-import signal
 import socket
 import subprocess
 import sys
@@ -71,15 +69,16 @@ import threading
 import time
 import uuid
 import weakref
-from collections.abc import Callable, Mapping, Sequence
+from collections.abc import Mapping, Sequence
 from pathlib import Path
 from types import TracebackType
-from typing import IO, Any, Literal, get_args
+from typing import Any, Literal, get_args
 
 import can
 import can.cli
 from can.exceptions import CanInterfaceNotImplementedError
 
+from rda.child import collect_lines, parent_death_signal, terminate
 from rda.errors import StartupError, UsageError
 
 __all__ = [
@@ -507,7 +506,7 @@ class RemoteHub:
     def stop(self) -> None:
         """Stop the hub: SIGTERM, wait ``stop_timeout_s``, then SIGKILL. Idempotent."""
         if self._finalizer is not None:
-            self._finalizer()  # runs _terminate once
+            self._finalizer()  # runs terminate once
             self._finalizer = None
         if self._reader is not None:
             self._reader.join(timeout=1.0)  # the hub is gone, so its output is at EOF
@@ -536,16 +535,16 @@ class RemoteHub:
                 stderr=subprocess.STDOUT,
                 env={**os.environ, "PYTHONUNBUFFERED": "1"},
                 process_group=0,
-                preexec_fn=_parent_death_signal(os.getpid()),
+                preexec_fn=parent_death_signal(os.getpid()),
             )
         except OSError as exc:
             raise StartupError(f"remote hub: cannot run {self.python}: {_one_line(exc)}") from exc
         self._proc = proc
         self.pid = proc.pid
-        self._finalizer = weakref.finalize(self, _terminate, proc, self.stop_timeout_s)
+        self._finalizer = weakref.finalize(self, terminate, proc, self.stop_timeout_s)
         assert proc.stdout is not None
         self._reader = threading.Thread(
-            target=_collect_lines, args=(proc.stdout, self._output), daemon=True,
+            target=collect_lines, args=(proc.stdout, self._output), daemon=True,
             name=f"remote-hub-{proc.pid}-output",
         )  # fmt: skip
         self._reader.start()
@@ -589,56 +588,3 @@ def _accepts_connections(host: str, port: int, timeout_s: float) -> bool:
             return True
     except OSError:
         return False
-
-
-def _collect_lines(stream: IO[bytes], lines: collections.deque[str]) -> None:
-    with contextlib.suppress(ValueError, OSError):  # the pipe was closed by stop()
-        for raw in iter(stream.readline, b""):
-            lines.append(raw.decode(errors="replace").rstrip())
-
-
-def _terminate(proc: subprocess.Popen[bytes], timeout_s: float) -> None:
-    """SIGTERM the process group of ``proc``, wait, then SIGKILL it; reap it either way."""
-    try:
-        if proc.poll() is None:
-            _signal_group(proc, signal.SIGTERM)
-            try:
-                proc.wait(timeout=timeout_s)
-            except subprocess.TimeoutExpired:
-                _signal_group(proc, signal.SIGKILL)
-                proc.wait()
-    except BaseException:  # interrupted while waiting: do not leave it running
-        _signal_group(proc, signal.SIGKILL)
-        proc.wait()
-        raise
-
-
-def _signal_group(proc: subprocess.Popen[bytes], sig: signal.Signals) -> None:
-    # Only while proc is not yet reaped: its pid (= its process group id) cannot be reused.
-    if proc.returncode is None:
-        with contextlib.suppress(ProcessLookupError):
-            os.killpg(proc.pid, sig)
-
-
-_PR_SET_PDEATHSIG = 1
-
-
-def _parent_death_signal(parent_pid: int) -> Callable[[], None] | None:
-    """A ``preexec_fn`` asking Linux to SIGTERM the child when its parent dies; None elsewhere.
-
-    The signal comes when the *thread* that started the child exits: start hubs from the main
-    thread, or from a thread that outlives them.
-    """
-    if not sys.platform.startswith("linux"):
-        return None
-    try:
-        prctl = ctypes.CDLL(None, use_errno=True).prctl  # looked up before fork, not in the child
-    except (OSError, AttributeError):
-        return None
-
-    def preexec() -> None:
-        prctl(_PR_SET_PDEATHSIG, int(signal.SIGTERM))
-        if os.getppid() != parent_pid:  # the parent died before prctl took effect
-            os.kill(os.getpid(), signal.SIGKILL)
-
-    return preexec
