@@ -138,6 +138,17 @@ class SimSync:
     cycle: int
 
 
+@dataclass(frozen=True, slots=True)
+class SimTruth:
+    """Ground truth from the simulator (every period), for test benches and summaries only.
+
+    No node may use it for control: a real car has no such frame.
+    """
+
+    y_cg_m: float  #: true lateral offset of the centre of gravity
+    y_la_desired_true_m: float  #: the shadow plant's y_la: the driver's true desired path
+
+
 Frame: TypeAlias = (
     SteeringAngle
     | CameraLane
@@ -146,6 +157,7 @@ Frame: TypeAlias = (
     | GatewayCorrection
     | GatewayStatus
     | SimSync
+    | SimTruth
 )
 Signals: TypeAlias = dict[str, float]
 
@@ -261,6 +273,14 @@ def _sync_from(s: Mapping[str, float]) -> SimSync:
     return SimSync(int(s["SYNC_Cycle"]))
 
 
+def _truth_to(f: SimTruth) -> Signals:
+    return {"TRU_LateralOffsetCG": f.y_cg_m, "TRU_LaneOffsetLADesired": f.y_la_desired_true_m}
+
+
+def _truth_from(s: Mapping[str, float]) -> SimTruth:
+    return SimTruth(s["TRU_LateralOffsetCG"], s["TRU_LaneOffsetLADesired"])
+
+
 @dataclass(frozen=True, slots=True)
 class _Binding:
     message: str  # DBC message name
@@ -301,6 +321,7 @@ _BINDINGS: Final[Mapping[type[Frame], _Binding]] = {
         (("GWS_Mode", GatewayMode),),
     ),
     SimSync: _Binding("SimSync", "SYNC", _sync_to, _sync_from, SimSync(0)),
+    SimTruth: _Binding("SimTruth", "TRU", _truth_to, _truth_from, SimTruth(0.0, 0.0)),
 }
 
 FRAME_TYPES: Final[tuple[type[Frame], ...]] = tuple(_BINDINGS)
