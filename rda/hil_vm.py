@@ -413,7 +413,13 @@ def run_in_vm(
     shared = [run_dir, *(Path(d).resolve() for d in rwdirs)]
     for d in shared:
         _require_safe_path(d, "the shared folder")
-    exports = "".join(f"export {_env_name(k)}={shlex.quote(v)}; " for k, v in (env or {}).items())
+    # the guest's home is read-only: give it caches that last, or matplotlib rebuilds its font
+    # cache in every process (about 20 s each under emulation)
+    caches = {"XDG_CACHE_HOME": run_dir / "xdg-cache", "MPLCONFIGDIR": run_dir / "matplotlib"}
+    for d in caches.values():
+        d.mkdir(exist_ok=True)
+    guest_env = {**{k: str(v) for k, v in caches.items()}, **(env or {})}
+    exports = "".join(f"export {_env_name(k)}={shlex.quote(v)}; " for k, v in guest_env.items())
     quoted_status = shlex.quote(str(status))
     script = (
         f"if ! {{ {VCAN_SETUP}; }}; then echo setup > {quoted_status}; exit {SETUP_FAILED}; fi; "

@@ -156,7 +156,7 @@ def execute(args: argparse.Namespace, probes: Probes, environ: Mapping[str, str]
         return 1
 
     if rc == NO_TESTS_COLLECTED:
-        print(f"HIL tier failed: pytest collected no test marked hil in {TEST_DIR}",
+        print(f"HIL tier failed: pytest ran no test (exit 5) from {TEST_DIR}",
               file=sys.stderr)  # fmt: skip
     wall = time.monotonic() - started
     print(f"hil: pytest exit {rc} on the {where}; wall time {wall:.1f} s", flush=True)
