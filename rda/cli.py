@@ -61,6 +61,9 @@ def main(argv: Sequence[str] | None = None) -> int:
         return 2
     except KeyboardInterrupt:
         return 130
+    except BrokenPipeError:  # e.g. `rda report LOG | head`: the reader has gone, not an error
+        sys.stderr.close()
+        return 0
 
 
 if __name__ == "__main__":

@@ -136,3 +136,23 @@ def decode_log(
     cols = [np.ascontiguousarray(a[:, i]) for i in range(7)]
     trace = Trace(cols[0], cols[1], cols[2], cols[3], cols[4], cols[5], cols[6])
     return trace, stats
+
+
+def log_summary(log: Path, dbc: Path | None = None) -> tuple[Trace, dict[str, Any]]:
+    """Decode ``log`` and compute the run summary from the bus alone."""
+    from dbc.codec import load_database
+    from rda.trace import summarize
+    from vehicle_sim.road import HIGHWAY
+
+    codec = Codec(load_database(dbc)) if dbc else Codec.default()
+    trace, stats = decode_log(read_log(log), codec)
+    summary = summarize(trace, HIGHWAY.safe_limit_m, HIGHWAY.road_border_m)
+    summary.update(
+        frames=stats.frames,
+        frames_per_id=stats.by_name(codec),
+        e2e_errors={f"0x{k:03X}": v for k, v in stats.e2e_errors.items()},
+        unknown_ids={f"0x{k:03X}": v for k, v in stats.unknown_ids.items()},
+        overruns=stats.max_overrun_count,
+        duration_s=float(trace.t_s[-1] - trace.t_s[0]) if trace.t_s.size else 0.0,
+    )
+    return trace, summary

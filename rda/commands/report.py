@@ -26,27 +26,6 @@ def add_subparser(sub: Any) -> None:
     p.set_defaults(func=run)
 
 
-def log_summary(log: Path, dbc: Path | None = None) -> tuple[Any, dict[str, Any]]:
-    """Decode ``log`` and compute the run summary from the bus alone."""
-    from dbc.codec import Codec, load_database
-    from rda.logs import decode_log, read_log
-    from rda.trace import summarize
-    from vehicle_sim.road import HIGHWAY
-
-    codec = Codec(load_database(dbc)) if dbc else Codec.default()
-    trace, stats = decode_log(read_log(log), codec)
-    summary = summarize(trace, HIGHWAY.safe_limit_m, HIGHWAY.road_border_m)
-    summary.update(
-        frames=stats.frames,
-        frames_per_id=stats.by_name(codec),
-        e2e_errors={f"0x{k:03X}": v for k, v in stats.e2e_errors.items()},
-        unknown_ids={f"0x{k:03X}": v for k, v in stats.unknown_ids.items()},
-        overruns=stats.max_overrun_count,
-        duration_s=float(trace.t_s[-1] - trace.t_s[0]) if trace.t_s.size else 0.0,
-    )
-    return trace, summary
-
-
 def format_log_summary(s: dict[str, Any]) -> str:
     deg = 57.29577951308232
     verdict = "LEFT THE ROAD" if s["departed"] else "stayed on the road"
@@ -64,6 +43,8 @@ def format_log_summary(s: dict[str, Any]) -> str:
 
 
 def run(args: argparse.Namespace) -> int:
+    from rda.logs import log_summary
+
     trace, summary = log_summary(args.log, args.dbc)
     print(format_log_summary(summary))
     if args.csv:
@@ -75,7 +56,10 @@ def run(args: argparse.Namespace) -> int:
         from vehicle_sim.road import HIGHWAY
 
         plot_traces(
-            {"bus": trace}, args.plot, HIGHWAY.safe_limit_m, HIGHWAY.road_border_m,
+            {"bus": trace},
+            args.plot,
+            HIGHWAY.safe_limit_m,
+            HIGHWAY.road_border_m,
             title=f"decoded from {args.log.name}",
         )
         print(f"plot written to {args.plot}")
