@@ -135,14 +135,19 @@ class ControlLaw:
         self._direct_initialised = False
 
     # ------------------------------------------------------------------ helpers
-    def _schedule(self, speed: FloatArray) -> None:
-        """Pick each vehicle's band. A vehicle changes band only while its controller is at
-        rest (state exactly zero), so switching never bumps the correction."""
+    def _on_speed(self, speed: FloatArray) -> None:
+        """Re-derive what depends on the measured speed, only when it changed."""
         if self._band_initialised:
             np.not_equal(speed, self._last_speed, out=self._speed_changed)
             if not self._speed_changed.any():
                 return
         self._last_speed[...] = speed
+        self._ghat_coefficients(speed)
+        self._schedule(speed)
+
+    def _schedule(self, speed: FloatArray) -> None:
+        """Pick each vehicle's band. A vehicle changes band only while its controller is at
+        rest (state exactly zero), so switching never bumps the correction."""
         want = np.searchsorted(self._edges, speed, side="right")
         if not self._band_initialised:
             change = np.ones(self.n, dtype=bool)
@@ -227,17 +232,15 @@ class ControlLaw:
             out.fill(0.0)
             self.y_la_desired_est_m[...] = y
             return self._result(out)
-        self._schedule(u)
+        self._on_speed(u)
         est = self.y_la_desired_est_m
         if method is Method.PROPOSED:
-            self._ghat_coefficients(u)
             self._ghat_advance(u, dap)  # G_hat delta_C up to this sample
             np.subtract(y, self.xg[:, 0], out=est)  # (15)
         elif method is Method.DIRECT:
             if not self._direct_initialised:  # open loop from the first camera sample
                 self.xg[:, 0] = y
                 self._direct_initialised = True
-            self._ghat_coefficients(u)
             est[...] = self.xg[:, 0]  # y_la_d_hat = G_hat delta_d (Fig. 4)
             self._ghat_advance(u, dd)  # D = 0: this sample's delta_d acts from now on
         else:  # INDIRECT (Fig. 3)
