@@ -1,0 +1,250 @@
+"""CAN in -> state: what the gateway knows about each of its inputs (openpilot's ``carstate``).
+
+One :class:`GatewayInputs` latches, per input message, the latest *valid* value and the time it
+was received, in the node's time base (simulation time in lock-step mode, monotonic time in
+real time). Every reception goes through that message's :class:`dbc.e2e.E2EReceiver` first:
+
+* a frame that fails its E2E check (bad CRC, wrong DLC, a repeated counter, a counter jump) is
+  **not** latched, only counted (per message, per :class:`dbc.e2e.E2EStatus`);
+* a frame that passes E2E but whose sender flags its data invalid (``valid=False``, a camera
+  quality of NONE, an actuator in FAULT) makes that input unusable at once, until the next good
+  frame; the last good value stays latched, for diagnostics.
+
+Missing or bad data is *state*, never an exception: :meth:`GatewayInputs.fresh` and
+:meth:`GatewayInputs.faults` say what is usable now. An input is fresh while the age of its
+latched value is at most ``timeout_cycles`` of its DBC cycle times (:data:`TIMEOUT_CYCLES` = 3
+by default: 30 ms for SteeringAngle, VehicleSpeed 60 ms, CameraLane 120 ms, ActuatorStatus
+30 ms). Three cycles tolerate two lost or late frames in a row (a common choice for AUTOSAR
+timeout monitoring) while a dead sensor is still noticed within a few gateway periods. In
+lock-step mode every fresh frame has age 0 (CameraLane up to 30 ms, VehicleSpeed 10 ms).
+
+Pure logic: no bus, no clock. The node passes the time in (:meth:`GatewayInputs.update`).
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Final
+
+from dbc.codec import (
+    ActuatorState,
+    ActuatorStatus,
+    CameraLane,
+    Codec,
+    Decoded,
+    Faults,
+    Frame,
+    GatewayStatus,
+    SteeringAngle,
+    VehicleSpeed,
+)
+from dbc.e2e import E2EReceiver, E2EStatus
+from rda.errors import UsageError
+
+__all__ = ["INPUT_TYPES", "TIMEOUT_CYCLES", "GatewayInputs", "InputState"]
+
+#: the frames the control law needs, all required for it to run
+INPUT_TYPES: Final[tuple[type[Frame], ...]] = (
+    SteeringAngle,
+    CameraLane,
+    VehicleSpeed,
+    ActuatorStatus,
+)
+
+#: an input is stale once its value is older than this many of its DBC cycle times
+TIMEOUT_CYCLES: Final = 3.0
+
+# Plain ints, not Faults members: IntFlag arithmetic costs microseconds per operation.
+_TIMEOUT_FAULT: Final[dict[type[Frame], int]] = {
+    SteeringAngle: int(Faults.STEERING_TIMEOUT),
+    CameraLane: int(Faults.CAMERA_TIMEOUT),
+    VehicleSpeed: int(Faults.SPEED_TIMEOUT),
+    ActuatorStatus: int(Faults.ACTUATOR_TIMEOUT),
+}
+_E2E_ERROR: Final = int(Faults.E2E_ERROR)
+
+
+def data_valid(frame: Frame) -> bool:
+    """Whether the sender vouches for the data of an E2E-good frame."""
+    if isinstance(frame, SteeringAngle | VehicleSpeed):
+        return frame.valid
+    if isinstance(frame, CameraLane):
+        return frame.valid and frame.quality > 0
+    if isinstance(frame, ActuatorStatus):
+        return frame.state is not ActuatorState.FAULT
+    return True
+
+
+class InputState:
+    """The latch of one input message."""
+
+    __slots__ = (
+        "counts",
+        "frame_type",
+        "invalid_data",
+        "last_error_s",
+        "received_s",
+        "receiver",
+        "timeout_s",
+        "usable",
+        "value",
+    )
+
+    def __init__(self, frame_type: type[Frame], timeout_s: float, max_delta: int) -> None:
+        self.frame_type = frame_type
+        self.timeout_s = timeout_s
+        self.receiver = E2EReceiver(max_delta)
+        self.counts: dict[E2EStatus, int] = dict.fromkeys(E2EStatus, 0)
+        #: E2E-good frames whose sender flagged the data invalid
+        self.invalid_data = 0
+        self.value: Frame | None = None  #: the latest valid value
+        self.received_s = -math.inf  #: when ``value`` was received
+        self.usable = False  #: did the last E2E-good frame carry valid data?
+        self.last_error_s = -math.inf  #: when the last E2E failure was received
+
+    def reset(self) -> None:
+        self.receiver.reset()
+        self.value = None
+        self.received_s = -math.inf
+        self.usable = False
+        self.last_error_s = -math.inf
+
+    def age_s(self, now_s: float) -> float:
+        """Age of the latched value (inf before the first one)."""
+        return max(0.0, now_s - self.received_s) if self.value is not None else math.inf
+
+    def fresh(self, now_s: float) -> bool:
+        return self.usable and self.value is not None and now_s - self.received_s <= self.timeout_s
+
+
+class GatewayInputs:
+    """The gateway's input latches: SteeringAngle, CameraLane, VehicleSpeed, ActuatorStatus.
+
+    Parameters
+    ----------
+    codec
+        Where the cycle times come from (``GenMsgCycleTime`` of the DBC).
+    timeout_cycles
+        Staleness limit, in cycle times of each message (see the module docstring).
+    max_delta
+        The E2E receivers' MaxDeltaCounter: 1 rejects any counter jump.
+    e2e_fault_hold_s
+        How long one E2E failure keeps :attr:`dbc.codec.Faults.E2E_ERROR` set in
+        :meth:`faults`; by default GatewayStatus's cycle time, so each failure shows in at least
+        one status frame when statuses go out on time.
+    """
+
+    def __init__(
+        self,
+        codec: Codec,
+        timeout_cycles: float = TIMEOUT_CYCLES,
+        max_delta: int = 1,
+        e2e_fault_hold_s: float | None = None,
+    ) -> None:
+        if not (math.isfinite(timeout_cycles) and timeout_cycles > 0):
+            raise UsageError(f"expected timeout_cycles > 0, but got {timeout_cycles!r}")
+        self.timeout_cycles = timeout_cycles
+        self.e2e_fault_hold_s = (
+            codec.cycle_time_s(GatewayStatus) if e2e_fault_hold_s is None else e2e_fault_hold_s
+        )
+        self.states: dict[type[Frame], InputState] = {
+            t: InputState(t, timeout_cycles * codec.cycle_time_s(t), max_delta) for t in INPUT_TYPES
+        }
+        self._steering = self.states[SteeringAngle]
+        self._camera = self.states[CameraLane]
+        self._speed = self.states[VehicleSpeed]
+        self._actuator = self.states[ActuatorStatus]
+        #: E2E failures of all inputs since construction (never reset)
+        self.e2e_errors = 0
+
+    # --------------------------------------------------------------------- CAN in
+    def update(self, decoded: Decoded, t_s: float) -> E2EStatus | None:
+        """Check and latch one received frame; None if it is not one of the inputs.
+
+        Never raises on bus data.
+        """
+        state = self.states.get(decoded.frame_type)
+        if state is None:
+            return None
+        status = state.receiver.check(decoded)
+        frame = decoded.frame
+        if status is E2EStatus.OK and frame is None:  # CRC good, but an undefined enum code
+            status = E2EStatus.LENGTH_ERROR  # AUTOSAR has no closer status: "cannot interpret"
+        state.counts[status] += 1
+        if status is not E2EStatus.OK or frame is None:
+            state.last_error_s = t_s
+            self.e2e_errors += 1
+            return status
+        if data_valid(frame):
+            state.value = frame
+            state.received_s = t_s
+            state.usable = True
+        else:
+            state.invalid_data += 1
+            state.usable = False
+        return status
+
+    def reset(self) -> None:
+        """Forget every latched value and E2E reference (counts are kept)."""
+        for state in self.states.values():
+            state.reset()
+
+    # ----------------------------------------------------------------- the state
+    @property
+    def steering(self) -> SteeringAngle | None:
+        value = self._steering.value
+        return value if isinstance(value, SteeringAngle) else None
+
+    @property
+    def camera(self) -> CameraLane | None:
+        value = self._camera.value
+        return value if isinstance(value, CameraLane) else None
+
+    @property
+    def speed(self) -> VehicleSpeed | None:
+        value = self._speed.value
+        return value if isinstance(value, VehicleSpeed) else None
+
+    @property
+    def actuator(self) -> ActuatorStatus | None:
+        value = self._actuator.value
+        return value if isinstance(value, ActuatorStatus) else None
+
+    def ages(self, now_s: float) -> dict[type[Frame], float]:
+        """Age of each input's latched value at ``now_s`` [s]; inf if none yet."""
+        return {t: s.age_s(now_s) for t, s in self.states.items()}
+
+    def fresh(self, now_s: float) -> dict[type[Frame], bool]:
+        """Whether each input is usable at ``now_s``: valid, and no older than its timeout."""
+        return {t: s.fresh(now_s) for t, s in self.states.items()}
+
+    def all_fresh(self, now_s: float) -> bool:
+        """Whether every required input is usable at ``now_s`` (the law may run)."""
+        return all(s.fresh(now_s) for s in self.states.values())
+
+    def fault_bits(self, now_s: float) -> int:
+        """:meth:`faults` as a plain int (cheap: no IntFlag arithmetic)."""
+        bits = 0
+        for frame_type, state in self.states.items():
+            if not state.fresh(now_s):
+                bits |= _TIMEOUT_FAULT[frame_type]
+            if now_s - state.last_error_s <= self.e2e_fault_hold_s:
+                bits |= _E2E_ERROR
+        return bits
+
+    def faults(self, now_s: float) -> Faults:
+        """Input faults at ``now_s``.
+
+        ``*_TIMEOUT`` when an input is not fresh (never received, too old, or flagged invalid
+        by its sender); ``E2E_ERROR`` for ``e2e_fault_hold_s`` after any E2E failure.
+        """
+        return Faults(self.fault_bits(now_s))
+
+    def counts(self) -> dict[str, dict[str, int]]:
+        """Per input: how many receptions had each E2E status, and ``invalid_data``."""
+        out: dict[str, dict[str, int]] = {}
+        for frame_type, state in self.states.items():
+            row = {status.value: n for status, n in state.counts.items()}
+            row["invalid_data"] = state.invalid_data
+            out[frame_type.__name__] = row
+        return out

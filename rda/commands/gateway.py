@@ -1,0 +1,222 @@
+"""``rda gateway`` (also ``python -m gateway``): run the RDA gateway node on a CAN bus.
+
+The helpers at the bottom (signals, stats file, the standalone entry point) are shared with
+``rda vehicle``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+import json
+import signal
+import sys
+import threading
+import traceback
+from collections.abc import Callable, Iterator, Sequence
+from pathlib import Path
+from types import FrameType
+from typing import Any
+
+from rda.errors import RdaError, UsageError
+
+DESCRIPTION = """\
+Run the road-departure avoidance gateway (Alirezaei et al., IFAC 2011) as a CAN node. It reads
+SteeringAngle, CameraLane, VehicleSpeed and ActuatorStatus (E2E-checked, with timeouts of 3 DBC
+cycle times), runs the Driver Decision Estimator and the H-infinity controller every 10 ms, and
+sends GatewayCorrection every cycle and GatewayStatus every 10th. A stale or invalid input makes
+it DEGRADED: zero correction, active=0, controller reset.
+
+--clock wall runs on the monotonic clock. --clock sync runs one cycle per SimSync frame of
+`rda vehicle --clock sync` (lock step, simulation time) and announces itself with GatewayStatus
+until the first sync. SIGINT/SIGTERM stop it cleanly: a last zero correction and a status with
+mode OFF. Exit status: 0 after a clean stop, 1 if the bus was lost, 2 on a usage error.
+
+The bus comes from --interface/--channel/--bitrate, else python-can's configuration
+(CAN_INTERFACE, CAN_CHANNEL, ~/.canrc, ...).
+"""
+
+METHODS = ("proposed", "direct", "indirect", "none")
+CLOCKS = ("wall", "sync")
+
+
+def add_subparser(sub: Any) -> None:
+    parser = sub.add_parser(
+        "gateway",
+        help="run the RDA gateway node on a CAN bus",
+        description=DESCRIPTION,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    configure(parser)
+
+
+def configure(parser: argparse.ArgumentParser) -> None:
+    """Add the gateway's options to ``parser`` (``rda gateway`` and ``python -m gateway``)."""
+    from rda.transport import add_bus_arguments
+
+    parser.add_argument(
+        "--clock",
+        choices=CLOCKS,
+        default="wall",
+        help="wall: real time on the monotonic clock (default); sync: one cycle per SimSync "
+        "from `rda vehicle --clock sync`",
+    )
+    parser.add_argument(
+        "--method",
+        choices=METHODS,
+        default="proposed",
+        help="proposed: DDE (Fig. 5, default); direct (Fig. 4); indirect (Fig. 3); "
+        "none: never correct",
+    )
+    parser.add_argument(
+        "--controller",
+        type=Path,
+        metavar="PATH.json",
+        default=None,
+        help="controller bank (`rda design --bank`) or one exported band "
+        "(default: the packaged bank)",
+    )
+    parser.add_argument(
+        "--duration",
+        type=float,
+        metavar="S",
+        default=None,
+        help="stop after S seconds of node time (simulation time with --clock sync); "
+        "default: run until SIGINT/SIGTERM",
+    )
+    add_stats_argument(parser)
+    add_debug_argument(parser)
+    add_bus_arguments(parser, group_title="CAN bus (python-can's options)")
+    parser.set_defaults(func=run, command="gateway")
+
+
+def run(args: argparse.Namespace) -> int:
+    from dbc.codec import Codec, GatewayCorrection
+    from gateway.clock import MonotonicClock
+    from gateway.control_law import ControlLaw, LawConfig, Method
+    from gateway.controller import load_bank
+    from gateway.node import GatewayNode, gateway_receive_ids
+    from rda.transport import open_bus, shutdown_bus
+
+    check_duration(args.duration)
+    check_stats_path(args.stats_json)
+    codec = Codec.default()
+    bank = load_bank(args.controller)
+    period_s = codec.cycle_time_s(GatewayCorrection)
+    if abs(bank.dt_s - period_s) > 1e-9:
+        raise UsageError(
+            f"expected a controller with sample time {period_s:g} s (GatewayCorrection's cycle "
+            f"time in the DBC), but {args.controller or 'the packaged bank'} has {bank.dt_s:g} s"
+        )
+    law = ControlLaw(bank, LawConfig(method=Method(args.method)))
+    bus = open_bus(args, receive_ids=gateway_receive_ids(codec))
+    try:
+        node = GatewayNode(
+            bus, codec, law, MonotonicClock(), clock_mode=args.clock, duration_s=args.duration
+        )
+        stop = threading.Event()
+        with stop_on_signals(stop):
+            node.run(stop)
+    finally:
+        shutdown_bus(bus)
+    stats = node.stats()
+    write_stats(args.stats_json, stats)
+    print(
+        f"rda gateway: {stats['cycles']} cycles, modes "
+        f"{ {k: v for k, v in stats['mode_cycles'].items() if v} }, overruns "
+        f"{stats['overruns']}, sent {stats['sent']}",
+        file=sys.stderr,
+    )
+    if node.bus_lost is not None:
+        print(f"rda gateway: error: CAN bus lost: {node.bus_lost}", file=sys.stderr)
+        return 1
+    return 0
+
+
+# --- shared by the node commands -----------------------------------------------------------
+
+
+def add_stats_argument(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument(
+        "--stats-json",
+        type=Path,
+        metavar="PATH",
+        default=None,
+        help="on exit, write the node's counters (frames sent/received per ID, E2E results, "
+        "...) to PATH as JSON",
+    )
+
+
+def add_debug_argument(parser: argparse.ArgumentParser) -> None:
+    # SUPPRESS: `rda --debug gateway` must not be reset to False by the subcommand's default.
+    parser.add_argument(
+        "--debug", action="store_true", default=argparse.SUPPRESS, help="show tracebacks"
+    )
+
+
+def check_duration(duration_s: float | None) -> None:
+    if duration_s is not None and not duration_s > 0:
+        raise UsageError(f"expected --duration > 0 s, but got {duration_s:g}")
+
+
+def check_stats_path(path: Path | None) -> None:
+    if path is not None and not path.parent.is_dir():
+        raise UsageError(f"--stats-json: folder {path.parent} does not exist")
+
+
+def write_stats(path: Path | None, stats: dict[str, Any]) -> None:
+    if path is None:
+        return
+    try:
+        path.write_text(json.dumps(stats, indent=1) + "\n")
+    except OSError as exc:
+        raise UsageError(f"cannot write --stats-json {path}: {exc.strerror or exc}") from exc
+
+
+@contextlib.contextmanager
+def stop_on_signals(stop: threading.Event) -> Iterator[None]:
+    """SIGINT and SIGTERM set ``stop`` (the node then shuts down cleanly) while inside.
+
+    Only the main thread can install handlers; elsewhere this does nothing.
+    """
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+
+    def handler(signum: int, frame: FrameType | None) -> None:
+        stop.set()
+
+    previous = {sig: signal.signal(sig, handler) for sig in (signal.SIGINT, signal.SIGTERM)}
+    try:
+        yield
+    finally:
+        for sig, old in previous.items():
+            signal.signal(sig, old)
+
+
+def standalone_main(
+    prog: str,
+    description: str,
+    configure_parser: Callable[[argparse.ArgumentParser], None],
+    argv: Sequence[str] | None = None,
+) -> int:
+    """``python -m PACKAGE``: the subcommand's own parser, with ``rda``'s error handling."""
+    parser = argparse.ArgumentParser(
+        prog=prog, description=description, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
+    configure_parser(parser)
+    args = parser.parse_args(sys.argv[1:] if argv is None else list(argv))
+    try:
+        return int(args.func(args) or 0)
+    except RdaError as exc:
+        if getattr(args, "debug", False):
+            traceback.print_exc()
+        print(f"{prog}: error: {exc}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        return 130
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """``python -m gateway``."""
+    return standalone_main("python -m gateway", DESCRIPTION, configure, argv)

@@ -1,0 +1,215 @@
+"""``rda vehicle`` (also ``python -m vehicle_sim``): run the simulated car as a CAN node."""
+
+from __future__ import annotations
+
+import argparse
+import math
+import sys
+import threading
+from collections.abc import Sequence
+from typing import Any
+
+from rda.commands.gateway import (
+    CLOCKS,
+    add_debug_argument,
+    add_stats_argument,
+    check_duration,
+    check_stats_path,
+    standalone_main,
+    stop_on_signals,
+    write_stats,
+)
+from rda.errors import UsageError
+
+DESCRIPTION = """\
+Run the vehicle simulator (Table 1 car, 1 kHz plant, a driver scenario, camera, actuator) as a
+CAN node. Every 10 ms it sends SteeringAngle and ActuatorStatus, every 20 ms VehicleSpeed, every
+camera frame (25 Hz) CameraLane, and SimTruth (ground truth, for logs only) every period; it
+applies the gateway's GatewayCorrection if its E2E check passes and it is active. The actuator
+zeroes the correction by itself when valid commands stop (--actuator-timeout).
+
+--clock sync: lock step with `rda gateway --clock sync`. It waits for the gateway (its
+GatewayStatus) before cycle 0, then per cycle sends its frames and SimSync(k) and waits up to
+--sync-timeout for the correction. --clock wall: real time at 10 ms, applying the latest valid
+correction. The run stops after the scenario (or --duration). Exit status: 0 when the run
+completed, 1 if the bus was lost or no gateway answered, 2 on a usage error.
+
+The bus comes from --interface/--channel/--bitrate, else python-can's configuration
+(CAN_INTERFACE, CAN_CHANNEL, ~/.canrc, ...).
+"""
+
+
+def add_subparser(sub: Any) -> None:
+    parser = sub.add_parser(
+        "vehicle",
+        help="run the vehicle simulator node on a CAN bus",
+        description=DESCRIPTION,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    configure(parser)
+
+
+def configure(parser: argparse.ArgumentParser) -> None:
+    """Add the vehicle node's options (``rda vehicle`` and ``python -m vehicle_sim``)."""
+    from rda.transport import add_bus_arguments
+    from vehicle_sim.actuator import ActuatorConfig
+    from vehicle_sim.scenarios import SCENARIOS
+
+    actuator = ActuatorConfig()
+    parser.add_argument(
+        "--scenario",
+        default="fig10",
+        metavar="NAME",
+        help=f"driver and road scenario: {', '.join(SCENARIOS)} (default: %(default)s)",
+    )
+    parser.add_argument(
+        "--param",
+        action="append",
+        default=[],
+        metavar="NAME=VALUE",
+        help="override a true-plant parameter (Table 1 names: m, Iz, Cf, Cr, a, b, u, x_la); "
+        "repeatable. The gateway keeps its nominal model.",
+    )
+    parser.add_argument(
+        "--plant",
+        choices=("linear", "nonlinear"),
+        default="linear",
+        help="truth plant model (default: %(default)s)",
+    )
+    parser.add_argument(
+        "--clock",
+        choices=CLOCKS,
+        default="wall",
+        help="wall: real time (default); sync: lock step with `rda gateway --clock sync`",
+    )
+    parser.add_argument(
+        "--duration",
+        type=float,
+        metavar="S",
+        default=None,
+        help="simulated seconds to run (default: the scenario's duration)",
+    )
+    parser.add_argument(
+        "--sync-timeout",
+        type=float,
+        metavar="S",
+        default=1.0,
+        help="--clock sync: wall seconds to wait for each cycle's correction before advancing "
+        "without one (default: %(default)s)",
+    )
+    parser.add_argument(
+        "--gateway-wait",
+        type=float,
+        metavar="S",
+        default=10.0,
+        help="--clock sync: wall seconds to wait for the gateway before cycle 0; 0: do not "
+        "wait (default: %(default)s)",
+    )
+    parser.add_argument(
+        "--actuator-latency-periods",
+        type=int,
+        metavar="N",
+        default=actuator.latency_periods,
+        help="command-to-wheel delay of the actuator, in 10 ms periods (default: %(default)s)",
+    )
+    parser.add_argument(
+        "--actuator-timeout",
+        type=float,
+        metavar="S",
+        default=actuator.timeout_s,
+        help="the actuator zeroes the correction after S seconds without a valid command "
+        "(default: %(default)s)",
+    )
+    add_stats_argument(parser)
+    add_debug_argument(parser)
+    add_bus_arguments(parser, group_title="CAN bus (python-can's options)")
+    parser.set_defaults(func=run, command="vehicle")
+
+
+def parse_params(items: Sequence[str]) -> dict[str, float]:
+    """``["m=1400", "u=30"]`` -> ``{"m": 1400.0, "u": 30.0}``."""
+    out: dict[str, float] = {}
+    for item in items:
+        name, sep, text = item.partition("=")
+        try:
+            value = float(text)
+        except ValueError:
+            value = math.nan
+        if not sep or not name.strip() or not math.isfinite(value):
+            raise UsageError(f"expected --param NAME=VALUE with a finite number, but got {item!r}")
+        out[name.strip()] = value
+    return out
+
+
+def run(args: argparse.Namespace) -> int:
+    from dbc.codec import Codec, GatewayCorrection
+    from gateway.clock import MonotonicClock
+    from rda.transport import open_bus, shutdown_bus
+    from vehicle_sim.actuator import ActuatorConfig
+    from vehicle_sim.node import VehicleNode, vehicle_receive_ids
+    from vehicle_sim.params import NOMINAL
+    from vehicle_sim.scenarios import get_scenario
+    from vehicle_sim.simulator import VehicleSimulator
+
+    check_duration(args.duration)
+    check_stats_path(args.stats_json)
+    if not args.sync_timeout > 0:
+        raise UsageError(f"expected --sync-timeout > 0 s, but got {args.sync_timeout:g}")
+    if not args.gateway_wait >= 0:
+        raise UsageError(f"expected --gateway-wait >= 0 s, but got {args.gateway_wait:g}")
+    if args.actuator_latency_periods < 0:
+        raise UsageError(
+            f"expected --actuator-latency-periods >= 0, but got {args.actuator_latency_periods}"
+        )
+    if not args.actuator_timeout > 0:
+        raise UsageError(f"expected --actuator-timeout > 0 s, but got {args.actuator_timeout:g}")
+    scenario = get_scenario(args.scenario)
+    params = NOMINAL.with_overrides(parse_params(args.param))
+    actuator = ActuatorConfig(
+        latency_periods=args.actuator_latency_periods, timeout_s=args.actuator_timeout
+    )
+    codec = Codec.default()
+    sim = VehicleSimulator(
+        scenario,
+        params,
+        codec.cycle_time_s(GatewayCorrection),
+        plant=args.plant,
+        actuator=actuator,
+    )
+    bus = open_bus(args, receive_ids=vehicle_receive_ids(codec))
+    try:
+        node = VehicleNode(
+            bus,
+            codec,
+            sim,
+            MonotonicClock(),
+            clock_mode=args.clock,
+            duration_s=args.duration,
+            sync_timeout_s=args.sync_timeout,
+            gateway_wait_s=args.gateway_wait,
+        )
+        stop = threading.Event()
+        with stop_on_signals(stop):
+            node.run(stop)
+    finally:
+        shutdown_bus(bus)
+    stats = node.stats()
+    write_stats(args.stats_json, stats)
+    print(
+        f"rda vehicle: {scenario.name}, {stats['cycles']}/{stats['steps_planned']} cycles, "
+        f"sync timeouts {stats['sync_timeouts']}, commands applied {stats['commands_applied']}, "
+        f"sent {stats['sent']}",
+        file=sys.stderr,
+    )
+    if node.bus_lost is not None:
+        print(f"rda vehicle: error: CAN bus lost: {node.bus_lost}", file=sys.stderr)
+        return 1
+    if node.failure is not None:
+        print(f"rda vehicle: error: {node.failure}", file=sys.stderr)
+        return 1
+    return 0
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """``python -m vehicle_sim``."""
+    return standalone_main("python -m vehicle_sim", DESCRIPTION, configure, argv)

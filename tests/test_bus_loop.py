@@ -1,0 +1,206 @@
+"""End to end: the gateway and the vehicle nodes together on a bus.
+
+The scenario checks live in :mod:`tests.bus_scenarios` and take a bus factory, so the HIL tier
+reruns them on SocketCAN ``vcan0``. Here they run on python-can's in-process ``virtual`` bus and
+through a python-can-remote hub (both nodes in threads of this process), and then as two
+``rda`` processes through the hub, as ``rda run`` will start them.
+
+Nothing here depends on how fast the machine is: the lock step orders every frame, and the
+timeouts only bound how long a broken test hangs.
+"""
+
+from __future__ import annotations
+
+import json
+import signal
+import subprocess
+import sys
+import threading
+import uuid
+from collections.abc import Iterator, Sequence
+from pathlib import Path
+
+import can
+import pytest
+
+from dbc.codec import Codec, GatewayCorrection, GatewayMode, GatewayStatus
+from gateway.clock import MonotonicClock
+from gateway.control_law import ControlLaw, LawConfig
+from gateway.controller import load_bank
+from gateway.node import GatewayNode, gateway_receive_ids
+from rda.transport import RemoteHub, open_bus, shutdown_bus
+from tests.bus_scenarios import (
+    BusFactory,
+    check_fig10_reproduces_offline,
+    check_lockstep_complete,
+    no_bus_left_open,
+    run_lockstep,
+)
+from vehicle_sim.node import VehicleNode, vehicle_receive_ids
+from vehicle_sim.params import NOMINAL
+from vehicle_sim.scenarios import get_scenario
+from vehicle_sim.simulator import VehicleSimulator
+
+CODEC = Codec.default()
+HANG_S = 300.0  # only bounds a hang
+
+
+@pytest.fixture(autouse=True)
+def _no_bus_left_open(monkeypatch: pytest.MonkeyPatch) -> Iterator[None]:
+    yield from no_bus_left_open(monkeypatch)
+
+
+@pytest.fixture(scope="module")
+def hub() -> Iterator[RemoteHub]:
+    with RemoteHub() as running:
+        yield running
+
+
+@pytest.fixture(params=["virtual", "remote"])
+def bus_factory(request: pytest.FixtureRequest) -> BusFactory:
+    """New buses on one fresh channel of the transport under test."""
+    if request.param == "virtual":
+        kwargs = {"interface": "virtual", "channel": f"loop-{uuid.uuid4().hex[:12]}"}
+    else:  # a fresh hub per test would cost a second; the module's hub is idle between tests
+        kwargs = request.getfixturevalue("hub").bus_kwargs
+
+    def factory(receive_ids: Sequence[int] | None) -> can.BusABC:
+        return open_bus(kwargs, receive_ids=receive_ids)
+
+    return factory
+
+
+def test_fig10_on_the_bus_reproduces_the_offline_run(bus_factory: BusFactory) -> None:
+    check_fig10_reproduces_offline(bus_factory)
+
+
+def test_method_none_leaves_the_road_with_zero_correction(bus_factory: BusFactory) -> None:
+    run = run_lockstep(bus_factory, "fig9", "none", duration_s=4.0)
+    check_lockstep_complete(run, 400)
+    assert (run.correction_rad == 0.0).all()
+    assert run.gateway["mode_cycles"]["STANDBY"] == 400
+
+
+def test_wall_clock_nodes_run_side_by_side() -> None:
+    """Both nodes in real time: a smoke test of the wall loops (no timing is asserted)."""
+    channel = {"interface": "virtual", "channel": f"wall-{uuid.uuid4().hex[:12]}"}
+    gateway_bus = open_bus(channel, receive_ids=gateway_receive_ids(CODEC))
+    vehicle_bus = open_bus(channel, receive_ids=vehicle_receive_ids(CODEC))
+    try:
+        bank = load_bank()
+        gateway = GatewayNode(gateway_bus, CODEC, ControlLaw(bank, LawConfig()), MonotonicClock())
+        sim = VehicleSimulator(get_scenario("fig9"), NOMINAL, bank.dt_s)
+        vehicle = VehicleNode(
+            vehicle_bus, CODEC, sim, MonotonicClock(), clock_mode="wall", duration_s=0.5
+        )
+        stop = threading.Event()
+        thread = threading.Thread(target=gateway.run, args=(stop,))
+        thread.start()
+        vehicle.run(stop)
+        stop.set()
+        thread.join(timeout=HANG_S)
+    finally:
+        shutdown_bus(gateway_bus)
+        shutdown_bus(vehicle_bus)
+    assert not thread.is_alive()
+    assert vehicle.cycles == 50 and gateway.cycles > 0
+    assert vehicle.received.get("GatewayCorrection", 0) > 0
+    assert gateway.received["SteeringAngle"] > 0
+    assert gateway.bus_lost is None and vehicle.bus_lost is None
+    assert gateway.mode is GatewayMode.OFF
+
+
+# --- two processes through the remote hub ---------------------------------------------------
+
+
+def rda(*args: str) -> list[str]:
+    return [sys.executable, "-m", "rda.cli", *args]
+
+
+def node_process(argv: list[str]) -> subprocess.Popen[str]:
+    return subprocess.Popen(argv, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+
+
+def finish(proc: subprocess.Popen[str]) -> tuple[int, str]:
+    try:
+        _, err = proc.communicate(timeout=HANG_S)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.communicate()
+    return proc.returncode, err
+
+
+def test_two_processes_in_lock_step_through_the_hub(tmp_path: Path) -> None:
+    gateway_stats, vehicle_stats = tmp_path / "gateway.json", tmp_path / "vehicle.json"
+    with RemoteHub() as hub:
+        bus = ["--interface", "remote", "--channel", hub.url]
+        gateway = node_process(
+            rda("gateway", "--clock", "sync", "--duration", "3", "--stats-json",
+                str(gateway_stats), *bus)
+        )  # fmt: skip
+        vehicle = node_process(
+            rda("vehicle", "--clock", "sync", "--scenario", "fig9", "--duration", "3",
+                "--stats-json", str(vehicle_stats), *bus)
+        )  # fmt: skip
+        vehicle_status, vehicle_err = finish(vehicle)
+        gateway_status, gateway_err = finish(gateway)
+    for err in (vehicle_err, gateway_err):
+        assert "Traceback" not in err and "not properly shut down" not in err, err
+    assert vehicle_status == 0, vehicle_err
+    assert gateway_status == 0, gateway_err
+    g, v = json.loads(gateway_stats.read_text()), json.loads(vehicle_stats.read_text())
+    assert v["sent"]["SimSync"] == 300 and v["cycles"] == 300
+    assert g["cycles"] == v["sent"]["SimSync"]  # one cycle, one correction per sync ...
+    assert g["sent"]["GatewayCorrection"] == v["sent"]["SimSync"] + 1  # ... + the last zero
+    assert v["sync_timeouts"] == 0 and v["commands_applied"] == 300
+    assert g["received"]["SimSync"] == 300 and g["mode_cycles"]["DEGRADED"] == 0
+    assert g["e2e"]["SteeringAngle"]["ok"] == 300
+
+
+def test_sigterm_stops_the_gateway_with_its_last_words() -> None:
+    with RemoteHub() as hub:
+        listener = open_bus(hub.bus_kwargs)
+        try:
+            gateway = node_process(
+                rda("gateway", "--clock", "sync", "--interface", "remote", "--channel", hub.url)
+            )
+            hello = listener.recv(timeout=HANG_S)  # it is up: it says so until the first sync
+            assert hello is not None and CODEC.decode(hello) is not None
+            gateway.send_signal(signal.SIGTERM)
+            status, err = finish(gateway)
+            frames: list[object] = []
+            while not frames or getattr(frames[-1], "mode", None) is not GatewayMode.OFF:
+                msg = listener.recv(timeout=HANG_S)
+                assert msg is not None, f"no status with mode OFF after {frames}"
+                decoded = CODEC.decode(msg)
+                assert decoded is not None and decoded.ok
+                frames.append(decoded.frame)
+        finally:
+            shutdown_bus(listener)
+    assert status == 0, err
+    assert "Traceback" not in err and "not properly shut down" not in err, err
+    assert frames[-2] == GatewayCorrection(0.0, False)
+    last = frames[-1]
+    assert isinstance(last, GatewayStatus) and last.mode is GatewayMode.OFF
+
+
+def test_a_lost_hub_is_reported_and_exits_1_without_traceback() -> None:
+    hub = RemoteHub()
+    hub.start()
+    try:
+        listener = open_bus(hub.bus_kwargs)
+        try:
+            gateway = node_process(
+                rda("gateway", "--clock", "sync", "--interface", "remote", "--channel", hub.url)
+            )
+            assert listener.recv(timeout=HANG_S) is not None  # the gateway is up
+        finally:
+            shutdown_bus(listener)
+        hub.stop()
+        status, err = finish(gateway)
+    finally:
+        hub.stop()
+    assert status == 1, err
+    assert "Traceback" not in err and "not properly shut down" not in err, err
+    assert "CAN bus lost" in err

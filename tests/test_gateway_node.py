@@ -1,0 +1,566 @@
+"""The gateway node: input latches and timeouts, modes, E2E rejection, frames out, shutdown.
+
+Time is a FakeClock or explicit node times; no test depends on how fast the machine is.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import threading
+import uuid
+from collections.abc import Iterator
+from pathlib import Path
+from typing import Any
+
+import can
+import pytest
+
+from dbc.codec import (
+    ActuatorState,
+    ActuatorStatus,
+    CameraLane,
+    Codec,
+    Faults,
+    Frame,
+    GatewayCorrection,
+    GatewayMode,
+    GatewayStatus,
+    SimSync,
+    SimTruth,
+    SteeringAngle,
+    VehicleSpeed,
+)
+from dbc.e2e import Counter, E2EStatus
+from gateway.clock import FakeClock
+from gateway.control_law import ControlLaw, LawConfig, Method
+from gateway.controller import load_bank
+from gateway.inputs import TIMEOUT_CYCLES, GatewayInputs
+from gateway.node import GatewayNode, gateway_receive_ids
+from rda import cli
+from rda.transport import open_bus, shutdown_bus
+from tests.bus_scenarios import no_bus_left_open
+
+DEG = math.pi / 180.0
+PERIOD_S = 0.01
+CODEC = Codec.default()
+BANK = load_bank()
+
+
+@pytest.fixture(autouse=True)
+def _no_bus_left_open(monkeypatch: pytest.MonkeyPatch) -> Iterator[None]:
+    yield from no_bus_left_open(monkeypatch)
+
+
+def law(method: Method = Method.PROPOSED) -> ControlLaw:
+    return ControlLaw(BANK, LawConfig(method=method))
+
+
+class Sender:
+    """Encodes frames as the vehicle's nodes would, one alive counter per message."""
+
+    def __init__(self) -> None:
+        self.counters: dict[type[Frame], Counter] = {}
+
+    def __call__(self, frame: Frame, counter: int | None = None) -> can.Message:
+        c = self.counters.setdefault(type(frame), Counter())
+        return CODEC.encode(frame, c.next() if counter is None else counter)
+
+
+def inputs_at(y_la_m: float = 0.5, dd_rad: float = 0.1 * DEG) -> list[Frame]:
+    return [
+        SteeringAngle(dd_rad),
+        CameraLane(y_la_m, 45.0),
+        VehicleSpeed(25.0),
+        ActuatorStatus(0.0, ActuatorState.IDLE),
+    ]
+
+
+def feed(node: GatewayNode, send: Sender, t_s: float, frames: list[Frame] | None = None) -> None:
+    for frame in inputs_at() if frames is None else frames:
+        node.on_frame(send(frame), t_s)
+
+
+def decode(msg: can.Message) -> Frame:
+    decoded = CODEC.decode(msg)
+    assert decoded is not None and decoded.ok and decoded.frame is not None
+    return decoded.frame
+
+
+def with_crc_flipped(msg: can.Message) -> can.Message:
+    data = bytearray(msg.data)
+    data[0] ^= 0xFF
+    return can.Message(arbitration_id=msg.arbitration_id, data=data, is_extended_id=False)
+
+
+# --- gateway.inputs: CAN in -> state ----------------------------------------------------------
+
+
+def test_inputs_latch_the_value_and_its_receive_time() -> None:
+    inputs = GatewayInputs(CODEC)
+    send = Sender()
+    clock = FakeClock(start_s=100.0)
+    frame = SteeringAngle(0.25 * DEG)
+    assert inputs.update(CODEC.decode(send(frame)), clock.monotonic()) is E2EStatus.OK  # type: ignore[arg-type]
+    assert inputs.steering is not None
+    assert inputs.steering.delta_driver_rad == pytest.approx(0.25 * DEG, abs=1e-9)
+    clock.advance(0.02)
+    assert inputs.ages(clock.monotonic())[SteeringAngle] == pytest.approx(0.02)
+    assert inputs.ages(clock.monotonic())[CameraLane] == math.inf  # never received
+
+
+def test_timeouts_are_three_dbc_cycle_times() -> None:
+    inputs = GatewayInputs(CODEC)
+    send = Sender()
+    for frame in inputs_at():
+        inputs.update(CODEC.decode(send(frame)), 0.0)  # type: ignore[arg-type]
+    assert TIMEOUT_CYCLES == 3.0
+    for frame_type in (SteeringAngle, CameraLane, VehicleSpeed, ActuatorStatus):
+        timeout_s = TIMEOUT_CYCLES * CODEC.cycle_time_s(frame_type)
+        assert inputs.states[frame_type].timeout_s == pytest.approx(timeout_s)
+        assert inputs.fresh(timeout_s * 0.999)[frame_type]
+        assert not inputs.fresh(timeout_s * 1.001)[frame_type]
+    assert inputs.faults(0.0) == Faults.NONE
+    # 40 ms: SteeringAngle (30 ms) and ActuatorStatus (30 ms) are stale, the others are not.
+    assert inputs.faults(0.040) == Faults.STEERING_TIMEOUT | Faults.ACTUATOR_TIMEOUT
+    assert inputs.faults(1.0) == (
+        Faults.STEERING_TIMEOUT
+        | Faults.CAMERA_TIMEOUT
+        | Faults.SPEED_TIMEOUT
+        | Faults.ACTUATOR_TIMEOUT
+    )
+
+
+def test_a_frame_flagged_invalid_makes_the_input_unusable_at_once() -> None:
+    inputs = GatewayInputs(CODEC)
+    send = Sender()
+    inputs.update(CODEC.decode(send(CameraLane(0.3, 45.0))), 0.0)  # type: ignore[arg-type]
+    assert inputs.fresh(0.0)[CameraLane]
+    inputs.update(CODEC.decode(send(CameraLane(9.9, 45.0, valid=False))), 0.01)  # type: ignore[arg-type]
+    assert not inputs.fresh(0.01)[CameraLane]
+    assert inputs.faults(0.01) & Faults.CAMERA_TIMEOUT
+    assert inputs.camera is not None and inputs.camera.y_la_m == pytest.approx(0.3)  # kept
+    inputs.update(CODEC.decode(send(CameraLane(1.0, 45.0, quality=0))), 0.02)  # type: ignore[arg-type]
+    assert not inputs.fresh(0.02)[CameraLane]  # quality NONE is no lane either
+    inputs.update(CODEC.decode(send(CameraLane(0.4, 45.0))), 0.03)  # type: ignore[arg-type]
+    assert inputs.fresh(0.03)[CameraLane]
+    assert inputs.counts()["CameraLane"]["invalid_data"] == 2
+
+
+@pytest.mark.parametrize(
+    ("make_bad", "status"),
+    [
+        (with_crc_flipped, "crc_error"),
+        (
+            lambda m: can.Message(
+                arbitration_id=m.arbitration_id, data=m.data[:6], is_extended_id=False
+            ),
+            "length_error",
+        ),
+        (
+            lambda m: can.Message(
+                arbitration_id=m.arbitration_id, data=m.data, dlc=7, is_extended_id=False
+            ),
+            "length_error",
+        ),
+    ],
+    ids=["bad-crc", "short", "wrong-dlc"],
+)
+def test_corrupt_frames_are_rejected_and_counted(make_bad: Any, status: str) -> None:
+    node = GatewayNode(None, CODEC, law(), FakeClock())
+    send = Sender()
+    node.on_frame(send(SteeringAngle(0.1 * DEG)), 0.0)
+    bad = make_bad(send(SteeringAngle(3.0 * DEG)))
+    node.on_frame(bad, 0.01)  # never raises
+    assert node.inputs.steering is not None
+    assert node.inputs.steering.delta_driver_rad == pytest.approx(0.1 * DEG, abs=1e-8)
+    assert node.inputs.states[SteeringAngle].received_s == 0.0
+    counts = node.stats()["e2e"]["SteeringAngle"]
+    assert counts["ok"] == 1 and counts[status] == 1
+    assert node.inputs.faults(0.01) & Faults.E2E_ERROR
+    assert node.received["SteeringAngle"] == 2
+
+
+def test_repeated_and_jumped_counters_are_not_latched() -> None:
+    node = GatewayNode(None, CODEC, law(), FakeClock())
+    send = Sender()
+    node.on_frame(send(VehicleSpeed(25.0), counter=4), 0.0)
+    node.on_frame(send(VehicleSpeed(30.0), counter=4), 0.02)  # repeated: stale data
+    node.on_frame(send(VehicleSpeed(31.0), counter=7), 0.04)  # jumped: frames were lost
+    assert node.inputs.speed == VehicleSpeed(25.0)
+    node.on_frame(send(VehicleSpeed(32.0), counter=8), 0.06)  # the receiver resynchronised
+    assert node.inputs.speed == VehicleSpeed(32.0)
+    counts = node.stats()["e2e"]["VehicleSpeed"]
+    assert (counts["ok"], counts["repeated"], counts["wrong_sequence"]) == (2, 1, 1)
+
+
+def test_unknown_and_foreign_frames_are_ignored() -> None:
+    node = GatewayNode(None, CODEC, law(), FakeClock())
+    assert (
+        node.on_frame(can.Message(arbitration_id=0x7FF, data=bytes(8), is_extended_id=False))
+        is None
+    )
+    assert (
+        node.on_frame(can.Message(arbitration_id=0x110, data=bytes(8), is_extended_id=True)) is None
+    )
+    assert node.unknown_received == 2
+    node.on_frame(CODEC.encode(SimTruth(1.0, 2.0), 0))  # known, but nothing the gateway uses
+    assert node.inputs.faults(0.0) & Faults.STEERING_TIMEOUT
+
+
+# --- GatewayNode.cycle: state -> frames out ---------------------------------------------------
+
+
+def test_cycle_feeds_the_law_exactly_the_latched_values() -> None:
+    node = GatewayNode(None, CODEC, law(), FakeClock())
+    reference = law()
+    send = Sender()
+    frames = inputs_at(y_la_m=3.9, dd_rad=0.2 * DEG)  # beyond y_L: the law acts
+    frames[3] = ActuatorStatus(0.05 * DEG, ActuatorState.ACTIVE)
+    for k in range(5):
+        feed(node, send, k * PERIOD_S, frames)
+        out = node.cycle(k * PERIOD_S)
+        latched = [decode(CODEC.encode(f, 0)) for f in frames]
+        steering, camera, speed, actuator = latched
+        assert isinstance(camera, CameraLane) and isinstance(steering, SteeringAngle)
+        assert isinstance(speed, VehicleSpeed) and isinstance(actuator, ActuatorStatus)
+        want = reference.step(
+            camera.y_la_m, steering.delta_driver_rad, actuator.delta_applied_rad, speed.speed_mps
+        )
+        assert node.last_correction_rad == want
+        correction = decode(out[0])
+        assert isinstance(correction, GatewayCorrection) and correction.active
+        assert correction.delta_correction_rad == pytest.approx(want, abs=0.0005 * DEG)
+    assert node.mode is GatewayMode.ACTIVE
+
+
+def test_a_safe_driver_gets_exactly_zero_and_standby() -> None:
+    node = GatewayNode(None, CODEC, law(), FakeClock())
+    send = Sender()
+    feed(node, send, 0.0)
+    out = node.cycle(0.0)
+    assert decode(out[0]) == GatewayCorrection(0.0, True)
+    assert node.mode is GatewayMode.STANDBY
+    status = decode(out[1])
+    assert isinstance(status, GatewayStatus)
+    assert status.mode is GatewayMode.STANDBY and status.faults == Faults.NONE
+
+
+def test_stale_camera_degrades_to_zero_inactive_and_resets_the_law() -> None:
+    node = GatewayNode(None, CODEC, law(), FakeClock())
+    send = Sender()
+    active = inputs_at(y_la_m=3.9)
+    for k in range(3):
+        feed(node, send, k * PERIOD_S, active)
+        node.cycle(k * PERIOD_S)
+    assert node.mode is GatewayMode.ACTIVE and node.law.x.any()
+    # The camera stops; everything else keeps coming.
+    t_s = 3 * PERIOD_S
+    for k in range(3, 20):
+        t_s = k * PERIOD_S
+        feed(node, send, t_s, [f for f in active if not isinstance(f, CameraLane)])
+        out = node.cycle(t_s)
+        if t_s - 2 * PERIOD_S > TIMEOUT_CYCLES * CODEC.cycle_time_s(CameraLane) + 1e-9:
+            assert node.mode is GatewayMode.DEGRADED
+            assert decode(out[0]) == GatewayCorrection(0.0, False)
+            assert not node.law.x.any() and not node.law.xg.any()  # reset: no wind-up
+    assert node.mode_cycles[GatewayMode.DEGRADED] > 0
+    status = decode(node.status_frame(t_s))
+    assert isinstance(status, GatewayStatus)
+    assert status.mode is GatewayMode.DEGRADED and status.faults == Faults.CAMERA_TIMEOUT
+
+
+def test_no_inputs_at_all_is_degraded_with_every_timeout() -> None:
+    node = GatewayNode(None, CODEC, law(), FakeClock())
+    out = node.cycle(0.0)
+    assert decode(out[0]) == GatewayCorrection(0.0, False)
+    status = decode(out[1])
+    assert isinstance(status, GatewayStatus) and status.mode is GatewayMode.DEGRADED
+    assert status.faults == (
+        Faults.CAMERA_TIMEOUT
+        | Faults.STEERING_TIMEOUT
+        | Faults.SPEED_TIMEOUT
+        | Faults.ACTUATOR_TIMEOUT
+    )
+
+
+def test_correction_every_cycle_status_every_tenth() -> None:
+    node = GatewayNode(None, CODEC, law(), FakeClock())
+    send = Sender()
+    kinds: list[list[type[Frame]]] = []
+    for k in range(25):
+        feed(node, send, k * PERIOD_S)
+        kinds.append([type(decode(m)) for m in node.cycle(k * PERIOD_S)])
+    for k, frames in enumerate(kinds):
+        expected = [GatewayCorrection, GatewayStatus] if k % 10 == 0 else [GatewayCorrection]
+        assert frames == expected, k
+    assert node.cycles == 25
+
+
+def test_status_reports_e2e_errors_and_overruns_since_the_last_status() -> None:
+    node = GatewayNode(None, CODEC, law(), FakeClock())
+    send = Sender()
+    feed(node, send, 0.0)
+    node.on_frame(with_crc_flipped(send(SteeringAngle(0.0))), 0.0)
+    node.overruns = 3
+    first = decode(node.status_frame(0.5))  # 0.5 s later: inputs stale, error window over
+    assert isinstance(first, GatewayStatus)
+    assert first.faults & Faults.E2E_ERROR and first.faults & Faults.OVERRUN
+    assert first.overrun_count == 3
+    second = decode(node.status_frame(0.5))
+    assert isinstance(second, GatewayStatus)
+    assert not second.faults & (Faults.E2E_ERROR | Faults.OVERRUN)
+    assert second.overrun_count == 3
+
+
+def test_method_none_never_corrects() -> None:
+    node = GatewayNode(None, CODEC, law(Method.NONE), FakeClock())
+    send = Sender()
+    for k in range(5):
+        feed(node, send, k * PERIOD_S, inputs_at(y_la_m=10.0))
+        assert decode(node.cycle(k * PERIOD_S)[0]) == GatewayCorrection(0.0, True)
+    assert node.mode is GatewayMode.STANDBY
+
+
+def test_receive_ids_are_the_inputs_and_simsync() -> None:
+    assert sorted(gateway_receive_ids(CODEC)) == sorted(
+        CODEC.frame_id(t)
+        for t in (SteeringAngle, CameraLane, VehicleSpeed, ActuatorStatus, SimSync)
+    )
+
+
+# --- the loops, on python-can's in-process virtual bus ----------------------------------------
+
+
+@pytest.fixture
+def channel() -> dict[str, str]:
+    return {"interface": "virtual", "channel": f"gw-{uuid.uuid4().hex[:12]}"}
+
+
+@pytest.fixture
+def buses(channel: dict[str, str]) -> Iterator[tuple[can.BusABC, can.BusABC]]:
+    """(the gateway's filtered bus, a test bus that sees everything)."""
+    gateway_bus = open_bus(channel, receive_ids=gateway_receive_ids(CODEC))
+    test_bus = open_bus(channel)
+    try:
+        yield gateway_bus, test_bus
+    finally:
+        shutdown_bus(gateway_bus)
+        shutdown_bus(test_bus)
+
+
+def drain(bus: can.BusABC) -> list[Frame]:
+    out = []
+    while (msg := bus.recv(timeout=0.0)) is not None:
+        out.append(decode(msg))
+    return out
+
+
+def test_receive_filter_keeps_out_what_the_gateway_does_not_read(
+    buses: tuple[can.BusABC, can.BusABC],
+) -> None:
+    gateway_bus, test_bus = buses
+    test_bus.send(CODEC.encode(SimTruth(1.0, 1.0), 0))
+    test_bus.send(CODEC.encode(GatewayCorrection(0.0, True), 0))
+    test_bus.send(CODEC.encode(SteeringAngle(0.0), 0))
+    msg = gateway_bus.recv(timeout=5.0)
+    assert msg is not None and msg.arbitration_id == CODEC.frame_id(SteeringAngle)
+    assert gateway_bus.recv(timeout=0.0) is None
+
+
+def test_wall_mode_runs_on_deadlines_and_shuts_down_with_zero_and_off(
+    buses: tuple[can.BusABC, can.BusABC],
+) -> None:
+    gateway_bus, test_bus = buses
+    clock = FakeClock()
+    node = GatewayNode(gateway_bus, CODEC, law(), clock, duration_s=0.1)
+    node.run(threading.Event())
+    assert clock.wake_times == pytest.approx([k * PERIOD_S for k in range(1, 11)])
+    frames = drain(test_bus)
+    corrections = [f for f in frames if isinstance(f, GatewayCorrection)]
+    statuses = [f for f in frames if isinstance(f, GatewayStatus)]
+    assert len(corrections) == 10 + 1 and node.cycles == 10
+    assert corrections[-1] == GatewayCorrection(0.0, False)
+    assert statuses[-1].mode is GatewayMode.OFF
+    assert [s.mode for s in statuses[:-1]] == [GatewayMode.DEGRADED]  # no inputs: cycle 0
+    assert node.stats()["sent"] == {"GatewayCorrection": 11, "GatewayStatus": 2}
+
+
+def test_wall_mode_counts_overruns_and_never_bursts(
+    buses: tuple[can.BusABC, can.BusABC],
+) -> None:
+    gateway_bus, test_bus = buses
+    clock = FakeClock(work_s=lambda: 0.025)  # every cycle takes 2.5 periods
+    node = GatewayNode(gateway_bus, CODEC, law(), clock, duration_s=0.3)
+    node.run(threading.Event())
+    # Wake at 10 ms, work until 35 ms: the 20 and 30 ms deadlines are gone, the next cycle
+    # sleeps to 40 ms (skipping, not bursting), works until 65 ms, and so on: cycles at 0, 35,
+    # 65, ..., 275 ms, each but the first losing two deadlines; the wake at 280 ms ends at 305.
+    assert node.cycles == 10
+    assert node.overruns == 9 * 2
+    assert clock.wake_times == pytest.approx([0.01 + 0.03 * k for k in range(10)])
+    statuses = [f for f in drain(test_bus) if isinstance(f, GatewayStatus)]
+    assert statuses[-1].mode is GatewayMode.OFF and statuses[-1].overrun_count == 18
+    assert statuses[-1].faults & Faults.OVERRUN
+
+
+def test_wall_mode_drains_the_bus_and_latches_at_the_clock_time(
+    buses: tuple[can.BusABC, can.BusABC],
+) -> None:
+    gateway_bus, test_bus = buses
+    send = Sender()
+    for frame in inputs_at():
+        test_bus.send(send(frame))
+    clock = FakeClock(start_s=7.0)
+    node = GatewayNode(gateway_bus, CODEC, law(), clock, duration_s=0.02)
+    node.run(threading.Event())
+    assert node.mode_cycles[GatewayMode.STANDBY] == 2  # fresh at 7.00 and 7.01
+    assert node.inputs.states[CameraLane].received_s == 7.0
+
+
+def test_sync_mode_one_cycle_per_simsync_at_simulation_time(
+    buses: tuple[can.BusABC, can.BusABC],
+) -> None:
+    gateway_bus, test_bus = buses
+    node = GatewayNode(gateway_bus, CODEC, law(), FakeClock(), clock_mode="sync", duration_s=0.05)
+    thread = threading.Thread(target=node.run, args=(threading.Event(),))
+    thread.start()
+    hello = test_bus.recv(timeout=30.0)  # the gateway says it is there before any sync
+    assert hello is not None and isinstance(decode(hello), GatewayStatus)
+    send = Sender()
+    answers: list[Frame] = []
+    for k in range(5):
+        for frame in inputs_at():
+            test_bus.send(send(frame))
+        if k == 2:  # a corrupted sync is no sync
+            test_bus.send(with_crc_flipped(send(SimSync(k))))
+        test_bus.send(send(SimSync(k)))
+        while True:
+            msg = test_bus.recv(timeout=30.0)
+            assert msg is not None, f"no answer to SimSync({k})"
+            frame = decode(msg)
+            if isinstance(frame, GatewayCorrection):
+                answers.append(frame)
+                break
+    thread.join(timeout=30.0)
+    assert not thread.is_alive()  # duration 0.05 s = 5 cycles of simulation time
+    assert answers == [GatewayCorrection(0.0, True)] * 5
+    assert node.mode_cycles[GatewayMode.STANDBY] == 5
+    assert node.inputs.states[SteeringAngle].received_s == pytest.approx(4 * PERIOD_S)
+    assert node.stats()["e2e"]["SimSync"]["crc_error"] == 1
+    last = drain(test_bus)
+    assert last[-2:][0] == GatewayCorrection(0.0, False)
+    assert isinstance(last[-1], GatewayStatus) and last[-1].mode is GatewayMode.OFF
+
+
+def test_stop_event_ends_sync_mode_with_zero_and_off(
+    buses: tuple[can.BusABC, can.BusABC],
+) -> None:
+    gateway_bus, test_bus = buses
+    node = GatewayNode(gateway_bus, CODEC, law(), FakeClock(), clock_mode="sync")
+    stop = threading.Event()
+    stop.set()
+    node.run(stop)
+    frames = drain(test_bus)
+    assert frames == [
+        GatewayCorrection(0.0, False),
+        GatewayStatus(GatewayMode.OFF, frames[-1].faults, 0, 0.0),  # type: ignore[union-attr]
+    ]
+
+
+class LostBus(can.BusABC):
+    """A bus whose other end is gone, as a remote bus behaves when its hub died."""
+
+    def __init__(self, error: BaseException) -> None:
+        super().__init__(channel="lost")
+        self.error = error
+
+    def send(self, msg: can.Message, timeout: float | None = None) -> None:
+        raise BrokenPipeError(32, "Broken pipe")
+
+    def _recv_internal(self, timeout: float | None) -> tuple[can.Message | None, bool]:
+        raise self.error
+
+
+@pytest.mark.parametrize("clock_mode", ["wall", "sync"])
+def test_a_lost_bus_is_state_not_an_exception(clock_mode: str) -> None:
+    from can_remote.websocket import WebsocketClosed
+
+    bus = LostBus(WebsocketClosed(1006, "hub gone"))
+    try:
+        node = GatewayNode(bus, CODEC, law(), FakeClock(), clock_mode=clock_mode)  # type: ignore[arg-type]
+        node.run(threading.Event())
+    finally:
+        bus.shutdown()
+    assert node.bus_lost is not None
+    assert node.stats()["bus_lost"] == node.bus_lost
+
+
+# --- the command line -------------------------------------------------------------------------
+
+
+def one_error_line(capsys: pytest.CaptureFixture[str]) -> str:
+    err = [line for line in capsys.readouterr().err.splitlines() if line.strip()]
+    assert len(err) == 1, err
+    assert "Traceback" not in err[0]
+    return err[0]
+
+
+@pytest.mark.parametrize(
+    ("argv", "needle"),
+    [
+        (["-i", "nosuchbus", "-c", "x"], "nosuchbus"),
+        (["-i", "remote"], "needs a channel"),
+        (["-i", "virtual", "-c", "x", "--controller", "/nonexistent/bank.json"], "does not exist"),
+        (["-i", "virtual", "-c", "x", "--duration", "0"], "--duration"),
+    ],
+)
+def test_startup_failures_are_one_line_and_exit_2(
+    capsys: pytest.CaptureFixture[str],
+    monkeypatch: pytest.MonkeyPatch,
+    tmp_path: Path,
+    argv: list[str],
+    needle: str,
+) -> None:
+    monkeypatch.setenv("HOME", str(tmp_path))  # no python-can config file of the user's
+    for name in ("CAN_INTERFACE", "CAN_CHANNEL", "CAN_CONFIG"):
+        monkeypatch.delenv(name, raising=False)
+    if argv[1] == "nosuchbus":  # argparse's choices would reject it before us: use the env
+        monkeypatch.setenv("CAN_INTERFACE", "nosuchbus")
+        argv = argv[2:]
+    assert cli.main(["gateway", *argv]) == 2
+    assert needle in one_error_line(capsys)
+
+
+def test_bad_controller_file_is_one_line(
+    capsys: pytest.CaptureFixture[str], tmp_path: Path
+) -> None:
+    bad = tmp_path / "bank.json"
+    bad.write_text("{not json")
+    argv = ["gateway", "-i", "virtual", "-c", "x", "--controller", str(bad)]
+    assert cli.main(argv) == 2
+    assert str(bad) in one_error_line(capsys)
+
+
+def test_cli_runs_and_writes_stats(tmp_path: Path) -> None:
+    stats_path = tmp_path / "gw.json"
+    channel = f"gw-{uuid.uuid4().hex[:12]}"
+    argv = ["gateway", "-i", "virtual", "-c", channel, "--duration", "0.05"]
+    assert cli.main([*argv, "--stats-json", str(stats_path)]) == 0
+    stats = json.loads(stats_path.read_text())
+    assert stats["node"] == "gateway" and stats["clock"] == "wall"
+    assert stats["sent"]["GatewayCorrection"] == stats["cycles"] + 1
+    assert stats["frame_ids"]["GatewayCorrection"] == CODEC.frame_id(GatewayCorrection)
+
+
+def test_python_m_gateway_has_the_same_options() -> None:
+    import subprocess
+    import sys
+
+    out = subprocess.run(
+        [sys.executable, "-m", "gateway", "--help"], capture_output=True, text=True, timeout=120
+    )
+    assert out.returncode == 0, out.stderr
+    for option in ("--clock", "--method", "--controller", "--stats-json", "--duration",
+                   "--interface", "--channel", "--bitrate", "--debug"):  # fmt: skip
+        assert option in out.stdout

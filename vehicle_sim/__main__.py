@@ -1,0 +1,8 @@
+"""``python -m vehicle_sim``: the same node and options as ``rda vehicle``."""
+
+import sys
+
+from rda.commands.vehicle import main
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,373 @@
+"""The simulated car as a CAN node: its sensors' frames out, the gateway's correction in.
+
+Per gateway period ``k`` the node takes ``m = sim.measure()`` and publishes every input frame
+at its DBC cycle time: SteeringAngle and ActuatorStatus every 10 ms, VehicleSpeed every 20 ms,
+CameraLane whenever the camera takes a frame (``m.camera_new``, 25 Hz = the DBC's 40 ms), and
+SimTruth (ground truth for test benches: ``sim.car.y_cg_m`` and the shadow plant's ``y_la``)
+every period; in lock-step mode a ``SimSync(cycle=k)`` goes last. Then it advances the
+simulator by one period with the command it got: ``sim.advance(cmd or None)``.
+
+A GatewayCorrection is used only if it passes its E2E check and says ``active``; anything else
+(bad CRC, wrong DLC, a repeated or jumped counter, ``active=False``) counts as no command, and
+the actuator's own timeout (:mod:`vehicle_sim.actuator`) zeroes the correction when commands
+stop: the car does not trust the gateway.
+
+Clocks (``clock_mode``):
+
+``sync``
+    Lock step. Before cycle 0 the node waits up to ``gateway_wait_s`` (wall) for any frame
+    from the gateway (it announces itself with GatewayStatus until the first sync). Per cycle:
+    corrections still queued from earlier cycles are drained and dropped (they still pass
+    through the E2E receiver, so its counter reference stays right); the cycle's frames and
+    ``SimSync(k)`` are sent; then the node waits up to ``sync_timeout_s`` (wall) for the
+    cycle's answer: the first E2E-good GatewayCorrection after the sync (a WRONG_SEQUENCE one
+    is an answer too, but not a usable command). Frames failing CRC, length or repetition are
+    not answers: the wait goes on. No answer in time: ``advance(None)``, counted in
+    ``sync_timeouts``.
+``wall``
+    Real time at the gateway period (:class:`gateway.ratekeeper.RateKeeper`): each period
+    drains the bus and applies the latest usable command received since the previous period.
+
+The run ends after the scenario's duration (or ``duration_s``), on the stop event, or when the
+bus is lost (:attr:`VehicleNode.bus_lost`, never an exception). The bus belongs to whoever
+opened it: the node never shuts it down.
+"""
+
+from __future__ import annotations
+
+import threading
+from collections.abc import Iterable
+from typing import Any, Final
+
+import can
+
+from dbc.codec import (
+    ActuatorState,
+    ActuatorStatus,
+    CameraLane,
+    Codec,
+    Frame,
+    GatewayCorrection,
+    GatewayMode,
+    GatewayStatus,
+    SimSync,
+    SimTruth,
+    SteeringAngle,
+    VehicleSpeed,
+)
+from dbc.e2e import Counter, E2EReceiver, E2EStatus
+from gateway.clock import Clock
+from gateway.node import BUS_LOST_ERRORS, ClockMode, describe_bus_error
+from gateway.ratekeeper import RateKeeper
+from rda.errors import UsageError
+from vehicle_sim.simulator import Measurements, VehicleSimulator
+
+__all__ = ["PERIODIC_TYPES", "VehicleNode", "vehicle_receive_ids"]
+
+#: frames sent every n-th period, n = DBC cycle time / period (CameraLane follows the camera)
+PERIODIC_TYPES: Final[tuple[type[Frame], ...]] = (
+    SteeringAngle,
+    ActuatorStatus,
+    VehicleSpeed,
+    SimTruth,
+)
+_SENT_TYPES: Final = (*PERIODIC_TYPES, CameraLane, SimSync)
+_RECV_LOST_ERRORS: Final[tuple[type[BaseException], ...]] = (*BUS_LOST_ERRORS, can.CanError)
+_MAX_DRAIN: Final = 1000
+
+
+def vehicle_receive_ids(codec: Codec) -> list[int]:
+    """The IDs the vehicle reads: the gateway's correction and its status (the bus filter)."""
+    return [codec.frame_id(GatewayCorrection), codec.frame_id(GatewayStatus)]
+
+
+class VehicleNode:
+    """The vehicle simulator on a CAN bus.
+
+    Parameters
+    ----------
+    bus
+        An open bus (filter: :func:`vehicle_receive_ids`).
+    codec
+        The wire contract.
+    sim
+        The simulator; the node drives it from its current state.
+    clock
+        Wall-mode timing, and the wall time of the sync-mode waits.
+    clock_mode
+        ``"wall"`` (real time) or ``"sync"`` (lock step with a gateway in sync mode).
+    duration_s
+        Simulated time to run; the scenario's duration if None.
+    sync_timeout_s
+        Sync mode: how long one cycle waits for the gateway's correction [s, wall].
+    gateway_wait_s
+        Sync mode: how long to wait for the gateway before cycle 0 [s, wall]; 0 to not wait.
+    """
+
+    def __init__(
+        self,
+        bus: can.BusABC,
+        codec: Codec,
+        sim: VehicleSimulator,
+        clock: Clock,
+        *,
+        clock_mode: ClockMode = "wall",
+        duration_s: float | None = None,
+        sync_timeout_s: float = 1.0,
+        gateway_wait_s: float = 10.0,
+    ) -> None:
+        if clock_mode not in ("wall", "sync"):
+            raise UsageError(f"expected clock_mode 'wall' or 'sync', but got {clock_mode!r}")
+        if duration_s is not None and not duration_s > 0:
+            raise UsageError(f"expected a duration > 0 s, but got {duration_s!r}")
+        if not sync_timeout_s > 0:
+            raise UsageError(f"expected a sync timeout > 0 s, but got {sync_timeout_s!r}")
+        if not gateway_wait_s >= 0:
+            raise UsageError(f"expected a gateway wait >= 0 s, but got {gateway_wait_s!r}")
+        self.bus = bus
+        self.codec = codec
+        self.sim = sim
+        self.clock = clock
+        self.clock_mode: ClockMode = clock_mode
+        self.steps = sim.duration_steps(duration_s)
+        self.sync_timeout_s = sync_timeout_s
+        self.gateway_wait_s = gateway_wait_s
+        self.every = {t: self._periods(t) for t in PERIODIC_TYPES}
+        self._counters = {t: Counter() for t in _SENT_TYPES}
+        self._names = {codec.frame_id(t): t.__name__ for t in _SENT_TYPES}
+        self._correction_id = codec.frame_id(GatewayCorrection)
+        self._correction_rx = E2EReceiver()
+        #: state, all of it data: read it, or take :meth:`stats`
+        self.cycles = 0
+        self.sent: dict[str, int] = {}
+        self.received: dict[str, int] = {}
+        self.correction_counts: dict[E2EStatus, int] = dict.fromkeys(E2EStatus, 0)
+        self.inactive_corrections = 0
+        self.commands_applied = 0  #: periods advanced with a usable command
+        self.commands_missing = 0  #: periods advanced with None
+        self.stale_corrections = 0  #: sync mode: answers that came after their cycle ended
+        self.sync_timeouts = 0
+        self.overruns = 0
+        self.gateway_modes: dict[GatewayMode, int] = dict.fromkeys(GatewayMode, 0)
+        self.gateway_seen = False
+        self.bus_lost: str | None = None
+        #: why the run could not go on, other than a lost bus (e.g. no gateway answered)
+        self.failure: str | None = None
+        self.send_errors = 0
+
+    def _periods(self, frame_type: type[Frame]) -> int:
+        ratio = self.codec.cycle_time_s(frame_type) / self.sim.dt_s
+        n = round(ratio)
+        if n < 1 or abs(n - ratio) > 1e-9:
+            raise UsageError(
+                f"expected {frame_type.__name__}'s cycle time "
+                f"{self.codec.cycle_time_s(frame_type)} s to be a multiple of the period "
+                f"{self.sim.dt_s} s"
+            )
+        return n
+
+    # -------------------------------------------------------------- frames out
+    def frames_for(self, m: Measurements, k: int) -> list[can.Message]:
+        """The frames of period ``k`` from its measurements, SimSync last in sync mode."""
+        every = self.every
+        frames: list[Frame] = []
+        if k % every[SteeringAngle] == 0:
+            frames.append(SteeringAngle(m.delta_driver_rad, True))
+        if m.camera_new:
+            frames.append(CameraLane(m.y_la_m, self.sim.params.x_la, 3, True))
+        if k % every[VehicleSpeed] == 0:
+            frames.append(VehicleSpeed(m.speed_mps, True))
+        if k % every[ActuatorStatus] == 0:
+            out = m.actuator
+            state = ActuatorState(int(out.mode))
+            frames.append(
+                ActuatorStatus(out.delta_applied_rad, state, out.saturated, out.rate_limited)
+            )
+        if k % every[SimTruth] == 0:
+            frames.append(SimTruth(self.sim.car.y_cg_m, self.sim.shadow.y_la_m))
+        if self.clock_mode == "sync":
+            frames.append(SimSync(k))
+        return [self.codec.encode(f, self._counters[type(f)].next()) for f in frames]
+
+    # ------------------------------------------------------------------- CAN in
+    def on_frame(self, msg: can.Message) -> tuple[bool, float | None]:
+        """Check one received frame: (is it the gateway's answer, the usable command or None).
+
+        Never raises on bus data. A GatewayStatus is only counted (it shows the gateway is up).
+        """
+        decoded = self.codec.decode(msg)
+        if decoded is None:
+            return False, None
+        name = decoded.frame_type.__name__
+        self.received[name] = self.received.get(name, 0) + 1
+        if decoded.frame_type is GatewayStatus:
+            if decoded.ok and isinstance(decoded.frame, GatewayStatus):
+                self.gateway_seen = True
+                self.gateway_modes[decoded.frame.mode] += 1
+            return False, None
+        if decoded.frame_type is not GatewayCorrection:
+            return False, None
+        status = self._correction_rx.check(decoded)
+        frame = decoded.frame
+        if status is E2EStatus.OK and not isinstance(frame, GatewayCorrection):
+            status = E2EStatus.LENGTH_ERROR
+        self.correction_counts[status] += 1
+        if status is E2EStatus.WRONG_SEQUENCE:
+            self.gateway_seen = True
+            return True, None
+        if status is not E2EStatus.OK or not isinstance(frame, GatewayCorrection):
+            return False, None
+        self.gateway_seen = True
+        if not frame.active:
+            self.inactive_corrections += 1
+            return True, None
+        return True, frame.delta_correction_rad
+
+    # ------------------------------------------------------------------ the loops
+    def run(self, stop: threading.Event) -> None:
+        """Run the loop of :attr:`clock_mode` until the end, ``stop`` or a lost bus."""
+        try:
+            if self.clock_mode == "sync":
+                self.run_sync(stop)
+            else:
+                self.run_wall(stop)
+        except _RECV_LOST_ERRORS as exc:
+            self.bus_lost = describe_bus_error(exc)
+
+    def run_sync(self, stop: threading.Event) -> None:
+        """Lock step with the gateway: frames, SimSync(k), wait for the answer, advance."""
+        if self.gateway_wait_s > 0 and not self._wait_for_gateway(stop):
+            if not stop.is_set() and self.bus_lost is None:
+                self.failure = (
+                    f"no gateway answered within {self.gateway_wait_s:g} s "
+                    f"(is `rda gateway --clock sync` running on this bus?)"
+                )
+            return
+        sim = self.sim
+        for _ in range(self.steps):
+            if stop.is_set():
+                return
+            self._drain(stale=True)
+            k = sim.k
+            self._send(self.frames_for(sim.measure(), k))
+            if self.bus_lost is not None:
+                return
+            answered, command = self._await_answer()
+            if not answered:
+                self.sync_timeouts += 1
+            self._advance(command)
+
+    def run_wall(self, stop: threading.Event) -> None:
+        """Real time at the simulator's period; the latest usable command is applied."""
+        sim = self.sim
+        keeper = RateKeeper(sim.dt_s, self.clock)
+        for _ in range(self.steps):
+            if stop.is_set():
+                return
+            command = self._drain(stale=False)
+            k = sim.k
+            self._send(self.frames_for(sim.measure(), k))
+            if self.bus_lost is not None:
+                return
+            self._advance(command)
+            keeper.wait()
+            self.overruns = keeper.overruns
+
+    def _advance(self, command: float | None) -> None:
+        if command is None:
+            self.commands_missing += 1
+        else:
+            self.commands_applied += 1
+        self.sim.advance(command)
+        self.cycles += 1
+
+    def _drain(self, stale: bool) -> float | None:
+        """Read what is queued; the latest usable command among the answers, or None."""
+        command: float | None = None
+        for _ in range(_MAX_DRAIN):
+            msg = self.bus.recv(timeout=0.0)
+            if msg is None:
+                break
+            answered, value = self.on_frame(msg)
+            if answered:
+                command = value
+                if stale:
+                    self.stale_corrections += 1
+        return command
+
+    def _await_answer(self) -> tuple[bool, float | None]:
+        """Wait up to ``sync_timeout_s`` for this cycle's correction."""
+        deadline_s = self.clock.monotonic() + self.sync_timeout_s
+        while (remaining_s := deadline_s - self.clock.monotonic()) > 0:
+            msg = self.bus.recv(timeout=remaining_s)
+            if msg is None:  # recv's own timeout ran out: whatever the clock says, no answer
+                break
+            answered, command = self.on_frame(msg)
+            if answered:
+                return True, command
+        return False, None
+
+    def _wait_for_gateway(self, stop: threading.Event) -> bool:
+        """Sync mode, before cycle 0: wait for any frame from the gateway (its hello)."""
+        deadline_s = self.clock.monotonic() + self.gateway_wait_s
+        idle_s = 0.0  # time spent in recv timeouts: bounds the wait even on a fake clock
+        while not self.gateway_seen and not stop.is_set():
+            remaining_s = min(deadline_s - self.clock.monotonic(), self.gateway_wait_s - idle_s)
+            if remaining_s <= 0:
+                return False
+            chunk_s = min(remaining_s, 0.1)
+            msg = self.bus.recv(timeout=chunk_s)
+            if msg is None:
+                idle_s += chunk_s
+            else:
+                self.on_frame(msg)
+        # Corrections from before cycle 0 (a gateway still running from another run) must not
+        # be taken as cycle 0's answer; the drain before each cycle takes care of that.
+        return self.gateway_seen
+
+    def _send(self, frames: Iterable[can.Message]) -> None:
+        for msg in frames:
+            try:
+                self.bus.send(msg)
+            except BUS_LOST_ERRORS as exc:
+                self.bus_lost = describe_bus_error(exc)
+                return
+            except can.CanError:
+                self.send_errors += 1
+                continue
+            name = self._names.get(msg.arbitration_id, hex(msg.arbitration_id))
+            self.sent[name] = self.sent.get(name, 0) + 1
+
+    # ---------------------------------------------------------------------- stats
+    def stats(self) -> dict[str, Any]:
+        """Counters of the run so far, as plain JSON-able data."""
+        ids = {t.__name__: self.codec.frame_id(t) for t in _SENT_TYPES}
+        ids[GatewayCorrection.__name__] = self._correction_id
+        ids[GatewayStatus.__name__] = self.codec.frame_id(GatewayStatus)
+        return {
+            "node": "vehicle",
+            "clock": self.clock_mode,
+            "scenario": self.sim.scenario.name,
+            "period_s": self.sim.dt_s,
+            "cycles": self.cycles,
+            "steps_planned": self.steps,
+            "sent": dict(self.sent),
+            "received": dict(self.received),
+            "send_errors": self.send_errors,
+            "e2e": {
+                GatewayCorrection.__name__: {
+                    status.value: n for status, n in self.correction_counts.items()
+                }
+            },
+            "inactive_corrections": self.inactive_corrections,
+            "commands_applied": self.commands_applied,
+            "commands_missing": self.commands_missing,
+            "stale_corrections": self.stale_corrections,
+            "sync_timeouts": self.sync_timeouts,
+            "overruns": self.overruns,
+            "gateway_modes": {m.name: n for m, n in self.gateway_modes.items()},
+            "max_abs_y_cg_m": self.sim.max_abs_y_cg_m,
+            "bus_lost": self.bus_lost,
+            "failure": self.failure,
+            "frame_ids": ids,
+        }
