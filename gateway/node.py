@@ -339,17 +339,13 @@ class GatewayNode:
                 msg = bus.recv(timeout=self.recv_timeout_s)
                 if msg is None:
                     continue
-                if msg.arbitration_id != self._sync_id or msg.is_extended_id:
-                    pending.append(msg)  # latched at the time of the sync that follows
+                out = self.on_sync_stream(msg, pending)
+                if out is None:
                     continue
-                k = self._accept_sync(msg)
-                if k is None:
-                    continue
+                assert self.last_sync_cycle is not None
+                k = self.last_sync_cycle
                 now_s = k * self.period_s
-                for early in pending:
-                    self.on_frame(early, now_s)
-                pending.clear()
-                self._send(self.cycle(now_s))
+                self._send(out)
                 if self.bus_lost is not None:
                     return
                 end_s = (k + 1) * self.period_s
@@ -359,6 +355,26 @@ class GatewayNode:
             self.bus_lost = describe_bus_error(exc)
         finally:
             self._finish(now_s)
+
+    def on_sync_stream(
+        self, msg: can.Message, pending: list[can.Message]
+    ) -> list[can.Message] | None:
+        """Lock step, one received frame at a time: what :meth:`run_sync` and a replay do.
+
+        Frames before a SimSync wait in ``pending`` and are latched at that sync's time; a
+        usable SimSync runs one cycle and returns its frames to send. Anything else: None.
+        """
+        if msg.arbitration_id != self._sync_id or msg.is_extended_id:
+            pending.append(msg)  # latched at the time of the sync that follows
+            return None
+        k = self._accept_sync(msg)
+        if k is None:
+            return None
+        now_s = k * self.period_s
+        for early in pending:
+            self.on_frame(early, now_s)
+        pending.clear()
+        return self.cycle(now_s)
 
     def _accept_sync(self, msg: can.Message) -> int | None:
         """The cycle number of a usable SimSync, else None (counted either way).

@@ -11,6 +11,7 @@ import importlib
 import sys
 import traceback
 from collections.abc import Sequence
+from typing import NoReturn
 
 from rda.errors import RdaError
 
@@ -18,8 +19,15 @@ from rda.errors import RdaError
 COMMANDS = ("simulate", "design", "vehicle", "gateway", "run", "replay", "report", "hil")
 
 
+class ArgumentParser(argparse.ArgumentParser):
+    """argparse, but a usage mistake is one line (with a pointer to --help), exit status 2."""
+
+    def error(self, message: str) -> NoReturn:
+        self.exit(2, f"{self.prog}: error: {message} (see '{self.prog} --help')\n")
+
+
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(
+    parser = ArgumentParser(
         prog="rda",
         description=(
             "Road-departure avoidance: a CAN gateway running the Driver Decision Estimator and a "
@@ -48,22 +56,27 @@ def _unavailable(name: str, exc: Exception):  # type: ignore[no-untyped-def]
     return run
 
 
-def main(argv: Sequence[str] | None = None) -> int:
-    argv = list(sys.argv[1:] if argv is None else argv)
-    parser = build_parser()
-    args = parser.parse_args(argv)
+def dispatch(parser: argparse.ArgumentParser, argv: Sequence[str] | None, prog: str) -> int:
+    """Parse, run ``args.func``, and turn the project's errors into one line and status 2."""
+    args = parser.parse_args(list(sys.argv[1:] if argv is None else argv))
+    if getattr(args, "command", None):
+        prog = f"{prog} {args.command}"
     try:
         return int(args.func(args) or 0)
     except RdaError as exc:
-        if args.debug:
+        if getattr(args, "debug", False):
             traceback.print_exc()
-        print(f"rda {args.command}: error: {exc}", file=sys.stderr)
+        print(f"{prog}: error: {exc}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
         return 130
     except BrokenPipeError:  # e.g. `rda report LOG | head`: the reader has gone, not an error
         sys.stderr.close()
         return 0
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    return dispatch(build_parser(), argv, "rda")
 
 
 if __name__ == "__main__":

@@ -12,13 +12,12 @@ import json
 import signal
 import sys
 import threading
-import traceback
 from collections.abc import Callable, Iterator, Sequence
 from pathlib import Path
 from types import FrameType
 from typing import Any
 
-from rda.errors import RdaError, UsageError
+from rda.errors import UsageError
 
 DESCRIPTION = """\
 Run the road-departure avoidance gateway (Alirezaei et al., IFAC 2011) as a CAN node. It reads
@@ -201,20 +200,13 @@ def standalone_main(
     argv: Sequence[str] | None = None,
 ) -> int:
     """``python -m PACKAGE``: the subcommand's own parser, with ``rda``'s error handling."""
-    parser = argparse.ArgumentParser(
+    from rda.cli import ArgumentParser, dispatch
+
+    parser = ArgumentParser(
         prog=prog, description=description, formatter_class=argparse.RawDescriptionHelpFormatter
     )
     configure_parser(parser)
-    args = parser.parse_args(sys.argv[1:] if argv is None else list(argv))
-    try:
-        return int(args.func(args) or 0)
-    except RdaError as exc:
-        if getattr(args, "debug", False):
-            traceback.print_exc()
-        print(f"{prog}: error: {exc}", file=sys.stderr)
-        return 2
-    except KeyboardInterrupt:
-        return 130
+    return dispatch(parser, argv, prog)
 
 
 def main(argv: Sequence[str] | None = None) -> int:

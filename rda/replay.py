@@ -1,0 +1,93 @@
+"""Bit-exact replay of a lock-step log through the gateway's own logic.
+
+The logged input frames (and SimSync frames) are fed, in log order, to a fresh
+:class:`gateway.node.GatewayNode` with no bus, exactly as its sync loop feeds them; its output
+frames are compared byte for byte with the GatewayCorrection and GatewayStatus frames in the
+log. The "hello" status frames a gateway sends before the first SimSync are replayed where
+the log has them (how many there are depends on wall time; what they hold does not).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import can
+
+from dbc.codec import Codec, GatewayCorrection, GatewayStatus, SimSync
+from gateway.clock import FakeClock
+from gateway.control_law import ControlLaw, LawConfig, Method
+from gateway.controller import ControllerBank
+from gateway.node import GatewayNode, gateway_receive_ids
+from rda.errors import UsageError
+
+
+@dataclass
+class Mismatch:
+    index: int  #: position among the compared gateway frames
+    cycle: int | None
+    expected: can.Message | None  #: from the log
+    produced: can.Message | None  #: by the replayed gateway
+
+
+@dataclass
+class ReplayResult:
+    compared: int
+    cycles: int
+    mismatches: list[Mismatch] = field(default_factory=list)
+
+    @property
+    def ok(self) -> bool:
+        return not self.mismatches and self.compared > 0
+
+
+def _same(a: can.Message, b: can.Message) -> bool:
+    return (
+        a.arbitration_id == b.arbitration_id
+        and a.is_extended_id == b.is_extended_id
+        and a.dlc == b.dlc
+        and bytes(a.data) == bytes(b.data)
+    )
+
+
+def replay(
+    frames: list[can.Message], codec: Codec, bank: ControllerBank, method: Method
+) -> ReplayResult:
+    sync_id = codec.frame_id(SimSync)
+    inputs = set(gateway_receive_ids(codec))
+    status_id = codec.frame_id(GatewayStatus)
+    outputs = {codec.frame_id(GatewayCorrection), status_id}
+    if not any(m.arbitration_id == sync_id for m in frames):
+        raise UsageError(
+            "the log has no SimSync frames: replay needs a lock-step (--clock sync) run"
+        )
+    node = GatewayNode(None, codec, ControlLaw(bank, LawConfig(method=method)), FakeClock())
+    pending: list[can.Message] = []
+    expected: list[tuple[int | None, can.Message]] = []
+    produced: list[tuple[int | None, can.Message]] = []
+    synced = False
+    for msg in frames:
+        fid = msg.arbitration_id
+        if fid in outputs and not msg.is_extended_id:
+            expected.append((node.last_sync_cycle, msg))
+            if not synced and fid == status_id:  # a hello, sent by run_sync until the first sync
+                produced.append((None, node.status_frame(0.0)))
+            continue
+        if fid not in inputs:
+            continue  # the gateway's kernel filter would have dropped it
+        out = node.on_sync_stream(msg, pending)
+        if fid == sync_id:
+            synced = synced or node.last_sync_cycle is not None
+        if out:
+            produced.extend((node.last_sync_cycle, m) for m in out)
+    last = node.last_sync_cycle or 0
+    produced.extend((last, m) for m in node.shutdown_frames((last + 1) * node.period_s))
+    result = ReplayResult(compared=len(expected), cycles=node.cycles)
+    for i in range(max(len(expected), len(produced))):
+        exp = expected[i] if i < len(expected) else None
+        got = produced[i] if i < len(produced) else None
+        if exp is None or got is None or not _same(exp[1], got[1]):
+            cycle = (exp or got or (None, None))[0]
+            result.mismatches.append(
+                Mismatch(i, cycle, exp[1] if exp else None, got[1] if got else None)
+            )
+    return result

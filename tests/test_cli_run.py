@@ -1,0 +1,178 @@
+"""``rda run``, ``rda report`` and ``rda replay`` as a user runs them, and their logs."""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import can
+import pytest
+
+from rda.trace import CSV_COLUMNS
+from tests.cli_util import assert_usage_error, rda
+
+SIMULATE_KEYS = (
+    "departed", "max_abs_y_cg_m", "max_abs_y_la_m", "max_abs_correction_rad",
+    "correction_before_first_unsafe_rad", "residual_correction_rad", "intervention_time_s",
+    "y_L_m", "road_border_m",
+)  # fmt: skip
+
+
+def rda_processes() -> set[int]:
+    """PIDs of hub and node processes of this project now running."""
+    pids = set()
+    for entry in Path("/proc").iterdir():
+        if not entry.name.isdigit():
+            continue
+        try:
+            cmd = (entry / "cmdline").read_bytes().replace(b"\0", b" ")
+        except OSError:
+            continue
+        if b"can_remote" in cmd or b"rda.cli gateway" in cmd or b"rda.cli vehicle" in cmd:
+            pids.add(int(entry.name))
+    return pids
+
+
+@pytest.fixture(scope="module")
+def fig10_log(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, dict]:
+    d = tmp_path_factory.mktemp("run")
+    log, js, png = d / "fig10.log", d / "s.json", d / "p.png"
+    out = rda(
+        "run", "--transport", "virtual", "--scenario", "fig10", "--log", str(log),
+        "--summary-json", str(js), "--plot", str(png),
+    )  # fmt: skip
+    assert out.returncode == 0, out.stderr
+    assert "stayed on the road" in out.stdout and "GatewayCorrection" in out.stdout
+    assert png.read_bytes()[:4] == b"\x89PNG"
+    return log, json.loads(js.read_text())
+
+
+def test_run_summary_has_simulate_keys_frame_counts_and_overruns(fig10_log: tuple) -> None:
+    _, s = fig10_log
+    for key in (*SIMULATE_KEYS, "frames_per_id", "overruns", "gateway_sent", "vehicle_sent"):
+        assert key in s, key
+    assert s["departed"] is False
+    assert s["correction_before_first_unsafe_rad"] == 0.0
+    assert s["frames_per_id"]["0x100 GatewayCorrection"] == 1501  # 1500 cycles + shutdown
+    assert s["frames_per_id"]["0x140 CameraLane"] == 375  # 25 Hz for 15 s
+    assert s["e2e_errors"] == {}
+
+
+def test_log_decodes_completely_with_python_can_and_cantools(fig10_log: tuple) -> None:
+    log, s = fig10_log
+    with can.LogReader(str(log)) as reader:
+        frames = list(reader)
+    assert len(frames) == s["frames"]
+    dbc = Path(__file__).parent.parent / "dbc" / "rda.dbc"
+    with log.open() as fh:
+        out = subprocess.run(
+            [sys.executable, "-m", "cantools", "decode", str(dbc)],
+            stdin=fh, capture_output=True, text=True, timeout=120,
+        )  # fmt: skip
+    assert out.returncode == 0, out.stderr
+    decoded = [ln for ln in out.stdout.splitlines() if ln.endswith(" ::")]
+    assert len(decoded) == len(frames)
+    assert "Unknown" not in out.stdout and "error" not in out.stdout.lower()
+
+
+def test_report_writes_the_simulate_csv_columns(fig10_log: tuple, tmp_path: Path) -> None:
+    log, s = fig10_log
+    csv_path = tmp_path / "r.csv"
+    out = rda("report", str(log), "--csv", str(csv_path), "--plot", str(tmp_path / "r.png"))
+    assert out.returncode == 0, out.stderr
+    assert csv_path.read_text().splitlines()[0].split(",")[: len(CSV_COLUMNS)] == list(CSV_COLUMNS)
+    assert len(csv_path.read_text().splitlines()) == 1 + 1500
+
+
+def test_replay_is_bit_exact(fig10_log: tuple) -> None:
+    out = rda("replay", str(fig10_log[0]))
+    assert out.returncode == 0, out.stdout
+    assert "bit-exact" in out.stdout
+
+
+def test_replay_finds_a_tampered_correction(fig10_log: tuple, tmp_path: Path) -> None:
+    lines = fig10_log[0].read_text().splitlines()
+    i = next(k for k, ln in enumerate(lines) if " 100#" in ln and k > 2000)
+    head, data = lines[i].rsplit("#", 1)
+    lines[i] = f"{head}#{data[:4]}FF{data[6:]}"  # one byte of the angle
+    bad = tmp_path / "tampered.log"
+    bad.write_text("\n".join(lines) + "\n")
+    out = rda("replay", str(bad))
+    assert out.returncode == 1
+    assert "mismatch" in out.stdout and "MISMATCHES" in out.stdout
+
+
+def test_replay_with_the_wrong_method_mismatches(fig10_log: tuple) -> None:
+    assert rda("replay", str(fig10_log[0]), "--method", "direct").returncode == 1
+
+
+def test_two_process_run_over_the_remote_hub_leaves_nothing_running(tmp_path: Path) -> None:
+    before = rda_processes()
+    js = tmp_path / "s.json"
+    out = rda(
+        "run", "--transport", "remote", "--scenario", "fig9", "--duration", "3",
+        "--log", str(tmp_path / "r.log"), "--summary-json", str(js),
+    )  # fmt: skip
+    assert out.returncode == 0, out.stderr
+    s = json.loads(js.read_text())
+    assert s["transport"] == "remote"
+    assert s["frames_per_id"]["0x500 SimSync"] == 300
+    assert s["gateway_sent"]["GatewayCorrection"] == 301
+    assert rda_processes() <= before
+
+
+def test_failed_start_of_a_node_is_one_line_and_leaves_no_orphans(tmp_path: Path) -> None:
+    bank = json.loads(
+        (Path(__file__).parent.parent / "gateway/data/controller_bank.json").read_text()
+    )
+    for band in bank["bands"]:
+        band["discrete"]["dt"] = 0.02  # the gateway refuses a controller not at its 10 ms
+    bad = tmp_path / "k.json"
+    bad.write_text(json.dumps(bank))
+    before = rda_processes()
+    out = rda(
+        "run", "--transport", "remote", "--scenario", "fig9", "--duration", "1",
+        "--controller", str(bad), "--log", str(tmp_path / "x.log"),
+    )  # fmt: skip
+    assert_usage_error(out, "gateway")
+    assert rda_processes() <= before
+
+
+@pytest.mark.parametrize(
+    ("args", "needles"),
+    [
+        (["gateway", "--interface", "nosuchbus", "--channel", "x"], ["nosuchbus"]),
+        (["vehicle", "--interface", "socketcan", "--channel", "vcan9"], ["socketcan"]),
+        (["run", "--transport", "socketcan", "--channel", "vcan9"], ["socketcan"]),
+        (["report", "/nonexistent/run.log"], ["does not exist"]),
+        (["replay", "/nonexistent/run.log"], ["does not exist"]),
+        (["run", "--scenario", "nope"], ["unknown scenario"]),
+    ],
+)
+def test_bad_input_is_one_line_exit_2(args: list[str], needles: list[str]) -> None:
+    assert_usage_error(rda(*args, timeout=60), *needles)
+
+
+def test_gateway_without_any_bus_configuration(tmp_path: Path) -> None:
+    env = {k: v for k, v in os.environ.items() if not k.startswith("CAN_")}
+    env["HOME"] = str(tmp_path)  # no ~/.canrc
+    out = subprocess.run(
+        [sys.executable, "-m", "rda.cli", "gateway"], capture_output=True, text=True,
+        timeout=60, env=env, cwd=tmp_path,
+    )  # fmt: skip
+    assert_usage_error(out)
+
+
+def test_corrupt_log_and_bad_dbc(tmp_path: Path) -> None:
+    junk = tmp_path / "junk.log"
+    junk.write_text("this is not a candump log\n(12) vcan0 ZZZ#GG\n")
+    assert_usage_error(rda("report", str(junk)), "junk.log")
+    assert_usage_error(rda("replay", str(junk)), "junk.log")
+    dbc = tmp_path / "bad.dbc"
+    dbc.write_text("BO_ what is this\n")
+    log = tmp_path / "ok.log"
+    log.write_text("(1.0) vcan0 100#0000000000000000\n")
+    assert_usage_error(rda("report", str(log), "--dbc", str(dbc)), "bad.dbc")
