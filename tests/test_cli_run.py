@@ -79,7 +79,7 @@ def test_log_decodes_completely_with_python_can_and_cantools(fig10_log: tuple) -
 
 
 def test_report_writes_the_simulate_csv_columns(fig10_log: tuple, tmp_path: Path) -> None:
-    log, s = fig10_log
+    log, _ = fig10_log
     csv_path = tmp_path / "r.csv"
     out = rda("report", str(log), "--csv", str(csv_path), "--plot", str(tmp_path / "r.png"))
     assert out.returncode == 0, out.stderr
