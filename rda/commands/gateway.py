@@ -1,22 +1,24 @@
 """``rda gateway`` (also ``python -m gateway``): run the RDA gateway node on a CAN bus.
 
-The helpers at the bottom (signals, stats file, the standalone entry point) are shared with
-``rda vehicle``.
 """
 
 from __future__ import annotations
 
 import argparse
-import contextlib
-import json
-import signal
 import sys
-import threading
-from collections.abc import Callable, Iterator, Sequence
+from collections.abc import Sequence
 from pathlib import Path
-from types import FrameType
 from typing import Any
 
+from rda.commands.node_common import (
+    CLOCKS,
+    add_debug_argument,
+    add_stats_argument,
+    check_duration,
+    check_stats_path,
+    run_node,
+    standalone_main,
+)
 from rda.errors import UsageError
 
 DESCRIPTION = """\
@@ -36,7 +38,6 @@ The bus comes from --interface/--channel/--bitrate, else python-can's configurat
 """
 
 METHODS = ("proposed", "direct", "indirect", "none")
-CLOCKS = ("wall", "sync")
 
 
 def add_subparser(sub: Any) -> None:
@@ -113,13 +114,10 @@ def run(args: argparse.Namespace) -> int:
         node = GatewayNode(
             bus, codec, law, MonotonicClock(), clock_mode=args.clock, duration_s=args.duration
         )
-        stop = threading.Event()
-        with stop_on_signals(stop):
-            node.run(stop)
-    finally:
+    except BaseException:
         shutdown_bus(bus)
-    stats = node.stats()
-    write_stats(args.stats_json, stats)
+        raise
+    stats = run_node(node, bus, args.stats_json)
     print(
         f"rda gateway: {stats['cycles']} cycles, modes "
         f"{ {k: v for k, v in stats['mode_cycles'].items() if v} }, overruns "
@@ -130,83 +128,6 @@ def run(args: argparse.Namespace) -> int:
         print(f"rda gateway: error: CAN bus lost: {node.bus_lost}", file=sys.stderr)
         return 1
     return 0
-
-
-# --- shared by the node commands -----------------------------------------------------------
-
-
-def add_stats_argument(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument(
-        "--stats-json",
-        type=Path,
-        metavar="PATH",
-        default=None,
-        help="on exit, write the node's counters (frames sent/received per ID, E2E results, "
-        "...) to PATH as JSON",
-    )
-
-
-def add_debug_argument(parser: argparse.ArgumentParser) -> None:
-    # SUPPRESS: `rda --debug gateway` must not be reset to False by the subcommand's default.
-    parser.add_argument(
-        "--debug", action="store_true", default=argparse.SUPPRESS, help="show tracebacks"
-    )
-
-
-def check_duration(duration_s: float | None) -> None:
-    if duration_s is not None and not duration_s > 0:
-        raise UsageError(f"expected --duration > 0 s, but got {duration_s:g}")
-
-
-def check_stats_path(path: Path | None) -> None:
-    if path is not None and not path.parent.is_dir():
-        raise UsageError(f"--stats-json: folder {path.parent} does not exist")
-
-
-def write_stats(path: Path | None, stats: dict[str, Any]) -> None:
-    if path is None:
-        return
-    try:
-        path.write_text(json.dumps(stats, indent=1) + "\n")
-    except OSError as exc:
-        raise UsageError(f"cannot write --stats-json {path}: {exc.strerror or exc}") from exc
-
-
-@contextlib.contextmanager
-def stop_on_signals(stop: threading.Event) -> Iterator[None]:
-    """SIGINT and SIGTERM set ``stop`` (the node then shuts down cleanly) while inside.
-
-    Only the main thread can install handlers; elsewhere this does nothing.
-    """
-    if threading.current_thread() is not threading.main_thread():
-        yield
-        return
-
-    def handler(signum: int, frame: FrameType | None) -> None:
-        stop.set()
-
-    previous = {sig: signal.signal(sig, handler) for sig in (signal.SIGINT, signal.SIGTERM)}
-    try:
-        yield
-    finally:
-        for sig, old in previous.items():
-            signal.signal(sig, old)
-
-
-def standalone_main(
-    prog: str,
-    description: str,
-    configure_parser: Callable[[argparse.ArgumentParser], None],
-    argv: Sequence[str] | None = None,
-) -> int:
-    """``python -m PACKAGE``: the subcommand's own parser, with ``rda``'s error handling."""
-    from rda.cli import ArgumentParser, dispatch
-
-    parser = ArgumentParser(
-        prog=prog, description=description, formatter_class=argparse.RawDescriptionHelpFormatter
-    )
-    configure_parser(parser)
-    return dispatch(parser, argv, prog)
 
 
 def main(argv: Sequence[str] | None = None) -> int:

@@ -5,19 +5,17 @@ from __future__ import annotations
 import argparse
 import math
 import sys
-import threading
 from collections.abc import Sequence
 from typing import Any
 
-from rda.commands.gateway import (
+from rda.commands.node_common import (
     CLOCKS,
     add_debug_argument,
     add_stats_argument,
     check_duration,
     check_stats_path,
+    run_node,
     standalone_main,
-    stop_on_signals,
-    write_stats,
 )
 from rda.errors import UsageError
 
@@ -188,13 +186,10 @@ def run(args: argparse.Namespace) -> int:
             sync_timeout_s=args.sync_timeout,
             gateway_wait_s=args.gateway_wait,
         )
-        stop = threading.Event()
-        with stop_on_signals(stop):
-            node.run(stop)
-    finally:
+    except BaseException:
         shutdown_bus(bus)
-    stats = node.stats()
-    write_stats(args.stats_json, stats)
+        raise
+    stats = run_node(node, bus, args.stats_json)
     print(
         f"rda vehicle: {scenario.name}, {stats['cycles']}/{stats['steps_planned']} cycles, "
         f"sync timeouts {stats['sync_timeouts']}, commands applied {stats['commands_applied']}, "

@@ -1,0 +1,107 @@
+"""What ``rda gateway`` and ``rda vehicle`` share: common options, the stats file, signal
+handling, the run-until-stopped wrapper and the ``python -m PACKAGE`` entry point."""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+import json
+import signal
+import threading
+from collections.abc import Callable, Iterator, Sequence
+from pathlib import Path
+from types import FrameType
+from typing import Any
+
+from rda.errors import UsageError
+
+CLOCKS = ("wall", "sync")
+
+
+def add_stats_argument(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument(
+        "--stats-json",
+        type=Path,
+        metavar="PATH",
+        default=None,
+        help="on exit, write the node's counters (frames sent/received per ID, E2E results, "
+        "...) to PATH as JSON",
+    )
+
+
+def add_debug_argument(parser: argparse.ArgumentParser) -> None:
+    # SUPPRESS: `rda --debug gateway` must not be reset to False by the subcommand's default.
+    parser.add_argument(
+        "--debug", action="store_true", default=argparse.SUPPRESS, help="show tracebacks"
+    )
+
+
+def check_duration(duration_s: float | None) -> None:
+    if duration_s is not None and not duration_s > 0:
+        raise UsageError(f"expected --duration > 0 s, but got {duration_s:g}")
+
+
+def check_stats_path(path: Path | None) -> None:
+    if path is not None and not path.parent.is_dir():
+        raise UsageError(f"--stats-json: folder {path.parent} does not exist")
+
+
+def write_stats(path: Path | None, stats: dict[str, Any]) -> None:
+    if path is None:
+        return
+    try:
+        path.write_text(json.dumps(stats, indent=1) + "\n")
+    except OSError as exc:
+        raise UsageError(f"cannot write --stats-json {path}: {exc.strerror or exc}") from exc
+
+
+@contextlib.contextmanager
+def stop_on_signals(stop: threading.Event) -> Iterator[None]:
+    """SIGINT and SIGTERM set ``stop`` (the node then shuts down cleanly) while inside.
+
+    Only the main thread can install handlers; elsewhere this does nothing.
+    """
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+
+    def handler(signum: int, frame: FrameType | None) -> None:
+        stop.set()
+
+    previous = {sig: signal.signal(sig, handler) for sig in (signal.SIGINT, signal.SIGTERM)}
+    try:
+        yield
+    finally:
+        for sig, old in previous.items():
+            signal.signal(sig, old)
+
+
+def standalone_main(
+    prog: str,
+    description: str,
+    configure_parser: Callable[[argparse.ArgumentParser], None],
+    argv: Sequence[str] | None = None,
+) -> int:
+    """``python -m PACKAGE``: the subcommand's own parser, with ``rda``'s error handling."""
+    from rda.cli import ArgumentParser, dispatch
+
+    parser = ArgumentParser(
+        prog=prog, description=description, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
+    configure_parser(parser)
+    return dispatch(parser, argv, prog)
+
+
+def run_node(node: Any, bus: Any, stats_json: Path | None) -> dict[str, Any]:
+    """Run a node until it finishes or SIGINT/SIGTERM, shut its bus down, write its stats."""
+    from rda.transport import shutdown_bus
+
+    try:
+        stop = threading.Event()
+        with stop_on_signals(stop):
+            node.run(stop)
+    finally:
+        shutdown_bus(bus)
+    stats: dict[str, Any] = node.stats()
+    write_stats(stats_json, stats)
+    return stats
