@@ -21,13 +21,12 @@ from __future__ import annotations
 
 import math
 import threading
-from collections.abc import Callable, Iterator, Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
 import can
 import numpy as np
-import pytest
 from numpy.typing import NDArray
 
 from dbc.codec import (
@@ -311,28 +310,3 @@ def check_lockstep_complete(run: BusRun, steps: int) -> None:
     frames = [d.frame for d in last if d is not None]
     assert GatewayCorrection(0.0, False) in frames
     assert any(isinstance(f, GatewayStatus) and f.mode.name == "OFF" for f in frames)
-
-
-def no_bus_left_open(monkeypatch: pytest.MonkeyPatch) -> Iterator[None]:
-    """Fail a test that leaves a bus open (python-can's own test habit).
-
-    A generator for an autouse fixture of each test module::
-
-        @pytest.fixture(autouse=True)
-        def _no_bus_left_open(monkeypatch):
-            yield from no_bus_left_open(monkeypatch)
-    """
-    created: list[can.BusABC] = []
-    original_init = can.BusABC.__init__
-
-    def recording_init(self: can.BusABC, *args: Any, **kwargs: Any) -> None:
-        original_init(self, *args, **kwargs)
-        created.append(self)
-
-    monkeypatch.setattr(can.BusABC, "__init__", recording_init)
-    yield
-    left_open = [bus for bus in created if not bus._is_shutdown]
-    for bus in left_open:
-        shutdown_bus(bus)
-    if left_open:
-        pytest.fail(f"the test left {len(left_open)} bus(es) open: {left_open}")

@@ -33,7 +33,6 @@ from tests.bus_scenarios import (
     BusFactory,
     check_fig10_reproduces_offline,
     check_lockstep_complete,
-    no_bus_left_open,
     run_lockstep,
 )
 from vehicle_sim.node import VehicleNode, vehicle_receive_ids
@@ -43,11 +42,6 @@ from vehicle_sim.simulator import VehicleSimulator
 
 CODEC = Codec.default()
 HANG_S = 300.0  # only bounds a hang
-
-
-@pytest.fixture(autouse=True)
-def _no_bus_left_open(monkeypatch: pytest.MonkeyPatch) -> Iterator[None]:
-    yield from no_bus_left_open(monkeypatch)
 
 
 @pytest.fixture(scope="module")

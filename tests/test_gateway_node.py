@@ -39,17 +39,11 @@ from gateway.inputs import TIMEOUT_CYCLES, GatewayInputs
 from gateway.node import GatewayNode, gateway_receive_ids
 from rda import cli
 from rda.transport import open_bus, shutdown_bus
-from tests.bus_scenarios import no_bus_left_open
 
 DEG = math.pi / 180.0
 PERIOD_S = 0.01
 CODEC = Codec.default()
 BANK = load_bank()
-
-
-@pytest.fixture(autouse=True)
-def _no_bus_left_open(monkeypatch: pytest.MonkeyPatch) -> Iterator[None]:
-    yield from no_bus_left_open(monkeypatch)
 
 
 def law(method: Method = Method.PROPOSED) -> ControlLaw:

@@ -38,25 +38,6 @@ REPO = Path(__file__).resolve().parents[1]
 RECV_TIMEOUT_S = 10.0  # only bounds a hang when a frame is lost; never a pass/fail threshold
 
 
-@pytest.fixture(autouse=True)
-def no_bus_left_open(monkeypatch: pytest.MonkeyPatch) -> Iterator[None]:
-    """Fail any test that leaves a bus open (python-can's own test habit)."""
-    created: list[can.BusABC] = []
-    original_init = can.BusABC.__init__
-
-    def recording_init(self: can.BusABC, *args: Any, **kwargs: Any) -> None:
-        original_init(self, *args, **kwargs)
-        created.append(self)
-
-    monkeypatch.setattr(can.BusABC, "__init__", recording_init)
-    yield
-    left_open = [bus for bus in created if not bus._is_shutdown]
-    for bus in left_open:
-        shutdown_bus(bus)
-    if left_open:
-        pytest.fail(f"the test left {len(left_open)} bus(es) open: {left_open}")
-
-
 @pytest.fixture
 def no_can_config(monkeypatch: pytest.MonkeyPatch, tmp_path: Path) -> None:
     """Hide python-can's configuration: no environment variables, no config files."""

@@ -34,7 +34,6 @@ from dbc.e2e import Counter
 from gateway.clock import FakeClock, MonotonicClock
 from rda import cli
 from rda.transport import open_bus, shutdown_bus
-from tests.bus_scenarios import no_bus_left_open
 from vehicle_sim.actuator import ActuatorConfig
 from vehicle_sim.node import VehicleNode, vehicle_receive_ids
 from vehicle_sim.params import NOMINAL
@@ -47,11 +46,6 @@ CODEC = Codec.default()
 HANG_S = 60.0  # only bounds a hang
 
 Answer = Callable[[int], list[can.Message]]
-
-
-@pytest.fixture(autouse=True)
-def _no_bus_left_open(monkeypatch: pytest.MonkeyPatch) -> Iterator[None]:
-    yield from no_bus_left_open(monkeypatch)
 
 
 def decode(msg: can.Message) -> Frame:

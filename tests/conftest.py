@@ -1,0 +1,30 @@
+"""Fixtures for every test."""
+
+from __future__ import annotations
+
+from collections.abc import Iterator
+from typing import Any
+
+import can
+import pytest
+
+
+@pytest.fixture(autouse=True)
+def no_bus_left_open(monkeypatch: pytest.MonkeyPatch) -> Iterator[None]:
+    """Fail any test that leaves a CAN bus open (python-can's own test habit)."""
+    from rda.transport import shutdown_bus
+
+    created: list[can.BusABC] = []
+    original_init = can.BusABC.__init__
+
+    def recording_init(self: can.BusABC, *args: Any, **kwargs: Any) -> None:
+        original_init(self, *args, **kwargs)
+        created.append(self)
+
+    monkeypatch.setattr(can.BusABC, "__init__", recording_init)
+    yield
+    left_open = [bus for bus in created if not bus._is_shutdown]
+    for bus in left_open:
+        shutdown_bus(bus)
+    if left_open:
+        pytest.fail(f"the test left {len(left_open)} bus(es) open: {left_open}")
