@@ -13,7 +13,7 @@ import os
 import signal
 import subprocess
 import sys
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from typing import IO
 
 
@@ -68,3 +68,17 @@ def parent_death_signal(parent_pid: int) -> Callable[[], None] | None:
             os.kill(os.getpid(), signal.SIGKILL)
 
     return preexec
+
+
+def spawn(argv: Sequence[str]) -> subprocess.Popen[bytes]:
+    """Start ``argv`` in its own process group, output (stdout + stderr) on a pipe, and set to
+    receive SIGTERM if this process dies."""
+    return subprocess.Popen(
+        list(argv),
+        stdin=subprocess.DEVNULL,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.STDOUT,
+        env={**os.environ, "PYTHONUNBUFFERED": "1"},
+        process_group=0,
+        preexec_fn=parent_death_signal(os.getpid()),
+    )

@@ -14,7 +14,6 @@ from __future__ import annotations
 
 import contextlib
 import json
-import os
 import subprocess
 import sys
 import tempfile
@@ -29,7 +28,7 @@ from typing import Any, Literal
 
 import can
 
-from rda.child import collect_lines, parent_death_signal, terminate
+from rda.child import collect_lines, spawn, terminate
 from rda.errors import StartupError, UsageError
 from rda.transport import RemoteHub, Transport, TransportRequest, choose_transport, shutdown_bus
 
@@ -190,15 +189,7 @@ class _Child:
 
 
 def _spawn(name: str, argv: Sequence[str]) -> _Child:
-    proc = subprocess.Popen(
-        list(argv),
-        stdin=subprocess.DEVNULL,
-        stdout=subprocess.PIPE,
-        stderr=subprocess.STDOUT,
-        env={**os.environ, "PYTHONUNBUFFERED": "1"},
-        process_group=0,
-        preexec_fn=parent_death_signal(os.getpid()),
-    )
+    proc = spawn(argv)
     child = _Child(name, proc)
     assert proc.stdout is not None
     threading.Thread(

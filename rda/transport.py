@@ -60,7 +60,6 @@ from __future__ import annotations
 import argparse
 import collections
 import contextlib
-import os
 import re
 import socket
 import subprocess
@@ -78,7 +77,7 @@ import can
 import can.cli
 from can.exceptions import CanInterfaceNotImplementedError
 
-from rda.child import collect_lines, parent_death_signal, terminate
+from rda.child import collect_lines, spawn, terminate
 from rda.errors import StartupError, UsageError
 
 __all__ = [
@@ -528,15 +527,7 @@ class RemoteHub:
         ]  # fmt: skip
         self._output.clear()
         try:
-            proc = subprocess.Popen(
-                command,
-                stdin=subprocess.DEVNULL,
-                stdout=subprocess.PIPE,
-                stderr=subprocess.STDOUT,
-                env={**os.environ, "PYTHONUNBUFFERED": "1"},
-                process_group=0,
-                preexec_fn=parent_death_signal(os.getpid()),
-            )
+            proc = spawn(command)
         except OSError as exc:
             raise StartupError(f"remote hub: cannot run {self.python}: {_one_line(exc)}") from exc
         self._proc = proc
