@@ -84,6 +84,8 @@ def decode_log(
     t0 = frames[0].timestamp if frames else 0.0
     answered = True  # lock-step: only the first correction after each SimSync is the cycle's
     last_mode_off = False
+    stamps: list[float] = []  # receive time of each row's correction
+    truth_span = [math.inf, -math.inf]  # when the simulator was publishing
     for msg, dec in _decoded(frames, codec):
         stats.frames += 1
         stats.per_id[msg.arbitration_id] += 1
@@ -105,6 +107,8 @@ def decode_log(
             last_mode_off = f.mode == GatewayMode.OFF
             stats.max_overrun_count = max(stats.max_overrun_count, f.overrun_count)
         elif isinstance(f, SimTruth):
+            truth_span[0] = min(truth_span[0], msg.timestamp)
+            truth_span[1] = max(truth_span[1], msg.timestamp)
             latest["ycg"] = f.y_cg_m
             latest["true"] = f.y_la_desired_true_m
         elif isinstance(f, SimSync):
@@ -117,6 +121,7 @@ def decode_log(
                     continue  # the shutdown frame, or a second answer to one sync
                 answered = True
             t = cyc * dt_s if not math.isnan(cyc) else msg.timestamp - t0
+            stamps.append(msg.timestamp)
             rows.append(
                 (
                     t,
@@ -128,8 +133,15 @@ def decode_log(
                     latest["true"],
                 )
             )
-    if last_mode_off and math.isnan(latest["cycle"]) and rows:
-        rows.pop()  # wall clock: the gateway's last zero correction at shutdown
+    if math.isnan(latest["cycle"]):
+        if last_mode_off and rows:
+            rows.pop()  # wall clock: the gateway's last zero correction at shutdown
+            stamps.pop()
+        if truth_span[0] <= truth_span[1]:
+            # Wall clock, simulated car: only while the car was on the bus (the gateway may
+            # have started before it and stopped after it).
+            keep = [i for i, ts in enumerate(stamps) if truth_span[0] <= ts <= truth_span[1]]
+            rows = [rows[i] for i in keep]
     if not rows:
         raise UsageError("the log holds no GatewayCorrection frames to build a trace from")
     a = np.array(rows, dtype=float)
