@@ -1,0 +1,126 @@
+"""The frames of the wire contract as SI-unit dataclasses, and their enums.
+
+Pure data: no encoding here (that is :mod:`dbc.codec`), so any module can name a frame
+without pulling in cantools.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from enum import IntEnum, IntFlag
+from typing import TypeAlias
+
+
+class ActuatorState(IntEnum):
+    """``EPS_State`` (VAL_ table in the DBC)."""
+
+    IDLE = 0
+    ACTIVE = 1
+    TIMEOUT_ZERO = 2  # command timed out: correction ramped to zero
+    FAULT = 3
+
+
+class GatewayMode(IntEnum):
+    """``GWS_Mode`` (VAL_ table in the DBC)."""
+
+    OFF = 0
+    STANDBY = 1
+    ACTIVE = 2
+    DEGRADED = 3
+    FAULT = 4
+
+
+class Faults(IntFlag):
+    """Gateway fault bits; each is one 1-bit ``GWS_Flt*`` signal in GatewayStatus."""
+
+    NONE = 0
+    CAMERA_TIMEOUT = 1 << 0
+    STEERING_TIMEOUT = 1 << 1
+    SPEED_TIMEOUT = 1 << 2
+    ACTUATOR_TIMEOUT = 1 << 3
+    E2E_ERROR = 1 << 4
+    OVERRUN = 1 << 5
+
+
+@dataclass(frozen=True, slots=True)
+class SteeringAngle:
+    """Driver's front-wheel angle (SAS, 10 ms)."""
+
+    delta_driver_rad: float
+    valid: bool = True
+
+
+@dataclass(frozen=True, slots=True)
+class CameraLane:
+    """Lane offset y_la at the look-ahead distance (camera, 40 ms)."""
+
+    y_la_m: float
+    look_ahead_m: float
+    quality: int = 3  # 0 none .. 3 high
+    valid: bool = True
+
+
+@dataclass(frozen=True, slots=True)
+class VehicleSpeed:
+    """Vehicle longitudinal speed (VCU, 20 ms)."""
+
+    speed_mps: float
+    valid: bool = True
+
+
+@dataclass(frozen=True, slots=True)
+class ActuatorStatus:
+    """Correction angle the steering actuator applies, and its state (10 ms)."""
+
+    delta_applied_rad: float
+    state: ActuatorState
+    saturated: bool = False
+    rate_limited: bool = False
+
+
+@dataclass(frozen=True, slots=True)
+class GatewayCorrection:
+    """Correction angle command from the gateway (10 ms)."""
+
+    delta_correction_rad: float
+    active: bool
+
+
+@dataclass(frozen=True, slots=True)
+class GatewayStatus:
+    """Gateway mode, faults and the DDE estimate y_la_d_hat (100 ms)."""
+
+    mode: GatewayMode
+    faults: Faults
+    overrun_count: int
+    y_la_desired_est_m: float
+
+
+@dataclass(frozen=True, slots=True)
+class SimSync:
+    """Lock-step cycle marker from the simulator (one per gateway period)."""
+
+    cycle: int
+
+
+@dataclass(frozen=True, slots=True)
+class SimTruth:
+    """Ground truth from the simulator (every period), for test benches and summaries only.
+
+    No node may use it for control: a real car has no such frame.
+    """
+
+    y_cg_m: float  #: true lateral offset of the centre of gravity
+    y_la_desired_true_m: float  #: the shadow plant's y_la: the driver's true desired path
+
+
+Frame: TypeAlias = (
+    SteeringAngle
+    | CameraLane
+    | VehicleSpeed
+    | ActuatorStatus
+    | GatewayCorrection
+    | GatewayStatus
+    | SimSync
+    | SimTruth
+)
