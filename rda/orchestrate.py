@@ -30,7 +30,8 @@ import can
 
 from rda.child import collect_lines, spawn, terminate
 from rda.errors import StartupError, UsageError
-from rda.transport import RemoteHub, Transport, TransportRequest, choose_transport, shutdown_bus
+from rda.remote_hub import RemoteHub
+from rda.transport import Transport, TransportRequest, choose_transport, shutdown_bus
 
 
 @dataclass(frozen=True)

@@ -28,7 +28,8 @@ from gateway.clock import MonotonicClock
 from gateway.control_law import ControlLaw, LawConfig
 from gateway.controller import load_bank
 from gateway.node import GatewayNode, gateway_receive_ids
-from rda.transport import RemoteHub, open_bus, shutdown_bus
+from rda.remote_hub import RemoteHub
+from rda.transport import open_bus, shutdown_bus
 from tests.bus_scenarios import (
     BusFactory,
     check_fig10_reproduces_offline,

@@ -22,10 +22,10 @@ from typing import Any
 import can
 import pytest
 
-from rda import transport
+from rda import remote_hub, transport
 from rda.errors import StartupError, UsageError
+from rda.remote_hub import RemoteHub
 from rda.transport import (
-    RemoteHub,
     add_bus_arguments,
     choose_transport,
     open_bus,
@@ -380,7 +380,7 @@ def test_interrupt_while_starting_leaves_no_process(monkeypatch: pytest.MonkeyPa
     def interrupted(*_: object) -> bool:
         raise KeyboardInterrupt
 
-    monkeypatch.setattr(transport, "_accepts_connections", interrupted)
+    monkeypatch.setattr(remote_hub, "_accepts_connections", interrupted)
     hub = RemoteHub()
     with pytest.raises(KeyboardInterrupt):
         hub.start()
