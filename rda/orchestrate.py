@@ -113,9 +113,11 @@ def run(config: RunConfig, progress: Callable[[float], None] | None = None) -> R
     sync_id = codec.frame_id(SimSync)
     dt = 0.01
 
+    started = time.monotonic()
+
     def report(sync_frames: int) -> None:
-        if progress is not None:
-            progress(sync_frames * dt)
+        if progress is not None:  # lock step: simulated time; wall clock: elapsed time
+            progress(sync_frames * dt if config.clock == "sync" else time.monotonic() - started)
 
     wall0 = time.perf_counter()
     if transport == "virtual":

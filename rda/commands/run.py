@@ -74,11 +74,13 @@ def run(args: argparse.Namespace) -> int:
         plant=args.plant, controller=args.controller, log_path=args.log,
     )  # fmt: skip
 
+    what = "simulated" if args.clock == "sync" else "elapsed (wall clock)"
+
     def progress(t_s: float) -> None:
         if not args.quiet:
-            print(f"  .. {t_s:6.2f} / {total:g} s simulated", file=sys.stderr, flush=True)
+            print(f"  .. {t_s:6.2f} / {total:g} s {what}", file=sys.stderr, flush=True)
 
-    result = run_nodes(config, progress=progress if args.clock == "sync" else None)
+    result = run_nodes(config, progress=progress)
     trace, summary = log_summary(result.log_path)
     summary.update(
         scenario=args.scenario,
