@@ -175,6 +175,7 @@ def _bound_json(b: BoundCheck) -> dict[str, Any]:
         "fraction_of_frequencies_violated": b.fraction_of_frequencies_violated,
         "violating_plants": b.violating_plants,
         "plants_checked": b.plants_checked,
+        "worst_plant": None if b.worst_plant is None else _params_json(b.worst_plant),
     }
 
 

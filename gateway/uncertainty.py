@@ -64,6 +64,7 @@ class BoundCheck:
     fraction_of_frequencies_violated: float
     violating_plants: int  #: how many grid points exceed |W_m| somewhere
     plants_checked: int
+    worst_plant: VehicleParams | None = None  #: where the ratio is largest
 
 
 def check_bound(
@@ -83,6 +84,7 @@ def check_bound(
     violated = np.zeros(omega.shape, dtype=bool)
     bad = 0
     n = 0
+    worst_plant: VehicleParams | None = None
     for p in plants:
         G_hat = G_hat_for if not isinstance(G_hat_for, dict) else G_hat_for[p.u]
         rel = np.abs(frequency_response(plant_tf(p), omega) / frequency_response(G_hat, omega) - 1)
@@ -93,7 +95,7 @@ def check_bound(
         bad += bool(over.any())
         i = int(np.argmax(ratio))
         if ratio[i] > worst_ratio:
-            worst_ratio, omega_worst = float(ratio[i]), float(omega[i])
+            worst_ratio, omega_worst, worst_plant = float(ratio[i]), float(omega[i]), p
     return BoundCheck(
         holds=worst_ratio <= 1.0,
         worst_ratio=worst_ratio,
@@ -101,6 +103,7 @@ def check_bound(
         fraction_of_frequencies_violated=float(violated.mean()),
         violating_plants=bad,
         plants_checked=n,
+        worst_plant=worst_plant,
     )
 
 

@@ -87,6 +87,10 @@ def run(args: argparse.Namespace) -> int:
     return 0
 
 
+def _params_text(p: dict[str, float]) -> str:
+    return ", ".join(f"{k}={v:g}" for k, v in p.items())
+
+
 def format_report(j: dict[str, Any]) -> str:
     def ok(flag: object) -> str:
         return "yes" if flag else "NO"
@@ -105,7 +109,7 @@ def format_report(j: dict[str, Any]) -> str:
         f"{ok(j['stable_at_all_corners_discrete'])})",
     ]
     for c in j["unstable_corners"]:
-        lines.append("    unstable: " + ", ".join(f"{k}={v:g}" for k, v in c.items()))
+        lines.append("    unstable: " + _params_text(c))
     if j.get("paper_W_m_bound"):
         pb = j["paper_W_m_bound"]
         lines.append(
@@ -113,6 +117,8 @@ def format_report(j: dict[str, Any]) -> str:
             f"worst |G/G_hat-1|/|W_m| = {pb['worst_ratio']:.2f} at {pb['omega_worst_rad_s']:.3g} "
             f"rad/s; {pb['violating_plants']}/{pb['plants_checked']} grid plants violate it"
         )
+        if pb.get("worst_plant"):
+            lines.append("    worst at " + _params_text(pb["worst_plant"]))
     lines.append("  bands:")
     for b in j["bands"]:
         ub = b["uncertainty_bound"]
@@ -122,6 +128,11 @@ def format_report(j: dict[str, Any]) -> str:
             f"|T| {b['T_peak']:.3f}  W_m bound {ok(ub['holds'])} "
             f"(worst ratio {ub['worst_ratio']:.2f} over {ub['plants_checked']} plants)"
         )
+        if not ub["holds"] and ub.get("worst_plant"):
+            lines.append(
+                f"      worst at {_params_text(ub['worst_plant'])}, "
+                f"{ub['omega_worst_rad_s']:.3g} rad/s; {ub['violating_plants']} plants violate it"
+            )
     lines.append(
         "  note: with the paper's weights gamma >= |W_u(0) W_d(0)| = 1, because G_hat's two "
         "integrators force T(0) = 1 (see gateway/synthesis.py)."
