@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 import json
 import sys
+import textwrap
 from pathlib import Path
 from typing import Any
 
@@ -13,12 +14,13 @@ def add_subparser(sub: Any) -> None:
     p = sub.add_parser(
         "run",
         help="run the vehicle simulator and the gateway on one CAN bus, log and summarise",
-        description=(
+        description=textwrap.fill(
             "Start the vehicle simulator and the gateway as separate nodes on one bus (vcan0 "
             "if it exists and is up, else a python-can-remote hub on 127.0.0.1 that is started "
             "and stopped for you), record every frame to a candump log, and print a summary "
             "decoded from that log: safe or not, the metrics of 'rda simulate', frame counts "
-            "per ID, E2E errors and overruns."
+            "per ID, E2E errors and overruns.",
+            width=88,
         ),
         epilog="example:  rda run --scenario fig10 --log out/fig10.log --plot out/fig10.png",
         formatter_class=argparse.RawDescriptionHelpFormatter,

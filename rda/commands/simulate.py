@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import textwrap
 from pathlib import Path
 from typing import Any
 
@@ -32,10 +33,11 @@ def add_subparser(sub: Any) -> None:
     p = sub.add_parser(
         "simulate",
         help="offline closed-loop simulation of a scenario (no bus)",
-        description=(
+        description=textwrap.fill(
             "Simulate a scenario in closed loop: the truth plant at 1 kHz, the control law at "
             "the gateway rate with zero-order hold, a 25 Hz camera, the steering actuator, and "
-            "a shadow plant driven by the driver alone (the driver's true desired path)."
+            "a shadow plant driven by the driver alone (the driver's true desired path).",
+            width=88,
         ),
         epilog="examples:  rda simulate --list\n"
         "           rda simulate --scenario fig10 --method proposed --plot fig10.png\n"
