@@ -13,7 +13,7 @@ import shutil
 import signal
 import subprocess
 import time
-from collections.abc import Iterator
+from collections.abc import Iterator, Sequence
 from pathlib import Path
 
 import pytest
@@ -42,14 +42,29 @@ def _vcan_present(vcan_channel: str) -> bool:
     return host_has_vcan(vcan_channel)
 
 
-@pytest.fixture(autouse=True)
-def _needs_vcan(_vcan_present: bool, vcan_channel: str) -> None:
-    if _vcan_present:
+def _skip_or_fail_without_vcan(present: bool, channel: str) -> None:
+    if present:
         return
-    reason = f"no SocketCAN {vcan_channel} on this host (`rda hil` boots a VM with one)"
+    reason = f"no SocketCAN {channel} on this host (`rda hil` boots a VM with one)"
     if os.environ.get("RDA_HIL_REQUIRE_VCAN"):
         pytest.fail(reason)
     pytest.skip(reason)
+
+
+@pytest.fixture(autouse=True)
+def _needs_vcan(_vcan_present: bool, vcan_channel: str) -> None:
+    _skip_or_fail_without_vcan(_vcan_present, vcan_channel)
+
+
+@pytest.fixture(scope="session")
+def vcan_required(_vcan_present: bool, vcan_channel: str) -> str:
+    """The channel, for fixtures wider than one test (a module's shared run).
+
+    Such fixtures are set up before the autouse ``_needs_vcan`` of their first test, so they
+    ask for this one: it skips (fails under ``rda hil``) the same way when ``vcan0`` is absent.
+    """
+    _skip_or_fail_without_vcan(_vcan_present, vcan_channel)
+    return vcan_channel
 
 
 @pytest.fixture(scope="session")
@@ -62,9 +77,13 @@ def hil_out(tmp_path_factory: pytest.TempPathFactory) -> Path:
 
 
 class Candump:
-    """A real ``candump -L`` on one channel, logging to :attr:`path`."""
+    """A real ``candump -L`` on one channel, logging to :attr:`path`.
 
-    def __init__(self, channel: str, path: Path) -> None:
+    ``args`` are more candump options, e.g. ``("-r", str(64 << 20))`` for a larger socket
+    receive buffer when a burst must not overflow it.
+    """
+
+    def __init__(self, channel: str, path: Path, args: Sequence[str] = ()) -> None:
         exe = shutil.which("candump")
         if exe is None:
             pytest.fail("candump is not on PATH (Debian package can-utils)")
@@ -72,8 +91,9 @@ class Candump:
         self.path = path
         path.parent.mkdir(parents=True, exist_ok=True)
         before = _receivers(channel)
+        argv = [exe, "-L", *args, channel]
         with path.open("wb") as log:
-            self._proc = subprocess.Popen([exe, "-L", channel], stdout=log, stderr=subprocess.PIPE)
+            self._proc = subprocess.Popen(argv, stdout=log, stderr=subprocess.PIPE)
         self._wait_bound(before)
 
     def _wait_bound(self, before: int | None) -> None:

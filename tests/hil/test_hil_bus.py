@@ -1,0 +1,52 @@
+"""The end-to-end bus checks of :mod:`tests.bus_scenarios`, rerun on a real SocketCAN ``vcan0``.
+
+The same functions ``tests/test_bus_loop.py`` runs on python-can's ``virtual`` bus and through
+a remote hub run here on the kernel's CAN stack: every node bus is a ``socketcan`` socket on
+``vcan0`` with the node's receive IDs as *kernel* filters (:func:`rda.transport.open_bus`), and
+the frame log is one more raw socket that receives everything. Both nodes are threads of this
+process, so no node process has to start (each costs a minute of imports in the guest). The
+autouse fixture of ``tests/conftest.py`` fails a test that leaves a bus open, here too.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import can
+import pytest
+
+from rda.transport import open_bus
+from tests.bus_scenarios import (
+    BusFactory,
+    check_fig10_reproduces_offline,
+    check_lockstep_complete,
+    run_lockstep,
+)
+
+
+@pytest.fixture
+def vcan_factory(vcan_channel: str) -> BusFactory:
+    """New SocketCAN buses on ``vcan0``, filtered in the kernel to the IDs given."""
+    kwargs = {"interface": "socketcan", "channel": vcan_channel}
+
+    def factory(receive_ids: Sequence[int] | None) -> can.BusABC:
+        return open_bus(kwargs, receive_ids=receive_ids)
+
+    return factory
+
+
+def test_fig10_on_vcan0_reproduces_the_offline_run(vcan_factory: BusFactory) -> None:
+    """Fig. 10 in lock step on vcan0 is the offline closed loop, bit for bit after the CAN
+    quantisation; exactly 0.0 correction while the driver's path is safe; on the road; one
+    correction per cycle and the gateway's last words (see ``check_fig10_reproduces_offline``).
+    """
+    check_fig10_reproduces_offline(vcan_factory)
+
+
+def test_method_none_on_vcan0_never_corrects(vcan_factory: BusFactory) -> None:
+    """fig9 for 4 s with ``--method none``: the lock step completes (400 cycles, no timeout)
+    and every correction is exactly 0.0 with the gateway in STANDBY, as on the virtual bus."""
+    run = run_lockstep(vcan_factory, "fig9", "none", duration_s=4.0)
+    check_lockstep_complete(run, 400)
+    assert (run.correction_rad == 0.0).all()
+    assert run.gateway["mode_cycles"]["STANDBY"] == 400

@@ -1,0 +1,896 @@
+"""The two nodes as separate processes on SocketCAN ``vcan0``, recorded by a real ``candump -L``,
+poked with real can-utils (``cansend``, ``cangen``) and killed with SIGKILL.
+
+Every result is read back from the candump log, decoded with the project's codec, unless a
+check is *about* what a node says (its ``--stats-json``), e.g. that the log holds every frame
+a node says it sent. All runs are lock step (``--clock sync``), so what happens on the bus is
+ordered by the protocol, not by how fast the emulated guest runs.
+
+Starting a node process costs 20-70 s of imports in the guest, so this module makes four runs
+and shares each between several tests (module-scoped fixtures):
+
+``fig10``          clean Fig. 10 run: end to end, frame rates, E2E, completeness, filters.
+``fig9``           clean Fig. 9 run ("falling asleep"): end to end, frame rates, E2E.
+``fig10-injected`` Fig. 10 with garbage on the gateway's inputs, spoofed corrections and a
+                   flood of foreign frames, all from can-utils while the run goes on.
+``fig9-restart``   Fig. 9 with the gateway SIGKILLed while it corrects, then restarted.
+
+Injecting at a known point: the test watches the bus (:class:`tests.hil.helpers.BusMonitor`)
+and, once the run is far enough, freezes the vehicle with SIGSTOP. In lock step the gateway
+then only waits, so the bus is quiet; a barrier makes sure the test has seen every frame so
+far (the last E2E counters), and the injected frames land at one place in the frame order.
+The expected outcomes below follow from that order alone, so they hold wherever in the run
+the frames land, however slowly the guest goes.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import time
+from collections import Counter
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import can
+import numpy as np
+import pytest
+from cantools.autosar.end_to_end import compute_profile2_crc
+from numpy.typing import NDArray
+
+from dbc.codec import (
+    ActuatorState,
+    ActuatorStatus,
+    CameraLane,
+    Codec,
+    Decoded,
+    Faults,
+    Frame,
+    GatewayCorrection,
+    GatewayMode,
+    GatewayStatus,
+    SimSync,
+    SimTruth,
+    SteeringAngle,
+    VehicleSpeed,
+)
+from dbc.e2e import COUNTER_MODULO
+from gateway.node import gateway_receive_ids
+from tests.bus_scenarios import (
+    BusRun,
+    check_lockstep_complete,
+    decode_run,
+    reference_with_can_quantisation,
+)
+from tests.hil.conftest import Candump
+from tests.hil.helpers import (
+    HANG_S,
+    MARKER_ID,
+    BusMonitor,
+    Node,
+    Nodes,
+    cangen,
+    cansend,
+    kernel_filters,
+    receive_all_sockets,
+    socketcan_args,
+)
+from vehicle_sim.actuator import ActuatorConfig
+from vehicle_sim.node import vehicle_receive_ids
+from vehicle_sim.road import HIGHWAY
+
+CODEC = Codec.default()
+DT_S = CODEC.cycle_time_s(GatewayCorrection)
+DEG = math.pi / 180.0
+STEPS = 1500  #: fig9 and fig10 are 15 s: 1500 cycles of 10 ms
+
+ID = {t: CODEC.frame_id(t) for t in (
+    GatewayCorrection, SteeringAngle, ActuatorStatus, VehicleSpeed, CameraLane, GatewayStatus,
+    SimSync, SimTruth,
+)}  # fmt: skip
+VEHICLE_SENDS = (SteeringAngle, CameraLane, VehicleSpeed, ActuatorStatus, SimTruth, SimSync)
+GATEWAY_SENDS = (GatewayCorrection, GatewayStatus)
+GATEWAY_READS = (SteeringAngle, CameraLane, VehicleSpeed, ActuatorStatus, SimSync)
+
+#: lock step: how long the vehicle waits for each answer. Never reached in a healthy run; a
+#: hang bound only (the restart run, which needs timeouts, sets its own).
+SYNC_TIMEOUT_S = 60.0
+#: candump's socket receive buffer: big enough to queue a whole cangen burst, which candump
+#: writes to the shared folder at only ~2,000 frames/s in the guest
+CANDUMP_RCVBUF = 64 << 20
+#: the flood: an 11-bit ID next to the gateway's SteeringAngle input (0x110), not in the DBC;
+#: an exact-match kernel filter drops it, a sloppy mask (0x7F0) would not
+FLOOD_ID = 0x111
+FLOOD_FRAMES = 20_000
+#: what the spoofed corrections command: far above anything the real gateway sends in fig10
+SPOOF_RAD = 2.0 * DEG
+MONITOR_IDS = [ID[t] for t in (SimSync, GatewayCorrection, GatewayStatus, ActuatorStatus,
+                               VehicleSpeed)]  # fmt: skip
+
+
+# --- one run of the two processes ------------------------------------------------------------
+
+
+@dataclass
+class Running:
+    """A run in progress, as a ``during`` script sees it."""
+
+    channel: str
+    monitor: BusMonitor
+    nodes: Nodes
+    gateway: Node
+    vehicle: Node
+    #: every frame the test put on the bus, except markers and the cangen flood
+    injected: list[can.Message] = field(default_factory=list)
+    notes: dict[str, Any] = field(default_factory=dict)
+
+    def cycle(self) -> int:
+        return monitor_cycle(self.monitor)
+
+    def barrier(self, tag: str) -> None:
+        """Every frame so far has reached the monitor; ``tag`` marks the place in the log."""
+        self.monitor.barrier(self.channel, tag.encode())
+
+    def inject(self, msg: can.Message) -> None:
+        cansend(self.channel, msg)
+        self.injected.append(msg)
+
+
+@dataclass
+class NodeRun:
+    name: str
+    scenario: str
+    log_path: Path
+    frames: list[can.Message]
+    gateway: dict[str, Any]
+    vehicle: dict[str, Any]
+    filters_before: list[tuple[int, int]]
+    filters_during: list[tuple[int, int]]
+    receive_all_before: int
+    receive_all_during: int
+    injected: list[can.Message]
+    notes: dict[str, Any]
+    wall_s: float
+
+    def node_frames(self) -> list[can.Message]:
+        """The frames the nodes sent: without markers, the flood and the injected frames."""
+        injected = {frame_key(m) for m in self.injected}
+        return [
+            m
+            for m in self.frames
+            if CODEC.frame_type(m.arbitration_id) is not None and frame_key(m) not in injected
+        ]
+
+    def marker_index(self, tag: str) -> int:
+        """Where the barrier ``tag`` is in the log."""
+        for i, m in enumerate(self.frames):
+            if m.arbitration_id == MARKER_ID and bytes(m.data) == tag.encode():
+                return i
+        raise AssertionError(f"no marker {tag!r} in {self.log_path}")
+
+
+def frame_key(msg: can.Message) -> tuple[int, bool, bytes]:
+    return msg.arbitration_id, msg.is_extended_id, bytes(msg.data)
+
+
+def monitor_frame(monitor: BusMonitor, frame_type: type[Frame]) -> Any:
+    """The latest frame of ``frame_type`` the monitor saw, decoded (None if none or bad)."""
+    msg = monitor.last(ID[frame_type])
+    decoded = CODEC.decode(msg) if msg is not None else None
+    return decoded.frame if decoded is not None and decoded.ok else None
+
+
+def monitor_cycle(monitor: BusMonitor) -> int:
+    sync = monitor_frame(monitor, SimSync)
+    return sync.cycle if isinstance(sync, SimSync) else -1
+
+
+def run_nodes(
+    hil_out: Path,
+    channel: str,
+    name: str,
+    scenario: str,
+    *,
+    vehicle_args: Sequence[str] = (),
+    during: Callable[[Running], None] | None = None,
+) -> NodeRun:
+    """Gateway and vehicle as two processes in lock step on ``channel``, candump recording.
+
+    ``during`` runs once cycle 0 has been seen, while the run goes on. At the end the vehicle
+    exits by itself, the (last) gateway gets SIGTERM, and candump stops once it has logged
+    everything (a marker frame sent after the nodes are gone has reached its log).
+    """
+    started = time.monotonic()
+    folder = hil_out / "runs" / name
+    dump = Candump(channel, hil_out / "candump" / f"{name}.log", ("-r", str(CANDUMP_RCVBUF)))
+    try:
+        with (
+            BusMonitor({"interface": "socketcan", "channel": channel}, MONITOR_IDS) as monitor,
+            Nodes(folder, socketcan_args(channel)) as nodes,
+        ):
+            filters_before = kernel_filters(channel)
+            all_before = receive_all_sockets(channel)
+            gateway = nodes.start("gateway", "gateway", "--clock", "sync")
+            vehicle = nodes.start(
+                "vehicle", "vehicle", "--clock", "sync", "--scenario", scenario,
+                "--gateway-wait", str(HANG_S), "--sync-timeout", str(SYNC_TIMEOUT_S),
+                *vehicle_args,
+            )  # fmt: skip
+            monitor.wait_until(
+                lambda m: monitor_cycle(m) >= 0 or not vehicle.alive() or not gateway.alive(),
+                "cycle 0",
+            )
+            assert vehicle.alive() and gateway.alive(), f"{vehicle.tail()}\n{gateway.tail()}"
+            running = Running(channel, monitor, nodes, gateway, vehicle)
+            running.notes["startup_s"] = time.monotonic() - started
+            filters_during = kernel_filters(channel)
+            all_during = receive_all_sockets(channel)
+            if during is not None:
+                during(running)
+            vehicle.wait()
+            running.gateway.stop()
+            for node in nodes.started:
+                if node is not running.gateway and node.name.startswith("gateway"):
+                    continue  # a gateway the script killed on purpose
+                node.check_clean_exit()
+            gateway_stats = running.gateway.stats()
+            vehicle_stats = vehicle.stats()
+        log_caught_up(dump, channel)
+    finally:
+        log = dump.stop()
+    frames = list(can.LogReader(str(log)))
+    run = NodeRun(
+        name, scenario, log, frames, gateway_stats, vehicle_stats,
+        filters_before, filters_during, all_before, all_during,
+        running.injected, running.notes, time.monotonic() - started,
+    )  # fmt: skip
+    summary = {
+        "wall_s": run.wall_s, "notes": run.notes, "frames_logged": len(frames),
+        "injected": [f"{m.arbitration_id:03X}#{bytes(m.data).hex()}" for m in run.injected],
+    }  # fmt: skip
+    (folder / "run.json").write_text(json.dumps(summary, indent=1, default=str) + "\n")
+    print(f"run {name}: {run.wall_s:.1f} s wall, {len(frames)} frames logged, notes {run.notes}")
+    return run
+
+
+def log_caught_up(dump: Candump, channel: str) -> None:
+    """Return once candump has written every frame sent so far (it flushes each line).
+
+    SIGINT makes candump drop what is still queued in its socket, and it writes slowly to
+    the shared folder; so one more marker goes out, and candump stops only once it is logged.
+    """
+    tag = b"logged"
+    cansend(channel, can.Message(arbitration_id=MARKER_ID, is_extended_id=False, data=tag))
+    needle = f" {MARKER_ID:03X}#{tag.hex().upper()}".encode()
+    deadline = time.monotonic() + HANG_S
+    while time.monotonic() < deadline:
+        with dump.path.open("rb") as log:
+            log.seek(max(0, dump.path.stat().st_size - 4096))
+            if needle in log.read():
+                return
+        time.sleep(0.2)
+    raise AssertionError(f"candump did not log the end marker within {HANG_S:.0f} s")
+
+
+# --- reading the log -----------------------------------------------------------------------
+
+
+def decoded_frames(frames: Sequence[can.Message]) -> list[Decoded]:
+    out = []
+    for m in frames:
+        decoded = CODEC.decode(m)
+        assert decoded is not None, f"not a DBC frame: {m}"
+        out.append(decoded)
+    return out
+
+
+def of_type(frames: Sequence[can.Message], frame_type: type[Frame]) -> list[Any]:
+    """The decoded frames of one type, in log order."""
+    out = []
+    for m in frames:
+        if m.arbitration_id == ID[frame_type]:
+            decoded = CODEC.decode(m)
+            assert decoded is not None and decoded.ok, f"bad {frame_type.__name__}: {m}"
+            out.append(decoded.frame)
+    return out
+
+
+def first_unsafe_cycle(y_la_desired_true_m: NDArray[np.float64]) -> int:
+    """The first cycle whose true desired path (SimTruth) is outside +-y_L."""
+    unsafe = np.abs(y_la_desired_true_m) > HIGHWAY.safe_limit_m
+    assert unsafe.any(), "the driver's path must leave the safe region in this scenario"
+    return int(np.argmax(unsafe))
+
+
+def lockstep(run: NodeRun) -> BusRun:
+    """Per-cycle series of the nodes' frames (``tests.bus_scenarios.decode_run``)."""
+    return decode_run(CODEC, run.gateway, run.vehicle, run.node_frames())
+
+
+@dataclass
+class Series:
+    """A lock-step log read by each sender's own order, so a late frame cannot shift it.
+
+    The vehicle sends one SimTruth and one ActuatorStatus per cycle, and the gateway one
+    GatewayCorrection per SimSync it gets, then one last zero when it stops: the k-th of each
+    belongs to cycle k (of the gateway's first cycle, for ``correction``).
+    """
+
+    correction: list[GatewayCorrection]  #: the answers, in order, without the last words
+    last_words: list[Frame]  #: the gateway's frames after its last answer
+    truth: list[SimTruth]
+    actuator: list[ActuatorStatus]
+    #: (cycle of the answer it went with, status); cycle -1: a hello before the first sync
+    statuses: list[tuple[int, GatewayStatus]]
+
+    @property
+    def correction_rad(self) -> NDArray[np.float64]:
+        return np.array([c.delta_correction_rad for c in self.correction])
+
+    @property
+    def y_cg_m(self) -> NDArray[np.float64]:
+        return np.array([t.y_cg_m for t in self.truth])
+
+    @property
+    def y_la_desired_true_m(self) -> NDArray[np.float64]:
+        return np.array([t.y_la_desired_true_m for t in self.truth])
+
+
+def series(frames: Sequence[can.Message], cycles: int) -> Series:
+    """:class:`Series` of one gateway's ``cycles`` answers, from the nodes' frames only."""
+    corrections: list[GatewayCorrection] = []
+    last_words: list[Frame] = []
+    statuses: list[tuple[int, GatewayStatus]] = []
+    for decoded in decoded_frames(frames):
+        assert decoded.ok, f"bad frame among the nodes' frames: {decoded}"
+        frame = decoded.frame
+        if isinstance(frame, GatewayCorrection):
+            if len(corrections) < cycles:
+                corrections.append(frame)
+            else:
+                last_words.append(frame)
+        elif isinstance(frame, GatewayStatus):
+            if len(corrections) < cycles or not last_words:
+                statuses.append((len(corrections) - 1, frame))
+            else:
+                last_words.append(frame)
+    return Series(
+        corrections, last_words, of_type(frames, SimTruth), of_type(frames, ActuatorStatus),
+        statuses,
+    )  # fmt: skip
+
+
+def check_on_road_and_zero_while_safe(
+    correction_rad: NDArray[np.float64],
+    y_cg_m: NDArray[np.float64],
+    y_la_desired_true_m: NDArray[np.float64],
+) -> int:
+    """On the road throughout; exactly 0.0 correction before the driver's path is unsafe,
+    then an intervention. Returns the first unsafe cycle."""
+    assert y_cg_m.size > 0
+    max_y = float(np.max(np.abs(y_cg_m)))
+    assert max_y < HIGHWAY.road_border_m, f"left the road: max |y_cg| {max_y:.3f} m"
+    first_unsafe = first_unsafe_cycle(y_la_desired_true_m)
+    assert np.all(correction_rad[:first_unsafe] == 0.0)
+    assert np.any(correction_rad[first_unsafe:] != 0.0), "the gateway never intervened"
+    return first_unsafe
+
+
+# --- the runs ------------------------------------------------------------------------------
+
+
+@pytest.fixture(scope="module")
+def reference(vcan_required: str) -> dict[str, NDArray[np.float64]]:
+    """The offline loop with the CAN quantisation (what a lock-step run must give bit for bit)."""
+    return {s: reference_with_can_quantisation(s, "proposed") for s in ("fig10", "fig9")}
+
+
+@pytest.fixture(scope="module")
+def fig10_run(vcan_required: str, hil_out: Path) -> NodeRun:
+    return run_nodes(hil_out, vcan_required, "fig10", "fig10")
+
+
+@pytest.fixture(scope="module")
+def fig9_run(vcan_required: str, hil_out: Path) -> NodeRun:
+    return run_nodes(hil_out, vcan_required, "fig9", "fig9")
+
+
+@pytest.fixture(params=["fig10", "fig9"])
+def clean_run(request: pytest.FixtureRequest) -> NodeRun:
+    run: NodeRun = request.getfixturevalue(f"{request.param}_run")
+    return run
+
+
+# --- 1. end to end ---------------------------------------------------------------------------
+
+
+def test_two_processes_on_vcan0_keep_the_car_on_the_road(
+    clean_run: NodeRun, reference: dict[str, NDArray[np.float64]]
+) -> None:
+    """fig10 and fig9, gateway and vehicle as two processes on vcan0, decoded from candump.
+
+    Expected: both exit 0; the log holds all 1500 cycles, one correction per SimSync and the
+    gateway's last words (zero correction, status OFF); SimTruth's y_cg stays inside the road
+    border (5.35 m); the correction is exactly 0.0 until SimTruth's desired path first leaves
+    y_L = 3.75 m, then the gateway intervenes; and the corrections are the offline loop's with
+    CAN quantisation, bit for bit (the processes change nothing).
+    """
+    bus_run = lockstep(clean_run)
+    check_lockstep_complete(bus_run, STEPS)
+    first_unsafe = check_on_road_and_zero_while_safe(
+        bus_run.correction_rad, bus_run.y_cg_m, bus_run.y_la_desired_true_m
+    )
+    np.testing.assert_array_equal(bus_run.correction_rad, reference[clean_run.scenario])
+    assert clean_run.gateway["mode_cycles"]["DEGRADED"] == 0
+    print(f"{clean_run.name}: first unsafe at cycle {first_unsafe}, max |y_cg| "
+          f"{np.max(np.abs(bus_run.y_cg_m)):.3f} m")  # fmt: skip
+
+
+# --- 2. rates, E2E, completeness -------------------------------------------------------------
+
+
+def counts_per_window(frames: Sequence[can.Message], window: int) -> list[Counter[int]]:
+    """Frames per ID in each run of ``window`` cycles: from just after SimSync(w*j) up to and
+    including SimSync(w*(j+1)) (the vehicle's frames of those cycles, the gateway's answers
+    to SimSync(w*j) .. SimSync(w*(j+1)-1))."""
+    syncs = [i for i, m in enumerate(frames) if m.arbitration_id == ID[SimSync]]
+    out = []
+    for start in range(0, len(syncs) - window, window):
+        lo, hi = syncs[start], syncs[start + window]
+        out.append(Counter(m.arbitration_id for m in frames[lo + 1 : hi + 1]))
+    return out
+
+
+def test_frame_rates_per_simulated_cycle_match_the_dbc(clean_run: NodeRun) -> None:
+    """Frames per ID per 100 lock-step cycles (1 s of simulated time), counted between SimSync
+    frames in the candump log.
+
+    Expected: GenMsgCycleTime / 10 ms frames per 100 cycles for every ID: 100 SteeringAngle,
+    ActuatorStatus, SimTruth, SimSync and GatewayCorrection, 50 VehicleSpeed, 25 CameraLane
+    (the camera's 25 Hz), 10 GatewayStatus. Tolerance 0: in lock step the rate is fixed per
+    cycle, and the wall-clock rate of a slow guest means nothing.
+    """
+    windows = counts_per_window(clean_run.node_frames(), 100)
+    assert len(windows) == STEPS // 100 - 1  # the last window has no closing SimSync(1500)
+    for frame_type in (*VEHICLE_SENDS, *GATEWAY_SENDS):
+        expected = round(100 * DT_S / CODEC.cycle_time_s(frame_type))
+        got = [w[ID[frame_type]] for w in windows]
+        assert got == [expected] * len(windows), f"{frame_type.__name__} per 100 cycles: {got}"
+
+
+def test_every_frame_in_the_log_passes_e2e(clean_run: NodeRun) -> None:
+    """Every frame in the log passes an AUTOSAR E2E profile 2 check written here apart from the
+    project's E2E code: DLC 8; CRC byte 0 equal to cantools' ``compute_profile2_crc`` with the
+    Data ID the DBC's E2EDataIDList gives for the frame's counter; and each ID's alive counter
+    (low nibble of byte 1) stepping by exactly 1 mod 16 from its first frame to its last, the
+    gateway's hello and shutdown frames included; and every frame decodes to defined values.
+    Expected: no failure of any kind, for all eight IDs, and no frame of an ID outside the
+    DBC except the test's own barrier markers."""
+    foreign = {m.arbitration_id for m in clean_run.frames if CODEC.frame_type(m.arbitration_id)
+               is None}  # fmt: skip
+    assert foreign <= {MARKER_ID}
+    last: dict[int, int] = {}
+    failures: Counter[tuple[str, str]] = Counter()
+    checked: Counter[str] = Counter()
+    for m in clean_run.node_frames():
+        frame_type = CODEC.frame_type(m.arbitration_id)
+        assert frame_type is not None
+        name, data = frame_type.__name__, bytes(m.data)
+        checked[name] += 1
+        if len(data) != 8:
+            failures[name, "dlc"] += 1
+            continue
+        counter = data[1] & 0x0F
+        data_id = CODEC.data_ids(frame_type)[counter]
+        if compute_profile2_crc(data, data_id) != data[0]:
+            failures[name, "crc"] += 1
+        previous = last.get(m.arbitration_id)
+        if previous is not None and counter != (previous + 1) % 16:
+            failures[name, f"counter {previous} -> {counter}"] += 1
+        last[m.arbitration_id] = counter
+        decoded = CODEC.decode(m)
+        if decoded is None or decoded.frame is None:
+            failures[name, "values"] += 1
+    assert not failures, f"E2E failures in {clean_run.log_path}: {dict(failures)}"
+    assert set(checked) == {t.__name__ for t in ID}, checked
+
+
+def test_the_log_holds_every_frame_the_nodes_sent(clean_run: NodeRun) -> None:
+    """candump's log against the nodes' own --stats-json: per frame type, as many frames in
+    the log as the node says it sent. Expected: equal for all eight IDs (nothing lost between
+    the processes, the kernel and candump), and no send errors."""
+    logged = Counter(m.arbitration_id for m in clean_run.frames)
+    for node, types in ((clean_run.vehicle, VEHICLE_SENDS), (clean_run.gateway, GATEWAY_SENDS)):
+        assert node["send_errors"] == 0
+        for frame_type in types:
+            sent = node["sent"][frame_type.__name__]
+            assert logged[ID[frame_type]] == sent, f"{frame_type.__name__}: sent {sent}"
+
+
+# --- 3. kernel receive filters ---------------------------------------------------------------
+
+
+def check_gateway_reads_only_its_ids(run: NodeRun) -> None:
+    gateway, vehicle = run.gateway, run.vehicle
+    assert gateway["unknown_received"] == 0
+    assert set(gateway["received"]) == {t.__name__ for t in GATEWAY_READS}
+    injected = Counter(m.arbitration_id for m in run.injected)
+    for frame_type in GATEWAY_READS:
+        name = frame_type.__name__
+        expected = vehicle["sent"][name] + injected[ID[frame_type]]
+        assert gateway["received"][name] == expected, name
+
+
+def test_kernel_filters_give_the_gateway_only_its_inputs(fig10_run: NodeRun) -> None:
+    """The nodes' sockets filter in the kernel, so the gateway never reads a frame it does
+    not need, although SimTruth (1500 frames), its own outputs and the test's markers flow.
+
+    Expected: while the run goes, the kernel's receive lists (/proc/net/can) hold exactly
+    one single-ID, 11-bit filter per ID the gateway (0x110, 0x120, 0x130, 0x140, 0x500) and the
+    vehicle (0x100, 0x300) read, more than before the nodes started, and no node socket
+    receives everything (rcvlist_all holds only the sockets it held before: candump's). The
+    gateway's stats: unknown_received 0, and received counts equal, ID by ID, to what the
+    vehicle sent.
+    """
+    run = fig10_run
+    added = Counter(run.filters_during) - Counter(run.filters_before)
+    ids = sorted(can_id for can_id, _ in added.elements())
+    assert ids == sorted([*gateway_receive_ids(CODEC), *vehicle_receive_ids(CODEC)]), added
+    assert all(mask & 0x7FF == 0x7FF for _, mask in added), added
+    assert run.receive_all_during == run.receive_all_before
+    check_gateway_reads_only_its_ids(run)
+    logged = Counter(m.arbitration_id for m in run.frames)
+    assert logged[ID[SimTruth]] == STEPS
+
+
+# --- 4. injection with can-utils -------------------------------------------------------------
+
+
+def e2e_frame(frame: Frame, counter: int) -> can.Message:
+    """``frame`` with a valid CRC for ``counter``, as a node of the project would send it."""
+    msg = CODEC.encode(frame, counter % COUNTER_MODULO)
+    return can.Message(arbitration_id=msg.arbitration_id, is_extended_id=False, data=msg.data)
+
+
+def with_bad_crc(msg: can.Message) -> can.Message:
+    data = bytearray(msg.data)
+    data[0] ^= 0xFF
+    return can.Message(arbitration_id=msg.arbitration_id, is_extended_id=False, data=data)
+
+
+def counter_of(monitor: BusMonitor, frame_type: type[Frame]) -> int:
+    msg = monitor.last(ID[frame_type])
+    assert msg is not None, f"no {frame_type.__name__} seen yet"
+    decoded = CODEC.decode(msg)
+    assert decoded is not None and decoded.counter is not None
+    return decoded.counter
+
+
+def correcting(monitor: BusMonitor, at_least_rad: float = 0.0) -> bool:
+    """The gateway's latest correction is active and larger than ``at_least_rad`` (and not 0)."""
+    frame = monitor_frame(monitor, GatewayCorrection)
+    if not isinstance(frame, GatewayCorrection) or not frame.active:
+        return False
+    size = abs(frame.delta_correction_rad)
+    return size > 0.0 and size >= at_least_rad
+
+
+def all_answered(monitor: BusMonitor) -> bool:
+    """The gateway has answered every SimSync so far (one correction each, in lock step)."""
+    return monitor.count(ID[GatewayCorrection]) >= monitor.count(ID[SimSync])
+
+
+def inject_during_fig10(r: Running) -> None:
+    """Three injections at three points of a fig10 run (the tests state what must follow)."""
+    # A, in the safe phase: garbage on three of the gateway's inputs
+    r.monitor.wait_until(lambda m: r.cycle() >= 100 or not r.vehicle.alive(), "cycle 100")
+    r.vehicle.pause()
+    r.barrier("garbage")
+    r.notes["garbage_after_cycle"] = r.cycle()
+    speed_counter = counter_of(r.monitor, VehicleSpeed)
+    short = e2e_frame(SteeringAngle(1.0 * DEG), 0)
+    r.inject(can.Message(arbitration_id=ID[SteeringAngle], is_extended_id=False,
+                         data=bytes(short.data[:7])))  # fmt: skip  # DLC 7
+    r.inject(with_bad_crc(e2e_frame(CameraLane(2.0, 20.0), 0)))
+    r.inject(e2e_frame(VehicleSpeed(27.5), speed_counter + 5))  # CRC right, counter +5
+    r.vehicle.resume()
+
+    # B, while the gateway corrects: spoofed corrections on its own output ID. The gateway
+    # is let answer the vehicle's last SimSync first, so that answer is the last real counter.
+    r.monitor.wait_until(lambda m: correcting(m) or not r.vehicle.alive(), "a correction")
+    r.vehicle.pause()
+    r.monitor.wait_until(lambda m: all_answered(m) or not r.gateway.alive(), "the answer")
+    r.barrier("spoof")
+    r.notes["spoof_after_cycle"] = r.cycle()
+    counter = counter_of(r.monitor, GatewayCorrection)
+    r.inject(with_bad_crc(e2e_frame(GatewayCorrection(SPOOF_RAD, True), counter + 1)))
+    r.inject(e2e_frame(GatewayCorrection(SPOOF_RAD, True), counter + 6))  # CRC right, jump
+    r.vehicle.resume()
+
+    # C, later: a full-rate stream of foreign frames while the lock step goes on
+    start = r.notes["spoof_after_cycle"] + 50
+    r.monitor.wait_until(lambda m: r.cycle() >= start or not r.vehicle.alive(), "flood")
+    r.notes["flood_after_cycle"] = r.cycle()
+    cangen(r.channel, "-g", "0", "-I", f"{FLOOD_ID:03X}", "-L", "8", "-D", "i",
+           "-n", str(FLOOD_FRAMES))  # fmt: skip
+    r.notes["flood_done_cycle"] = r.cycle()
+
+
+@pytest.fixture(scope="module")
+def injected_run(vcan_required: str, hil_out: Path) -> NodeRun:
+    return run_nodes(hil_out, vcan_required, "fig10-injected", "fig10", during=inject_during_fig10)
+
+
+def test_garbage_on_the_inputs_is_counted_and_flagged_and_changes_nothing(
+    injected_run: NodeRun, reference: dict[str, NDArray[np.float64]]
+) -> None:
+    """``cansend`` with the vehicle frozen at cycle >= 100 (safe phase): SteeringAngle with DLC
+    7, CameraLane with a bad CRC, VehicleSpeed with a right CRC but its counter 5 ahead.
+
+    Expected: the gateway counts exactly one LENGTH_ERROR (SteeringAngle), one CRC_ERROR
+    (CameraLane) and two WRONG_SEQUENCE (VehicleSpeed: the jump, then the next real frame,
+    after which it is in step again), and nothing else; it latches none of them, so it never
+    goes DEGRADED and its corrections until the spoofing (test below) are bit for bit the
+    offline reference's; in the log, the E2E fault bit is set in the 1-3 GatewayStatus frames
+    right after the garbage and in no other; the gateway runs all 1500 cycles and exits 0;
+    the car stays on the road, with exactly 0.0 correction while the driver's path is safe.
+    """
+    run = injected_run
+    e2e: dict[str, dict[str, int]] = run.gateway["e2e"]
+    sent: dict[str, int] = run.vehicle["sent"]
+    expected_errors: dict[str, dict[str, int]] = {
+        "SteeringAngle": {"length_error": 1},
+        "CameraLane": {"crc_error": 1},
+        "VehicleSpeed": {"wrong_sequence": 2},
+        "ActuatorStatus": {},
+        "SimSync": {},
+    }
+    for name, errors in expected_errors.items():
+        failed = {k: n for k, n in e2e[name].items() if k not in ("ok", "invalid_data") and n}
+        assert failed == errors, f"{name}: {e2e[name]}"
+        missed = 1 if name == "VehicleSpeed" else 0  # the real frame right after the jump
+        assert e2e[name]["ok"] == sent[name] - missed, f"{name}: {e2e[name]}"
+    assert run.gateway["cycles"] == STEPS
+    assert run.gateway["mode_cycles"]["DEGRADED"] == 0
+
+    got = series(run.node_frames(), STEPS)
+    spoofed_at = run.notes["spoof_after_cycle"]
+    np.testing.assert_array_equal(got.correction_rad[:spoofed_at], reference["fig10"][:spoofed_at])
+    check_on_road_and_zero_while_safe(got.correction_rad, got.y_cg_m, got.y_la_desired_true_m)
+
+    garbage_at = run.notes["garbage_after_cycle"]
+    flagged = [k for k, status in got.statuses if Faults.E2E_ERROR in status.faults]
+    assert 1 <= len(flagged) <= 3, f"statuses with the E2E bit at cycles {flagged}"
+    assert all(garbage_at <= k <= garbage_at + 30 for k in flagged), (garbage_at, flagged)
+
+
+def test_spoofed_corrections_are_never_applied(injected_run: NodeRun) -> None:
+    """``cansend`` on the gateway's own output ID 0x100 while the real gateway is correcting,
+    with the vehicle frozen: a 2 deg correction with a bad CRC, and one with a right CRC but
+    its counter 5 past the real gateway's.
+
+    Expected: the vehicle counts one CRC_ERROR and two WRONG_SEQUENCE (the spoof, and the real
+    correction after it) and applies neither spoof. The lock step takes the right-CRC spoof
+    for the cycle's answer, though not a usable one (the vehicle's documented protocol), so
+    for one cycle, or two when the real answer of that cycle races past the vehicle's next
+    drain, it has no usable command (commands_missing 1 or 2, stale_corrections 1, no sync
+    timeout), and the actuator holds its last value, a real correction. In the log, every
+    ActuatorStatus's applied angle is exactly (same 0.001 deg scale) the real correction of
+    the cycle before, or of the cycle before that, or the previous applied value: the real
+    answer the vehicle did not wait for can come in late and be taken for the next cycle's
+    (a GatewayCorrection carries no cycle number), so the loop may run a cycle behind for a
+    while. 2 deg never appears, and the applied angle is exactly 0.0 while the driver's path
+    is safe.
+    """
+    run = injected_run
+    vehicle = run.vehicle
+    e2e = vehicle["e2e"]["GatewayCorrection"]
+    errors = {k: n for k, n in e2e.items() if k != "ok" and n}
+    assert errors == {"crc_error": 1, "wrong_sequence": 2}, e2e
+    assert vehicle["cycles"] == STEPS and vehicle["sync_timeouts"] == 0
+    missing = vehicle["commands_missing"]
+    assert missing in (1, 2) and vehicle["commands_applied"] == STEPS - missing
+    assert vehicle["stale_corrections"] == 1
+
+    got = series(run.node_frames(), STEPS)
+    assert len(got.actuator) == STEPS
+    assert not any(a.rate_limited or a.saturated for a in got.actuator)
+    applied = np.array([a.delta_applied_rad for a in got.actuator])
+    assert np.max(np.abs(applied)) < SPOOF_RAD / 2
+    commanded = got.correction_rad
+    follows = applied[2:] == commanded[1:-1]
+    lags = applied[2:] == commanded[:-2]
+    holds = applied[2:] == applied[1:-1]
+    real = follows | lags | holds
+    assert np.all(real), 2 + np.flatnonzero(~real)
+    print(f"commands missing {missing}; cycles applied late or held: {np.count_nonzero(~follows)}")
+    assert np.all(applied[:2] == 0.0)
+    first_unsafe = first_unsafe_cycle(got.y_la_desired_true_m)
+    assert np.all(applied[: first_unsafe + 1] == 0.0)
+    assert run.notes["spoof_after_cycle"] >= first_unsafe  # it came while correcting
+
+
+def test_a_flood_of_foreign_frames_never_reaches_the_gateway(injected_run: NodeRun) -> None:
+    """``cangen vcan0 -g 0 -I 111 -L 8 -n 20000``: 20,000 frames at full rate on 0x111, an ID
+    not in the DBC next to the gateway's SteeringAngle input 0x110, while the lock step runs.
+
+    Expected: all 20,000 are in candump's log, inside the run (between its first and last
+    SimSync); the run completes (1500 cycles, no sync timeout, both nodes exit 0); and the
+    gateway's kernel filter means it never sees one: unknown_received 0, and on each input ID
+    it received exactly what the vehicle sent plus the garbage frames the test sent there.
+    """
+    run = injected_run
+    flood = [i for i, m in enumerate(run.frames) if m.arbitration_id == FLOOD_ID]
+    assert len(flood) == FLOOD_FRAMES
+    syncs = [i for i, m in enumerate(run.frames) if m.arbitration_id == ID[SimSync]]
+    assert syncs[0] < flood[0] and flood[-1] < syncs[-1], "the flood was not during the run"
+    among = sum(1 for i in syncs if flood[0] < i < flood[-1])
+    print(f"{among} SimSync frames among the flood's; notes {run.notes}")
+    assert run.vehicle["cycles"] == STEPS and run.vehicle["sync_timeouts"] == 0
+    assert run.gateway["cycles"] == STEPS
+    check_gateway_reads_only_its_ids(run)
+
+
+# --- 5. the gateway killed and restarted -----------------------------------------------------
+
+RESTART_SYNC_TIMEOUT_S = 1.0
+ACTUATOR = ActuatorConfig()
+#: kill the gateway once it commands this much (fig9 peaks near 1 deg), so the actuator has a
+#: real correction to drop, over a rate-limited ramp
+KILL_AT_RAD = 0.5 * DEG
+
+
+def kill_and_restart_gateway(r: Running) -> None:
+    """SIGKILL the gateway while it corrects (>= 0.5 deg); let the actuator time out by itself;
+    freeze the vehicle while a new gateway starts (a minute of imports in the guest); go on.
+
+    Freezing makes the number of cycles without a gateway independent of how long the new
+    one takes to start: without it, every second of imports would be another second of
+    simulated driving without a correction (one cycle per --sync-timeout).
+    """
+    r.monitor.wait_until(lambda m: correcting(m, KILL_AT_RAD) or not r.vehicle.alive(), "0.5 deg")
+    r.notes["kill_exit_status"] = r.gateway.kill()
+    r.barrier("killed")
+    r.notes["killed_after_cycle"] = r.cycle()
+
+    def timed_out(m: BusMonitor) -> bool:
+        status = monitor_frame(m, ActuatorStatus)
+        return isinstance(status, ActuatorStatus) and status.state is ActuatorState.TIMEOUT_ZERO
+
+    r.monitor.wait_until(lambda m: timed_out(m) or not r.vehicle.alive(), "TIMEOUT_ZERO")
+    r.vehicle.pause()
+    r.barrier("paused")
+    r.notes["paused_after_cycle"] = r.cycle()
+    statuses = r.monitor.count(ID[GatewayStatus])
+    started = time.monotonic()
+    gateway = r.nodes.start("gateway-restarted", "gateway", "--clock", "sync")
+    r.monitor.wait_until(
+        lambda m: m.count(ID[GatewayStatus]) > statuses or not gateway.alive(),
+        "the new gateway's hello",
+    )
+    assert gateway.alive(), gateway.tail()
+    r.notes["restart_s"] = time.monotonic() - started
+    r.gateway = gateway
+    r.vehicle.resume()
+
+
+@pytest.fixture(scope="module")
+def restart_run(vcan_required: str, hil_out: Path) -> NodeRun:
+    return run_nodes(
+        hil_out, vcan_required, "fig9-restart", "fig9",
+        vehicle_args=["--sync-timeout", str(RESTART_SYNC_TIMEOUT_S),
+                      "--actuator-timeout", str(ACTUATOR.timeout_s)],
+        during=kill_and_restart_gateway,
+    )  # fmt: skip
+
+
+def sync_cycles(frames: Sequence[can.Message]) -> list[int]:
+    return [f.cycle for f in of_type(frames, SimSync)]
+
+
+def test_killed_gateway_actuator_zeroes_and_a_restarted_gateway_takes_over(
+    restart_run: NodeRun,
+) -> None:
+    """fig9, vehicle --sync-timeout 1 s: the gateway is SIGKILLed while it corrects; once the
+    actuator reports TIMEOUT_ZERO the vehicle is frozen, a new gateway process starts, and the
+    vehicle goes on when the new gateway says hello.
+
+    Expected, from the log, in simulated time: the killed gateway sends nothing more (no last
+    words); within the actuator timeout (50 ms) plus two cycles of its last correction, the
+    ActuatorStatus frames show TIMEOUT_ZERO, and applied exactly 0.0 within that plus the
+    rate-limit ramp; they stay TIMEOUT_ZERO at 0.0 until the new gateway's first active
+    correction; then its corrections steer again: ActuatorStatus is ACTIVE (or IDLE) at most
+    two cycles later (one, if the vehicle's E2E check did not refuse the new gateway's first
+    frame for its alive counter starting again at 0), and never times out again; the car
+    stays on the road all along (so it ends on it); the correction was exactly 0.0 while the
+    driver's path was safe; the vehicle runs all 1500 cycles; the new gateway stops with its
+    last words; and both surviving nodes exit 0.
+
+    The bound is exact, not a tolerance: the actuator times out on the 6th period without a
+    command (> 50 ms), and an ActuatorStatus reports the step of the cycle before. Zero
+    follows after |applied| / (40 deg/s) more, the rate limit.
+    """
+    run = restart_run
+    assert run.notes["kill_exit_status"] == -9
+    assert run.vehicle["cycles"] == STEPS and run.vehicle["sync_timeouts"] > 0
+    killed_at, paused_at = run.marker_index("killed"), run.marker_index("paused")
+    before, after = run.frames[:killed_at], run.frames[paused_at:]
+    nodes_before = [m for m in before if CODEC.frame_type(m.arbitration_id) is not None]
+    nodes_after = [m for m in after if CODEC.frame_type(m.arbitration_id) is not None]
+    gateway_ids = {ID[GatewayCorrection], ID[GatewayStatus]}
+    assert not any(m.arbitration_id in gateway_ids for m in run.frames[killed_at:paused_at])
+
+    # the old gateway answered SimSync(0), (1), ... until it was killed; no last words
+    old = series(nodes_before, len(of_type(nodes_before, GatewayCorrection)))
+    assert old.last_words == [] and old.correction[-1].active
+    last_old = len(old.correction) - 1  # the cycle of its last correction
+    assert old.correction[-1].delta_correction_rad != 0.0
+    # the new one answered every SimSync after the freeze, in order, then said its last words
+    new_syncs = sync_cycles(nodes_after)
+    new = series(nodes_after, len(new_syncs))
+    assert len(new.correction) == len(new_syncs) == STEPS - new_syncs[0]
+    assert GatewayCorrection(0.0, False) in new.last_words
+    assert any(isinstance(f, GatewayStatus) and f.mode is GatewayMode.OFF for f in new.last_words)
+
+    whole = series([m for m in run.frames if CODEC.frame_type(m.arbitration_id)], 0)
+    states = [a.state for a in whole.actuator]
+    applied = np.array([a.delta_applied_rad for a in whole.actuator])
+    assert len(states) == STEPS and len(whole.truth) == STEPS
+    first_timeout = states.index(ActuatorState.TIMEOUT_ZERO)
+    assert first_timeout > last_old
+    assert (first_timeout - last_old) * DT_S <= ACTUATOR.timeout_s + 2 * DT_S + 1e-9
+    ramp_s = abs(applied[last_old + 1]) / ACTUATOR.max_rate_rad_s
+    first_zero = next(k for k in range(first_timeout, STEPS) if applied[k] == 0.0)
+    assert (first_zero - last_old) * DT_S <= ACTUATOR.timeout_s + ramp_s + 2 * DT_S + 1e-9
+
+    # ActuatorStatus(k) shows the step with cycle k-1's command; the new gateway's first
+    # correction may be refused (WRONG_SEQUENCE: its alive counter starts again at 0, and the
+    # vehicle resynchronises on it), so the actuator may wait one more cycle
+    first_active = new_syncs[0] + next(i for i, c in enumerate(new.correction) if c.active)
+    gap = slice(first_timeout, first_active + 1)
+    assert all(s is ActuatorState.TIMEOUT_ZERO for s in states[gap]), states[gap]
+    assert np.all(applied[first_zero : first_active + 1] == 0.0)
+    resumed = states[first_active + 2 :]
+    assert resumed[0] in (ActuatorState.ACTIVE, ActuatorState.IDLE), states[first_active:]
+    assert ActuatorState.TIMEOUT_ZERO not in resumed and ActuatorState.ACTIVE in resumed
+    assert np.count_nonzero(new.correction_rad) > 100
+
+    y_cg = whole.y_cg_m
+    assert np.max(np.abs(y_cg)) < HIGHWAY.road_border_m, f"max |y_cg| {np.max(np.abs(y_cg))}"
+    first_unsafe = first_unsafe_cycle(whole.y_la_desired_true_m)
+    assert last_old > first_unsafe and np.all(old.correction_rad[:first_unsafe] == 0.0)
+    run.notes.update(last_old_cycle=last_old, first_timeout=first_timeout,
+                     first_zero=first_zero, first_new_active=first_active,
+                     max_abs_y_cg_m=float(np.max(np.abs(y_cg))))  # fmt: skip
+    print(f"restart: {run.notes}")
+
+
+# --- artefacts -----------------------------------------------------------------------------
+
+
+def test_plots_of_the_runs(
+    fig10_run: NodeRun, fig9_run: NodeRun, restart_run: NodeRun, hil_out: Path
+) -> None:
+    """Fig. 10-style plots decoded from the candump logs (``rda report LOG --plot``'s code),
+    kept in ``hil_out/plots`` (fig10 and the restart; matplotlib costs half a minute in the
+    guest). Expected: the PNGs are written, and the log summaries (``rda report``'s, for all
+    three runs) agree with the checks above: stayed on the road, no correction before the
+    first unsafe instant."""
+    from rda.logs import log_summary
+    from rda.plots import plot_traces
+
+    plots = hil_out / "plots"
+    plots.mkdir(parents=True, exist_ok=True)
+    for run in (fig10_run, fig9_run, restart_run):
+        trace, summary = log_summary(run.log_path)
+        (plots / f"{run.name}-summary.json").write_text(json.dumps(summary, indent=1) + "\n")
+        assert not summary["departed"]
+        assert summary["correction_before_first_unsafe_rad"] == 0.0
+        if run is fig9_run:
+            continue  # matplotlib is slow in the guest: two plots tell the story
+        path = plots / f"{run.name}.png"
+        plot_traces({"vcan0": trace}, path, HIGHWAY.safe_limit_m, HIGHWAY.road_border_m,
+                    title=f"{run.name}: decoded from {run.log_path.name}")  # fmt: skip
+        assert path.stat().st_size > 0
