@@ -160,11 +160,17 @@ def _actuator_from(s: Mapping[str, float]) -> ActuatorStatus:
 
 
 def _correction_to(f: GatewayCorrection) -> Signals:
-    return {"GWC_Active": f.active, "GWC_CorrectionAngle": f.delta_correction_rad * _DEG_PER_RAD}
+    return {
+        "GWC_Active": f.active,
+        "GWC_CorrectionAngle": f.delta_correction_rad * _DEG_PER_RAD,
+        "GWC_SyncCycle": f.sync_cycle % 256,
+    }
 
 
 def _correction_from(s: Mapping[str, float]) -> GatewayCorrection:
-    return GatewayCorrection(s["GWC_CorrectionAngle"] * _RAD_PER_DEG, s["GWC_Active"] == 1)
+    return GatewayCorrection(
+        s["GWC_CorrectionAngle"] * _RAD_PER_DEG, s["GWC_Active"] == 1, int(s["GWC_SyncCycle"])
+    )
 
 
 def _status_to(f: GatewayStatus) -> Signals:

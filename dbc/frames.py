@@ -6,7 +6,7 @@ without pulling in cantools.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from enum import IntEnum, IntFlag
 from typing import TypeAlias
 
@@ -84,6 +84,9 @@ class GatewayCorrection:
 
     delta_correction_rad: float
     active: bool
+    #: lock step: the SimSync cycle (mod 256) this answers, so a late answer is never taken
+    #: for the next cycle's. Protocol bookkeeping, not part of the command: not compared.
+    sync_cycle: int = field(default=0, compare=False)
 
 
 @dataclass(frozen=True, slots=True)

@@ -241,7 +241,7 @@ class GatewayNode:
         self.mode_cycles[mode] += 1
         self.last_correction_rad = correction
         active = mode is GatewayMode.ACTIVE or mode is GatewayMode.STANDBY
-        frames = [self._encode(GatewayCorrection(correction, active))]
+        frames = [self._encode(GatewayCorrection(correction, active, self._answering))]
         if self.cycles % self.status_every == 0:
             frames.append(self.status_frame(now_s))
         self.cycles += 1
@@ -275,9 +275,14 @@ class GatewayNode:
         self.mode = GatewayMode.OFF
         self.last_correction_rad = 0.0
         return [
-            self._encode(GatewayCorrection(0.0, False)),
+            self._encode(GatewayCorrection(0.0, False, self._answering)),
             self.status_frame(now_s, GatewayMode.OFF),
         ]
+
+    @property
+    def _answering(self) -> int:
+        """The SimSync cycle (mod 256) a correction now answers; 0 in real time."""
+        return (self.last_sync_cycle or 0) % 256
 
     def _encode(self, frame: GatewayCorrection | GatewayStatus) -> can.Message:
         return self.codec.encode(frame, self._counters[type(frame)].next())

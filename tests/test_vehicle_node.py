@@ -95,7 +95,7 @@ def corrections(values: Callable[[int], tuple[float, bool] | None]) -> Answer:
         value = values(k)
         if value is None:
             return []
-        return [CODEC.encode(GatewayCorrection(*value), counter.next())]
+        return [CODEC.encode(GatewayCorrection(*value, sync_cycle=k), counter.next())]
 
     return answer
 
@@ -265,6 +265,24 @@ def test_on_frame_accepts_only_e2e_good_active_corrections(
     assert counts["ok"] == 2 and counts["repeated"] == 1
     assert counts["wrong_sequence"] == 1 and counts["length_error"] == 1
     assert node.inactive_corrections == 1
+
+
+def test_a_late_answer_to_an_earlier_cycle_is_not_taken_for_this_one(
+    buses: tuple[can.BusABC, can.BusABC, can.BusABC],
+) -> None:
+    """Lock step: a correction answering SimSync 6 that arrives while cycle 7 waits (after a
+    timeout, say) is stale; only the answer to 7 counts. The cycle travels modulo 256."""
+    node = VehicleNode(buses[0], CODEC, simulator(), FakeClock())
+    late = CODEC.encode(GatewayCorrection(0.2 * DEG, True, sync_cycle=6), 0)
+    right = CODEC.encode(GatewayCorrection(0.3 * DEG, True, sync_cycle=7), 1)
+    assert node.on_frame(late, expect_cycle=7) == (False, None)
+    answered, command = node.on_frame(right, expect_cycle=7)
+    assert answered is True
+    assert command == pytest.approx(0.3 * DEG, abs=0.0005 * DEG)
+    assert node.stale_corrections == 1
+    wrapped = CODEC.encode(GatewayCorrection(0.1 * DEG, True, sync_cycle=263), 2)
+    assert CODEC.decode(wrapped).frame.sync_cycle == 7  # type: ignore[union-attr]
+    assert node.on_frame(wrapped, expect_cycle=263)[0] is True
 
 
 # --- the actuator guards itself -----------------------------------------------------------

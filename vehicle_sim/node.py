@@ -190,10 +190,15 @@ class VehicleNode:
         return [self.codec.encode(f, self._counters[type(f)].next()) for f in frames]
 
     # ------------------------------------------------------------------- CAN in
-    def on_frame(self, msg: can.Message) -> tuple[bool, float | None]:
+    def on_frame(
+        self, msg: can.Message, expect_cycle: int | None = None
+    ) -> tuple[bool, float | None]:
         """Check one received frame: (is it the gateway's answer, the usable command or None).
 
-        Never raises on bus data. A GatewayStatus is only counted (it shows the gateway is up).
+        With ``expect_cycle`` (lock step), only a correction that answers that SimSync cycle
+        (``sync_cycle == expect_cycle mod 256``) is an answer; a late one for an earlier cycle
+        is counted in ``stale_corrections`` and ignored. Never raises on bus data. A
+        GatewayStatus is only counted (it shows the gateway is up).
         """
         decoded = self.codec.decode(msg)
         if decoded is None:
@@ -212,6 +217,15 @@ class VehicleNode:
         if status is E2EStatus.OK and not isinstance(frame, GatewayCorrection):
             status = E2EStatus.LENGTH_ERROR
         self.correction_counts[status] += 1
+        if (
+            expect_cycle is not None
+            and isinstance(frame, GatewayCorrection)
+            and status in (E2EStatus.OK, E2EStatus.WRONG_SEQUENCE)
+            and frame.sync_cycle != expect_cycle % 256
+        ):
+            self.gateway_seen = True
+            self.stale_corrections += 1
+            return False, None
         if status is E2EStatus.WRONG_SEQUENCE:
             self.gateway_seen = True
             return True, None
@@ -252,7 +266,7 @@ class VehicleNode:
             self._send(self.frames_for(sim.measure(), k))
             if self.bus_lost is not None:
                 return
-            answered, command = self._await_answer()
+            answered, command = self._await_answer(k)
             if not answered:
                 self.sync_timeouts += 1
             self._advance(command)
@@ -295,14 +309,14 @@ class VehicleNode:
                     self.stale_corrections += 1
         return command
 
-    def _await_answer(self) -> tuple[bool, float | None]:
-        """Wait up to ``sync_timeout_s`` for this cycle's correction."""
+    def _await_answer(self, k: int) -> tuple[bool, float | None]:
+        """Wait up to ``sync_timeout_s`` for the correction that answers cycle ``k``."""
         deadline_s = self.clock.monotonic() + self.sync_timeout_s
         while (remaining_s := deadline_s - self.clock.monotonic()) > 0:
             msg = self.bus.recv(timeout=remaining_s)
             if msg is None:  # recv's own timeout ran out: whatever the clock says, no answer
                 break
-            answered, command = self.on_frame(msg)
+            answered, command = self.on_frame(msg, expect_cycle=k)
             if answered:
                 return True, command
         return False, None
