@@ -98,3 +98,20 @@ def test_step_allocates_no_per_vehicle_arrays() -> None:
     # One float array of n vehicles is 1.6 MB. numpy's ufunc iterator keeps a fixed 64 kB
     # buffer for broadcasting, which does not grow with n; nothing per-vehicle may appear.
     assert peak < 8 * n / 4, peak
+
+
+@pytest.mark.parametrize("speed", [15.0, 22.0, 35.0])
+def test_estimator_model_is_the_zoh_of_eq20(speed: float) -> None:
+    """The law's closed-form G_hat (per vehicle, per speed) equals python-control's ZOH
+    discretisation of the reduced model of eq. (20) with eq. (21)'s simplified f1."""
+    import control as ct
+
+    from gateway.reduced import reduced_model
+    from vehicle_sim.params import NOMINAL
+
+    law = ControlLaw(BANK, LawConfig(method=Method.PROPOSED))
+    law.step(0.0, 0.0, 0.0, speed)
+    r = reduced_model(NOMINAL.replace(u=speed), keep_mass_term=False)
+    d = ct.sample_system(ct.ss(r.A, r.B, r.C, 0.0), BANK.dt_s, method="zoh")
+    np.testing.assert_allclose(np.asarray(d.A), [[1.0, speed * BANK.dt_s], [0.0, 1.0]])
+    np.testing.assert_allclose([law._g2[0], law._g1[0]], np.asarray(d.B).ravel(), rtol=1e-12)
