@@ -47,7 +47,10 @@ class RunConfig:
     controller: Path | None = None
     log_path: Path = Path("out/run.log")
     sync_timeout_s: float = 1.0
-    startup_timeout_s: float = 20.0
+    #: how long the simulator waits for the gateway it was started with to say hello; the
+    #: orchestrator notices a gateway that dies first, so this only bounds a very slow start
+    #: (under emulation a node's imports alone take up to a minute)
+    gateway_wait_s: float = 300.0
 
 
 @dataclass
@@ -231,6 +234,7 @@ def _run_processes(
         veh_extra = [
             "--scenario", config.scenario, "--clock", config.clock,
             "--plant", config.plant, "--sync-timeout", str(config.sync_timeout_s),
+            "--gateway-wait", str(config.gateway_wait_s),
         ]  # fmt: skip
         if config.duration_s is not None:
             veh_extra += ["--duration", str(config.duration_s)]
