@@ -4,11 +4,14 @@ packaged controller bank being in step with the design code."""
 from __future__ import annotations
 
 import json
+import os
 import warnings
 
 import numpy as np
 import pytest
 
+if os.environ.get("CI") == "true":
+    import slycot  # noqa: F401  # CI installs the design extra: a missing slycot is a failure
 pytest.importorskip("slycot", reason="the design tests need the design extra (slycot)")
 
 import control as ct
