@@ -1,11 +1,8 @@
-"""``rda gateway`` (also ``python -m gateway``): run the RDA gateway node on a CAN bus.
-
-"""
+"""``rda gateway`` (also ``python -m gateway``): run the RDA gateway node on a CAN bus."""
 
 from __future__ import annotations
 
 import argparse
-import sys
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
@@ -96,7 +93,6 @@ def run(args: argparse.Namespace) -> int:
     from gateway.control_law import ControlLaw, LawConfig, Method
     from gateway.controller import load_bank
     from gateway.node import GatewayNode, gateway_receive_ids
-    from rda.transport import open_bus, shutdown_bus
 
     check_duration(args.duration)
     check_stats_path(args.stats_json)
@@ -109,25 +105,19 @@ def run(args: argparse.Namespace) -> int:
             f"time in the DBC), but {args.controller or 'the packaged bank'} has {bank.dt_s:g} s"
         )
     law = ControlLaw(bank, LawConfig(method=Method(args.method)))
-    bus = open_bus(args, receive_ids=gateway_receive_ids(codec))
-    try:
-        node = GatewayNode(
-            bus, codec, law, MonotonicClock(), clock_mode=args.clock, duration_s=args.duration
+
+    def make_node(bus: Any) -> GatewayNode:
+        clock = MonotonicClock()
+        return GatewayNode(bus, codec, law, clock, clock_mode=args.clock, duration_s=args.duration)
+
+    def describe(stats: dict[str, Any]) -> str:
+        modes = {k: v for k, v in stats["mode_cycles"].items() if v}
+        return (
+            f"{stats['cycles']} cycles, modes {modes}, overruns {stats['overruns']}, "
+            f"sent {stats['sent']}"
         )
-    except BaseException:
-        shutdown_bus(bus)
-        raise
-    stats = run_node(node, bus, args.stats_json)
-    print(
-        f"rda gateway: {stats['cycles']} cycles, modes "
-        f"{ {k: v for k, v in stats['mode_cycles'].items() if v} }, overruns "
-        f"{stats['overruns']}, sent {stats['sent']}",
-        file=sys.stderr,
-    )
-    if node.bus_lost is not None:
-        print(f"rda gateway: error: CAN bus lost: {node.bus_lost}", file=sys.stderr)
-        return 1
-    return 0
+
+    return run_node("rda gateway", args, gateway_receive_ids(codec), make_node, describe)
 
 
 def main(argv: Sequence[str] | None = None) -> int:

@@ -92,16 +92,34 @@ def standalone_main(
     return dispatch(parser, argv, prog)
 
 
-def run_node(node: Any, bus: Any, stats_json: Path | None) -> dict[str, Any]:
-    """Run a node until it finishes or SIGINT/SIGTERM, shut its bus down, write its stats."""
-    from rda.transport import shutdown_bus
+def run_node(
+    prog: str,
+    args: argparse.Namespace,
+    receive_ids: Sequence[int],
+    make_node: Callable[[Any], Any],
+    describe: Callable[[dict[str, Any]], str],
+) -> int:
+    """Open the bus, run the node ``make_node(bus)`` until it finishes or SIGINT/SIGTERM, shut
+    the bus down, write and summarise its stats. Exit status 1 if the bus was lost or the
+    node could not go on, else 0."""
+    import sys
 
+    from rda.transport import open_bus, shutdown_bus
+
+    bus = open_bus(args, receive_ids=receive_ids)
     try:
+        node = make_node(bus)
         stop = threading.Event()
         with stop_on_signals(stop):
             node.run(stop)
     finally:
         shutdown_bus(bus)
     stats: dict[str, Any] = node.stats()
-    write_stats(stats_json, stats)
-    return stats
+    write_stats(args.stats_json, stats)
+    print(f"{prog}: {describe(stats)}", file=sys.stderr)
+    problem = f"CAN bus lost: {node.bus_lost}" if node.bus_lost is not None else None
+    problem = problem or getattr(node, "failure", None)
+    if problem:
+        print(f"{prog}: error: {problem}", file=sys.stderr)
+        return 1
+    return 0

@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import argparse
 import math
-import sys
 from collections.abc import Sequence
 from typing import Any
 
@@ -142,7 +141,6 @@ def parse_params(items: Sequence[str]) -> dict[str, float]:
 def run(args: argparse.Namespace) -> int:
     from dbc.codec import Codec, GatewayCorrection
     from gateway.clock import MonotonicClock
-    from rda.transport import open_bus, shutdown_bus
     from vehicle_sim.actuator import ActuatorConfig
     from vehicle_sim.node import VehicleNode, vehicle_receive_ids
     from vehicle_sim.params import NOMINAL
@@ -174,9 +172,9 @@ def run(args: argparse.Namespace) -> int:
         plant=args.plant,
         actuator=actuator,
     )
-    bus = open_bus(args, receive_ids=vehicle_receive_ids(codec))
-    try:
-        node = VehicleNode(
+
+    def make_node(bus: Any) -> VehicleNode:
+        return VehicleNode(
             bus,
             codec,
             sim,
@@ -186,23 +184,15 @@ def run(args: argparse.Namespace) -> int:
             sync_timeout_s=args.sync_timeout,
             gateway_wait_s=args.gateway_wait,
         )
-    except BaseException:
-        shutdown_bus(bus)
-        raise
-    stats = run_node(node, bus, args.stats_json)
-    print(
-        f"rda vehicle: {scenario.name}, {stats['cycles']}/{stats['steps_planned']} cycles, "
-        f"sync timeouts {stats['sync_timeouts']}, commands applied {stats['commands_applied']}, "
-        f"sent {stats['sent']}",
-        file=sys.stderr,
-    )
-    if node.bus_lost is not None:
-        print(f"rda vehicle: error: CAN bus lost: {node.bus_lost}", file=sys.stderr)
-        return 1
-    if node.failure is not None:
-        print(f"rda vehicle: error: {node.failure}", file=sys.stderr)
-        return 1
-    return 0
+
+    def describe(stats: dict[str, Any]) -> str:
+        return (
+            f"{scenario.name}, {stats['cycles']}/{stats['steps_planned']} cycles, sync timeouts "
+            f"{stats['sync_timeouts']}, commands applied {stats['commands_applied']}, "
+            f"sent {stats['sent']}"
+        )
+
+    return run_node("rda vehicle", args, vehicle_receive_ids(codec), make_node, describe)
 
 
 def main(argv: Sequence[str] | None = None) -> int:
