@@ -12,6 +12,7 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt
 
 from rda.trace import Trace
+from vehicle_sim.road import HIGHWAY
 
 DEG = 180.0 / math.pi
 
@@ -19,8 +20,8 @@ DEG = 180.0 / math.pi
 def plot_traces(
     traces: Mapping[str, Trace],
     path: str | Path,
-    y_L_m: float,
-    road_border_m: float,
+    y_L_m: float = HIGHWAY.safe_limit_m,
+    road_border_m: float = HIGHWAY.road_border_m,
     title: str = "",
     desired: Trace | None = None,
 ) -> None:

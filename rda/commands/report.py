@@ -53,14 +53,7 @@ def run(args: argparse.Namespace) -> int:
         args.summary_json.write_text(json.dumps(summary, indent=1) + "\n")
     if args.plot:
         from rda.plots import plot_traces
-        from vehicle_sim.road import HIGHWAY
 
-        plot_traces(
-            {"bus": trace},
-            args.plot,
-            HIGHWAY.safe_limit_m,
-            HIGHWAY.road_border_m,
-            title=f"decoded from {args.log.name}",
-        )
+        plot_traces({"bus": trace}, args.plot, title=f"decoded from {args.log.name}")
         print(f"plot written to {args.plot}")
     return 0

@@ -109,12 +109,9 @@ def run(args: argparse.Namespace) -> int:
         args.summary_json.write_text(json.dumps(summary, indent=1) + "\n")
     if args.plot:
         from rda.plots import plot_traces
-        from vehicle_sim.road import HIGHWAY
 
         args.plot.parent.mkdir(parents=True, exist_ok=True)
-        plot_traces(
-            {f"{args.method} (bus)": trace}, args.plot, HIGHWAY.safe_limit_m,
-            HIGHWAY.road_border_m, title=f"{args.scenario} on {result.transport}, from the log",
-        )  # fmt: skip
+        title = f"{args.scenario} on {result.transport}, from the log"
+        plot_traces({f"{args.method} (bus)": trace}, args.plot, title=title)
         print(f"plot written to {args.plot}")
     return 0

@@ -80,7 +80,6 @@ def run(args: argparse.Namespace) -> int:
     from gateway.controller import load_bank
     from rda.simulation import simulate
     from vehicle_sim.driver import load_profile
-    from vehicle_sim.road import HIGHWAY
     from vehicle_sim.scenarios import SCENARIOS, get_scenario, profile_scenario
 
     if args.list:
@@ -114,8 +113,6 @@ def run(args: argparse.Namespace) -> int:
         plot_traces(
             {m: r.trace for m, r in results.items()},
             args.plot,
-            HIGHWAY.safe_limit_m,
-            HIGHWAY.road_border_m,
             title=f"{scenario.name}: {scenario.summary}",
         )
         print(f"plot written to {args.plot}")
