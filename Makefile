@@ -33,7 +33,7 @@ unit: $(STAMP)
 	$(BIN)/pytest -q -m "not hil"
 
 hil: $(STAMP)
-	$(BIN)/rda hil --out $(OUT)/hil
+	$(BIN)/python -m tools.hil --out $(OUT)/hil
 
 bench: $(STAMP)
 	$(BIN)/python benchmarks/bench_gateway.py

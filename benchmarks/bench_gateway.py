@@ -23,10 +23,10 @@ from dbc.codec import (
     VehicleSpeed,
 )
 from dbc.e2e import Counter
-from gateway.clock import FakeClock
 from gateway.control_law import ControlLaw, LawConfig, Method
 from gateway.controller import load_bank
 from gateway.node import GatewayNode
+from timing.clock import FakeClock
 
 
 def per_call_us(fn: Callable[[], object], number: int, repeat: int = 7) -> float:

@@ -39,7 +39,7 @@ from dbc.frames import (
     SteeringAngle,
     VehicleSpeed,
 )
-from rda.errors import UsageError
+from rda_base.errors import DbcError
 
 __all__ = [
     "FRAME_TYPES",
@@ -262,7 +262,7 @@ def load_database(path: str | Path | None = None) -> cantools_can.Database:
 
     Raises
     ------
-    UsageError
+    DbcError
         If the file cannot be read or parsed; the one-line message names the file.
     """
     try:
@@ -273,13 +273,13 @@ def load_database(path: str | Path | None = None) -> cantools_can.Database:
             name = str(path)
             text = Path(path).read_text(encoding="utf-8")
     except (OSError, UnicodeDecodeError) as err:
-        raise UsageError(f"cannot read DBC file {name}: {_one_line(err)}") from err
+        raise DbcError(f"cannot read DBC file {name}: {_one_line(err)}") from err
     database = cantools_can.Database(strict=True)
     try:
         database.add_dbc_string(text)
     # The parser raises textparser, cantools and plain Python errors alike; all mean "bad file".
     except Exception as err:
-        raise UsageError(f"cannot load DBC file {name}: {_one_line(err)}") from err
+        raise DbcError(f"cannot load DBC file {name}: {_one_line(err)}") from err
     return database
 
 
@@ -322,29 +322,29 @@ class _Spec:
         self.encode_signals: Callable[..., bytes] = message.encode
         self.decode_signals: Callable[..., Mapping[str, Any]] = message.decode_simple
         if message.is_extended_frame or message.is_fd or message.length != 8:
-            raise UsageError(f"expected {where} to be a classic 8-byte frame with an 11-bit ID")
+            raise DbcError(f"expected {where} to be a classic 8-byte frame with an 11-bit ID")
         if not message.cycle_time:
-            raise UsageError(f"expected a GenMsgCycleTime for {where}")
+            raise DbcError(f"expected a GenMsgCycleTime for {where}")
         self.cycle_time_s: float = message.cycle_time / 1000.0
         attributes = message.dbc.attributes if message.dbc is not None else {}
         if "E2EDataIDList" not in attributes:
-            raise UsageError(f"expected an E2EDataIDList attribute for {where}")
+            raise DbcError(f"expected an E2EDataIDList attribute for {where}")
         try:
             self.data_ids = e2e.parse_data_id_list(str(attributes["E2EDataIDList"].value))
         except ValueError as err:
-            raise UsageError(f"bad E2EDataIDList for {where}: {err}") from err
+            raise DbcError(f"bad E2EDataIDList for {where}: {err}") from err
         signals = {signal.name: signal for signal in message.signals}
         _check_layout(signals, self.crc_signal, 0, 8, where)
         _check_layout(signals, self.counter_signal, 8, 4, where)
         expected = {*binding.to_signals(binding.probe), self.crc_signal, self.counter_signal}
         if expected != set(signals):
-            raise UsageError(
+            raise DbcError(
                 f"expected signals {sorted(expected)} in {where}, but got {sorted(signals)}"
             )
         for name, enum_type in binding.enums:
             choices = {int(k): str(v) for k, v in (signals[name].choices or {}).items()}
             if choices != {member.value: member.name for member in enum_type}:
-                raise UsageError(f"expected VAL_ of {name} to match {enum_type.__name__}")
+                raise DbcError(f"expected VAL_ of {name} to match {enum_type.__name__}")
         self.limits = tuple(
             (name, float(s.minimum), float(s.maximum))
             for name, s in signals.items()
@@ -365,7 +365,7 @@ def _check_layout(
         or signal.byte_order != "little_endian"
         or signal.is_signed
     ):
-        raise UsageError(f"expected {name} at {start}|{length}@1+ in {where} (E2E profile 2)")
+        raise DbcError(f"expected {name} at {start}|{length}@1+ in {where} (E2E profile 2)")
 
 
 def _type_names() -> str:
@@ -382,7 +382,7 @@ class Codec:
 
     Raises
     ------
-    UsageError
+    DbcError
         If the database does not match the frames this codec knows.
     """
 
@@ -393,7 +393,7 @@ class Codec:
             try:
                 message = database.get_message_by_name(binding.message)
             except KeyError:
-                raise UsageError(f"expected message {binding.message} in the DBC") from None
+                raise DbcError(f"expected message {binding.message} in the DBC") from None
             self._by_type[frame_type] = _Spec(frame_type, binding, message)
         self._by_id = {spec.frame_id: spec for spec in self._by_type.values()}
         baudrate = database.dbc.attributes.get("Baudrate") if database.dbc else None

@@ -5,9 +5,10 @@ followed by one Data ID byte; the low nibble of byte 1 is the alive counter 0..1
 taken from the message's DataIDList (16 entries) at index ``counter``, so a payload copied to
 another message's identifier fails its CRC.
 
-The CRC itself is cantools' implementation (:mod:`cantools.autosar.end_to_end`); this module
-only chooses the Data ID and keeps the receiver state. Everything here is pure logic: no I/O,
-no clock. Timeouts are the receiver node's business.
+The CRC itself comes from the autosar-e2e package's C implementation (``e2e.crc``); a test
+checks it against cantools' pure-Python profile 2 CRC (:mod:`cantools.autosar.end_to_end`).
+This module only chooses the Data ID and keeps the receiver state. Everything here is pure
+logic: no I/O, no clock. Timeouts are the receiver node's business.
 """
 
 from __future__ import annotations

@@ -2,7 +2,7 @@
 
 import sys
 
-from rda.commands.gateway import main
+from gateway.cli import main
 
 if __name__ == "__main__":
     sys.exit(main())

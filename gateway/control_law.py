@@ -30,9 +30,10 @@ import numpy as np
 from numpy.typing import NDArray
 
 from gateway.controller import ControllerBank
-from gateway.reduced import understeer_gradient
-from rda.errors import UsageError
-from vehicle_sim.params import NOMINAL, VehicleParams
+from rda_base.errors import ConfigError
+from vehicle_model.highway import HIGHWAY
+from vehicle_model.params import NOMINAL, VehicleParams
+from vehicle_model.reduced import understeer_gradient
 
 FloatArray = NDArray[np.float64]
 
@@ -47,14 +48,14 @@ class Method(StrEnum):
 @dataclass(frozen=True)
 class LawConfig:
     method: Method = Method.PROPOSED
-    y_L_m: float = 3.75  #: half-width of the safe region for y_la (see vehicle_sim.road)
+    y_L_m: float = HIGHWAY.safe_limit_m  #: half-width of the safe region for y_la
     calibration: VehicleParams = NOMINAL  #: the ECU's nominal car, for G_hat
     #: keep ``m_r u / Cr`` in f1 (eq. 20)? The paper drops it, eq. (21), and so do we by default
     estimator_mass_term: bool = False
 
     def __post_init__(self) -> None:
         if not self.y_L_m > 0:
-            raise UsageError(f"safe limit y_L must be > 0 m, got {self.y_L_m}")
+            raise ConfigError(f"safe limit y_L must be > 0 m, got {self.y_L_m}")
 
 
 class ControlLaw:

@@ -15,7 +15,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from rda.errors import UsageError
+from rda_base.errors import ControllerFileError
 
 FloatArray = NDArray[np.float64]
 
@@ -79,8 +79,6 @@ class ControllerBank:
         """Index of the band that covers ``speed_mps`` (clamped to the first/last band)."""
         return np.searchsorted(self.edges_mps[:-1], speed_mps, side="right")
 
-    def for_speed(self, speed_mps: float) -> BandController:
-        return self.bands[int(self.band_index(speed_mps))]
 
 
 def band_from_export(obj: dict[str, Any]) -> BandController:
@@ -114,14 +112,16 @@ def load_bank(path: str | Path | None = None) -> ControllerBank:
         bands_json = obj.get("bands", [obj])
         bands = tuple(band_from_export(b) for b in bands_json)
     except FileNotFoundError as exc:
-        raise UsageError(f"controller file {exc.filename or path} does not exist") from exc
+        raise ControllerFileError(f"controller file {exc.filename or path} does not exist") from exc
     except (OSError, ValueError, KeyError, TypeError, IndexError) as exc:
-        raise UsageError(
+        raise ControllerFileError(
             f"controller file {path or DEFAULT_BANK} is not a valid controller JSON: {exc!r}"
         ) from exc
     dts = {b.dt_s for b in bands}
     if len(dts) != 1:
-        raise UsageError(f"controller file {where}: bands have different sample times {dts}")
+        raise ControllerFileError(
+            f"controller file {where}: bands have different sample times {dts}"
+        )
     return ControllerBank(
         variant=str(obj.get("variant", "export")),
         dt_s=bands[0].dt_s,

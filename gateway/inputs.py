@@ -39,7 +39,6 @@ from dbc.codec import (
     VehicleSpeed,
 )
 from dbc.e2e import E2EReceiver, E2EStatus
-from rda.errors import UsageError
 
 __all__ = ["INPUT_TYPES", "TIMEOUT_CYCLES", "GatewayInputs", "InputState"]
 
@@ -142,7 +141,7 @@ class GatewayInputs:
         e2e_fault_hold_s: float | None = None,
     ) -> None:
         if not (math.isfinite(timeout_cycles) and timeout_cycles > 0):
-            raise UsageError(f"expected timeout_cycles > 0, but got {timeout_cycles!r}")
+            raise ValueError(f"expected timeout_cycles > 0, but got {timeout_cycles!r}")
         self.timeout_cycles = timeout_cycles
         self.e2e_fault_hold_s = (
             codec.cycle_time_s(GatewayStatus) if e2e_fault_hold_s is None else e2e_fault_hold_s

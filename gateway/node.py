@@ -17,7 +17,7 @@ programming or design error) gives FAULT, handled the same way.
 Clocks (``clock_mode``):
 
 ``wall``
-    :meth:`GatewayNode.run_wall`: a :class:`gateway.ratekeeper.RateKeeper` on absolute
+    :meth:`GatewayNode.run_wall`: a :class:`timing.ratekeeper.RateKeeper` on absolute
     deadlines. Each cycle drains the bus (``recv(timeout=0)``), runs, sends. A missed deadline
     is skipped and counted (never a burst), and shows in GatewayStatus.
 ``sync``
@@ -38,11 +38,12 @@ from __future__ import annotations
 
 import math
 import threading
-from collections.abc import Iterable
-from typing import Any, Final, Literal
+from pathlib import Path
+from typing import Any, Final
 
 import can
 
+from busnode.base import RECV_LOST_ERRORS, CanNode, ClockMode
 from dbc.codec import (
     Codec,
     Decoded,
@@ -53,44 +54,23 @@ from dbc.codec import (
     SimSync,
 )
 from dbc.e2e import Counter, E2EReceiver, E2EStatus
-from gateway.clock import Clock
+from dbc.lockstep import wire_cycle
 from gateway.control_law import ControlLaw
 from gateway.inputs import INPUT_TYPES, GatewayInputs
-from gateway.ratekeeper import RateKeeper
-from rda.errors import UsageError
+from rda_base.errors import ConfigError
+from timing.clock import Clock
+from timing.ratekeeper import RateKeeper
 
 __all__ = [
-    "BUS_LOST_ERRORS",
-    "ClockMode",
     "GatewayNode",
+    "build_gateway",
     "gateway_receive_ids",
 ]
-
-ClockMode = Literal["wall", "sync"]
 
 _OVERRUN: Final = int(Faults.OVERRUN)
 _E2E_ERROR: Final = int(Faults.E2E_ERROR)
 _MAX_OVERRUN_COUNT: Final = 65535  # GWS_OverrunCount saturates here (16 bits)
-_MAX_DRAIN: Final = 1000  # frames read per wall-mode cycle at most: a flood cannot stall the loop
 _TIME_EPS_S: Final = 1e-9
-
-
-def _bus_lost_errors() -> tuple[type[BaseException], ...]:
-    """What a bus raises when it is gone: OSError (BrokenPipeError from a remote bus whose hub
-    died, ENETDOWN on SocketCAN) and python-can-remote's WebsocketClosed, a plain Exception."""
-    errors: list[type[BaseException]] = [OSError]
-    try:
-        from can_remote.websocket import WebsocketClosed
-    except ImportError:  # pragma: no cover - python-can-remote is a dependency
-        pass
-    else:
-        errors.append(WebsocketClosed)
-    return tuple(errors)
-
-
-#: exceptions that mean "the bus is gone" from ``send``; ``recv`` adds :class:`can.CanError`
-BUS_LOST_ERRORS: Final[tuple[type[BaseException], ...]] = _bus_lost_errors()
-_RECV_LOST_ERRORS: Final[tuple[type[BaseException], ...]] = (*BUS_LOST_ERRORS, can.CanError)
 
 
 def gateway_receive_ids(codec: Codec) -> list[int]:
@@ -98,12 +78,7 @@ def gateway_receive_ids(codec: Codec) -> list[int]:
     return [codec.frame_id(t) for t in (*INPUT_TYPES, SimSync)]
 
 
-def describe_bus_error(exc: BaseException) -> str:
-    text = " ".join(str(exc).split())
-    return f"{type(exc).__name__}: {text}" if text else type(exc).__name__
-
-
-class GatewayNode:
+class GatewayNode(CanNode):
     """The gateway ECU on a CAN bus.
 
     Parameters
@@ -148,14 +123,15 @@ class GatewayNode:
     ) -> None:
         period = law.dt_s if period_s is None else period_s
         if not (math.isfinite(period) and period > 0):
-            raise UsageError(f"expected a gateway period > 0 s, but got {period!r}")
+            raise ValueError(f"expected a gateway period > 0 s, but got {period!r}")
         if status_every < 1:
-            raise UsageError(f"expected status_every >= 1, but got {status_every}")
+            raise ValueError(f"expected status_every >= 1, but got {status_every}")
         if clock_mode not in ("wall", "sync"):
-            raise UsageError(f"expected clock_mode 'wall' or 'sync', but got {clock_mode!r}")
+            raise ValueError(f"expected clock_mode 'wall' or 'sync', but got {clock_mode!r}")
         if duration_s is not None and not duration_s > 0:
-            raise UsageError(f"expected a duration > 0 s, but got {duration_s!r}")
-        self.bus = bus
+            raise ValueError(f"expected a duration > 0 s, but got {duration_s!r}")
+        names = {codec.frame_id(t): t.__name__ for t in (GatewayCorrection, GatewayStatus)}
+        super().__init__(bus, names)
         self.codec = codec
         self.law = law
         self.clock = clock
@@ -168,18 +144,12 @@ class GatewayNode:
         self._sync_rx = E2EReceiver()
         self._sync_id = codec.frame_id(SimSync)
         self._counters = {GatewayCorrection: Counter(), GatewayStatus: Counter()}
-        self._names = {codec.frame_id(t): t.__name__ for t in (*INPUT_TYPES, SimSync)}
-        self._names.update({codec.frame_id(t): t.__name__ for t in self._counters})
         #: state, all of it data: read it, or take :meth:`stats`
         self.mode = GatewayMode.OFF
         self.cycles = 0
         self.overruns = 0
         self.last_correction_rad = 0.0
-        self.bus_lost: str | None = None
-        self.sent: dict[str, int] = {}
-        self.received: dict[str, int] = {}
         self.unknown_received = 0
-        self.send_errors = 0
         self.sync_counts: dict[E2EStatus, int] = dict.fromkeys(E2EStatus, 0)
         self.mode_cycles: dict[GatewayMode, int] = dict.fromkeys(GatewayMode, 0)
         self.last_sync_cycle: int | None = None
@@ -198,8 +168,7 @@ class GatewayNode:
         if decoded is None:
             self.unknown_received += 1
             return None
-        name = decoded.frame_type.__name__
-        self.received[name] = self.received.get(name, 0) + 1
+        self.count_received(decoded.frame_type.__name__)
         if decoded.frame_type is not SimSync:
             self.inputs.update(decoded, self.clock.monotonic() if t_s is None else t_s)
         return decoded
@@ -282,7 +251,7 @@ class GatewayNode:
     @property
     def _answering(self) -> int:
         """The SimSync cycle (mod 256) a correction now answers; 0 in real time."""
-        return (self.last_sync_cycle or 0) % 256
+        return wire_cycle(self.last_sync_cycle or 0)
 
     def _encode(self, frame: GatewayCorrection | GatewayStatus) -> can.Message:
         return self.codec.encode(frame, self._counters[type(frame)].next())
@@ -301,34 +270,30 @@ class GatewayNode:
 
     def run_wall(self, stop: threading.Event) -> None:
         """Real time: a cycle every ``period_s`` on absolute deadlines of :attr:`clock`."""
-        bus = self._need_bus()
+        self.need_bus()
         clock = self.clock
         keeper = RateKeeper(self.period_s, clock)
         t0_s = keeper.t0_s
         now_s = t0_s
         try:
             while not stop.is_set():
-                for _ in range(_MAX_DRAIN):
-                    msg = bus.recv(timeout=0.0)
-                    if msg is None:
-                        break
-                    self.on_frame(msg)
+                self.drain(self.on_frame)
                 now_s = clock.monotonic()
                 if self.duration_s is not None and now_s - t0_s >= self.duration_s - _TIME_EPS_S:
                     break
-                self._send(self.cycle(now_s))
+                self.send(self.cycle(now_s))
                 if self.bus_lost is not None:
                     return
                 keeper.wait()
                 self.overruns = keeper.overruns
-        except _RECV_LOST_ERRORS as exc:
-            self.bus_lost = describe_bus_error(exc)
+        except RECV_LOST_ERRORS as exc:
+            self.lost(exc)
         finally:
             self._finish(now_s)
 
     def run_sync(self, stop: threading.Event) -> None:
         """Lock step: one cycle per SimSync, at ``now = cycle * period`` (simulation time)."""
-        bus = self._need_bus()
+        bus = self.need_bus()
         clock = self.clock
         pending: list[can.Message] = []
         hello_period_s = self.status_every * self.period_s
@@ -337,7 +302,7 @@ class GatewayNode:
         try:
             while not stop.is_set():
                 if self.last_sync_cycle is None and clock.monotonic() >= next_hello_s:
-                    self._send([self.status_frame(0.0)])  # "here I am", until the first sync
+                    self.send([self.status_frame(0.0)])  # "here I am", until the first sync
                     next_hello_s += hello_period_s
                 if self.bus_lost is not None:
                     return
@@ -350,14 +315,14 @@ class GatewayNode:
                 assert self.last_sync_cycle is not None
                 k = self.last_sync_cycle
                 now_s = k * self.period_s
-                self._send(out)
+                self.send(out)
                 if self.bus_lost is not None:
                     return
                 end_s = (k + 1) * self.period_s
                 if self.duration_s is not None and end_s >= self.duration_s - _TIME_EPS_S:
                     break
-        except _RECV_LOST_ERRORS as exc:
-            self.bus_lost = describe_bus_error(exc)
+        except RECV_LOST_ERRORS as exc:
+            self.lost(exc)
         finally:
             self._finish(now_s)
 
@@ -404,28 +369,9 @@ class GatewayNode:
         self.last_sync_cycle = frame.cycle
         return frame.cycle
 
-    def _need_bus(self) -> can.BusABC:
-        if self.bus is None:
-            raise UsageError("this GatewayNode has no bus: it can only replay (on_frame/cycle)")
-        return self.bus
-
-    def _send(self, frames: Iterable[can.Message]) -> None:
-        bus = self._need_bus()
-        for msg in frames:
-            try:
-                bus.send(msg)
-            except BUS_LOST_ERRORS as exc:
-                self.bus_lost = describe_bus_error(exc)
-                return
-            except can.CanError:
-                self.send_errors += 1  # e.g. a full transmit queue: that frame is lost
-                continue
-            name = self._names.get(msg.arbitration_id, hex(msg.arbitration_id))
-            self.sent[name] = self.sent.get(name, 0) + 1
-
     def _finish(self, now_s: float) -> None:
         if self.bus_lost is None:
-            self._send(self.shutdown_frames(now_s))
+            self.send(self.shutdown_frames(now_s))
         else:
             self.mode = GatewayMode.OFF
 
@@ -445,12 +391,44 @@ class GatewayNode:
             "cycles": self.cycles,
             "mode_cycles": {m.name: n for m, n in self.mode_cycles.items()},
             "overruns": self.overruns,
-            "sent": dict(self.sent),
-            "received": dict(self.received),
+            **self.bus_stats(),
             "unknown_received": self.unknown_received,
-            "send_errors": self.send_errors,
             "e2e": e2e,
             "last_sync_cycle": self.last_sync_cycle,
-            "bus_lost": self.bus_lost,
             "frame_ids": ids,
         }
+
+
+def build_gateway(
+    bus: can.BusABC | None,
+    codec: Codec,
+    *,
+    method: str = "proposed",
+    controller: str | Path | None = None,
+    clock: Clock | None = None,
+    clock_mode: ClockMode = "wall",
+    duration_s: float | None = None,
+) -> GatewayNode:
+    """The gateway as ``rda gateway``, ``rda run`` and the tests build it: the law of
+    ``method`` on the controller bank ``controller`` (the packaged one if None).
+
+    Raises
+    ------
+    ConfigError
+        The bank's sample time is not the DBC's GatewayCorrection cycle time.
+    """
+    from gateway.control_law import LawConfig, Method
+    from gateway.controller import load_bank
+    from timing.clock import MonotonicClock
+
+    bank = load_bank(controller)
+    period_s = codec.cycle_time_s(GatewayCorrection)
+    if abs(bank.dt_s - period_s) > 1e-9:
+        raise ConfigError(
+            f"expected a controller with sample time {period_s:g} s (GatewayCorrection's cycle "
+            f"time in the DBC), but {controller or 'the packaged bank'} has {bank.dt_s:g} s"
+        )
+    law = ControlLaw(bank, LawConfig(method=Method(method)))
+    return GatewayNode(
+        bus, codec, law, clock or MonotonicClock(), clock_mode=clock_mode, duration_s=duration_s
+    )

@@ -9,21 +9,12 @@ from __future__ import annotations
 import argparse
 import importlib
 import sys
-import traceback
 from collections.abc import Sequence
-from typing import NoReturn
 
-from rda.errors import RdaError
+from busnode.cli import ArgumentParser, dispatch
 
 #: subcommand modules, in the order ``rda --help`` lists them
 COMMANDS = ("simulate", "design", "vehicle", "gateway", "run", "replay", "report", "hil")
-
-
-class ArgumentParser(argparse.ArgumentParser):
-    """argparse, but a usage mistake is one line (with a pointer to --help), exit status 2."""
-
-    def error(self, message: str) -> NoReturn:
-        self.exit(2, f"{self.prog}: error: {message} (see '{self.prog} --help')\n")
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -42,7 +33,7 @@ def build_parser() -> argparse.ArgumentParser:
             module = importlib.import_module(f"rda.commands.{name}")
         except ImportError as exc:  # an optional dependency is missing: the rest keep working
             p = sub.add_parser(name, help=f"(unavailable: {exc})")
-            p.set_defaults(func=_unavailable(name, exc))
+            p.set_defaults(func=_unavailable(name, exc), accepts_any_arguments=True)
             continue
         module.add_subparser(sub)
     return parser
@@ -54,25 +45,6 @@ def _unavailable(name: str, exc: Exception):  # type: ignore[no-untyped-def]
         return 2
 
     return run
-
-
-def dispatch(parser: argparse.ArgumentParser, argv: Sequence[str] | None, prog: str) -> int:
-    """Parse, run ``args.func``, and turn the project's errors into one line and status 2."""
-    args = parser.parse_args(list(sys.argv[1:] if argv is None else argv))
-    if getattr(args, "command", None):
-        prog = f"{prog} {args.command}"
-    try:
-        return int(args.func(args) or 0)
-    except RdaError as exc:
-        if getattr(args, "debug", False):
-            traceback.print_exc()
-        print(f"{prog}: error: {exc}", file=sys.stderr)
-        return 2
-    except KeyboardInterrupt:
-        return 130
-    except BrokenPipeError:  # e.g. `rda report LOG | head`: the reader has gone, not an error
-        sys.stderr.close()
-        return 0
 
 
 def main(argv: Sequence[str] | None = None) -> int:

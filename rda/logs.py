@@ -28,22 +28,29 @@ from dbc.codec import (
     SteeringAngle,
     VehicleSpeed,
 )
-from rda.errors import UsageError
+from dbc.lockstep import AnswerPairing
 from rda.trace import Trace
+from rda_base.errors import LogError
+from timing import GATEWAY_PERIOD_S
 
 
 def read_log(path: str | Path) -> list[can.Message]:
-    """All frames of a log file; a missing or corrupt file is a UsageError."""
+    """All frames of a log file; a missing or corrupt file is a LogError."""
     p = Path(path)
     if not p.is_file():
-        raise UsageError(f"log file {p} does not exist")
+        raise LogError(f"log file {p} does not exist")
     try:
         with can.LogReader(str(p)) as reader:
             frames = [m for m in reader if not m.is_error_frame]
     except (ValueError, OSError, IndexError, KeyError, TypeError) as exc:
-        raise UsageError(f"log file {p} is not a readable CAN log: {exc}") from exc
+        kind = p.suffix or "(no suffix)"
+        raise LogError(
+            f"log file {p} is not a readable {kind} CAN log: expected python-can's format for "
+            f"{kind} (candump -L lines '(time) channel ID#DATA' for .log), but could not parse "
+            f"it ({type(exc).__name__})"
+        ) from exc
     if not frames:
-        raise UsageError(f"log file {p} holds no CAN frames")
+        raise LogError(f"log file {p} holds no CAN frames")
     return frames
 
 
@@ -69,7 +76,7 @@ def _decoded(frames: list[can.Message], codec: Codec) -> Iterator[tuple[can.Mess
 
 
 def decode_log(
-    frames: list[can.Message], codec: Codec, dt_s: float = 0.01
+    frames: list[can.Message], codec: Codec, dt_s: float = GATEWAY_PERIOD_S
 ) -> tuple[Trace, LogStats]:
     """One trace row per gateway correction frame, with the latest value of everything else.
 
@@ -78,11 +85,11 @@ def decode_log(
     """
     stats = LogStats()
     latest: dict[str, float] = {
-        k: math.nan for k in ("dd", "yla", "est", "ycg", "true", "cycle", "speed")
+        k: math.nan for k in ("dd", "yla", "est", "ycg", "true", "speed")
     }
     rows: list[tuple[float, ...]] = []
     t0 = frames[0].timestamp if frames else 0.0
-    answered = True  # lock-step: only the first correction after each SimSync is the cycle's
+    pairing = AnswerPairing()  # lock step: which correction answers which SimSync
     last_mode_off = False
     stamps: list[float] = []  # receive time of each row's correction
     truth_span = [math.inf, -math.inf]  # when the simulator was publishing
@@ -112,15 +119,15 @@ def decode_log(
             latest["ycg"] = f.y_cg_m
             latest["true"] = f.y_la_desired_true_m
         elif isinstance(f, SimSync):
-            latest["cycle"] = f.cycle
-            answered = False
+            pairing.on_sync(f.cycle)
         elif isinstance(f, GatewayCorrection):
-            cyc = latest["cycle"]
-            if not math.isnan(cyc):
-                if answered:
+            if pairing.synced:
+                cycle = pairing.on_correction()
+                if cycle is None:
                     continue  # the shutdown frame, or a second answer to one sync
-                answered = True
-            t = cyc * dt_s if not math.isnan(cyc) else msg.timestamp - t0
+                t = cycle * dt_s
+            else:
+                t = msg.timestamp - t0
             stamps.append(msg.timestamp)
             rows.append(
                 (
@@ -133,7 +140,7 @@ def decode_log(
                     latest["true"],
                 )
             )
-    if math.isnan(latest["cycle"]):
+    if not pairing.synced:
         if last_mode_off and rows:
             rows.pop()  # wall clock: the gateway's last zero correction at shutdown
             stamps.pop()
@@ -143,7 +150,7 @@ def decode_log(
             keep = [i for i, ts in enumerate(stamps) if truth_span[0] <= ts <= truth_span[1]]
             rows = [rows[i] for i in keep]
     if not rows:
-        raise UsageError("the log holds no GatewayCorrection frames to build a trace from")
+        raise LogError("the log holds no GatewayCorrection frames to build a trace from")
     a = np.array(rows, dtype=float)
     cols = [np.ascontiguousarray(a[:, i]) for i in range(7)]
     trace = Trace(cols[0], cols[1], cols[2], cols[3], cols[4], cols[5], cols[6])
@@ -154,7 +161,7 @@ def log_summary(log: Path, dbc: Path | None = None) -> tuple[Trace, dict[str, An
     """Decode ``log`` and compute the run summary from the bus alone."""
     from dbc.codec import load_database
     from rda.trace import summarize
-    from vehicle_sim.road import HIGHWAY
+    from vehicle_model.highway import HIGHWAY
 
     codec = Codec(load_database(dbc)) if dbc else Codec.default()
     trace, stats = decode_log(read_log(log), codec)

@@ -15,7 +15,6 @@ from __future__ import annotations
 import contextlib
 import json
 import subprocess
-import sys
 import tempfile
 import threading
 import time
@@ -28,14 +27,19 @@ from typing import Any, Literal
 
 import can
 
+from busnode.bus import Transport, TransportRequest, choose_transport, shutdown_bus
 from rda.child import collect_lines, spawn, terminate
-from rda.errors import StartupError, UsageError
 from rda.remote_hub import RemoteHub
-from rda.transport import Transport, TransportRequest, choose_transport, shutdown_bus
+from rda.wiring import NodePlan, build_nodes, node_argv
+from rda_base.errors import StartupError, UsageError
+from timing import GATEWAY_PERIOD_S
 
 
 @dataclass(frozen=True)
 class RunConfig:
+    """One ``rda run``: the nodes' plan (see :class:`rda.wiring.NodePlan`), the transport and
+    the log."""
+
     scenario: str = "fig10"
     method: str = "proposed"
     clock: Literal["sync", "wall"] = "sync"
@@ -51,6 +55,15 @@ class RunConfig:
     #: orchestrator notices a gateway that dies first, so this only bounds a very slow start
     #: (under emulation a node's imports alone take up to a minute)
     gateway_wait_s: float = 300.0
+
+    @property
+    def plan(self) -> NodePlan:
+        return NodePlan(
+            scenario=self.scenario, method=self.method, clock=self.clock,
+            duration_s=self.duration_s, params=self.params, plant=self.plant,
+            controller=self.controller, sync_timeout_s=self.sync_timeout_s,
+            gateway_wait_s=self.gateway_wait_s,
+        )  # fmt: skip
 
 
 @dataclass
@@ -84,10 +97,14 @@ class ProgressListener(can.Listener):
 
 
 @contextlib.contextmanager
-def bus_logger(bus: can.BusABC, log_path: Path, listener: can.Listener) -> Iterator[can.Notifier]:
-    """Write every frame on ``bus`` to ``log_path`` (python-can picks the format by suffix)."""
+def bus_logger(
+    bus: can.BusABC, log_path: Path, listener: can.Listener, channel: str
+) -> Iterator[can.Notifier]:
+    """Write every frame on ``bus`` to ``log_path`` (python-can picks the format by suffix),
+    naming ``channel`` in formats that record one (candump's ``vcan0``, ``hub0``, ...)."""
     log_path.parent.mkdir(parents=True, exist_ok=True)
-    writer = can.Logger(str(log_path))
+    kwargs = {"channel": channel} if log_path.suffix == ".log" else {}
+    writer = can.Logger(str(log_path), **kwargs)
     notifier = can.Notifier(bus, [writer, listener], timeout=0.05)
     try:
         yield notifier
@@ -114,7 +131,7 @@ def run(config: RunConfig, progress: Callable[[float], None] | None = None) -> R
     transport = choose_transport(config.transport, config.channel)
     codec = Codec.default()
     sync_id = codec.frame_id(SimSync)
-    dt = 0.01
+    dt = GATEWAY_PERIOD_S
 
     started = time.monotonic()
 
@@ -134,40 +151,23 @@ def run(config: RunConfig, progress: Callable[[float], None] | None = None) -> R
 def _run_in_process(
     config: RunConfig, codec: Any, sync_id: int, report: Callable[[int], None]
 ) -> tuple[dict[str, Any], dict[str, Any], int]:
-    from gateway.clock import MonotonicClock
-    from gateway.control_law import ControlLaw, LawConfig, Method
-    from gateway.controller import load_bank
-    from gateway.node import GatewayNode, gateway_receive_ids
-    from rda.commands.simulate import parse_params
-    from rda.transport import open_bus
-    from vehicle_sim.node import VehicleNode, vehicle_receive_ids
-    from vehicle_sim.scenarios import get_scenario
-    from vehicle_sim.simulator import VehicleSimulator
+    from busnode.bus import open_bus
 
-    scenario = get_scenario(config.scenario)
-    params = parse_params(list(config.params))
-    bank = load_bank(config.controller)
     channel = f"rda-run-{uuid.uuid4().hex[:8]}"
     kwargs = {"interface": "virtual", "channel": channel}
     buses: list[can.BusABC] = []
+
+    def bus_for(ids: Sequence[int] | None) -> can.BusABC:
+        bus = open_bus(kwargs, receive_ids=ids)
+        buses.append(bus)
+        return bus
+
     try:
-        log_bus = open_bus(kwargs)
-        buses.append(log_bus)
-        gw_bus = open_bus(kwargs, receive_ids=gateway_receive_ids(codec))
-        buses.append(gw_bus)
-        veh_bus = open_bus(kwargs, receive_ids=vehicle_receive_ids(codec))
-        buses.append(veh_bus)
-        clock = MonotonicClock()
-        law = ControlLaw(bank, LawConfig(method=Method(config.method)))
-        gateway = GatewayNode(gw_bus, codec, law, clock, clock_mode=config.clock)
-        sim = VehicleSimulator(scenario, params, bank.dt_s, config.plant)
-        vehicle = VehicleNode(
-            veh_bus, codec, sim, clock, clock_mode=config.clock, duration_s=config.duration_s,
-            sync_timeout_s=config.sync_timeout_s,
-        )  # fmt: skip
+        log_bus = bus_for(None)
+        gateway, vehicle = build_nodes(config.plan, bus_for, codec)
         listener = ProgressListener(sync_id, report)
         stop_gw, stop_veh = threading.Event(), threading.Event()
-        with bus_logger(log_bus, config.log_path, listener):
+        with bus_logger(log_bus, config.log_path, listener, "virtual0"):
             gw_thread = threading.Thread(target=gateway.run, args=(stop_gw,), name="gateway")
             gw_thread.start()
             try:
@@ -204,16 +204,10 @@ def _spawn(name: str, argv: Sequence[str]) -> _Child:
     return child
 
 
-def _node_command(
-    node: str, bus_args: Sequence[str], extra: Sequence[str], stats: Path
-) -> list[str]:
-    return [sys.executable, "-m", "rda.cli", node, *bus_args, *extra, "--stats-json", str(stats)]
-
-
 def _run_processes(
     config: RunConfig, transport: Transport, sync_id: int, report: Callable[[int], None]
 ) -> tuple[dict[str, Any], dict[str, Any], int]:
-    from rda.transport import open_bus
+    from busnode.bus import open_bus
 
     with contextlib.ExitStack() as stack:
         if transport == "remote":
@@ -226,29 +220,14 @@ def _run_processes(
         stack.callback(shutdown_bus, log_bus)
         tmp = Path(stack.enter_context(tempfile.TemporaryDirectory(prefix="rda-run-")))
         listener = ProgressListener(sync_id, report)
-        stack.enter_context(bus_logger(log_bus, config.log_path, listener))
+        log_channel = config.channel if transport == "socketcan" else "hub0"
+        stack.enter_context(bus_logger(log_bus, config.log_path, listener, log_channel))
 
-        gw_extra = ["--clock", config.clock, "--method", config.method]
-        if config.controller:
-            gw_extra += ["--controller", str(config.controller)]
-        veh_extra = [
-            "--scenario", config.scenario, "--clock", config.clock,
-            "--plant", config.plant, "--sync-timeout", str(config.sync_timeout_s),
-            "--gateway-wait", str(config.gateway_wait_s),
-        ]  # fmt: skip
-        if config.duration_s is not None:
-            veh_extra += ["--duration", str(config.duration_s)]
-        for p in config.params:
-            veh_extra += ["--param", p]
         children: list[_Child] = []
         try:
-            gateway = _spawn(
-                "gateway", _node_command("gateway", bus_args, gw_extra, tmp / "g.json")
-            )
+            gateway = _spawn("gateway", node_argv("gateway", config.plan, bus_args, tmp / "g.json"))
             children.append(gateway)
-            vehicle = _spawn(
-                "vehicle", _node_command("vehicle", bus_args, veh_extra, tmp / "v.json")
-            )
+            vehicle = _spawn("vehicle", node_argv("vehicle", config.plan, bus_args, tmp / "v.json"))
             children.append(vehicle)
             while vehicle.proc.poll() is None:
                 if gateway.proc.poll() is not None:

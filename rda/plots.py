@@ -12,7 +12,7 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt
 
 from rda.trace import Trace
-from vehicle_sim.road import HIGHWAY
+from vehicle_model.highway import HIGHWAY
 
 DEG = 180.0 / math.pi
 

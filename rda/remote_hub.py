@@ -51,9 +51,9 @@ from typing import Any
 
 import can
 
+from busnode.bus import LOOPBACK, _one_line, shutdown_bus
 from rda.child import collect_lines, spawn, terminate
-from rda.errors import StartupError, UsageError
-from rda.transport import LOOPBACK, _one_line, shutdown_bus
+from rda_base.errors import StartupError, UsageError
 
 
 class RemoteHub:

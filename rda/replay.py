@@ -14,11 +14,11 @@ from dataclasses import dataclass, field
 import can
 
 from dbc.codec import Codec, GatewayCorrection, GatewayStatus, SimSync
-from gateway.clock import FakeClock
 from gateway.control_law import ControlLaw, LawConfig, Method
 from gateway.controller import ControllerBank
 from gateway.node import GatewayNode, gateway_receive_ids
-from rda.errors import UsageError
+from rda_base.errors import UsageError
+from timing.clock import FakeClock
 
 
 @dataclass

@@ -15,11 +15,11 @@ import numpy as np
 
 from gateway.control_law import ControlLaw, LawConfig, Method
 from gateway.controller import ControllerBank, load_bank
-from rda.errors import UsageError
 from rda.trace import Trace, summarize
+from rda_base.errors import UsageError
+from vehicle_model.highway import HIGHWAY
+from vehicle_model.params import NOMINAL, VehicleParams
 from vehicle_sim.actuator import ActuatorConfig
-from vehicle_sim.params import NOMINAL, VehicleParams
-from vehicle_sim.road import HIGHWAY
 from vehicle_sim.scenarios import Scenario
 from vehicle_sim.simulator import PLANT_DT_S, SensorConfig, VehicleSimulator
 

@@ -29,6 +29,7 @@ import can
 import numpy as np
 from numpy.typing import NDArray
 
+from busnode.bus import shutdown_bus
 from dbc.codec import (
     ActuatorState,
     ActuatorStatus,
@@ -41,15 +42,13 @@ from dbc.codec import (
     SteeringAngle,
     VehicleSpeed,
 )
-from gateway.clock import MonotonicClock
+from dbc.lockstep import AnswerPairing
 from gateway.control_law import ControlLaw, LawConfig, Method
 from gateway.controller import load_bank
-from gateway.node import GatewayNode, gateway_receive_ids
 from rda.simulation import simulate
-from rda.transport import shutdown_bus
-from vehicle_sim.node import VehicleNode, vehicle_receive_ids
-from vehicle_sim.params import NOMINAL
-from vehicle_sim.road import HIGHWAY
+from rda.wiring import NodePlan, build_nodes
+from vehicle_model.highway import HIGHWAY
+from vehicle_model.params import NOMINAL
 from vehicle_sim.scenarios import get_scenario
 from vehicle_sim.simulator import VehicleSimulator
 
@@ -137,29 +136,20 @@ def run_lockstep(
 ) -> BusRun:
     """Run the gateway and the vehicle in lock step on ``bus_factory``'s channel."""
     codec = Codec.default()
-    bank = load_bank()
     buses: list[can.BusABC] = []
+
+    def bus_for(ids: Sequence[int] | None) -> can.BusABC:
+        bus = bus_factory(ids)
+        buses.append(bus)
+        return bus
+
+    plan = NodePlan(
+        scenario=scenario, method=method, clock="sync", duration_s=duration_s,
+        sync_timeout_s=SYNC_TIMEOUT_S, gateway_wait_s=HANG_TIMEOUT_S,
+    )  # fmt: skip
     try:
-        log_bus = bus_factory(None)
-        buses.append(log_bus)
-        gateway_bus = bus_factory(gateway_receive_ids(codec))
-        buses.append(gateway_bus)
-        vehicle_bus = bus_factory(vehicle_receive_ids(codec))
-        buses.append(vehicle_bus)
-        frame_log = FrameLog(log_bus)
-        law = ControlLaw(bank, LawConfig(method=Method(method), y_L_m=HIGHWAY.safe_limit_m))
-        gateway = GatewayNode(gateway_bus, codec, law, MonotonicClock(), clock_mode="sync")
-        sim = VehicleSimulator(get_scenario(scenario), NOMINAL, bank.dt_s)
-        vehicle = VehicleNode(
-            vehicle_bus,
-            codec,
-            sim,
-            MonotonicClock(),
-            clock_mode="sync",
-            duration_s=duration_s,
-            sync_timeout_s=SYNC_TIMEOUT_S,
-            gateway_wait_s=HANG_TIMEOUT_S,
-        )
+        frame_log = FrameLog(bus_for(None))
+        gateway, vehicle = build_nodes(plan, bus_for, codec)
         stop = threading.Event()
         gateway_thread = threading.Thread(target=gateway.run, args=(stop,), name="gateway")
         vehicle_thread = threading.Thread(target=vehicle.run, args=(stop,), name="vehicle")
@@ -187,7 +177,7 @@ def decode_run(
     truths: list[SimTruth] = []
     statuses: list[GatewayStatus] = []
     syncs = 0
-    awaiting = False  # a SimSync came; its correction not yet
+    pairing = AnswerPairing()
     last_answer = -1
     for i, msg in enumerate(frames):
         decoded = codec.decode(msg)
@@ -195,12 +185,11 @@ def decode_run(
         frame = decoded.frame
         if isinstance(frame, SimSync):
             assert frame.cycle == syncs, "SimSync cycles must count 0, 1, 2, ..."
-            assert not awaiting, f"SimSync({syncs}) before the correction of cycle {syncs - 1}"
+            assert not pairing.awaiting, f"SimSync({syncs}) before cycle {syncs - 1}'s answer"
             syncs += 1
-            awaiting = True
-        elif isinstance(frame, GatewayCorrection) and awaiting:
+            pairing.on_sync(frame.cycle)
+        elif isinstance(frame, GatewayCorrection) and pairing.on_correction() is not None:
             corrections.append(frame)
-            awaiting = False
             last_answer = i
         elif isinstance(frame, SimTruth):
             truths.append(frame)

@@ -12,7 +12,7 @@ import pytest
 @pytest.fixture(autouse=True)
 def no_bus_left_open(monkeypatch: pytest.MonkeyPatch) -> Iterator[None]:
     """Fail any test that leaves a CAN bus open (python-can's own test habit)."""
-    from rda.transport import shutdown_bus
+    from busnode.bus import shutdown_bus
 
     created: list[can.BusABC] = []
     original_init = can.BusABC.__init__

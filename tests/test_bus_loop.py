@@ -23,21 +23,21 @@ from pathlib import Path
 import can
 import pytest
 
+from busnode.bus import open_bus, shutdown_bus
 from dbc.codec import Codec, GatewayCorrection, GatewayMode, GatewayStatus
-from gateway.clock import MonotonicClock
 from gateway.control_law import ControlLaw, LawConfig
 from gateway.controller import load_bank
 from gateway.node import GatewayNode, gateway_receive_ids
 from rda.remote_hub import RemoteHub
-from rda.transport import open_bus, shutdown_bus
 from tests.bus_scenarios import (
     BusFactory,
     check_fig10_reproduces_offline,
     check_lockstep_complete,
     run_lockstep,
 )
+from timing.clock import MonotonicClock
+from vehicle_model.params import NOMINAL
 from vehicle_sim.node import VehicleNode, vehicle_receive_ids
-from vehicle_sim.params import NOMINAL
 from vehicle_sim.scenarios import get_scenario
 from vehicle_sim.simulator import VehicleSimulator
 

@@ -114,7 +114,7 @@ def test_profile_csv_drives_the_car(tmp_path: Path) -> None:
 def test_debug_shows_the_traceback() -> None:
     out = rda("--debug", "simulate", "--scenario", "nope")
     assert out.returncode == 2
-    assert "Traceback" in out.stderr and "UsageError" in out.stderr
+    assert "Traceback" in out.stderr and "ScenarioError" in out.stderr
 
 
 @pytest.mark.design

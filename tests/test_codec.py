@@ -34,7 +34,7 @@ from dbc import (
     load_database,
 )
 from dbc.codec import SimTruth
-from rda.errors import UsageError
+from rda_base.errors import DbcError
 
 DBC_PATH = Path(__file__).resolve().parents[1] / "dbc" / "rda.dbc"
 DEG = math.pi / 180.0
@@ -423,13 +423,13 @@ def test_default_database_is_the_packaged_file() -> None:
     )
 
 
-# --- configuration errors are UsageError -----------------------------------------------------
+# --- configuration errors are DbcError -----------------------------------------------------
 
 
 def test_corrupt_dbc_is_a_usage_error(tmp_path: Path) -> None:
     bad = tmp_path / "bad.dbc"
     bad.write_text(DBC_PATH.read_text().replace("BO_ 272 SteeringAngle: 8 SAS", "BO_ 272 ?!"))
-    with pytest.raises(UsageError, match=re.escape(str(bad))) as info:
+    with pytest.raises(DbcError, match=re.escape(str(bad))) as info:
         load_database(bad)
     assert "\n" not in str(info.value)
 
@@ -437,13 +437,13 @@ def test_corrupt_dbc_is_a_usage_error(tmp_path: Path) -> None:
 def test_overlapping_signals_are_a_usage_error(tmp_path: Path) -> None:
     bad = tmp_path / "overlap.dbc"
     bad.write_text(DBC_PATH.read_text().replace("SAS_Counter : 8|4@1+", "SAS_Counter : 6|4@1+"))
-    with pytest.raises(UsageError, match=re.escape(str(bad))):
+    with pytest.raises(DbcError, match=re.escape(str(bad))):
         load_database(bad)
 
 
 def test_missing_dbc_is_a_usage_error(tmp_path: Path) -> None:
     missing = tmp_path / "nope.dbc"
-    with pytest.raises(UsageError, match=re.escape(str(missing))):
+    with pytest.raises(DbcError, match=re.escape(str(missing))):
         load_database(missing)
 
 
@@ -464,5 +464,5 @@ def test_dbc_not_matching_the_codec_is_a_usage_error(
     assert old in text
     path = tmp_path / "edited.dbc"
     path.write_text(text.replace(old, new, 1))
-    with pytest.raises(UsageError, match=match):
+    with pytest.raises(DbcError, match=match):
         Codec(load_database(path))

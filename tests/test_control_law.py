@@ -106,8 +106,8 @@ def test_estimator_model_is_the_zoh_of_eq20(speed: float) -> None:
     discretisation of the reduced model of eq. (20) with eq. (21)'s simplified f1."""
     import control as ct
 
-    from gateway.reduced import reduced_model
-    from vehicle_sim.params import NOMINAL
+    from vehicle_model.params import NOMINAL
+    from vehicle_model.reduced import reduced_model
 
     law = ControlLaw(BANK, LawConfig(method=Method.PROPOSED))
     law.step(0.0, 0.0, 0.0, speed)

@@ -16,11 +16,11 @@ pytest.importorskip("slycot", reason="the design tests need the design extra (sl
 
 import control as ct
 
+from controller_design.design import DesignReport, design
+from controller_design.reduction import residualise_fast_modes
+from controller_design.synthesis import generalized_plant
+from controller_design.weights import paper_weights
 from gateway.controller import load_bank
-from gateway.design import DesignReport, design
-from gateway.reduction import residualise_fast_modes
-from gateway.synthesis import generalized_plant
-from gateway.weights import paper_weights
 
 pytestmark = pytest.mark.design
 
@@ -50,7 +50,7 @@ def freq_response(ss: dict, dt: float | None, omega: np.ndarray) -> np.ndarray:
 
 def test_paper_variant_findings(paper: DesignReport) -> None:
     j = paper.to_json()
-    # gamma >= |W_u(0) W_d(0)| = 1 structurally (gateway/synthesis.py); hinfsyn gets ~1.076
+    # gamma >= |W_u(0) W_d(0)| = 1 structurally (controller_design/synthesis.py); hinfsyn: ~1.076
     assert 1.0 <= j["gamma"] < 1.2
     assert j["robust_stability_peak"] < 1.0  # against the paper's own W_m ...
     assert not j["uncertainty_bound_holds"]  # ... which does not bound the true error
@@ -82,8 +82,8 @@ def test_fast_poles_are_removed(scheduled: DesignReport) -> None:
 
 
 def test_interconnection_has_the_named_channels() -> None:
-    from gateway.reduced import reduced_model
-    from vehicle_sim.params import NOMINAL
+    from vehicle_model.params import NOMINAL
+    from vehicle_model.reduced import reduced_model
 
     r = reduced_model(NOMINAL)
     with warnings.catch_warnings():

@@ -16,6 +16,7 @@ from typing import Any
 import can
 import pytest
 
+from busnode.bus import open_bus, shutdown_bus
 from dbc.codec import (
     ActuatorState,
     ActuatorStatus,
@@ -32,13 +33,12 @@ from dbc.codec import (
     VehicleSpeed,
 )
 from dbc.e2e import Counter, E2EStatus
-from gateway.clock import FakeClock
 from gateway.control_law import ControlLaw, LawConfig, Method
 from gateway.controller import load_bank
 from gateway.inputs import TIMEOUT_CYCLES, GatewayInputs
 from gateway.node import GatewayNode, gateway_receive_ids
 from rda import cli
-from rda.transport import open_bus, shutdown_bus
+from timing.clock import FakeClock
 
 DEG = math.pi / 180.0
 PERIOD_S = 0.01

@@ -1,6 +1,6 @@
 """``rda hil``'s decisions and plumbing, on the host, with no VM and no install.
 
-The machine is behind :class:`rda.commands.hil.Probes`; where a test uses the real probes,
+The machine is behind :class:`tools.hil.cli.Probes`; where a test uses the real probes,
 ``RDA_HIL_NO_INSTALL=1`` and an empty ``PATH`` make sure nothing is installed or booted.
 """
 
@@ -18,9 +18,9 @@ from typing import Any, NoReturn
 
 import pytest
 
-from rda import hil_vm
-from rda.commands import hil
-from rda.errors import UsageError
+from rda_base.errors import UsageError
+from tools.hil import cli as hil
+from tools.hil import vm as hil_vm
 
 
 def parse(*argv: str) -> argparse.Namespace:

@@ -15,8 +15,8 @@ from dbc.codec import (
     SimTruth,
 )
 from dbc.e2e import Counter
-from rda.errors import UsageError
 from rda.logs import decode_log
+from rda_base.errors import LogError
 
 CODEC = Codec.default()
 LSB_RAD = 0.001 * 3.141592653589793 / 180  # the DBC's angle resolution
@@ -71,5 +71,5 @@ def test_bad_crc_frames_are_counted_not_used() -> None:
 
 
 def test_a_log_without_corrections_is_a_usage_error() -> None:
-    with pytest.raises(UsageError, match="no GatewayCorrection"):
+    with pytest.raises(LogError, match="no GatewayCorrection"):
         decode_log([frame(SimSync(0), Counter(), 0.0)], CODEC)

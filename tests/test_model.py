@@ -6,9 +6,9 @@ import control as ct
 import numpy as np
 import pytest
 
-from gateway.reduced import reduced_model, understeer_gradient
-from vehicle_sim.model import transfer_coefficients, vehicle_road_model
-from vehicle_sim.params import NOMINAL, TABLE1_RANGES, VehicleParams, table1_corners
+from vehicle_model.model import transfer_coefficients, vehicle_road_model
+from vehicle_model.params import NOMINAL, TABLE1_RANGES, VehicleParams, table1_corners
+from vehicle_model.reduced import reduced_model, understeer_gradient
 from vehicle_sim.plant import LinearPlant, NonlinearPlant
 
 
@@ -100,7 +100,7 @@ def test_steady_cornering_keeps_the_look_ahead_offset() -> None:
 
     With the seed's E (no x_la u w term in the y_la row) y_la would drift at x_la u / R.
     """
-    from vehicle_sim.model import bicycle_coefficients
+    from vehicle_model.model import bicycle_coefficients
 
     R = 800.0
     w = 1 / R

@@ -6,7 +6,7 @@ import pytest
 
 from gateway.controller import load_bank
 from rda.simulation import simulate
-from vehicle_sim.params import NOMINAL, VehicleParams, table1_corners
+from vehicle_model.params import NOMINAL, VehicleParams, table1_corners
 from vehicle_sim.scenarios import SCENARIOS
 
 BANK = load_bank()

@@ -6,9 +6,8 @@ import random
 
 import pytest
 
-from gateway.clock import Clock, FakeClock, MonotonicClock
-from gateway.ratekeeper import RateKeeper
-from rda.errors import UsageError
+from timing.clock import Clock, FakeClock, MonotonicClock
+from timing.ratekeeper import RateKeeper
 
 PERIOD_S = 0.01
 T0_S = 1234.5678  # an origin whose sums do not round exactly, to expose any accumulation
@@ -105,13 +104,13 @@ def test_long_stall_skips_to_the_next_future_deadline() -> None:
 
 @pytest.mark.parametrize("period_s", [0.0, -0.01, float("nan"), float("inf")])
 def test_period_must_be_positive(period_s: float) -> None:
-    with pytest.raises(UsageError, match="period_s must be"):
+    with pytest.raises(ValueError, match="period_s must be"):
         RateKeeper(period_s, FakeClock())
 
 
 def test_fake_clock_only_moves_forward() -> None:
     clock = FakeClock(start_s=1.0)
-    with pytest.raises(UsageError):
+    with pytest.raises(ValueError):
         clock.advance(-0.1)
     clock.sleep_until(0.5)
     assert clock.monotonic() == 1.0

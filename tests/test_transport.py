@@ -1,4 +1,4 @@
-"""rda.transport: opening buses python-can's way, SocketCAN detection, and the remote hub.
+"""busnode.bus: opening buses python-can's way, SocketCAN detection, and the remote hub.
 
 No test here depends on how fast the machine is: timeouts only bound how long a broken test
 hangs, and frame order is made deterministic by the protocol of each test, not by sleeping.
@@ -22,10 +22,8 @@ from typing import Any
 import can
 import pytest
 
-from rda import remote_hub, transport
-from rda.errors import StartupError, UsageError
-from rda.remote_hub import RemoteHub
-from rda.transport import (
+from busnode import bus as transport
+from busnode.bus import (
     add_bus_arguments,
     choose_transport,
     open_bus,
@@ -33,6 +31,9 @@ from rda.transport import (
     shutdown_bus,
     vcan_available,
 )
+from rda import remote_hub
+from rda.remote_hub import RemoteHub
+from rda_base.errors import StartupError, UsageError
 
 REPO = Path(__file__).resolve().parents[1]
 RECV_TIMEOUT_S = 10.0  # only bounds a hang when a frame is lost; never a pass/fail threshold
@@ -260,7 +261,7 @@ def test_choose_transport() -> None:
 
 SENDER = """
 import sys, can
-from rda.transport import open_bus
+from busnode.bus import open_bus
 n = int(sys.argv[2])
 bus = open_bus({"interface": "remote", "channel": sys.argv[1]})
 try:
@@ -273,7 +274,7 @@ finally:
 
 PONGER = """
 import sys, can
-from rda.transport import open_bus, shutdown_bus
+from busnode.bus import open_bus, shutdown_bus
 bus = open_bus({"interface": "remote", "channel": sys.argv[1]}, receive_ids=[0x100])
 try:
     print("ready", flush=True)

@@ -16,6 +16,7 @@ from pathlib import Path
 import can
 import pytest
 
+from busnode.bus import open_bus, shutdown_bus
 from dbc.codec import (
     ActuatorState,
     ActuatorStatus,
@@ -31,12 +32,11 @@ from dbc.codec import (
     VehicleSpeed,
 )
 from dbc.e2e import Counter
-from gateway.clock import FakeClock, MonotonicClock
 from rda import cli
-from rda.transport import open_bus, shutdown_bus
+from timing.clock import FakeClock, MonotonicClock
+from vehicle_model.params import NOMINAL
 from vehicle_sim.actuator import ActuatorConfig
 from vehicle_sim.node import VehicleNode, vehicle_receive_ids
-from vehicle_sim.params import NOMINAL
 from vehicle_sim.scenarios import get_scenario
 from vehicle_sim.simulator import VehicleSimulator
 

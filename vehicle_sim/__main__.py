@@ -2,7 +2,7 @@
 
 import sys
 
-from rda.commands.vehicle import main
+from vehicle_sim.cli import main
 
 if __name__ == "__main__":
     sys.exit(main())

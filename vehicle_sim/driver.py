@@ -14,7 +14,7 @@ from pathlib import Path
 import numpy as np
 from numpy.typing import NDArray
 
-from rda.errors import UsageError
+from rda_base.errors import ScenarioError
 
 FloatArray = NDArray[np.float64]
 DEG = math.pi / 180.0
@@ -146,7 +146,7 @@ def load_profile(path: str | Path) -> ProfileDriver:
 
     Raises
     ------
-    UsageError
+    ScenarioError
         If the file is missing, the header lacks the columns, a value is not a finite
         number, or the times are not strictly increasing.
     """
@@ -158,27 +158,27 @@ def load_profile(path: str | Path) -> ProfileDriver:
             fields = reader.fieldnames or []
             angle_col = next((c for c in PROFILE_ANGLES if c in fields), None)
             if PROFILE_TIME not in fields or angle_col is None:
-                raise UsageError(f"steering profile {path}: expected {expected}, got {fields}")
+                raise ScenarioError(f"steering profile {path}: expected {expected}, got {fields}")
             times, angles = [], []
             for lineno, row in enumerate(reader, start=2):
                 try:
                     t = float(row[PROFILE_TIME])
                     a = float(row[angle_col]) * PROFILE_ANGLES[angle_col]
                 except (TypeError, ValueError):
-                    raise UsageError(
+                    raise ScenarioError(
                         f"steering profile {path}, line {lineno}: expected two numbers, "
                         f"got {row.get(PROFILE_TIME)!r}, {row.get(angle_col)!r}"
                     ) from None
                 if not (math.isfinite(t) and math.isfinite(a)):
-                    raise UsageError(f"steering profile {path}, line {lineno}: not finite")
+                    raise ScenarioError(f"steering profile {path}, line {lineno}: not finite")
                 times.append(t)
                 angles.append(a)
     except FileNotFoundError:
-        raise UsageError(f"steering profile {path} does not exist") from None
+        raise ScenarioError(f"steering profile {path} does not exist") from None
     except (OSError, UnicodeDecodeError, csv.Error) as exc:
-        raise UsageError(f"steering profile {path} cannot be read: {exc}") from None
+        raise ScenarioError(f"steering profile {path} cannot be read: {exc}") from None
     if len(times) < 2:
-        raise UsageError(f"steering profile {path}: expected at least 2 rows, got {len(times)}")
+        raise ScenarioError(f"steering profile {path}: expected at least 2 rows, got {len(times)}")
     if any(b <= a for a, b in itertools.pairwise(times)):
-        raise UsageError(f"steering profile {path}: times must be strictly increasing")
+        raise ScenarioError(f"steering profile {path}: times must be strictly increasing")
     return ProfileDriver(tuple(times), tuple(angles), source=path.name)

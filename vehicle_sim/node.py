@@ -25,7 +25,7 @@ Clocks (``clock_mode``):
     not answers: the wait goes on. No answer in time: ``advance(None)``, counted in
     ``sync_timeouts``.
 ``wall``
-    Real time at the gateway period (:class:`gateway.ratekeeper.RateKeeper`): each period
+    Real time at the gateway period (:class:`timing.ratekeeper.RateKeeper`): each period
     drains the bus and applies the latest usable command received since the previous period.
 
 The run ends after the scenario's duration (or ``duration_s``), on the stop event, or when the
@@ -36,11 +36,12 @@ opened it: the node never shuts it down.
 from __future__ import annotations
 
 import threading
-from collections.abc import Iterable
+from collections.abc import Sequence
 from typing import Any, Final
 
 import can
 
+from busnode.base import RECV_LOST_ERRORS, CanNode, ClockMode
 from dbc.codec import (
     ActuatorState,
     ActuatorStatus,
@@ -56,13 +57,13 @@ from dbc.codec import (
     VehicleSpeed,
 )
 from dbc.e2e import Counter, E2EReceiver, E2EStatus
-from gateway.clock import Clock
-from gateway.node import BUS_LOST_ERRORS, ClockMode, describe_bus_error
-from gateway.ratekeeper import RateKeeper
-from rda.errors import UsageError
+from dbc.lockstep import answers
+from timing.clock import Clock
+from timing.ratekeeper import RateKeeper
+from vehicle_sim.actuator import ActuatorConfig
 from vehicle_sim.simulator import Measurements, VehicleSimulator
 
-__all__ = ["PERIODIC_TYPES", "VehicleNode", "vehicle_receive_ids"]
+__all__ = ["PERIODIC_TYPES", "VehicleNode", "build_vehicle", "vehicle_receive_ids"]
 
 #: frames sent every n-th period, n = DBC cycle time / period (CameraLane follows the camera)
 PERIODIC_TYPES: Final[tuple[type[Frame], ...]] = (
@@ -72,8 +73,6 @@ PERIODIC_TYPES: Final[tuple[type[Frame], ...]] = (
     SimTruth,
 )
 _SENT_TYPES: Final = (*PERIODIC_TYPES, CameraLane, SimSync)
-_RECV_LOST_ERRORS: Final[tuple[type[BaseException], ...]] = (*BUS_LOST_ERRORS, can.CanError)
-_MAX_DRAIN: Final = 1000
 
 
 def vehicle_receive_ids(codec: Codec) -> list[int]:
@@ -81,7 +80,7 @@ def vehicle_receive_ids(codec: Codec) -> list[int]:
     return [codec.frame_id(GatewayCorrection), codec.frame_id(GatewayStatus)]
 
 
-class VehicleNode:
+class VehicleNode(CanNode):
     """The vehicle simulator on a CAN bus.
 
     Parameters
@@ -117,14 +116,15 @@ class VehicleNode:
         gateway_wait_s: float = 10.0,
     ) -> None:
         if clock_mode not in ("wall", "sync"):
-            raise UsageError(f"expected clock_mode 'wall' or 'sync', but got {clock_mode!r}")
+            raise ValueError(f"expected clock_mode 'wall' or 'sync', but got {clock_mode!r}")
         if duration_s is not None and not duration_s > 0:
-            raise UsageError(f"expected a duration > 0 s, but got {duration_s!r}")
+            raise ValueError(f"expected a duration > 0 s, but got {duration_s!r}")
         if not sync_timeout_s > 0:
-            raise UsageError(f"expected a sync timeout > 0 s, but got {sync_timeout_s!r}")
+            raise ValueError(f"expected a sync timeout > 0 s, but got {sync_timeout_s!r}")
         if not gateway_wait_s >= 0:
-            raise UsageError(f"expected a gateway wait >= 0 s, but got {gateway_wait_s!r}")
-        self.bus = bus
+            raise ValueError(f"expected a gateway wait >= 0 s, but got {gateway_wait_s!r}")
+        super().__init__(bus, {codec.frame_id(t): t.__name__ for t in _SENT_TYPES})
+        self.bus: can.BusABC = bus
         self.codec = codec
         self.sim = sim
         self.clock = clock
@@ -134,13 +134,10 @@ class VehicleNode:
         self.gateway_wait_s = gateway_wait_s
         self.every = {t: self._periods(t) for t in PERIODIC_TYPES}
         self._counters = {t: Counter() for t in _SENT_TYPES}
-        self._names = {codec.frame_id(t): t.__name__ for t in _SENT_TYPES}
         self._correction_id = codec.frame_id(GatewayCorrection)
         self._correction_rx = E2EReceiver()
         #: state, all of it data: read it, or take :meth:`stats`
         self.cycles = 0
-        self.sent: dict[str, int] = {}
-        self.received: dict[str, int] = {}
         self.correction_counts: dict[E2EStatus, int] = dict.fromkeys(E2EStatus, 0)
         self.inactive_corrections = 0
         self.commands_applied = 0  #: periods advanced with a usable command
@@ -150,16 +147,14 @@ class VehicleNode:
         self.overruns = 0
         self.gateway_modes: dict[GatewayMode, int] = dict.fromkeys(GatewayMode, 0)
         self.gateway_seen = False
-        self.bus_lost: str | None = None
         #: why the run could not go on, other than a lost bus (e.g. no gateway answered)
         self.failure: str | None = None
-        self.send_errors = 0
 
     def _periods(self, frame_type: type[Frame]) -> int:
         ratio = self.codec.cycle_time_s(frame_type) / self.sim.dt_s
         n = round(ratio)
         if n < 1 or abs(n - ratio) > 1e-9:
-            raise UsageError(
+            raise ValueError(
                 f"expected {frame_type.__name__}'s cycle time "
                 f"{self.codec.cycle_time_s(frame_type)} s to be a multiple of the period "
                 f"{self.sim.dt_s} s"
@@ -203,8 +198,7 @@ class VehicleNode:
         decoded = self.codec.decode(msg)
         if decoded is None:
             return False, None
-        name = decoded.frame_type.__name__
-        self.received[name] = self.received.get(name, 0) + 1
+        self.count_received(decoded.frame_type.__name__)
         if decoded.frame_type is GatewayStatus:
             if decoded.ok and isinstance(decoded.frame, GatewayStatus):
                 self.gateway_seen = True
@@ -221,7 +215,7 @@ class VehicleNode:
             expect_cycle is not None
             and isinstance(frame, GatewayCorrection)
             and status in (E2EStatus.OK, E2EStatus.WRONG_SEQUENCE)
-            and frame.sync_cycle != expect_cycle % 256
+            and not answers(frame.sync_cycle, expect_cycle)
         ):
             self.gateway_seen = True
             self.stale_corrections += 1
@@ -245,8 +239,8 @@ class VehicleNode:
                 self.run_sync(stop)
             else:
                 self.run_wall(stop)
-        except _RECV_LOST_ERRORS as exc:
-            self.bus_lost = describe_bus_error(exc)
+        except RECV_LOST_ERRORS as exc:
+            self.lost(exc)
 
     def run_sync(self, stop: threading.Event) -> None:
         """Lock step with the gateway: frames, SimSync(k), wait for the answer, advance."""
@@ -263,7 +257,7 @@ class VehicleNode:
                 return
             self._drain(stale=True)
             k = sim.k
-            self._send(self.frames_for(sim.measure(), k))
+            self.send(self.frames_for(sim.measure(), k))
             if self.bus_lost is not None:
                 return
             answered, command = self._await_answer(k)
@@ -280,7 +274,7 @@ class VehicleNode:
                 return
             command = self._drain(stale=False)
             k = sim.k
-            self._send(self.frames_for(sim.measure(), k))
+            self.send(self.frames_for(sim.measure(), k))
             if self.bus_lost is not None:
                 return
             self._advance(command)
@@ -297,17 +291,17 @@ class VehicleNode:
 
     def _drain(self, stale: bool) -> float | None:
         """Read what is queued; the latest usable command among the answers, or None."""
-        command: float | None = None
-        for _ in range(_MAX_DRAIN):
-            msg = self.bus.recv(timeout=0.0)
-            if msg is None:
-                break
+        command: list[float | None] = [None]
+
+        def take(msg: can.Message) -> None:
             answered, value = self.on_frame(msg)
             if answered:
-                command = value
+                command[0] = value
                 if stale:
                     self.stale_corrections += 1
-        return command
+
+        self.drain(take)
+        return command[0]
 
     def _await_answer(self, k: int) -> tuple[bool, float | None]:
         """Wait up to ``sync_timeout_s`` for the correction that answers cycle ``k``."""
@@ -339,19 +333,6 @@ class VehicleNode:
         # be taken as cycle 0's answer; the drain before each cycle takes care of that.
         return self.gateway_seen
 
-    def _send(self, frames: Iterable[can.Message]) -> None:
-        for msg in frames:
-            try:
-                self.bus.send(msg)
-            except BUS_LOST_ERRORS as exc:
-                self.bus_lost = describe_bus_error(exc)
-                return
-            except can.CanError:
-                self.send_errors += 1
-                continue
-            name = self._names.get(msg.arbitration_id, hex(msg.arbitration_id))
-            self.sent[name] = self.sent.get(name, 0) + 1
-
     # ---------------------------------------------------------------------- stats
     def stats(self) -> dict[str, Any]:
         """Counters of the run so far, as plain JSON-able data."""
@@ -365,9 +346,7 @@ class VehicleNode:
             "period_s": self.sim.dt_s,
             "cycles": self.cycles,
             "steps_planned": self.steps,
-            "sent": dict(self.sent),
-            "received": dict(self.received),
-            "send_errors": self.send_errors,
+            **self.bus_stats(),
             "e2e": {
                 GatewayCorrection.__name__: {
                     status.value: n for status, n in self.correction_counts.items()
@@ -381,7 +360,45 @@ class VehicleNode:
             "overruns": self.overruns,
             "gateway_modes": {m.name: n for m, n in self.gateway_modes.items()},
             "max_abs_y_cg_m": self.sim.max_abs_y_cg_m,
-            "bus_lost": self.bus_lost,
             "failure": self.failure,
             "frame_ids": ids,
         }
+
+
+def build_vehicle(
+    bus: can.BusABC,
+    codec: Codec,
+    *,
+    scenario: str = "fig10",
+    params: Sequence[str] = (),
+    plant: str = "linear",
+    actuator: ActuatorConfig | None = None,
+    clock: Clock | None = None,
+    clock_mode: ClockMode = "wall",
+    duration_s: float | None = None,
+    sync_timeout_s: float = 1.0,
+    gateway_wait_s: float = 10.0,
+) -> VehicleNode:
+    """The vehicle node as ``rda vehicle``, ``rda run`` and the tests build it: ``scenario``
+    on the nominal car with ``--param`` style ``params`` overrides, at the DBC's period."""
+    from timing.clock import MonotonicClock
+    from vehicle_model.params import params_with_overrides
+    from vehicle_sim.scenarios import get_scenario
+
+    sim = VehicleSimulator(
+        get_scenario(scenario),
+        params_with_overrides(params),
+        codec.cycle_time_s(GatewayCorrection),
+        plant=plant,
+        actuator=actuator,
+    )
+    return VehicleNode(
+        bus,
+        codec,
+        sim,
+        clock or MonotonicClock(),
+        clock_mode=clock_mode,
+        duration_s=duration_s,
+        sync_timeout_s=sync_timeout_s,
+        gateway_wait_s=gateway_wait_s,
+    )

@@ -8,26 +8,16 @@ is what decides whether the car has left the road: ``y_cg' = v + u psi_VR`` (lin
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
 from typing import Protocol
 
 import numpy as np
 import scipy.linalg as sla
 from numpy.typing import NDArray
 
-from vehicle_sim.model import bicycle_coefficients, vehicle_road_model
-from vehicle_sim.params import VehicleParams
+from vehicle_model.model import bicycle_coefficients, vehicle_road_model
+from vehicle_model.params import VehicleParams
 
 FloatArray = NDArray[np.float64]
-
-
-@dataclass
-class PlantState:
-    v_mps: float = 0.0  #: lateral velocity
-    r_rad_s: float = 0.0  #: yaw rate
-    y_la_m: float = 0.0  #: look-ahead offset
-    psi_vr_rad: float = 0.0  #: heading relative to the road
-    y_cg_m: float = 0.0  #: CG offset from the centreline
 
 
 class Plant(Protocol):
@@ -43,8 +33,6 @@ class Plant(Protocol):
 
     @property
     def y_cg_m(self) -> float: ...
-
-    def state(self) -> PlantState: ...
 
 
 class LinearPlant:
@@ -85,8 +73,6 @@ class LinearPlant:
     def y_cg_m(self) -> float:
         return float(self.x[4])
 
-    def state(self) -> PlantState:
-        return PlantState(*(float(v) for v in self.x))
 
 
 class NonlinearPlant:
@@ -149,9 +135,6 @@ class NonlinearPlant:
     def y_cg_m(self) -> float:
         return float(self.x[5])
 
-    def state(self) -> PlantState:
-        v, r, y_la, psi_v, psi_r, y_cg = (float(q) for q in self.x)
-        return PlantState(v, r, y_la, psi_v + psi_r, y_cg)
 
 
 PLANTS = {"linear": LinearPlant, "nonlinear": NonlinearPlant}
@@ -161,8 +144,8 @@ def make_plant(kind: str, params: VehicleParams, dt_s: float) -> Plant:
     try:
         cls = PLANTS[kind]
     except KeyError:
-        from rda.errors import UsageError
+        from rda_base.errors import ConfigError
 
-        raise UsageError(f"unknown plant {kind!r}; expected one of: {', '.join(PLANTS)}") from None
+        raise ConfigError(f"unknown plant {kind!r}; expected one of: {', '.join(PLANTS)}") from None
     plant: Plant = cls(params, dt_s)  # type: ignore[assignment]  # both satisfy Plant
     return plant

@@ -8,7 +8,8 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-from rda.errors import UsageError
+from rda_base.errors import ScenarioError
+from vehicle_model.highway import HIGHWAY
 from vehicle_sim.driver import (
     DEG,
     ConstantStep,
@@ -18,7 +19,7 @@ from vehicle_sim.driver import (
     LaneChange,
     ProfileDriver,
 )
-from vehicle_sim.road import HIGHWAY, Road, constant_curvature, straight
+from vehicle_sim.road import Road, constant_curvature, straight
 
 
 @dataclass(frozen=True)
@@ -86,8 +87,8 @@ def _scenarios() -> dict[str, Scenario]:
     ]
     out = {s.name: s for s in items}
     # Steady-state steer for the curve: delta = (l + K_us u^2) / R; the driver gives 80 %.
-    from gateway.reduced import understeer_gradient
-    from vehicle_sim.params import NOMINAL
+    from vehicle_model.params import NOMINAL
+    from vehicle_model.reduced import understeer_gradient
 
     need = (NOMINAL.l + understeer_gradient(NOMINAL) * NOMINAL.u**2) / curve_r
     cd = out["curve-drift"]
@@ -104,7 +105,7 @@ def get_scenario(name: str) -> Scenario:
     try:
         return SCENARIOS[name]
     except KeyError:
-        raise UsageError(
+        raise ScenarioError(
             f"unknown scenario {name!r}; expected one of: {', '.join(SCENARIOS)}"
         ) from None
 

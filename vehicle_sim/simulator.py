@@ -13,8 +13,8 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
+from vehicle_model.params import VehicleParams
 from vehicle_sim.actuator import Actuator, ActuatorConfig, ActuatorOutput
-from vehicle_sim.params import VehicleParams
 from vehicle_sim.plant import make_plant
 from vehicle_sim.scenarios import Scenario
 
@@ -51,11 +51,11 @@ class VehicleSimulator:
         actuator: ActuatorConfig | None = None,
         sensors: SensorConfig | None = None,
     ) -> None:
-        from rda.errors import UsageError
+        from rda_base.errors import ConfigError
 
         sub = round(dt_s / plant_dt_s)
         if sub < 1 or abs(sub * plant_dt_s - dt_s) > 1e-12:
-            raise UsageError(f"plant step {plant_dt_s} s must divide the period {dt_s} s")
+            raise ConfigError(f"plant step {plant_dt_s} s must divide the period {dt_s} s")
         self.scenario = scenario
         self.params = params
         self.dt_s = dt_s
@@ -112,10 +112,6 @@ class VehicleSimulator:
         self.max_abs_y_cg_m = peak
         self.k += 1
         return out
-
-    @property
-    def done(self) -> bool:
-        return self.k * self.dt_s >= self.scenario.duration_s - 1e-9
 
     def duration_steps(self, duration_s: float | None = None) -> int:
         d = self.scenario.duration_s if duration_s is None else duration_s

@@ -9,7 +9,7 @@ import warnings
 from pathlib import Path
 from typing import Any
 
-from rda.errors import UsageError
+from rda_base.errors import UsageError
 
 
 def add_subparser(sub: Any) -> None:
@@ -58,8 +58,8 @@ def run(args: argparse.Namespace) -> int:
             "rda design needs slycot for H-infinity synthesis; install it with "
             "pip install 'rda-gateway[design]'"
         ) from exc
-    from gateway.design import design
-    from vehicle_sim.params import NOMINAL, TABLE1_RANGES
+    from controller_design.design import design
+    from vehicle_model.params import NOMINAL, TABLE1_RANGES
 
     if not args.dt > 0:
         raise UsageError(f"--dt must be > 0 s, got {args.dt}")
@@ -135,6 +135,6 @@ def format_report(j: dict[str, Any]) -> str:
             )
     lines.append(
         "  note: with the paper's weights gamma >= |W_u(0) W_d(0)| = 1, because G_hat's two "
-        "integrators force T(0) = 1 (see gateway/synthesis.py)."
+        "integrators force T(0) = 1 (see controller_design/synthesis.py)."
     )
     return "\n".join(lines)

@@ -1,125 +1,18 @@
-"""``rda gateway`` (also ``python -m gateway``): run the RDA gateway node on a CAN bus."""
+"""``rda gateway``: the gateway node's own command line (:mod:`gateway.cli`), as a subcommand."""
 
 from __future__ import annotations
 
 import argparse
-from collections.abc import Sequence
-from pathlib import Path
 from typing import Any
-
-from rda.commands.node_common import (
-    CLOCKS,
-    add_debug_argument,
-    add_stats_argument,
-    check_duration,
-    check_stats_path,
-    run_node,
-    standalone_main,
-)
-from rda.errors import UsageError
-
-DESCRIPTION = """\
-Run the road-departure avoidance gateway (Alirezaei et al., IFAC 2011) as a CAN node. It reads
-SteeringAngle, CameraLane, VehicleSpeed and ActuatorStatus (E2E-checked, with timeouts of 3 DBC
-cycle times), runs the Driver Decision Estimator and the H-infinity controller every 10 ms, and
-sends GatewayCorrection every cycle and GatewayStatus every 10th. A stale or invalid input makes
-it DEGRADED: zero correction, active=0, controller reset.
-
---clock wall runs on the monotonic clock. --clock sync runs one cycle per SimSync frame of
-`rda vehicle --clock sync` (lock step, simulation time) and announces itself with GatewayStatus
-until the first sync. SIGINT/SIGTERM stop it cleanly: a last zero correction and a status with
-mode OFF. Exit status: 0 after a clean stop, 1 if the bus was lost, 2 on a usage error.
-
-The bus comes from --interface/--channel/--bitrate, else python-can's configuration
-(CAN_INTERFACE, CAN_CHANNEL, ~/.canrc, ...).
-"""
-
-METHODS = ("proposed", "direct", "indirect", "none")
 
 
 def add_subparser(sub: Any) -> None:
+    from gateway import cli
+
     parser = sub.add_parser(
         "gateway",
         help="run the RDA gateway node on a CAN bus",
-        description=DESCRIPTION,
+        description=cli.DESCRIPTION,
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
-    configure(parser)
-
-
-def configure(parser: argparse.ArgumentParser) -> None:
-    """Add the gateway's options to ``parser`` (``rda gateway`` and ``python -m gateway``)."""
-    from rda.transport import add_bus_arguments
-
-    parser.add_argument(
-        "--clock",
-        choices=CLOCKS,
-        default="wall",
-        help="wall: real time on the monotonic clock (default); sync: one cycle per SimSync "
-        "from `rda vehicle --clock sync`",
-    )
-    parser.add_argument(
-        "--method",
-        choices=METHODS,
-        default="proposed",
-        help="proposed: DDE (Fig. 5, default); direct (Fig. 4); indirect (Fig. 3); "
-        "none: never correct",
-    )
-    parser.add_argument(
-        "--controller",
-        type=Path,
-        metavar="PATH.json",
-        default=None,
-        help="controller bank (`rda design --bank`) or one exported band "
-        "(default: the packaged bank)",
-    )
-    parser.add_argument(
-        "--duration",
-        type=float,
-        metavar="S",
-        default=None,
-        help="stop after S seconds of node time (simulation time with --clock sync); "
-        "default: run until SIGINT/SIGTERM",
-    )
-    add_stats_argument(parser)
-    add_debug_argument(parser)
-    add_bus_arguments(parser, group_title="CAN bus (python-can's options)")
-    parser.set_defaults(func=run, command="gateway")
-
-
-def run(args: argparse.Namespace) -> int:
-    from dbc.codec import Codec, GatewayCorrection
-    from gateway.clock import MonotonicClock
-    from gateway.control_law import ControlLaw, LawConfig, Method
-    from gateway.controller import load_bank
-    from gateway.node import GatewayNode, gateway_receive_ids
-
-    check_duration(args.duration)
-    check_stats_path(args.stats_json)
-    codec = Codec.default()
-    bank = load_bank(args.controller)
-    period_s = codec.cycle_time_s(GatewayCorrection)
-    if abs(bank.dt_s - period_s) > 1e-9:
-        raise UsageError(
-            f"expected a controller with sample time {period_s:g} s (GatewayCorrection's cycle "
-            f"time in the DBC), but {args.controller or 'the packaged bank'} has {bank.dt_s:g} s"
-        )
-    law = ControlLaw(bank, LawConfig(method=Method(args.method)))
-
-    def make_node(bus: Any) -> GatewayNode:
-        clock = MonotonicClock()
-        return GatewayNode(bus, codec, law, clock, clock_mode=args.clock, duration_s=args.duration)
-
-    def describe(stats: dict[str, Any]) -> str:
-        modes = {k: v for k, v in stats["mode_cycles"].items() if v}
-        return (
-            f"{stats['cycles']} cycles, modes {modes}, overruns {stats['overruns']}, "
-            f"sent {stats['sent']}"
-        )
-
-    return run_node("rda gateway", args, gateway_receive_ids(codec), make_node, describe)
-
-
-def main(argv: Sequence[str] | None = None) -> int:
-    """``python -m gateway``."""
-    return standalone_main("python -m gateway", DESCRIPTION, configure, argv)
+    cli.configure(parser)

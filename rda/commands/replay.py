@@ -6,6 +6,8 @@ import argparse
 from pathlib import Path
 from typing import Any
 
+from rda.choices import method_names
+
 
 def add_subparser(sub: Any) -> None:
     p = sub.add_parser(
@@ -21,7 +23,7 @@ def add_subparser(sub: Any) -> None:
     p.add_argument("log", type=Path, help="the log file (candump .log, .asc, .blf, ...)")
     p.add_argument(
         "--method",
-        choices=["proposed", "direct", "indirect", "none"],
+        choices=method_names(),
         default="proposed",
         help="the method the logged gateway ran (default proposed)",
     )

@@ -9,6 +9,8 @@ import textwrap
 from pathlib import Path
 from typing import Any
 
+from rda.choices import method_names
+
 
 def add_subparser(sub: Any) -> None:
     p = sub.add_parser(
@@ -27,7 +29,7 @@ def add_subparser(sub: Any) -> None:
     )
     p.add_argument("--scenario", default="fig10", help="scenario (see 'rda simulate --list')")
     p.add_argument(
-        "--method", choices=["proposed", "direct", "indirect", "none"], default="proposed"
+        "--method", choices=method_names(), default="proposed"
     )
     p.add_argument("--duration", type=float, help="simulated time [s] (default: the scenario's)")
     p.add_argument("--param", action="append", default=[], metavar="NAME=VALUE",
@@ -56,13 +58,22 @@ def add_subparser(sub: Any) -> None:
     p.set_defaults(func=run)
 
 
+def describe_transport(transport: str, channel: str) -> str:
+    """The transport in words a newcomer reads on a plot."""
+    return {
+        "socketcan": f"two processes on SocketCAN {channel}",
+        "remote": "two processes over the local CAN hub",
+        "virtual": "one process, in-memory CAN bus",
+    }.get(transport, transport)
+
+
 def run(args: argparse.Namespace) -> int:
     from rda.commands.report import format_log_summary
     from rda.commands.simulate import parse_params
-    from rda.errors import UsageError
     from rda.logs import log_summary
     from rda.orchestrate import RunConfig
     from rda.orchestrate import run as run_nodes
+    from rda_base.errors import UsageError
     from vehicle_sim.scenarios import get_scenario
 
     scenario = get_scenario(args.scenario)  # fail fast, before anything starts
@@ -111,7 +122,8 @@ def run(args: argparse.Namespace) -> int:
         from rda.plots import plot_traces
 
         args.plot.parent.mkdir(parents=True, exist_ok=True)
-        title = f"{args.scenario} on {result.transport}, from the log"
+        where = describe_transport(result.transport, args.channel)
+        title = f"{args.scenario}: {where}, from the log"
         plot_traces({f"{args.method} (bus)": trace}, args.plot, title=title)
         print(f"plot written to {args.plot}")
     return 0

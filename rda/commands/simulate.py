@@ -8,25 +8,13 @@ import textwrap
 from pathlib import Path
 from typing import Any
 
-from rda.errors import UsageError
-
-METHODS = ("proposed", "direct", "indirect", "none")
-
-
-def parse_param(text: str) -> tuple[str, float]:
-    name, sep, value = text.partition("=")
-    if not sep or not name:
-        raise UsageError(f"--param expects NAME=VALUE (e.g. Cf=60000), got {text!r}")
-    try:
-        return name.strip(), float(value)
-    except ValueError:
-        raise UsageError(f"--param {name}: expected a number, got {value!r}") from None
+from rda.choices import method_names
 
 
 def parse_params(items: list[str] | None) -> Any:
-    from vehicle_sim.params import NOMINAL
+    from vehicle_model.params import params_with_overrides
 
-    return NOMINAL.with_overrides(dict(parse_param(t) for t in items or []))
+    return params_with_overrides(items or [])
 
 
 def add_subparser(sub: Any) -> None:
@@ -49,7 +37,7 @@ def add_subparser(sub: Any) -> None:
     p.add_argument(
         "--profile", type=Path, help="CSV steering profile (t_s,delta_driver_rad) instead"
     )
-    p.add_argument("--method", choices=METHODS, default="proposed", help="how y_d is made")
+    p.add_argument("--method", choices=method_names(), default="proposed", help="how y_d is made")
     p.add_argument(
         "--compare",
         metavar="SCENARIO",

@@ -18,7 +18,7 @@ from pathlib import Path
 
 import pytest
 
-from rda.hil_vm import host_has_vcan
+from tools.hil.vm import host_has_vcan
 
 CHANNEL = "vcan0"
 HERE = Path(__file__).resolve().parent

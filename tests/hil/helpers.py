@@ -34,8 +34,8 @@ from typing import Any
 
 import can
 
+from busnode.bus import open_bus, shutdown_bus
 from rda.child import parent_death_signal
-from rda.transport import open_bus, shutdown_bus
 
 #: bounds how long a broken run may hang; never a pass/fail threshold
 HANG_S = 900.0

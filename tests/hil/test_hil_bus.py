@@ -2,7 +2,7 @@
 
 The same functions ``tests/test_bus_loop.py`` runs on python-can's ``virtual`` bus and through
 a remote hub run here on the kernel's CAN stack: every node bus is a ``socketcan`` socket on
-``vcan0`` with the node's receive IDs as *kernel* filters (:func:`rda.transport.open_bus`), and
+``vcan0`` with the node's receive IDs as *kernel* filters (:func:`busnode.bus.open_bus`), and
 the frame log is one more raw socket that receives everything. Both nodes are threads of this
 process, so no node process has to start (each costs a minute of imports in the guest). The
 autouse fixture of ``tests/conftest.py`` fails a test that leaves a bus open, here too.
@@ -15,7 +15,7 @@ from collections.abc import Sequence
 import can
 import pytest
 
-from rda.transport import open_bus
+from busnode.bus import open_bus
 from tests.bus_scenarios import (
     BusFactory,
     check_fig10_reproduces_offline,

@@ -77,9 +77,9 @@ from tests.hil.helpers import (
     receive_all_sockets,
     socketcan_args,
 )
+from vehicle_model.highway import HIGHWAY
 from vehicle_sim.actuator import ActuatorConfig
 from vehicle_sim.node import vehicle_receive_ids
-from vehicle_sim.road import HIGHWAY
 
 CODEC = Codec.default()
 DT_S = CODEC.cycle_time_s(GatewayCorrection)

@@ -29,7 +29,7 @@ from dataclasses import dataclass
 import control as ct
 import numpy as np
 
-from gateway.weights import Weights
+from controller_design.weights import Weights
 
 _EXOGENOUS = ["y_d", "d", "n"]
 

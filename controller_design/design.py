@@ -27,11 +27,9 @@ from typing import Any
 import control as ct
 import numpy as np
 
-from gateway.controller import StateSpaceMatrices
-from gateway.reduced import reduced_model
-from gateway.reduction import discretise, residualise_fast_modes
-from gateway.synthesis import sensitivity_peaks, synthesize
-from gateway.uncertainty import (
+from controller_design.reduction import discretise, residualise_fast_modes
+from controller_design.synthesis import sensitivity_peaks, synthesize
+from controller_design.uncertainty import (
     OMEGA,
     BoundCheck,
     check_bound,
@@ -39,8 +37,16 @@ from gateway.uncertainty import (
     plant_tf,
     relative_error_envelope,
 )
-from gateway.weights import Weights, paper_weights
-from vehicle_sim.params import CHECK_SPEEDS_MPS, NOMINAL, VehicleParams, table1_corners, table1_grid
+from controller_design.weights import Weights, paper_weights
+from gateway.controller import StateSpaceMatrices
+from vehicle_model.params import (
+    CHECK_SPEEDS_MPS,
+    NOMINAL,
+    VehicleParams,
+    table1_corners,
+    table1_grid,
+)
+from vehicle_model.reduced import reduced_model
 
 VARIANTS = ("scheduled", "paper")
 DEFAULT_DT_S = 0.01  #: gateway period, 100 Hz
@@ -51,10 +57,10 @@ def scheduled_weights() -> Weights:
     """The paper's weights with ``W_u = 30 (s + 0.1) / (s + 10)`` instead of ``10 (s+1)/(s+10)``.
 
     With the paper's ``W_u`` the driver-to-actuator channel pins ``gamma >= |W_u(0) W_d(0)| = 1``
-    (see :mod:`gateway.synthesis`), so the optimiser has no incentive to shape the rest of the
-    loop, and the closed loop keeps ~8 rad/s of bandwidth where the reduced model's error is
-    ~100 %. Penalising the correction 3x more at high frequency and 10x less at DC (a constant
-    driver offset must be cancelled anyway) brings ``|W_m T|`` below 1 in every band.
+    (see :mod:`controller_design.synthesis`), so the optimiser has no incentive to shape the
+    rest of the loop, and the closed loop keeps ~8 rad/s of bandwidth where the reduced model's
+    error is ~100 %. Penalising the correction 3x more at high frequency and 10x less at DC (a
+    constant driver offset must be cancelled anyway) brings ``|W_m T|`` below 1 in every band.
     """
     s = ct.tf([1.0, 0.0], [1.0])
     return paper_weights().with_(W_u=30 * (s + 0.1) / (s + 10))

@@ -14,8 +14,6 @@ import time
 from collections.abc import Callable
 from typing import Protocol, runtime_checkable
 
-from rda.errors import UsageError
-
 __all__ = ["Clock", "FakeClock", "MonotonicClock"]
 
 
@@ -45,7 +43,7 @@ class MonotonicClock:
 
     def __init__(self, spin_s: float = 0.0) -> None:
         if not (math.isfinite(spin_s) and spin_s >= 0.0):
-            raise UsageError(f"spin_s must be a finite number >= 0, but got {spin_s!r}")
+            raise ValueError(f"spin_s must be a finite number >= 0, but got {spin_s!r}")
         self.spin_s = spin_s
 
     def monotonic(self) -> float:
@@ -101,7 +99,7 @@ class FakeClock:
     def advance(self, dt_s: float) -> None:
         """Let ``dt_s`` seconds pass (``dt_s >= 0``)."""
         if not (math.isfinite(dt_s) and dt_s >= 0.0):
-            raise UsageError(f"a clock only moves forward: expected dt_s >= 0, but got {dt_s!r}")
+            raise ValueError(f"a clock only moves forward: expected dt_s >= 0, but got {dt_s!r}")
         self._now_s += dt_s
 
     def sleep_until(self, deadline_s: float) -> None:

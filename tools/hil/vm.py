@@ -2,8 +2,10 @@
 
 The machines this project runs on (CI's included) have kernels built without CAN. A Debian
 kernel, which has ``vcan`` as a module, is booted under QEMU with virtme-ng instead: the guest
-shares the host's root filesystem, so the project's venv and tests run there unchanged. See
-``shared/docs/real-vcan-here.md`` for how this was found to work.
+shares the host's root filesystem as a copy-on-write overlay, so the project's venv and tests
+run there unchanged, and the kernel's modules are copied from the cache into the guest's own
+``/lib/modules`` at boot (never into the host's). Needs ``vng --disable-kvm``: nested KVM
+hangs at boot on these machines.
 
 :func:`prepare` fetches what the VM needs, once, into a cache; :func:`run_in_vm` boots it and
 runs one shell command next to a fresh ``vcan0``. :func:`run_streamed` runs a command on the
@@ -31,7 +33,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import BinaryIO
 
-from rda.errors import RdaError, StartupError
+from rda_base.errors import RdaError, StartupError
 
 #: Debian package -> a command it provides; both must be there for the package to count
 HOST_PACKAGES: dict[str, str] = {
@@ -155,7 +157,7 @@ def prepare(
     cache_dir
         Where the kernel and logs are kept; :func:`default_cache_dir` if None.
     install
-        Whether missing pieces may be installed (apt-get, pip, /lib/modules). None means
+        Whether missing pieces may be installed (apt-get, pip). None means
         "unless ``$RDA_HIL_NO_INSTALL`` is set". When False, anything missing is a
         :class:`VmUnavailableError`.
     progress
@@ -318,18 +320,26 @@ def _ensure_kernel(apt: _Apt, cache: Path, progress: Progress) -> tuple[str, Pat
 
 
 def _ensure_modules(apt: _Apt, cache: Path, version: str, progress: Progress) -> None:
-    """The guest's ``modprobe`` reads the host's ``/lib/modules/<version>``."""
-    dest = Path("/lib/modules") / version
-    if (dest / "modules.dep").is_file() and _has_vcan_module(dest):
-        progress(f"modules: {dest} present")
-        return
-    src = cache / "kernel" / version / "lib" / "modules" / version
+    """The kernel's modules stay in the cache: the guest copies them into its own
+    ``/lib/modules`` (a copy-on-write overlay) at boot. Nothing is written to the host's
+    system folders."""
+    src = guest_modules_dir(cache, version)
     if not _has_vcan_module(src):
         raise VmUnavailableError(f"kernel {version} has no vcan module under {src}")
-    apt.need(f"{dest} is missing")
-    progress(f"modules: copying to {dest} and running depmod")
-    shutil.copytree(src, dest, symlinks=True, dirs_exist_ok=True)
-    apt.run(["depmod", "-a", version])
+    progress(f"modules: {src} (copied into the guest at boot)")
+
+
+def guest_modules_dir(cache: Path, version: str) -> Path:
+    """Where the cache keeps kernel ``version``'s ``lib/modules/<version>``."""
+    return cache / "kernel" / version / "lib" / "modules" / version
+
+
+def guest_setup(assets: VmAssets) -> str:
+    """The guest's first commands: its modules from the cache, then ``vcan0``."""
+    version = assets.kernel_version
+    src = shlex.quote(str(guest_modules_dir(assets.cache_dir, version)))
+    copy = f"mkdir -p /lib/modules && cp -a {src} /lib/modules/ && depmod -a {shlex.quote(version)}"
+    return f"{{ if [ -d {src} ]; then {copy}; fi; }} && {VCAN_SETUP}"
 
 
 def _has_vcan_module(modules: Path) -> bool:
@@ -421,8 +431,9 @@ def run_in_vm(
     guest_env = {**{k: str(v) for k, v in caches.items()}, **(env or {})}
     exports = "".join(f"export {_env_name(k)}={shlex.quote(v)}; " for k, v in guest_env.items())
     quoted_status = shlex.quote(str(status))
+    setup = guest_setup(assets)
     script = (
-        f"if ! {{ {VCAN_SETUP}; }}; then echo setup > {quoted_status}; exit {SETUP_FAILED}; fi; "
+        f"if ! {{ {setup}; }}; then echo setup > {quoted_status}; exit {SETUP_FAILED}; fi; "
         f"{exports}( {command} ); rc=$?; echo $rc > {quoted_status}; exit $rc"
     )
     argv = [str(assets.vng), "--disable-kvm", "--memory", memory]

@@ -11,7 +11,7 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
-from vehicle_sim.params import VehicleParams
+from vehicle_model.params import VehicleParams
 
 FloatArray = NDArray[np.float64]
 

@@ -14,8 +14,8 @@ import control as ct
 import numpy as np
 from numpy.typing import NDArray
 
-from vehicle_sim.model import vehicle_road_model
-from vehicle_sim.params import VehicleParams
+from vehicle_model.model import vehicle_road_model
+from vehicle_model.params import VehicleParams
 
 FloatArray = NDArray[np.float64]
 

@@ -22,8 +22,7 @@ from __future__ import annotations
 
 import math
 
-from gateway.clock import Clock
-from rda.errors import UsageError
+from timing.clock import Clock
 
 __all__ = ["RateKeeper"]
 
@@ -36,7 +35,7 @@ class RateKeeper:
     period_s
         The loop period [s], > 0.
     clock
-        Where time is read and slept (:class:`gateway.clock.MonotonicClock` in real time).
+        Where time is read and slept (:class:`timing.clock.MonotonicClock` in real time).
 
     Attributes
     ----------
@@ -58,7 +57,7 @@ class RateKeeper:
 
     def __init__(self, period_s: float, clock: Clock) -> None:
         if not (isinstance(period_s, int | float) and math.isfinite(period_s) and period_s > 0):
-            raise UsageError(f"period_s must be a finite number > 0, but got {period_s!r}")
+            raise ValueError(f"period_s must be a finite number > 0, but got {period_s!r}")
         self.period_s = float(period_s)
         self.clock = clock
         self.t0_s = clock.monotonic()

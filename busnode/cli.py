@@ -1,5 +1,7 @@
-"""What ``rda gateway`` and ``rda vehicle`` share: common options, the stats file, signal
-handling, the run-until-stopped wrapper and the ``python -m PACKAGE`` entry point."""
+"""The command line every CAN node of this project shares (``rda gateway``, ``rda vehicle``,
+``python -m gateway``, ``python -m vehicle_sim``): the parser whose usage errors are one line,
+the dispatcher that turns the project's errors into one line and exit status 2, the common
+options, the stats file, signal handling and the run-until-stopped wrapper."""
 
 from __future__ import annotations
 
@@ -7,15 +9,47 @@ import argparse
 import contextlib
 import json
 import signal
+import sys
 import threading
+import traceback
 from collections.abc import Callable, Iterator, Sequence
 from pathlib import Path
 from types import FrameType
-from typing import Any
+from typing import Any, NoReturn
 
-from rda.errors import UsageError
+from rda_base.errors import RdaError, UsageError
 
 CLOCKS = ("wall", "sync")
+
+
+class ArgumentParser(argparse.ArgumentParser):
+    """argparse, but a usage mistake is one line (with a pointer to --help), exit status 2."""
+
+    def error(self, message: str) -> NoReturn:
+        self.exit(2, f"{self.prog}: error: {message} (see '{self.prog} --help')\n")
+
+
+def dispatch(parser: argparse.ArgumentParser, argv: Sequence[str] | None, prog: str) -> int:
+    """Parse, run ``args.func``, and turn the project's errors into one line and status 2."""
+    args, extra = parser.parse_known_args(list(sys.argv[1:] if argv is None else argv))
+    if extra and not getattr(args, "accepts_any_arguments", False):
+        parser.error(f"unrecognized arguments: {' '.join(extra)}")
+    if getattr(args, "command", None):
+        prog = f"{prog} {args.command}"
+    try:
+        return int(args.func(args) or 0)
+    except RdaError as exc:
+        if getattr(args, "debug", False):
+            traceback.print_exc()
+        print(f"{prog}: error: {exc}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        return 130
+    except BrokenPipeError:  # e.g. `rda report LOG | head`: the reader has gone, not an error
+        sys.stderr.close()
+        return 0
+
+
 
 
 def add_stats_argument(parser: argparse.ArgumentParser) -> None:
@@ -83,8 +117,6 @@ def standalone_main(
     argv: Sequence[str] | None = None,
 ) -> int:
     """``python -m PACKAGE``: the subcommand's own parser, with ``rda``'s error handling."""
-    from rda.cli import ArgumentParser, dispatch
-
     parser = ArgumentParser(
         prog=prog, description=description, formatter_class=argparse.RawDescriptionHelpFormatter
     )
@@ -102,9 +134,7 @@ def run_node(
     """Open the bus, run the node ``make_node(bus)`` until it finishes or SIGINT/SIGTERM, shut
     the bus down, write and summarise its stats. Exit status 1 if the bus was lost or the
     node could not go on, else 0."""
-    import sys
-
-    from rda.transport import open_bus, shutdown_bus
+    from busnode.bus import open_bus, shutdown_bus
 
     bus = open_bus(args, receive_ids=receive_ids)
     try:

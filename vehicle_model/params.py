@@ -8,10 +8,11 @@ from __future__ import annotations
 
 import dataclasses
 import itertools
-from collections.abc import Iterator, Mapping
+import math
+from collections.abc import Iterator, Mapping, Sequence
 from dataclasses import dataclass
 
-from rda.errors import UsageError
+from rda_base.errors import ParameterError
 
 
 @dataclass(frozen=True)
@@ -32,7 +33,7 @@ class VehicleParams:
             value = getattr(self, f.name)
             lo, hi = PHYSICAL_LIMITS[f.name]
             if not (lo < value <= hi):
-                raise UsageError(
+                raise ParameterError(
                     f"vehicle parameter {f.name}={value!r} is not physical; "
                     f"expected {lo} < {f.name} <= {hi}"
                 )
@@ -52,7 +53,9 @@ class VehicleParams:
         for name in overrides:
             if name not in known:
                 names = ", ".join(sorted(known))
-                raise UsageError(f"unknown vehicle parameter {name!r}; expected one of: {names}")
+                raise ParameterError(
+                    f"unknown vehicle parameter {name!r}; expected one of: {names}"
+                )
         return dataclasses.replace(self, **overrides)
 
 
@@ -104,3 +107,34 @@ def table1_grid(
     for u in speeds_mps:
         for values in itertools.product(*axes):
             yield base.replace(u=u, **{n: float(v) for n, v in zip(names, values, strict=True)})
+
+
+def parse_overrides(items: Sequence[str]) -> dict[str, float]:
+    """``["m=1400", "u=30"]`` -> ``{"m": 1400.0, "u": 30.0}``: the ``--param`` syntax.
+
+    Raises
+    ------
+    ParameterError
+        An item that is not ``NAME=VALUE`` with a finite number.
+    """
+    out: dict[str, float] = {}
+    for item in items:
+        name, sep, text = item.partition("=")
+        name = name.strip()
+        if not sep or not name:
+            raise ParameterError(f"--param expects NAME=VALUE (e.g. Cf=60000), got {item!r}")
+        try:
+            value = float(text)
+        except ValueError:
+            raise ParameterError(
+                f"--param {name}: expected a number in NAME=VALUE, got {text!r}"
+            ) from None
+        if not math.isfinite(value):
+            raise ParameterError(f"--param {name}: expected a finite number, got {text!r}")
+        out[name] = value
+    return out
+
+
+def params_with_overrides(items: Sequence[str], base: VehicleParams | None = None) -> VehicleParams:
+    """The nominal car (or ``base``) with ``--param NAME=VALUE`` items applied."""
+    return (base or NOMINAL).with_overrides(parse_overrides(items))

@@ -11,12 +11,10 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
-from vehicle_sim.params import VehicleParams
+from vehicle_model.params import VehicleParams
 
 FloatArray = NDArray[np.float64]
 
-#: state names of eq. (8), in order
-STATE_NAMES = ("v", "r", "y_la", "psi_VR")
 
 
 @dataclass(frozen=True)

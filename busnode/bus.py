@@ -4,7 +4,8 @@ Every node gets the same bus options from python-can's own :func:`can.cli.add_bu
 (``--interface/--channel/--bitrate/...``). Options left out fall back to python-can's own
 configuration: the ``CAN_INTERFACE`` / ``CAN_CHANNEL`` environment variables and its config files
 (``~/can.conf``, ``/etc/can.conf``, ``~/.can``, ``~/.canrc``). :func:`open_bus` makes the bus, tells
-it which IDs the node reads, and turns every failure into one line (:class:`rda.errors.UsageError`).
+it which IDs the node reads, and turns every failure into one line
+(:class:`rda_base.errors.TransportError`).
 
 Three transports carry frames between the vehicle and gateway nodes:
 
@@ -39,7 +40,7 @@ import can
 import can.cli
 from can.exceptions import CanInterfaceNotImplementedError
 
-from rda.errors import UsageError
+from rda_base.errors import TransportError
 
 __all__ = [
     "LOOPBACK",
@@ -92,16 +93,16 @@ def receive_filters(receive_ids: Sequence[int]) -> list[can.typechecking.CanFilt
      {'can_id': 419364865, 'can_mask': 536870911, 'extended': True}]
     """
     if isinstance(receive_ids, str | bytes) or len(receive_ids) == 0:
-        raise UsageError(
+        raise TransportError(
             f"expected receive_ids to be a non-empty sequence of CAN IDs (or None for every "
             f"frame), but got {receive_ids!r}"
         )
     filters: list[can.typechecking.CanFilter] = []
     for can_id in sorted(set(receive_ids)):
         if isinstance(can_id, bool) or not isinstance(can_id, int):
-            raise UsageError(f"expected integer CAN IDs, but got {can_id!r}")
+            raise TransportError(f"expected integer CAN IDs, but got {can_id!r}")
         if not 0 <= can_id <= _EXTENDED_ID_MASK:
-            raise UsageError(f"expected CAN IDs in [0, 0x1FFFFFFF], but got {can_id:#x}")
+            raise TransportError(f"expected CAN IDs in [0, 0x1FFFFFFF], but got {can_id:#x}")
         extended = can_id > _STANDARD_ID_MASK
         mask = _EXTENDED_ID_MASK if extended else _STANDARD_ID_MASK
         filters.append({"can_id": can_id, "can_mask": mask, "extended": extended})
@@ -137,7 +138,7 @@ def open_bus(
 
     Raises
     ------
-    UsageError
+    TransportError
         One line, when the bus cannot be opened: unknown interface, no configuration, missing
         channel, no such SocketCAN channel, nothing listening at a remote address, ...
     """
@@ -148,16 +149,16 @@ def open_bus(
     if interface == "socketcan":
         problem = _socketcan_problem(None if channel is None else str(channel))
         if problem is not None:
-            raise UsageError(f"cannot open CAN bus: {problem}")
+            raise TransportError(f"cannot open CAN bus: {problem}")
     try:
         if isinstance(config, argparse.Namespace):
             return can.cli.create_bus_from_namespace(config, prefix=prefix, **extra)
         return can.Bus(**{**config, **extra})
     except argparse.ArgumentError as exc:  # create_bus_from_namespace wraps the real error
         cause = exc.__cause__ if isinstance(exc.__cause__, Exception) else exc
-        raise UsageError(_describe_failure(cause, interface, channel)) from cause
+        raise TransportError(_describe_failure(cause, interface, channel)) from cause
     except Exception as exc:  # the configuration boundary: every failure becomes one line
-        raise UsageError(_describe_failure(exc, interface, channel)) from exc
+        raise TransportError(_describe_failure(exc, interface, channel)) from exc
 
 
 def shutdown_bus(bus: can.BusABC, timeout_s: float = 2.0) -> None:
@@ -219,22 +220,22 @@ def _resolve_interface(
     except CanInterfaceNotImplementedError as exc:
         match = re.search(r'Unknown interface type "(.*)"', str(exc))
         _check_interface_name(given.get("interface", match.group(1) if match else None))
-        raise UsageError(f"cannot open CAN bus: {_one_line(exc)}") from exc
+        raise TransportError(f"cannot open CAN bus: {_one_line(exc)}") from exc
     except Exception as exc:
-        raise UsageError(f"cannot open CAN bus: bad configuration: {_one_line(exc)}") from exc
+        raise TransportError(f"cannot open CAN bus: bad configuration: {_one_line(exc)}") from exc
     return str(resolved["interface"]), resolved.get("channel")
 
 
 def _check_interface_name(interface: object) -> None:
     if interface is None or interface == "None":
-        raise UsageError(
+        raise TransportError(
             "cannot open CAN bus: no interface given; pass --interface and --channel, set "
             "CAN_INTERFACE and CAN_CHANNEL, or write a python-can config file (~/.canrc)"
         )
     if interface not in can.VALID_INTERFACES:
         rest = sorted(can.VALID_INTERFACES - set(_OUR_INTERFACES))
         expected = ", ".join([*(i for i in _OUR_INTERFACES if i in can.VALID_INTERFACES), *rest])
-        raise UsageError(
+        raise TransportError(
             f"cannot open CAN bus: interface {interface!r} is unknown; expected one of: {expected}"
         )
 
@@ -322,17 +323,17 @@ def choose_transport(requested: TransportRequest, channel: str = "vcan0") -> Tra
     """Resolve the transport to use.
 
     ``"auto"`` is ``"socketcan"`` when :func:`vcan_available` (``channel``), else ``"remote"``.
-    An explicit ``"socketcan"`` that cannot work here is a :class:`UsageError` saying why.
+    An explicit ``"socketcan"`` that cannot work here is a :class:`TransportError` saying why.
     """
     if requested not in get_args(TransportRequest):
         expected = ", ".join(get_args(TransportRequest))
-        raise UsageError(f"expected a transport in [{expected}], but got {requested!r}")
+        raise TransportError(f"expected a transport in [{expected}], but got {requested!r}")
     if requested == "auto":
         return "socketcan" if vcan_available(channel) else "remote"
     if requested == "socketcan":
         problem = _socketcan_problem(channel)
         if problem is not None:
-            raise UsageError(f"transport 'socketcan' cannot be used: {problem}")
+            raise TransportError(f"transport 'socketcan' cannot be used: {problem}")
     return requested
 
 

@@ -1,0 +1,105 @@
+"""``rda gateway`` (also ``python -m gateway``): run the RDA gateway node on a CAN bus."""
+
+from __future__ import annotations
+
+import argparse
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+from busnode.cli import (
+    CLOCKS,
+    add_debug_argument,
+    add_stats_argument,
+    check_duration,
+    check_stats_path,
+    run_node,
+    standalone_main,
+)
+
+DESCRIPTION = """\
+Run the road-departure avoidance gateway (Alirezaei et al., IFAC 2011) as a CAN node. It reads
+SteeringAngle, CameraLane, VehicleSpeed and ActuatorStatus (E2E-checked, with timeouts of 3 DBC
+cycle times), runs the Driver Decision Estimator and the H-infinity controller every 10 ms, and
+sends GatewayCorrection every cycle and GatewayStatus every 10th. A stale or invalid input makes
+it DEGRADED: zero correction, active=0, controller reset.
+
+--clock wall runs on the monotonic clock. --clock sync runs one cycle per SimSync frame of
+`rda vehicle --clock sync` (lock step, simulation time) and announces itself with GatewayStatus
+until the first sync. SIGINT/SIGTERM stop it cleanly: a last zero correction and a status with
+mode OFF. Exit status: 0 after a clean stop, 1 if the bus was lost, 2 on a usage error.
+
+The bus comes from --interface/--channel/--bitrate, else python-can's configuration
+(CAN_INTERFACE, CAN_CHANNEL, ~/.canrc, ...).
+"""
+
+def configure(parser: argparse.ArgumentParser) -> None:
+    """Add the gateway's options to ``parser`` (``rda gateway`` and ``python -m gateway``)."""
+    from busnode.bus import add_bus_arguments
+    from gateway.control_law import Method
+
+    parser.add_argument(
+        "--clock",
+        choices=CLOCKS,
+        default="wall",
+        help="wall: real time on the monotonic clock (default); sync: one cycle per SimSync "
+        "from `rda vehicle --clock sync`",
+    )
+    parser.add_argument(
+        "--method",
+        choices=[m.value for m in Method],
+        default="proposed",
+        help="proposed: DDE (Fig. 5, default); direct (Fig. 4); indirect (Fig. 3); "
+        "none: never correct",
+    )
+    parser.add_argument(
+        "--controller",
+        type=Path,
+        metavar="PATH.json",
+        default=None,
+        help="controller bank (`rda design --bank`) or one exported band "
+        "(default: the packaged bank)",
+    )
+    parser.add_argument(
+        "--duration",
+        type=float,
+        metavar="S",
+        default=None,
+        help="stop after S seconds of node time (simulation time with --clock sync); "
+        "default: run until SIGINT/SIGTERM",
+    )
+    add_stats_argument(parser)
+    add_debug_argument(parser)
+    add_bus_arguments(parser, group_title="CAN bus (python-can's options)")
+    parser.set_defaults(func=run, command="gateway")
+
+
+def run(args: argparse.Namespace) -> int:
+    from dbc.codec import Codec
+    from gateway.node import GatewayNode, build_gateway, gateway_receive_ids
+
+    check_duration(args.duration)
+    check_stats_path(args.stats_json)
+    codec = Codec.default()
+    node = build_gateway(
+        None, codec, method=args.method, controller=args.controller,
+        clock_mode=args.clock, duration_s=args.duration,
+    )  # fmt: skip  # built (and checked) before the bus is opened
+
+    def make_node(bus: Any) -> GatewayNode:
+        node.bus = bus
+        return node
+
+    def describe(stats: dict[str, Any]) -> str:
+        modes = {k: v for k, v in stats["mode_cycles"].items() if v}
+        return (
+            f"{stats['cycles']} cycles, modes {modes}, overruns {stats['overruns']}, "
+            f"sent {stats['sent']}"
+        )
+
+    return run_node("rda gateway", args, gateway_receive_ids(codec), make_node, describe)
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """``python -m gateway``."""
+    return standalone_main("python -m gateway", DESCRIPTION, configure, argv)

@@ -1,0 +1,106 @@
+"""The wheel works as a user gets it: built from the tree, installed into a fresh virtual
+environment, and run from outside the checkout.
+
+An editable install hides a module left out of the package list; this test does not. The new
+environment gets the wheel itself with ``--no-deps``; its third-party dependencies are lent
+from this environment's site-packages through a ``.pth`` path (a path line, so this
+environment's editable-install hook is *not* run: the project's code can only come from the
+wheel, which the test checks).
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+import sysconfig
+import venv
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+@pytest.fixture(scope="module")
+def installed(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """The bin folder of a fresh venv holding only the built wheel (plus lent dependencies)."""
+    base = tmp_path_factory.mktemp("wheel")
+    dist = base / "dist"
+    subprocess.run(
+        [sys.executable, "-m", "pip", "wheel", str(ROOT), "--no-deps", "-q", "-w", str(dist)],
+        check=True, capture_output=True, text=True, timeout=600,
+    )  # fmt: skip
+    (wheel,) = dist.glob("rda_gateway-*.whl")
+    env_dir = base / "venv"
+    venv.EnvBuilder(with_pip=False).create(env_dir)
+    purelib = Path(
+        sysconfig.get_path("purelib", vars={"base": str(env_dir), "platbase": str(env_dir)})
+    )
+    (purelib / "lent-deps.pth").write_text(sysconfig.get_path("purelib") + "\n")
+    python = env_dir / "bin" / "python"
+    subprocess.run(
+        [str(python), "-m", "pip", "install", "--no-deps", "--no-index", "-q", str(wheel)],
+        check=True, capture_output=True, text=True, timeout=600,
+    )  # fmt: skip
+    return env_dir / "bin"
+
+
+def run(bin_dir: Path, cwd: Path, *args: str) -> subprocess.CompletedProcess[str]:
+    env = {k: v for k, v in os.environ.items() if k not in ("PYTHONPATH", "VIRTUAL_ENV")}
+    env["MPLBACKEND"] = "Agg"
+    return subprocess.run(
+        [str(bin_dir / "rda"), *args], cwd=cwd, env=env, capture_output=True, text=True,
+        timeout=600,
+    )  # fmt: skip
+
+
+def test_the_code_comes_from_the_wheel(installed: Path, tmp_path: Path) -> None:
+    out = subprocess.run(
+        [str(installed / "python"), "-c",
+         "import rda, gateway, dbc, controller_design, busnode; "
+         "print(rda.__file__); print(gateway.__file__)"],
+        cwd=tmp_path, capture_output=True, text=True, timeout=120,
+    )  # fmt: skip
+    assert out.returncode == 0, out.stderr
+    for line in out.stdout.split():
+        assert str(installed.parent) in line, out.stdout
+    tools = subprocess.run(
+        [str(installed / "python"), "-c", "import tools.hil"], cwd=tmp_path,
+        capture_output=True, text=True, timeout=120,
+    )  # fmt: skip
+    assert tools.returncode != 0, "the HIL provisioner must not ship in the wheel"
+
+
+def test_simulate_compare_fig10(installed: Path, tmp_path: Path) -> None:
+    out = run(installed, tmp_path, "simulate", "--compare", "fig10", "--plot", "c.png")
+    assert out.returncode == 0, out.stderr
+    assert "proposed" in out.stdout and (tmp_path / "c.png").stat().st_size > 0
+
+
+@pytest.mark.design
+def test_design_json(installed: Path, tmp_path: Path) -> None:
+    pytest.importorskip("slycot")
+    out = run(installed, tmp_path, "design", "--json")
+    assert out.returncode == 0, out.stderr
+    report = json.loads(out.stdout)
+    assert report["variant"] == "scheduled"
+
+
+def test_run_on_the_virtual_bus(installed: Path, tmp_path: Path) -> None:
+    out = run(
+        installed, tmp_path, "run", "--transport", "virtual", "--scenario", "fig10",
+        "--log", "fig10.log", "--summary-json", "s.json",
+    )  # fmt: skip
+    assert out.returncode == 0, out.stderr
+    summary = json.loads((tmp_path / "s.json").read_text())
+    assert summary["departed"] is False
+    assert (tmp_path / "fig10.log").stat().st_size > 0
+
+
+def test_hil_outside_a_checkout_says_so(installed: Path, tmp_path: Path) -> None:
+    out = run(installed, tmp_path, "hil", "--out", "x")
+    assert out.returncode == 2
+    lines = [ln for ln in out.stderr.splitlines() if ln.strip()]
+    assert len(lines) == 1 and "checkout" in lines[0], out.stderr

@@ -1,0 +1,182 @@
+"""``rda hil``: run the tests marked ``hil`` on a real SocketCAN ``vcan0``.
+
+On a host that has ``vcan0`` (or can make one) pytest runs right there. Otherwise a Debian
+kernel is booted under QEMU (see :mod:`tools.hil.vm`) and the same pytest runs inside it.
+
+When the VM cannot be had, CI (``CI=true``) fails with the reason; on a developer's machine
+the tier is skipped with one line, and the exit status is 0.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import shlex
+import sys
+import time
+from collections.abc import Callable, Mapping, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from rda_base.errors import UsageError
+from tools.hil import vm as hil_vm
+
+CHANNEL = "vcan0"
+TEST_DIR = "tests/hil"
+DEFAULT_TIMEOUT_S = 1800.0  # CI's whole run has 90 min; a cold prepare + boot takes minutes
+NO_TESTS_COLLECTED = 5  # pytest.ExitCode.NO_TESTS_COLLECTED
+_GUEST_PATH = "/usr/local/sbin:/usr/local/bin:/usr/sbin:/usr/bin:/sbin:/bin"
+
+
+@dataclass(frozen=True)
+class Probes:
+    """What ``rda hil`` asks of the machine. Tests pass fakes; the defaults are the real ones."""
+
+    host_has_vcan: Callable[[str], bool] = hil_vm.host_has_vcan
+    try_create_vcan: Callable[[str], bool] = hil_vm.try_create_vcan
+    prepare: Callable[[Path], hil_vm.VmAssets] = hil_vm.prepare
+    #: (argv, cwd, env, timeout_s, log_path) -> exit status
+    run_on_host: Callable[..., int] = hil_vm.run_streamed
+    #: (assets, command, rwdirs, timeout_s, cwd, env, log_path) -> exit status
+    run_in_vm: Callable[..., int] = hil_vm.run_in_vm
+
+
+def add_subparser(subparsers: Any) -> None:
+    parser = subparsers.add_parser(
+        "hil",
+        help="run the HIL tests on a real SocketCAN vcan0 (in a VM when the host has none)",
+        description=__doc__,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    parser.add_argument(
+        "--out",
+        type=Path,
+        default=Path("out/hil"),
+        help="folder for report.xml, pytest.log, candump logs and plots (default: %(default)s)",
+    )
+    parser.add_argument(
+        "--cache",
+        type=Path,
+        default=None,
+        help="folder for the VM's kernel (default: $RDA_HIL_CACHE or ~/.cache/rda-hil)",
+    )
+    parser.add_argument(
+        "--no-vm", action="store_true", help="insist on the host's vcan0: fail if it has none"
+    )
+    parser.add_argument(
+        "--pytest-args",
+        default="",
+        metavar="ARGS",
+        help='extra pytest arguments, one shell-quoted string, e.g. "-k smoke -x"',
+    )
+    parser.add_argument(
+        "--timeout",
+        type=float,
+        default=DEFAULT_TIMEOUT_S,
+        metavar="SECONDS",
+        help="stop everything after this long (default: %(default)s)",
+    )
+    parser.set_defaults(func=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    return execute(args, Probes(), os.environ)
+
+
+def is_ci(environ: Mapping[str, str]) -> bool:
+    return environ.get("CI", "").strip().lower() in {"true", "1", "yes"}
+
+
+def repo_root() -> Path:
+    """The checkout this package was imported from: the guest boots with it as cwd."""
+    return Path(__file__).resolve().parents[2]
+
+
+def pytest_argv(out: Path, extra: Sequence[str]) -> list[str]:
+    return [
+        sys.executable, "-m", "pytest", "-m", "hil", TEST_DIR, "-v",
+        "-p", "no:cacheprovider",  # the guest's root is a throwaway overlay
+        "--junitxml", str(out / "report.xml"),
+        *extra,
+    ]  # fmt: skip
+
+
+def execute(args: argparse.Namespace, probes: Probes, environ: Mapping[str, str]) -> int:
+    """The decision logic of ``rda hil``, with the machine behind ``probes``."""
+    if args.timeout <= 0:
+        raise UsageError(f"expected --timeout > 0 seconds, but got {args.timeout}")
+    try:
+        extra = shlex.split(args.pytest_args)
+    except ValueError as exc:
+        raise UsageError(f"--pytest-args is not valid shell quoting: {exc}") from None
+    ci = is_ci(environ)
+    out = args.out.expanduser().resolve()
+    out.mkdir(parents=True, exist_ok=True)
+    log_path = out / "pytest.log"
+    root = repo_root()
+    argv = pytest_argv(out, extra)
+    env = {"RDA_HIL_OUT": str(out), "RDA_HIL_REQUIRE_VCAN": "1"}
+    if ci:
+        env["CI"] = environ.get("CI", "true")
+    started = time.monotonic()
+
+    try:
+        if probes.host_has_vcan(CHANNEL) or probes.try_create_vcan(CHANNEL):
+            print(f"hil: {CHANNEL} is up on this host: running pytest here", flush=True)
+            where = "host"
+            rc = probes.run_on_host(
+                argv, cwd=root, env={**environ, **env}, timeout_s=args.timeout,
+                log_path=log_path,
+            )  # fmt: skip
+        elif args.no_vm:
+            return _cannot_run(f"this host has no {CHANNEL}, and --no-vm was given", fatal=True)
+        else:
+            cache = args.cache or hil_vm.default_cache_dir(environ)
+            try:
+                assets = probes.prepare(cache)
+                prepared = time.monotonic()
+                print(
+                    f"hil: prepared in {prepared - started:.1f} s; booting kernel "
+                    f"{assets.kernel_version} under QEMU (software emulation)",
+                    flush=True,
+                )
+                guest_path = os.pathsep.join([str(Path(sys.executable).parent), _GUEST_PATH])
+                guest_env = {"PATH": guest_path, "MPLBACKEND": "Agg", "PYTHONUNBUFFERED": "1"}
+                rc = probes.run_in_vm(
+                    assets, shlex.join(argv), [out], args.timeout - (prepared - started),
+                    cwd=root, env={**guest_env, **env}, log_path=log_path,
+                )  # fmt: skip
+            except hil_vm.VmUnavailableError as exc:
+                return _cannot_run(str(exc), fatal=ci)
+            booted = time.monotonic() - prepared
+            where = f"VM (prepare {prepared - started:.1f} s, boot+tests {booted:.1f} s)"
+    except hil_vm.HilTimeoutError as exc:
+        print(f"HIL tier failed: {exc}", file=sys.stderr)
+        return 1
+
+    if rc == NO_TESTS_COLLECTED:
+        print(f"HIL tier failed: pytest ran no test (exit 5) from {TEST_DIR}",
+              file=sys.stderr)  # fmt: skip
+    wall = time.monotonic() - started
+    print(f"hil: pytest exit {rc} on the {where}; wall time {wall:.1f} s", flush=True)
+    print(f"hil: artefacts in {out} (report.xml, pytest.log, candump/)", flush=True)
+    return rc
+
+
+def _cannot_run(reason: str, *, fatal: bool) -> int:
+    if fatal:
+        print(f"HIL tier could not run: {reason}", file=sys.stderr)
+        return 1
+    print(f"HIL tier skipped: {reason}")
+    return 0
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """``python -m tools.hil``."""
+    from busnode.cli import ArgumentParser, dispatch
+
+    parser = ArgumentParser(prog="python -m tools.hil")
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND", required=True)
+    add_subparser(sub)
+    return dispatch(parser, ["hil", *(sys.argv[1:] if argv is None else argv)], parser.prog)
