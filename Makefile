@@ -26,8 +26,9 @@ run: $(STAMP)
 test: $(STAMP) lint unit hil
 
 lint: $(STAMP)
-	$(BIN)/ruff check rda gateway vehicle_sim dbc tests benchmarks
+	$(BIN)/ruff check .
 	$(BIN)/mypy
+	$(BIN)/lint-imports
 
 unit: $(STAMP)
 	$(BIN)/pytest -q -m "not hil"

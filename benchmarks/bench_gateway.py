@@ -94,6 +94,7 @@ def batch_law(n: int = 10_000, steps: int = 200) -> dict[str, float]:
 
 def lockstep_run() -> dict[str, float]:
     from rda.orchestrate import RunConfig, run
+    from rda.wiring import NodePlan
 
     out: dict[str, float] = {}
     with tempfile.TemporaryDirectory() as tmp:
@@ -101,7 +102,7 @@ def lockstep_run() -> dict[str, float]:
             walls = []
             for i in range(3):
                 cfg = RunConfig(
-                    scenario="fig10", transport=transport, log_path=Path(tmp) / f"{i}.log"
+                    NodePlan(scenario="fig10"), transport, log_path=Path(tmp) / f"{i}.log"
                 )
                 walls.append(run(cfg).wall_time_s)
             out[f"{transport}_wall_s"] = statistics.median(walls)

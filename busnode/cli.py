@@ -70,6 +70,16 @@ def add_debug_argument(parser: argparse.ArgumentParser) -> None:
     )
 
 
+def add_node_arguments(parser: argparse.ArgumentParser) -> None:
+    """The options every node has after its own: ``--stats-json``, ``--debug`` and
+    python-can's bus options (``--interface/--channel/--bitrate/...``)."""
+    from busnode.bus import add_bus_arguments
+
+    add_stats_argument(parser)
+    add_debug_argument(parser)
+    add_bus_arguments(parser, group_title="CAN bus (python-can's options)")
+
+
 def check_duration(duration_s: float | None) -> None:
     if duration_s is not None and not duration_s > 0:
         raise UsageError(f"expected --duration > 0 s, but got {duration_s:g}")

@@ -39,6 +39,7 @@ from controller_design.uncertainty import (
 )
 from controller_design.weights import Weights, paper_weights
 from gateway.controller import StateSpaceMatrices
+from timing import GATEWAY_PERIOD_S
 from vehicle_model.params import (
     CHECK_SPEEDS_MPS,
     NOMINAL,
@@ -49,7 +50,7 @@ from vehicle_model.params import (
 from vehicle_model.reduced import reduced_model
 
 VARIANTS = ("scheduled", "paper")
-DEFAULT_DT_S = 0.01  #: gateway period, 100 Hz
+DEFAULT_DT_S = GATEWAY_PERIOD_S  #: the controllers are designed for the gateway period
 SCHEDULED_EDGES_MPS = (15.0, 20.0, 25.0, 30.0, 35.0)
 
 

@@ -1,43 +1,8 @@
-"""The wire contract (``rda.dbc``) and the one codec both CAN nodes use."""
+"""The wire contract both CAN nodes share.
 
-from dbc.codec import (
-    FRAME_TYPES,
-    ActuatorState,
-    ActuatorStatus,
-    CameraLane,
-    Codec,
-    Decoded,
-    Faults,
-    Frame,
-    GatewayCorrection,
-    GatewayMode,
-    GatewayStatus,
-    SimSync,
-    SimTruth,
-    SteeringAngle,
-    VehicleSpeed,
-    load_database,
-)
-from dbc.e2e import Counter, E2EReceiver, E2EStatus
-
-__all__ = [
-    "FRAME_TYPES",
-    "ActuatorState",
-    "ActuatorStatus",
-    "CameraLane",
-    "Codec",
-    "Counter",
-    "Decoded",
-    "E2EReceiver",
-    "E2EStatus",
-    "Faults",
-    "Frame",
-    "GatewayCorrection",
-    "GatewayMode",
-    "GatewayStatus",
-    "SimSync",
-    "SimTruth",
-    "SteeringAngle",
-    "VehicleSpeed",
-    "load_database",
-]
+* ``rda.dbc``: the frames, their signals, cycle times and E2E Data IDs;
+* :mod:`dbc.frames`: the frames as SI-unit dataclasses;
+* :mod:`dbc.codec`: the one codec both nodes use (cantools + AUTOSAR E2E profile 2);
+* :mod:`dbc.e2e`: the E2E CRC, alive counter and receiver check;
+* :mod:`dbc.lockstep`: the lock-step protocol (``docs/protocol.md`` writes it out).
+"""

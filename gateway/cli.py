@@ -9,8 +9,7 @@ from typing import Any
 
 from busnode.cli import (
     CLOCKS,
-    add_debug_argument,
-    add_stats_argument,
+    add_node_arguments,
     check_duration,
     check_stats_path,
     run_node,
@@ -35,7 +34,6 @@ The bus comes from --interface/--channel/--bitrate, else python-can's configurat
 
 def configure(parser: argparse.ArgumentParser) -> None:
     """Add the gateway's options to ``parser`` (``rda gateway`` and ``python -m gateway``)."""
-    from busnode.bus import add_bus_arguments
     from gateway.control_law import Method
 
     parser.add_argument(
@@ -68,9 +66,7 @@ def configure(parser: argparse.ArgumentParser) -> None:
         help="stop after S seconds of node time (simulation time with --clock sync); "
         "default: run until SIGINT/SIGTERM",
     )
-    add_stats_argument(parser)
-    add_debug_argument(parser)
-    add_bus_arguments(parser, group_title="CAN bus (python-can's options)")
+    add_node_arguments(parser)
     parser.set_defaults(func=run, command="gateway")
 
 

@@ -23,7 +23,7 @@ from collections import deque
 from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Literal
+from typing import Any
 
 import can
 
@@ -37,33 +37,13 @@ from timing import GATEWAY_PERIOD_S
 
 @dataclass(frozen=True)
 class RunConfig:
-    """One ``rda run``: the nodes' plan (see :class:`rda.wiring.NodePlan`), the transport and
-    the log."""
+    """One ``rda run``: the nodes' plan (:class:`rda.wiring.NodePlan`), the transport and the
+    log."""
 
-    scenario: str = "fig10"
-    method: str = "proposed"
-    clock: Literal["sync", "wall"] = "sync"
+    plan: NodePlan = field(default_factory=NodePlan)
     transport: TransportRequest = "auto"
     channel: str = "vcan0"
-    duration_s: float | None = None
-    params: tuple[str, ...] = ()  #: NAME=VALUE overrides of the true plant
-    plant: str = "linear"
-    controller: Path | None = None
     log_path: Path = Path("out/run.log")
-    sync_timeout_s: float = 1.0
-    #: how long the simulator waits for the gateway it was started with to say hello; the
-    #: orchestrator notices a gateway that dies first, so this only bounds a very slow start
-    #: (under emulation a node's imports alone take up to a minute)
-    gateway_wait_s: float = 300.0
-
-    @property
-    def plan(self) -> NodePlan:
-        return NodePlan(
-            scenario=self.scenario, method=self.method, clock=self.clock,
-            duration_s=self.duration_s, params=self.params, plant=self.plant,
-            controller=self.controller, sync_timeout_s=self.sync_timeout_s,
-            gateway_wait_s=self.gateway_wait_s,
-        )  # fmt: skip
 
 
 @dataclass
@@ -137,7 +117,8 @@ def run(config: RunConfig, progress: Callable[[float], None] | None = None) -> R
 
     def report(sync_frames: int) -> None:
         if progress is not None:  # lock step: simulated time; wall clock: elapsed time
-            progress(sync_frames * dt if config.clock == "sync" else time.monotonic() - started)
+            lock_step = config.plan.clock == "sync"
+            progress(sync_frames * dt if lock_step else time.monotonic() - started)
 
     wall0 = time.perf_counter()
     if transport == "virtual":

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import math
 from collections.abc import Mapping
 from pathlib import Path
 
@@ -12,9 +11,8 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt
 
 from rda.trace import Trace
+from rda_base.units import DEG_PER_RAD
 from vehicle_model.highway import HIGHWAY
-
-DEG = 180.0 / math.pi
 
 
 def plot_traces(
@@ -34,10 +32,10 @@ def plot_traces(
     for i, (label, tr) in enumerate(traces.items()):
         color = f"C{i}"
         if i == 0:
-            ax_dd.plot(tr.t_s, tr.delta_driver_rad * DEG, color="k", label="driver")
+            ax_dd.plot(tr.t_s, tr.delta_driver_rad * DEG_PER_RAD, color="k", label="driver")
         ax_la.plot(tr.t_s, tr.y_la_m, color=color, label=label)
         ax_y.plot(tr.t_s, tr.y_cg_m, color=color, label=label)
-        ax_dc.plot(tr.t_s, tr.delta_correction_rad * DEG, color=color, label=label)
+        ax_dc.plot(tr.t_s, tr.delta_correction_rad * DEG_PER_RAD, color=color, label=label)
     ref = desired if desired is not None else next(iter(traces.values()))
     ax_la.plot(ref.t_s, ref.y_la_desired_true_m, "k--", lw=1, label="driver's desired path")
     if "y_cg_desired_true_m" in ref.extra:

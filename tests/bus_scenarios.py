@@ -47,6 +47,7 @@ from gateway.control_law import ControlLaw, LawConfig, Method
 from gateway.controller import load_bank
 from rda.simulation import simulate
 from rda.wiring import NodePlan, build_nodes
+from rda_base.units import RAD_PER_DEG
 from vehicle_model.highway import HIGHWAY
 from vehicle_model.params import NOMINAL
 from vehicle_sim.scenarios import get_scenario
@@ -55,7 +56,6 @@ from vehicle_sim.simulator import VehicleSimulator
 BusFactory = Callable[[Sequence[int] | None], can.BusABC]
 FloatArray = NDArray[np.float64]
 
-DEG = math.pi / 180.0
 #: only bounds how long a broken run hangs; never a pass/fail threshold
 HANG_TIMEOUT_S = 600.0
 #: lock-step wait per cycle: generous, so a slow machine (or an emulated VM) never times out
@@ -71,7 +71,7 @@ SYNC_TIMEOUT_S = 30.0
 # leaves room for another platform's last-bit float differences without hiding a real
 # mismatch: a one-cycle shift of the correction differs by up to 0.4 deg/s * 10 ms = 4 LSB per
 # cycle and grows from there, and feeding the law a wrong input is off by far more.
-CORRECTION_ATOL_RAD = 0.010 * DEG
+CORRECTION_ATOL_RAD = 0.010 * RAD_PER_DEG
 # y_cg: the plant integrates the correction difference (< 10 LSB, for a few seconds at most):
 # fig10 shows 0.6 mm, plus 0.5 mm of SimTruth's own rounding. 1 cm is 1/40 of the margin between
 # y_L = 3.75 m and the road border, and 100x smaller than a wrong run would be off.

@@ -17,7 +17,7 @@ import numpy as np
 import pytest
 from cantools.autosar.end_to_end import apply_profile2_crc, check_profile2_crc
 
-from dbc import (
+from dbc.codec import (
     FRAME_TYPES,
     ActuatorState,
     ActuatorStatus,
@@ -33,17 +33,17 @@ from dbc import (
     VehicleSpeed,
     load_database,
 )
-from dbc.codec import SimTruth
+from dbc.frames import SimTruth
 from rda_base.errors import DbcError
+from rda_base.units import RAD_PER_DEG
 
 DBC_PATH = Path(__file__).resolve().parents[1] / "dbc" / "rda.dbc"
-DEG = math.pi / 180.0
 
 # Half an LSB of each physical field, in the dataclass' SI unit.
 HALF_LSB = {
-    "delta_driver_rad": 0.0005 * DEG,
-    "delta_applied_rad": 0.0005 * DEG,
-    "delta_correction_rad": 0.0005 * DEG,
+    "delta_driver_rad": 0.0005 * RAD_PER_DEG,
+    "delta_applied_rad": 0.0005 * RAD_PER_DEG,
+    "delta_correction_rad": 0.0005 * RAD_PER_DEG,
     "y_la_m": 0.0005,
     "y_la_desired_est_m": 0.0005,
     "look_ahead_m": 0.05,
@@ -51,8 +51,8 @@ HALF_LSB = {
     "y_cg_m": 0.0005,
     "y_la_desired_true_m": 0.0005,
 }
-MAX_ANGLE_RAD = 32.767 * DEG
-MIN_ANGLE_RAD = -32.768 * DEG
+MAX_ANGLE_RAD = 32.767 * RAD_PER_DEG
+MIN_ANGLE_RAD = -32.768 * RAD_PER_DEG
 
 # (name, cycle time in ms) the nodes are built for.
 CYCLE_TIMES_MS = {

@@ -9,8 +9,8 @@ import pytest
 from cantools.autosar.end_to_end import compute_profile2_crc
 
 import dbc.e2e
-from dbc import Codec, Counter, E2EReceiver, E2EStatus, SteeringAngle
-from dbc.e2e import crc, parse_data_id_list
+from dbc.codec import Codec, SteeringAngle
+from dbc.e2e import Counter, E2EReceiver, E2EStatus, crc, parse_data_id_list
 
 
 @dataclass(frozen=True)

@@ -38,9 +38,9 @@ from gateway.controller import load_bank
 from gateway.inputs import TIMEOUT_CYCLES, GatewayInputs
 from gateway.node import GatewayNode, gateway_receive_ids
 from rda import cli
+from rda_base.units import RAD_PER_DEG
 from timing.clock import FakeClock
 
-DEG = math.pi / 180.0
 PERIOD_S = 0.01
 CODEC = Codec.default()
 BANK = load_bank()
@@ -61,7 +61,7 @@ class Sender:
         return CODEC.encode(frame, c.next() if counter is None else counter)
 
 
-def inputs_at(y_la_m: float = 0.5, dd_rad: float = 0.1 * DEG) -> list[Frame]:
+def inputs_at(y_la_m: float = 0.5, dd_rad: float = 0.1 * RAD_PER_DEG) -> list[Frame]:
     return [
         SteeringAngle(dd_rad),
         CameraLane(y_la_m, 45.0),
@@ -94,10 +94,10 @@ def test_inputs_latch_the_value_and_its_receive_time() -> None:
     inputs = GatewayInputs(CODEC)
     send = Sender()
     clock = FakeClock(start_s=100.0)
-    frame = SteeringAngle(0.25 * DEG)
+    frame = SteeringAngle(0.25 * RAD_PER_DEG)
     assert inputs.update(CODEC.decode(send(frame)), clock.monotonic()) is E2EStatus.OK  # type: ignore[arg-type]
     assert inputs.steering is not None
-    assert inputs.steering.delta_driver_rad == pytest.approx(0.25 * DEG, abs=1e-9)
+    assert inputs.steering.delta_driver_rad == pytest.approx(0.25 * RAD_PER_DEG, abs=1e-9)
     clock.advance(0.02)
     assert inputs.ages(clock.monotonic())[SteeringAngle] == pytest.approx(0.02)
     assert inputs.ages(clock.monotonic())[CameraLane] == math.inf  # never received
@@ -163,11 +163,11 @@ def test_a_frame_flagged_invalid_makes_the_input_unusable_at_once() -> None:
 def test_corrupt_frames_are_rejected_and_counted(make_bad: Any, status: str) -> None:
     node = GatewayNode(None, CODEC, law(), FakeClock())
     send = Sender()
-    node.on_frame(send(SteeringAngle(0.1 * DEG)), 0.0)
-    bad = make_bad(send(SteeringAngle(3.0 * DEG)))
+    node.on_frame(send(SteeringAngle(0.1 * RAD_PER_DEG)), 0.0)
+    bad = make_bad(send(SteeringAngle(3.0 * RAD_PER_DEG)))
     node.on_frame(bad, 0.01)  # never raises
     assert node.inputs.steering is not None
-    assert node.inputs.steering.delta_driver_rad == pytest.approx(0.1 * DEG, abs=1e-8)
+    assert node.inputs.steering.delta_driver_rad == pytest.approx(0.1 * RAD_PER_DEG, abs=1e-8)
     assert node.inputs.states[SteeringAngle].received_s == 0.0
     counts = node.stats()["e2e"]["SteeringAngle"]
     assert counts["ok"] == 1 and counts[status] == 1
@@ -209,8 +209,8 @@ def test_cycle_feeds_the_law_exactly_the_latched_values() -> None:
     node = GatewayNode(None, CODEC, law(), FakeClock())
     reference = law()
     send = Sender()
-    frames = inputs_at(y_la_m=3.9, dd_rad=0.2 * DEG)  # beyond y_L: the law acts
-    frames[3] = ActuatorStatus(0.05 * DEG, ActuatorState.ACTIVE)
+    frames = inputs_at(y_la_m=3.9, dd_rad=0.2 * RAD_PER_DEG)  # beyond y_L: the law acts
+    frames[3] = ActuatorStatus(0.05 * RAD_PER_DEG, ActuatorState.ACTIVE)
     for k in range(5):
         feed(node, send, k * PERIOD_S, frames)
         out = node.cycle(k * PERIOD_S)
@@ -224,7 +224,7 @@ def test_cycle_feeds_the_law_exactly_the_latched_values() -> None:
         assert node.last_correction_rad == want
         correction = decode(out[0])
         assert isinstance(correction, GatewayCorrection) and correction.active
-        assert correction.delta_correction_rad == pytest.approx(want, abs=0.0005 * DEG)
+        assert correction.delta_correction_rad == pytest.approx(want, abs=0.0005 * RAD_PER_DEG)
     assert node.mode is GatewayMode.ACTIVE
 
 

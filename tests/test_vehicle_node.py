@@ -33,6 +33,7 @@ from dbc.codec import (
 )
 from dbc.e2e import Counter
 from rda import cli
+from rda_base.units import RAD_PER_DEG
 from timing.clock import FakeClock, MonotonicClock
 from vehicle_model.params import NOMINAL
 from vehicle_sim.actuator import ActuatorConfig
@@ -40,7 +41,6 @@ from vehicle_sim.node import VehicleNode, vehicle_receive_ids
 from vehicle_sim.scenarios import get_scenario
 from vehicle_sim.simulator import VehicleSimulator
 
-DEG = math.pi / 180.0
 PERIOD_S = 0.01
 CODEC = Codec.default()
 HANG_S = 60.0  # only bounds a hang
@@ -212,7 +212,8 @@ def test_frames_carry_the_measurements(
         kinds = {type(f): f for f in group}
         steering, truth = kinds[SteeringAngle], kinds[SimTruth]
         assert isinstance(steering, SteeringAngle) and isinstance(truth, SimTruth)
-        assert steering.delta_driver_rad == pytest.approx(m.delta_driver_rad, abs=0.0005 * DEG)
+        lsb_rad = 0.0005 * RAD_PER_DEG
+        assert steering.delta_driver_rad == pytest.approx(m.delta_driver_rad, abs=lsb_rad)
         assert truth.y_cg_m == pytest.approx(y_cg, abs=0.0005)
         assert truth.y_la_desired_true_m == pytest.approx(y_true, abs=0.0005)
         if m.camera_new:
@@ -228,10 +229,10 @@ def test_frames_carry_the_measurements(
 def test_a_spoofed_correction_with_a_bad_crc_is_ignored(
     buses: tuple[can.BusABC, can.BusABC, can.BusABC],
 ) -> None:
-    good = corrections(lambda k: (0.5 * DEG, True))
+    good = corrections(lambda k: (0.5 * RAD_PER_DEG, True))
 
     def spoof_then_answer(k: int) -> list[can.Message]:
-        spoof = CODEC.encode(GatewayCorrection(4.0 * DEG, True), (k + 3) % 16)
+        spoof = CODEC.encode(GatewayCorrection(4.0 * RAD_PER_DEG, True), (k + 3) % 16)
         data = bytearray(spoof.data)
         data[0] ^= 0x5A  # a forger without the Data ID cannot make the CRC
         forged = can.Message(arbitration_id=spoof.arbitration_id, data=data, is_extended_id=False)
@@ -240,8 +241,9 @@ def test_a_spoofed_correction_with_a_bad_crc_is_ignored(
     sim = simulator()
     node, frames = run_sync(buses, spoof_then_answer, sim, 0.3)
     applied = [f.delta_applied_rad for f in frames if isinstance(f, ActuatorStatus)]
-    assert max(applied) == pytest.approx(0.5 * DEG, abs=0.0005 * DEG)  # never the spoof's 4 deg
-    assert sim.actuator.output.delta_applied_rad == pytest.approx(0.5 * DEG, abs=1e-6)
+    # never the spoof's 4 deg
+    assert max(applied) == pytest.approx(0.5 * RAD_PER_DEG, abs=0.0005 * RAD_PER_DEG)
+    assert sim.actuator.output.delta_applied_rad == pytest.approx(0.5 * RAD_PER_DEG, abs=1e-6)
     assert node.stats()["e2e"]["GatewayCorrection"]["crc_error"] == 30
     assert node.sync_timeouts == 0 and node.commands_applied == 30
 
@@ -250,14 +252,14 @@ def test_on_frame_accepts_only_e2e_good_active_corrections(
     buses: tuple[can.BusABC, can.BusABC, can.BusABC],
 ) -> None:
     node = VehicleNode(buses[0], CODEC, simulator(), FakeClock())
-    ok = CODEC.encode(GatewayCorrection(0.2 * DEG, True), 0)
+    ok = CODEC.encode(GatewayCorrection(0.2 * RAD_PER_DEG, True), 0)
     answered, command = node.on_frame(ok)
     assert answered is True
-    assert command == pytest.approx(0.2 * DEG, abs=0.0005 * DEG)
+    assert command == pytest.approx(0.2 * RAD_PER_DEG, abs=0.0005 * RAD_PER_DEG)
     for msg, answer in [
         (ok, (False, None)),  # repeated counter: not an answer
-        (CODEC.encode(GatewayCorrection(0.3 * DEG, True), 5), (True, None)),  # jumped
-        (CODEC.encode(GatewayCorrection(0.3 * DEG, False), 6), (True, None)),  # inactive
+        (CODEC.encode(GatewayCorrection(0.3 * RAD_PER_DEG, True), 5), (True, None)),  # jumped
+        (CODEC.encode(GatewayCorrection(0.3 * RAD_PER_DEG, False), 6), (True, None)),  # inactive
         (truncated(ok), (False, None)),  # wrong length: not an answer
     ]:
         assert node.on_frame(msg) == answer
@@ -273,14 +275,14 @@ def test_a_late_answer_to_an_earlier_cycle_is_not_taken_for_this_one(
     """Lock step: a correction answering SimSync 6 that arrives while cycle 7 waits (after a
     timeout, say) is stale; only the answer to 7 counts. The cycle travels modulo 256."""
     node = VehicleNode(buses[0], CODEC, simulator(), FakeClock())
-    late = CODEC.encode(GatewayCorrection(0.2 * DEG, True, sync_cycle=6), 0)
-    right = CODEC.encode(GatewayCorrection(0.3 * DEG, True, sync_cycle=7), 1)
+    late = CODEC.encode(GatewayCorrection(0.2 * RAD_PER_DEG, True, sync_cycle=6), 0)
+    right = CODEC.encode(GatewayCorrection(0.3 * RAD_PER_DEG, True, sync_cycle=7), 1)
     assert node.on_frame(late, expect_cycle=7) == (False, None)
     answered, command = node.on_frame(right, expect_cycle=7)
     assert answered is True
-    assert command == pytest.approx(0.3 * DEG, abs=0.0005 * DEG)
+    assert command == pytest.approx(0.3 * RAD_PER_DEG, abs=0.0005 * RAD_PER_DEG)
     assert node.stale_corrections == 1
-    wrapped = CODEC.encode(GatewayCorrection(0.1 * DEG, True, sync_cycle=263), 2)
+    wrapped = CODEC.encode(GatewayCorrection(0.1 * RAD_PER_DEG, True, sync_cycle=263), 2)
     assert CODEC.decode(wrapped).frame.sync_cycle == 7  # type: ignore[union-attr]
     assert node.on_frame(wrapped, expect_cycle=263)[0] is True
 
@@ -293,17 +295,18 @@ def test_commands_stopping_time_the_actuator_out_to_zero(
 ) -> None:
     config = ActuatorConfig()
     stop_after = 20
-    answer = corrections(lambda k: (1.0 * DEG, True) if k < stop_after else (0.0, False))
+    answer = corrections(lambda k: (1.0 * RAD_PER_DEG, True) if k < stop_after else (0.0, False))
     node, frames = run_sync(buses, answer, simulator(actuator=config), 0.6)
     status = [f for f in frames if isinstance(f, ActuatorStatus)]  # one per cycle
     assert status[stop_after].state is ActuatorState.ACTIVE
-    assert status[stop_after].delta_applied_rad == pytest.approx(1.0 * DEG, abs=0.0005 * DEG)
+    lsb_rad = 0.0005 * RAD_PER_DEG
+    assert status[stop_after].delta_applied_rad == pytest.approx(1.0 * RAD_PER_DEG, abs=lsb_rad)
     # ActuatorStatus k reports the actuator after k steps: the first None comes at step 20.
     periods_to_timeout = math.floor(config.timeout_s / PERIOD_S + 1e-9) + 1
     timed_out = stop_after + periods_to_timeout
     for k in range(stop_after, timed_out):
         assert status[k].state is ActuatorState.ACTIVE, k  # holds the last command meanwhile
-    ramp = math.ceil(1.0 * DEG / (config.max_rate_rad_s * PERIOD_S))
+    ramp = math.ceil(1.0 * RAD_PER_DEG / (config.max_rate_rad_s * PERIOD_S))
     for k in range(timed_out + 1, len(status)):
         assert status[k].state is ActuatorState.TIMEOUT_ZERO, k
     for k in range(timed_out + ramp + 1, len(status)):
@@ -315,7 +318,7 @@ def test_commands_stopping_time_the_actuator_out_to_zero(
 def test_a_silent_gateway_is_a_sync_timeout_and_no_command(
     buses: tuple[can.BusABC, can.BusABC, can.BusABC],
 ) -> None:
-    answer = corrections(lambda k: (1.0 * DEG, True) if k < 3 else None)
+    answer = corrections(lambda k: (1.0 * RAD_PER_DEG, True) if k < 3 else None)
     sim = simulator()
     node, _ = run_sync(buses, answer, sim, 0.12, sync_timeout_s=0.01)
     assert node.sync_timeouts == 12 - 3

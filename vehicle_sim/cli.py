@@ -8,8 +8,7 @@ from typing import Any
 
 from busnode.cli import (
     CLOCKS,
-    add_debug_argument,
-    add_stats_argument,
+    add_node_arguments,
     check_duration,
     check_stats_path,
     run_node,
@@ -37,7 +36,6 @@ The bus comes from --interface/--channel/--bitrate, else python-can's configurat
 
 def configure(parser: argparse.ArgumentParser) -> None:
     """Add the vehicle node's options (``rda vehicle`` and ``python -m vehicle_sim``)."""
-    from busnode.bus import add_bus_arguments
     from vehicle_sim.actuator import ActuatorConfig
     from vehicle_sim.scenarios import SCENARIOS
 
@@ -106,9 +104,7 @@ def configure(parser: argparse.ArgumentParser) -> None:
         help="the actuator zeroes the correction after S seconds without a valid command "
         "(default: %(default)s)",
     )
-    add_stats_argument(parser)
-    add_debug_argument(parser)
-    add_bus_arguments(parser, group_title="CAN bus (python-can's options)")
+    add_node_arguments(parser)
     parser.set_defaults(func=run, command="vehicle")
 
 

@@ -15,9 +15,9 @@ import numpy as np
 from numpy.typing import NDArray
 
 from rda_base.errors import ScenarioError
+from rda_base.units import RAD_PER_DEG
 
 FloatArray = NDArray[np.float64]
-DEG = math.pi / 180.0
 
 
 class Driver:
@@ -36,7 +36,7 @@ class ConstantStep(Driver):
 
     @property
     def description(self) -> str:  # type: ignore[override]
-        return f"step of {self.angle_rad / DEG:g} deg at {self.start_s:g} s, held"
+        return f"step of {self.angle_rad / RAD_PER_DEG:g} deg at {self.start_s:g} s, held"
 
     def __call__(self, t_s: FloatArray) -> FloatArray:
         return np.where(np.asarray(t_s) >= self.start_s, self.angle_rad, 0.0)
@@ -53,8 +53,8 @@ class HoldThenCounterSteer(Driver):
     @property
     def description(self) -> str:  # type: ignore[override]
         return (
-            f"{self.angle_rad / DEG:g} deg for {self.hold_s:g} s, "
-            f"then {self.counter_rad / DEG:g} deg"
+            f"{self.angle_rad / RAD_PER_DEG:g} deg for {self.hold_s:g} s, "
+            f"then {self.counter_rad / RAD_PER_DEG:g} deg"
         )
 
     def __call__(self, t_s: FloatArray) -> FloatArray:
@@ -81,8 +81,8 @@ class HoldThenReturn(Driver):
     @property
     def description(self) -> str:  # type: ignore[override]
         return (
-            f"{self.angle_rad / DEG:g} deg until {self.hold_s:g} s, then "
-            f"{self.return_rad / DEG:g} deg for {self.return_s:g} s back toward the centre"
+            f"{self.angle_rad / RAD_PER_DEG:g} deg until {self.hold_s:g} s, then "
+            f"{self.return_rad / RAD_PER_DEG:g} deg for {self.return_s:g} s back toward the centre"
         )
 
     def __call__(self, t_s: FloatArray) -> FloatArray:
@@ -108,7 +108,8 @@ class LaneChange(Driver):
     @property
     def description(self) -> str:  # type: ignore[override]
         return (
-            f"lane change: +-{self.amplitude_rad / DEG:g} deg sine over {self.duration_s:g} s "
+            f"lane change: +-{self.amplitude_rad / RAD_PER_DEG:g} deg sine "
+            f"over {self.duration_s:g} s "
             f"at {self.start_s:g} s"
         )
 
@@ -138,7 +139,7 @@ class ProfileDriver(Driver):
 
 #: accepted CSV columns: time, and the angle in rad or deg
 PROFILE_TIME = "t_s"
-PROFILE_ANGLES = {"delta_driver_rad": 1.0, "delta_driver_deg": DEG}
+PROFILE_ANGLES = {"delta_driver_rad": 1.0, "delta_driver_deg": RAD_PER_DEG}
 
 
 def load_profile(path: str | Path) -> ProfileDriver:

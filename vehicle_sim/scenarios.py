@@ -9,9 +9,9 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 from rda_base.errors import ScenarioError
+from rda_base.units import RAD_PER_DEG
 from vehicle_model.highway import HIGHWAY
 from vehicle_sim.driver import (
-    DEG,
     ConstantStep,
     Driver,
     HoldThenCounterSteer,
@@ -39,14 +39,14 @@ def _scenarios() -> dict[str, Scenario]:
         Scenario(
             "fig2",
             "distracted driver (Fig. 2): 1 deg for 5 s, then counter-steers -1 deg",
-            HoldThenCounterSteer(1.0 * DEG, 5.0, -1.0 * DEG),
+            HoldThenCounterSteer(1.0 * RAD_PER_DEG, 5.0, -1.0 * RAD_PER_DEG),
             straight(),
             6.0,
         ),
         Scenario(
             "fig9",
             "driver falling asleep (Fig. 9): a 0.2 deg steering step at 1 s, held",
-            ConstantStep(0.2 * DEG, 1.0),
+            ConstantStep(0.2 * RAD_PER_DEG, 1.0),
             straight(),
             15.0,
         ),
@@ -56,14 +56,16 @@ def _scenarios() -> dict[str, Scenario]:
             # The paper's plot reads ~0.1-0.2 deg, but with Table 1's car at 25 m/s 0.1 deg
             # held for 9 s puts the driver's path 8 m off the road, too far to come back in
             # 15 s. 0.06 deg leaves the road by ~0.4 m and is back inside y_L by ~11 s.
-            HoldThenReturn(0.06 * DEG, 9.0, -0.6 * DEG, 2.0, 0.3 * DEG, 2.0),
+            HoldThenReturn(
+                0.06 * RAD_PER_DEG, 9.0, -0.6 * RAD_PER_DEG, 2.0, 0.3 * RAD_PER_DEG, 2.0
+            ),
             straight(),
             15.0,
         ),
         Scenario(
             "lane-change",
             "safe but aggressive lane change, right lane to left lane in 4 s",
-            LaneChange(0.72 * DEG, 2.0, 4.0),
+            LaneChange(0.72 * RAD_PER_DEG, 2.0, 4.0),
             straight(),
             10.0,
             y0_m=HIGHWAY.lane_centre_m(0),
@@ -72,7 +74,7 @@ def _scenarios() -> dict[str, Scenario]:
         Scenario(
             "gentle-weave",
             "safe: small slow steering weave that stays well inside the lane",
-            LaneChange(0.05 * DEG, 1.0, 6.0),
+            LaneChange(0.05 * RAD_PER_DEG, 1.0, 6.0),
             straight(),
             10.0,
             dangerous=False,

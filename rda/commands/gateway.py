@@ -1,18 +1,14 @@
-"""``rda gateway``: the gateway node's own command line (:mod:`gateway.cli`), as a subcommand."""
+"""``rda gateway``: the gateway node's own command line (:mod:`gateway.cli`)."""
 
 from __future__ import annotations
 
-import argparse
 from typing import Any
+
+HELP = "run the RDA gateway node on a CAN bus"
 
 
 def add_subparser(sub: Any) -> None:
     from gateway import cli
+    from rda.commands import add_node_subparser
 
-    parser = sub.add_parser(
-        "gateway",
-        help="run the RDA gateway node on a CAN bus",
-        description=cli.DESCRIPTION,
-        formatter_class=argparse.RawDescriptionHelpFormatter,
-    )
-    cli.configure(parser)
+    add_node_subparser(sub, "gateway", HELP, cli)

@@ -73,6 +73,7 @@ def run(args: argparse.Namespace) -> int:
     from rda.logs import log_summary
     from rda.orchestrate import RunConfig
     from rda.orchestrate import run as run_nodes
+    from rda.wiring import NodePlan
     from rda_base.errors import UsageError
     from vehicle_sim.scenarios import get_scenario
 
@@ -81,11 +82,12 @@ def run(args: argparse.Namespace) -> int:
     if args.duration is not None and not args.duration > 0:
         raise UsageError(f"--duration must be > 0 s, got {args.duration}")
     total = args.duration or scenario.duration_s
-    config = RunConfig(
-        scenario=args.scenario, method=args.method, clock=args.clock, transport=args.transport,
-        channel=args.channel, duration_s=args.duration, params=tuple(args.param),
-        plant=args.plant, controller=args.controller, log_path=args.log,
+    plan = NodePlan(
+        scenario=args.scenario, method=args.method, clock=args.clock,
+        duration_s=args.duration, params=tuple(args.param), plant=args.plant,
+        controller=args.controller,
     )  # fmt: skip
+    config = RunConfig(plan, args.transport, args.channel, args.log)
 
     what = "simulated" if args.clock == "sync" else "elapsed (wall clock)"
 

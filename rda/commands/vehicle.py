@@ -2,17 +2,13 @@
 
 from __future__ import annotations
 
-import argparse
 from typing import Any
+
+HELP = "run the vehicle simulator node on a CAN bus"
 
 
 def add_subparser(sub: Any) -> None:
+    from rda.commands import add_node_subparser
     from vehicle_sim import cli
 
-    parser = sub.add_parser(
-        "vehicle",
-        help="run the vehicle simulator node on a CAN bus",
-        description=cli.DESCRIPTION,
-        formatter_class=argparse.RawDescriptionHelpFormatter,
-    )
-    cli.configure(parser)
+    add_node_subparser(sub, "vehicle", HELP, cli)

@@ -26,7 +26,6 @@ the frames land, however slowly the guest goes.
 from __future__ import annotations
 
 import json
-import math
 import time
 from collections import Counter
 from collections.abc import Callable, Sequence
@@ -58,6 +57,7 @@ from dbc.codec import (
 )
 from dbc.e2e import COUNTER_MODULO
 from gateway.node import gateway_receive_ids
+from rda_base.units import RAD_PER_DEG
 from tests.bus_scenarios import (
     BusRun,
     check_lockstep_complete,
@@ -83,7 +83,6 @@ from vehicle_sim.node import vehicle_receive_ids
 
 CODEC = Codec.default()
 DT_S = CODEC.cycle_time_s(GatewayCorrection)
-DEG = math.pi / 180.0
 STEPS = 1500  #: fig9 and fig10 are 15 s: 1500 cycles of 10 ms
 
 ID = {t: CODEC.frame_id(t) for t in (
@@ -105,7 +104,7 @@ CANDUMP_RCVBUF = 64 << 20
 FLOOD_ID = 0x111
 FLOOD_FRAMES = 20_000
 #: what the spoofed corrections command: far above anything the real gateway sends in fig10
-SPOOF_RAD = 2.0 * DEG
+SPOOF_RAD = 2.0 * RAD_PER_DEG
 MONITOR_IDS = [ID[t] for t in (SimSync, GatewayCorrection, GatewayStatus, ActuatorStatus,
                                VehicleSpeed)]  # fmt: skip
 
@@ -590,7 +589,7 @@ def inject_during_fig10(r: Running) -> None:
     r.barrier("garbage")
     r.notes["garbage_after_cycle"] = r.cycle()
     speed_counter = counter_of(r.monitor, VehicleSpeed)
-    short = e2e_frame(SteeringAngle(1.0 * DEG), 0)
+    short = e2e_frame(SteeringAngle(1.0 * RAD_PER_DEG), 0)
     r.inject(can.Message(arbitration_id=ID[SteeringAngle], is_extended_id=False,
                          data=bytes(short.data[:7])))  # fmt: skip  # DLC 7
     r.inject(with_bad_crc(e2e_frame(CameraLane(2.0, 20.0), 0)))
@@ -739,7 +738,7 @@ RESTART_SYNC_TIMEOUT_S = 1.0
 ACTUATOR = ActuatorConfig()
 #: kill the gateway once it commands this much (fig9 peaks near 1 deg), so the actuator has a
 #: real correction to drop, over a rate-limited ramp
-KILL_AT_RAD = 0.5 * DEG
+KILL_AT_RAD = 0.5 * RAD_PER_DEG
 
 
 def kill_and_restart_gateway(r: Running) -> None:

@@ -1,0 +1,28 @@
+"""A subcommand whose module cannot load says why, in one line, with exit status 2, whatever
+arguments it was given; the other subcommands keep working."""
+
+from __future__ import annotations
+
+import importlib
+from types import ModuleType
+
+import pytest
+
+from rda import cli
+
+
+def test_an_unloadable_subcommand_says_why(
+    monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]
+) -> None:
+    real = importlib.import_module
+
+    def import_module(name: str, package: str | None = None) -> ModuleType:
+        if name == "rda.commands.design":
+            raise ImportError("No module named 'slycot'")
+        return real(name, package)
+
+    monkeypatch.setattr(cli.importlib, "import_module", import_module)
+    assert cli.main(["design", "--json", "--variant", "paper"]) == 2
+    err = [ln for ln in capsys.readouterr().err.splitlines() if ln.strip()]
+    assert err == ["rda design: unavailable: No module named 'slycot'"]
+    assert cli.main(["simulate", "--list"]) == 0
