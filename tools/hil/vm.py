@@ -338,8 +338,14 @@ def guest_setup(assets: VmAssets) -> str:
     """The guest's first commands: its modules from the cache, then ``vcan0``."""
     version = assets.kernel_version
     src = shlex.quote(str(guest_modules_dir(assets.cache_dir, version)))
-    copy = f"mkdir -p /lib/modules && cp -a {src} /lib/modules/ && depmod -a {shlex.quote(version)}"
-    return f"{{ if [ -d {src} ]; then {copy}; fi; }} && {VCAN_SETUP}"
+    ver = shlex.quote(version)
+    dest = f"/lib/modules/{ver}"
+    # virtme-ng may already map the cache's modules to /lib/modules/<version> (then the copy
+    # is skipped); Debian's package ships no modules.dep, so depmod runs in the guest.
+    cp = f"mkdir -p /lib/modules && cp -a {src} /lib/modules/"
+    copy = f"{{ [ -d {dest}/kernel ] || {{ {cp}; }}; }}"
+    modules = f"{{ [ -e {dest}/modules.dep ] || {{ {copy} && depmod -a {ver}; }}; }}"
+    return f"{{ if [ -d {src} ]; then {modules}; fi; }} && {VCAN_SETUP}"
 
 
 def _has_vcan_module(modules: Path) -> bool:
