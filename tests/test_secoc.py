@@ -97,10 +97,12 @@ def test_cmac_is_rfc4493(length: int, expected: str) -> None:
 
 @settings(max_examples=200, deadline=None)
 @given(st.binary(max_size=40), st.binary(min_size=16, max_size=16))
-def test_the_one_block_path_agrees_with_cryptography(message: bytes, key: bytes) -> None:
+def test_the_copied_context_agrees_with_a_fresh_one(message: bytes, key: bytes) -> None:
+    auth = Authenticator(key)
+    auth.cmac(b"an earlier message must leave no trace")
     reference = cmac.CMAC(algorithms.AES(key))
     reference.update(message)
-    assert Authenticator(key).cmac(message) == reference.finalize()
+    assert auth.cmac(message) == reference.finalize()
 
 
 def test_the_frame_is_what_cantools_secoc_builds() -> None:
