@@ -1,0 +1,450 @@
+"""The gateway's mode machine: pure, table-driven, with a reason code for every cycle.
+
+One :func:`step` per gateway cycle takes the previous :class:`ModeState` and this cycle's
+:class:`ModeInputs` (the input validity summary of :mod:`gateway.plausibility`, the speed, the
+law's request) and returns the next state and a :class:`ModeOutput`: the mode and its
+:class:`Reason` (both IntEnums sized for DBC signals), the correction to send, and whether the
+law must be reset. No clock, no bus: a replay calls the same function.
+
+Output rule, the same in every mode: in ACTIVE the law's request goes out through
+:func:`gateway.limits.clamp` (authority and rate at this speed); in every other mode the
+output fades to zero through :func:`gateway.limits.ramp_to_zero`, at the same rate limit. So
+no transition can make the output jump: leaving ACTIVE, for whatever reason, fades the
+correction out at the ISO 11270 jerk budget ("shall be faded out smoothly", 5.4), and ACTIVE
+starts from wherever the output is. ``GWC_Active`` (:attr:`ModeOutput.active`) stays 1 while a
+fade is under way, so the actuator follows the gateway's bounded fade, not its own.
+
+DEGRADED (an input lost or implausible while ACTIVE, e.g. a brief camera loss) **fades; it
+does not hold**. The hold already happens one layer below: an input stays usable for three of
+its cycle times after its last good frame (``gateway/inputs.py``: 120 ms for the camera) and
+the E2E state machine tolerates two bad cycles in five (:mod:`dbc.e2e_state`). A loss that
+outlasts those is not brief any more, and the DDE of eq. (15) without y_la is blind: holding a
+correction computed from lane data that old steers on a guess, while a fade is bounded. If the
+input returns, re-entry is the same as from STANDBY.
+
+Re-entry into ACTIVE, from any mode, goes through STANDBY and needs ``arm_cycles``
+consecutive cycles in which every input is VALID and the speed certified, and the output faded
+to exactly zero. The cycle that enters ACTIVE sends no request of its own (it still fades,
+i.e. sends zero) and sets :attr:`ModeOutput.reset_law`: the caller resets the DDE and the
+controller states then, so their first request comes, one cycle later, from states consistent
+with a zero correction history: no kick on re-entry.
+
+Whether the driver's path is safe (the DDE's exact-zero correction) is deliberately **not** a
+mode input: switching on it would rebuild the deactivation logic the paper's method removes
+(Section 3); in ACTIVE the proposed law itself returns exactly 0.0 while the driver is safe.
+
+The speed's certified range is Table 1's 15..35 m/s, with ``speed_hysteresis_mps`` (0.5 m/s)
+to leave PASSIVE, so a speed hovering at 35 m/s does not chatter.
+
+Transitions, evaluated top to bottom, the first true guard wins (this table is generated from
+:data:`TRANSITIONS` by :func:`transition_table_markdown`; a test keeps them equal):
+
+TRANSITION_TABLE
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+from dataclasses import dataclass
+from enum import Enum, IntEnum
+from typing import Final
+
+from gateway.limits import DEFAULT_LIMITS, SteeringLimits, clamp, ramp_to_zero
+from gateway.plausibility import CERTIFIED_SPEED_MPS, InputStatus
+
+__all__ = [
+    "DEFAULT_MODE_CONFIG",
+    "TRANSITIONS",
+    "Guard",
+    "Mode",
+    "ModeConfig",
+    "ModeError",
+    "ModeInputs",
+    "ModeMachine",
+    "ModeOutput",
+    "ModeState",
+    "Reason",
+    "Transition",
+    "step",
+    "transition_index",
+    "transition_table_markdown",
+]
+
+
+class ModeError(ValueError):
+    """A mode machine configuration that makes no sense (a programming error)."""
+
+
+class Mode(IntEnum):
+    """``GWS_Mode`` (3 bits). 0..4 keep the codes of today's DBC VAL_ table."""
+
+    OFF = 0  #: switched off by the driver or the ignition
+    STANDBY = 1  #: available, arming: no correction
+    ACTIVE = 2  #: the law's limited correction goes out
+    DEGRADED = 3  #: was ACTIVE, an input lost or implausible: fading out, may recover
+    FAULT = 4  #: internal fault: faded out, latched until switched off
+    INIT = 5  #: started, waiting for every input to become VALID
+    PASSIVE = 6  #: outside the certified conditions (speed): no correction
+
+
+class Reason(IntEnum):
+    """``GWS_ModeReason`` (4 bits): why the gateway is in its mode this cycle."""
+
+    NONE = 0  #: ACTIVE, everything in order
+    DISABLED = 1
+    STARTING = 2  #: INIT: waiting for the inputs' E2E state machines and first frames
+    ARMING = 3  #: STANDBY: counting consecutive valid cycles, or waiting for the fade
+    CAMERA_MISSING = 4
+    CAMERA_IMPLAUSIBLE = 5
+    SPEED_MISSING = 6
+    SPEED_IMPLAUSIBLE = 7
+    STEERING_MISSING = 8
+    STEERING_IMPLAUSIBLE = 9
+    ACTUATOR_MISSING = 10
+    ACTUATOR_IMPLAUSIBLE = 11
+    SPEED_NOT_CERTIFIED = 12  #: outside 15..35 m/s
+    INIT_TIMEOUT = 13  #: an input never became VALID after start
+    LAW_NOT_FINITE = 14  #: the law asked for NaN or infinity
+    INTERNAL_FAULT = 15  #: reported by the node (overrun burst, bad bank, ...)
+
+
+@dataclass(frozen=True, slots=True)
+class ModeConfig:
+    """Timing of the mode machine, in gateway cycles of ``dt_s``."""
+
+    dt_s: float = 0.01  #: the gateway period (timing.GATEWAY_PERIOD_S on main)
+    arm_cycles: int = 20  #: consecutive valid cycles before ACTIVE: 0.2 s
+    init_timeout_cycles: int = 300  #: INIT longer than this: FAULT (3 s)
+    degraded_timeout_cycles: int = 100  #: DEGRADED longer than this: STANDBY (1 s)
+    certified_speed_mps: tuple[float, float] = CERTIFIED_SPEED_MPS
+    speed_hysteresis_mps: float = 0.5  #: how far inside the range PASSIVE is left
+    limits: SteeringLimits = DEFAULT_LIMITS
+
+    def __post_init__(self) -> None:
+        if not (math.isfinite(self.dt_s) and self.dt_s > 0.0):
+            raise ModeError(f"expected dt_s > 0 and finite, but got {self.dt_s!r}")
+        for name in ("arm_cycles", "init_timeout_cycles", "degraded_timeout_cycles"):
+            value = getattr(self, name)
+            if not (isinstance(value, int) and value >= 1):
+                raise ModeError(f"expected {name} >= 1 cycles, but got {value!r}")
+        lo, hi = self.certified_speed_mps
+        h = self.speed_hysteresis_mps
+        if not (h >= 0.0 and lo + h < hi - h):
+            raise ModeError(
+                f"expected a hysteresis >= 0 that leaves room inside {lo}..{hi} m/s, but got {h}"
+            )
+
+
+DEFAULT_MODE_CONFIG: Final = ModeConfig()
+
+
+@dataclass(frozen=True, slots=True)
+class ModeInputs:
+    """What the mode machine is told each cycle."""
+
+    enabled: bool = True  #: the driver's switch and the ignition
+    camera: InputStatus = InputStatus.VALID
+    speed: InputStatus = InputStatus.VALID
+    steering: InputStatus = InputStatus.VALID
+    actuator: InputStatus = InputStatus.VALID
+    speed_mps: float = 25.0  #: the latest usable speed (ignored unless ``speed`` is VALID)
+    command_rad: float = 0.0  #: the law's request (used in ACTIVE only)
+    internal_fault: bool = False  #: the node's own monitors (overruns, bank, config)
+
+
+@dataclass(frozen=True, slots=True)
+class ModeState:
+    """What the machine remembers between cycles."""
+
+    mode: Mode = Mode.OFF
+    reason: Reason = Reason.DISABLED
+    cycles_in_mode: int = 0  #: cycles since the mode was entered (0 on the entering cycle)
+    valid_cycles: int = 0  #: consecutive cycles with every input VALID and speed certified
+    output_rad: float = 0.0  #: the correction sent last cycle
+
+
+@dataclass(frozen=True, slots=True)
+class ModeOutput:
+    """What one cycle decides."""
+
+    mode: Mode
+    reason: Reason
+    correction_rad: float  #: GWC_CorrectionAngle
+    active: bool  #: GWC_Active: ACTIVE, or a fade still under way
+    reset_law: bool  #: reset the DDE and controller states now (entering ACTIVE)
+    limited: bool  #: the output differs from the request (0 outside ACTIVE)
+
+
+# --- the table ---------------------------------------------------------------------------
+
+_INPUT_ORDER: Final = ("camera", "speed", "steering", "actuator")
+_INPUT_REASON: Final[dict[tuple[str, InputStatus], Reason]] = {
+    ("camera", InputStatus.MISSING): Reason.CAMERA_MISSING,
+    ("camera", InputStatus.IMPLAUSIBLE): Reason.CAMERA_IMPLAUSIBLE,
+    ("speed", InputStatus.MISSING): Reason.SPEED_MISSING,
+    ("speed", InputStatus.IMPLAUSIBLE): Reason.SPEED_IMPLAUSIBLE,
+    ("steering", InputStatus.MISSING): Reason.STEERING_MISSING,
+    ("steering", InputStatus.IMPLAUSIBLE): Reason.STEERING_IMPLAUSIBLE,
+    ("actuator", InputStatus.MISSING): Reason.ACTUATOR_MISSING,
+    ("actuator", InputStatus.IMPLAUSIBLE): Reason.ACTUATOR_IMPLAUSIBLE,
+}
+
+
+@dataclass(frozen=True, slots=True)
+class _Cycle:
+    """The facts of one cycle the guards look at."""
+
+    state: ModeState
+    inputs: ModeInputs
+    config: ModeConfig
+    input_reason: Reason | None  #: the first input that is not VALID, None if all are
+    certified: bool  #: speed inside the certified range (with hysteresis out of PASSIVE)
+    valid_cycles: int  #: including this cycle
+
+
+class Guard(Enum):
+    """The named conditions of :data:`TRANSITIONS`; the value is their description."""
+
+    DISABLED = "not enabled"
+    ENABLED = "enabled"
+    INTERNAL_FAULT = "internal fault reported"
+    LAW_NOT_FINITE = "the law's request is NaN or infinite"
+    INPUT_NOT_VALID = "an input not VALID"
+    INPUTS_VALID = "every input VALID"
+    NOT_CERTIFIED = "speed outside certified_speed_mps (15..35 m/s)"
+    CERTIFIED = "speed inside certified_speed_mps less the hysteresis (15.5..34.5 m/s)"
+    ARMED = "arm_cycles consecutive valid cycles, and the output at 0"
+    INIT_TIMED_OUT = "init_timeout_cycles in INIT"
+    DEGRADED_TIMED_OUT = "degraded_timeout_cycles in DEGRADED"
+    ALWAYS = "otherwise"
+
+    def holds(self, c: _Cycle) -> bool:
+        return _GUARDS[self](c)
+
+
+_GUARDS: Final[dict[Guard, Callable[[_Cycle], bool]]] = {
+    Guard.DISABLED: lambda c: not c.inputs.enabled,
+    Guard.ENABLED: lambda c: c.inputs.enabled,
+    Guard.INTERNAL_FAULT: lambda c: c.inputs.internal_fault,
+    Guard.LAW_NOT_FINITE: lambda c: not math.isfinite(c.inputs.command_rad),
+    Guard.INPUT_NOT_VALID: lambda c: c.input_reason is not None,
+    Guard.INPUTS_VALID: lambda c: c.input_reason is None,
+    Guard.NOT_CERTIFIED: lambda c: not c.certified,
+    Guard.CERTIFIED: lambda c: c.certified,
+    Guard.ARMED: lambda c: c.valid_cycles >= c.config.arm_cycles and c.state.output_rad == 0.0,
+    Guard.INIT_TIMED_OUT: lambda c: c.state.cycles_in_mode + 1 >= c.config.init_timeout_cycles,
+    Guard.DEGRADED_TIMED_OUT: lambda c: (
+        c.state.cycles_in_mode + 1 >= c.config.degraded_timeout_cycles
+    ),
+    Guard.ALWAYS: lambda c: True,
+}
+
+#: "the input" as a reason: the first input (camera, speed, steering, actuator) not VALID
+INPUT_REASON: Final = None
+
+
+@dataclass(frozen=True, slots=True)
+class Transition:
+    """One row: from any of ``sources``, if ``guard`` holds, go to ``target`` (None: stay)
+    with ``reason`` (None: the reason of the first input that is not VALID)."""
+
+    sources: frozenset[Mode]
+    guard: Guard
+    target: Mode | None
+    reason: Reason | None
+
+
+def _row(sources: str, guard: Guard, target: Mode | None, reason: Reason | None) -> Transition:
+    if sources == "*":
+        modes = frozenset(Mode)
+    elif sources.startswith("*-"):
+        modes = frozenset(Mode) - {Mode[s] for s in sources[2:].split(",")}
+    else:
+        modes = frozenset(Mode[s] for s in sources.split(","))
+    return Transition(modes, guard, target, reason)
+
+
+M, G, R = Mode, Guard, Reason
+#: every transition, in priority order (first match wins)
+TRANSITIONS: Final[tuple[Transition, ...]] = (
+    _row("*-OFF", G.DISABLED, M.OFF, R.DISABLED),
+    _row("OFF", G.ENABLED, M.INIT, R.STARTING),
+    _row("OFF", G.ALWAYS, None, R.DISABLED),
+    _row("FAULT", G.ALWAYS, None, None),  # latched: the reason that caused it stays
+    _row("*-OFF,FAULT", G.INTERNAL_FAULT, M.FAULT, R.INTERNAL_FAULT),
+    _row("ACTIVE", G.LAW_NOT_FINITE, M.FAULT, R.LAW_NOT_FINITE),
+    _row("INIT", G.INPUTS_VALID, M.STANDBY, R.ARMING),
+    _row("INIT", G.INIT_TIMED_OUT, M.FAULT, R.INIT_TIMEOUT),
+    _row("INIT", G.ALWAYS, None, R.STARTING),
+    _row("ACTIVE", G.INPUT_NOT_VALID, M.DEGRADED, INPUT_REASON),
+    _row("ACTIVE", G.NOT_CERTIFIED, M.PASSIVE, R.SPEED_NOT_CERTIFIED),
+    _row("ACTIVE", G.ALWAYS, None, R.NONE),
+    _row("STANDBY", G.INPUT_NOT_VALID, None, INPUT_REASON),
+    _row("STANDBY", G.NOT_CERTIFIED, M.PASSIVE, R.SPEED_NOT_CERTIFIED),
+    _row("STANDBY", G.ARMED, M.ACTIVE, R.NONE),
+    _row("STANDBY", G.ALWAYS, None, R.ARMING),
+    _row("DEGRADED", G.INPUTS_VALID, M.STANDBY, R.ARMING),
+    _row("DEGRADED", G.DEGRADED_TIMED_OUT, M.STANDBY, INPUT_REASON),
+    _row("DEGRADED", G.ALWAYS, None, INPUT_REASON),
+    _row("PASSIVE", G.INPUT_NOT_VALID, M.STANDBY, INPUT_REASON),
+    _row("PASSIVE", G.CERTIFIED, M.STANDBY, R.ARMING),
+    _row("PASSIVE", G.ALWAYS, None, R.SPEED_NOT_CERTIFIED),
+)
+del M, G, R
+
+
+def _sources_text(sources: frozenset[Mode]) -> str:
+    if sources == frozenset(Mode):
+        return "any"
+    missing = frozenset(Mode) - sources
+    if len(missing) < len(sources):
+        return "any but " + ", ".join(m.name for m in sorted(missing))
+    return ", ".join(m.name for m in sorted(sources))
+
+
+def transition_table_markdown(transitions: tuple[Transition, ...] = TRANSITIONS) -> str:
+    """The transition table as markdown (module docstring, docs/safety.md)."""
+    lines = ["| # | from | condition | to | reason |", "|---|---|---|---|---|"]
+    for n, t in enumerate(transitions, 1):
+        target = "(stay)" if t.target is None else t.target.name
+        if t.reason is None:
+            reason = "the one that caused it" if Mode.FAULT in t.sources else "the input's"
+        else:
+            reason = t.reason.name
+        lines.append(
+            f"| {n} | {_sources_text(t.sources)} | {t.guard.value} | {target} | {reason} |"
+        )
+    return "\n".join(lines)
+
+
+if __doc__ is not None:
+    __doc__ = __doc__.replace("TRANSITION_TABLE", transition_table_markdown())
+
+
+# --- the step ----------------------------------------------------------------------------
+
+
+def _first_input_reason(inputs: ModeInputs) -> Reason | None:
+    for name in _INPUT_ORDER:
+        status: InputStatus = getattr(inputs, name)
+        if status is not InputStatus.VALID:
+            return _INPUT_REASON[(name, status)]
+    return None
+
+
+def _certified(speed_mps: float, mode: Mode, config: ModeConfig) -> bool:
+    lo, hi = config.certified_speed_mps
+    if mode is Mode.PASSIVE:
+        h = config.speed_hysteresis_mps
+        lo, hi = lo + h, hi - h
+    return lo <= speed_mps <= hi
+
+
+def _cycle(state: ModeState, inputs: ModeInputs, config: ModeConfig) -> _Cycle:
+    input_reason = _first_input_reason(inputs)
+    certified = inputs.speed is InputStatus.VALID and _certified(
+        inputs.speed_mps, state.mode, config
+    )
+    all_good = input_reason is None and certified and inputs.enabled and not inputs.internal_fault
+    return _Cycle(
+        state=state,
+        inputs=inputs,
+        config=config,
+        input_reason=input_reason,
+        certified=certified,
+        valid_cycles=state.valid_cycles + 1 if all_good else 0,
+    )
+
+
+def _select(cycle: _Cycle) -> int:
+    mode = cycle.state.mode
+    for index, transition in enumerate(TRANSITIONS):
+        if mode in transition.sources and transition.guard.holds(cycle):
+            return index
+    raise AssertionError(f"no transition for {mode.name}")  # pragma: no cover
+
+
+def transition_index(
+    state: ModeState, inputs: ModeInputs, config: ModeConfig = DEFAULT_MODE_CONFIG
+) -> int:
+    """Which row of :data:`TRANSITIONS` (0-based) :func:`step` takes: for logs and tests."""
+    return _select(_cycle(state, inputs, config))
+
+
+def step(
+    state: ModeState, inputs: ModeInputs, config: ModeConfig = DEFAULT_MODE_CONFIG
+) -> tuple[ModeState, ModeOutput]:
+    """One gateway cycle of the mode machine: the next state and what to send.
+
+    >>> s = ModeState()
+    >>> for _ in range(20):  # OFF -> INIT -> STANDBY, armed after 20 valid cycles
+    ...     s, out = step(s, ModeInputs())
+    >>> out.mode.name, out.reset_law
+    ('ACTIVE', True)
+    """
+    cycle = _cycle(state, inputs, config)
+    transition = TRANSITIONS[_select(cycle)]
+    input_reason = cycle.input_reason
+    speed_ok = inputs.speed is InputStatus.VALID
+    target = state.mode if transition.target is None else transition.target
+    if transition.reason is not None:
+        reason = transition.reason
+    elif target is Mode.FAULT:
+        reason = state.reason
+    else:
+        reason = input_reason if input_reason is not None else Reason.ARMING
+    entering = target is not state.mode
+
+    # the output rule: clamp in ACTIVE, fade everywhere else and on the entering cycle
+    speed_for_limits = inputs.speed_mps if speed_ok else math.nan  # unknown: the strictest
+    reset_law = entering and target is Mode.ACTIVE
+    if target is Mode.ACTIVE and not reset_law:
+        request = inputs.command_rad
+        correction, limited = clamp(
+            request, state.output_rad, speed_for_limits, config.dt_s, config.limits
+        )
+    else:
+        correction = ramp_to_zero(state.output_rad, speed_for_limits, config.dt_s, config.limits)
+        limited = correction != 0.0
+    new_state = ModeState(
+        mode=target,
+        reason=reason,
+        cycles_in_mode=0 if entering else state.cycles_in_mode + 1,
+        valid_cycles=cycle.valid_cycles,
+        output_rad=correction,
+    )
+    output = ModeOutput(
+        mode=target,
+        reason=reason,
+        correction_rad=correction,
+        active=target is Mode.ACTIVE or correction != 0.0,
+        reset_law=reset_law,
+        limited=limited,
+    )
+    return new_state, output
+
+
+class ModeMachine:
+    """:func:`step` with the state kept, for a node's run loop.
+
+    >>> machine = ModeMachine()
+    >>> machine.step(ModeInputs(enabled=False)).mode.name
+    'OFF'
+    """
+
+    __slots__ = ("config", "state")
+
+    def __init__(
+        self, config: ModeConfig = DEFAULT_MODE_CONFIG, state: ModeState | None = None
+    ) -> None:
+        self.config = config
+        self.state = ModeState() if state is None else state
+
+    def step(self, inputs: ModeInputs) -> ModeOutput:
+        self.state, output = step(self.state, inputs, self.config)
+        return output
+
+    def reset(self) -> None:
+        """Back to OFF with a zero output (a restarted gateway)."""
+        self.state = ModeState()

@@ -1,0 +1,411 @@
+"""gateway/modes.py: every transition of the table, the bounded fade out of ACTIVE, re-entry
+counting, and random input sequences that never make the output jump."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import replace
+
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+import gateway.modes as modes
+from gateway.limits import max_angle_rad, max_rate_rad_s
+from gateway.modes import (
+    DEFAULT_MODE_CONFIG,
+    TRANSITIONS,
+    Guard,
+    Mode,
+    ModeConfig,
+    ModeError,
+    ModeInputs,
+    ModeMachine,
+    ModeState,
+    Reason,
+    step,
+    transition_index,
+    transition_table_markdown,
+)
+from gateway.plausibility import InputStatus
+
+CFG = DEFAULT_MODE_CONFIG
+DT = CFG.dt_s
+EPS = 1e-12
+GOOD = ModeInputs()
+MISSING, IMPLAUSIBLE = InputStatus.MISSING, InputStatus.IMPLAUSIBLE
+
+
+def run(machine: ModeMachine, inputs: ModeInputs, cycles: int) -> list[modes.ModeOutput]:
+    return [machine.step(inputs) for _ in range(cycles)]
+
+
+def active_machine(command_rad: float = 0.0) -> ModeMachine:
+    machine = ModeMachine()
+    outputs = run(machine, replace(GOOD, command_rad=command_rad), CFG.arm_cycles)
+    assert outputs[-1].mode is Mode.ACTIVE and outputs[-1].reset_law
+    return machine
+
+
+def at_full_authority(speed_mps: float = 25.0) -> ModeMachine:
+    """ACTIVE with the output ramped all the way to the authority."""
+    machine = active_machine()
+    authority = max_angle_rad(speed_mps)
+    inputs = replace(GOOD, command_rad=1.0, speed_mps=speed_mps)
+    for _ in range(1000):
+        if machine.step(inputs).correction_rad == authority:
+            return machine
+    raise AssertionError("never reached the authority")
+
+
+def state(mode: Mode, **changes: object) -> ModeState:
+    return replace(ModeState(mode=mode), **changes)  # type: ignore[arg-type]
+
+
+# --- the table itself --------------------------------------------------------------------
+
+
+def test_every_mode_has_a_fallback_row() -> None:
+    for mode in Mode:
+        rows = [t for t in TRANSITIONS if mode in t.sources]
+        assert any(t.guard is Guard.ALWAYS for t in rows), mode
+
+
+def test_the_docstring_carries_the_generated_table() -> None:
+    assert modes.__doc__ is not None
+    assert transition_table_markdown() in modes.__doc__
+    assert "TRANSITION_TABLE" not in modes.__doc__
+
+
+def test_codes_fit_their_dbc_signals() -> None:
+    assert max(Mode) < 8  # GWS_Mode, 3 bits
+    assert max(Reason) < 16  # GWS_ModeReason, 4 bits
+    # today's VAL_ table: OFF 0, STANDBY 1, ACTIVE 2, DEGRADED 3, FAULT 4
+    assert [Mode.OFF, Mode.STANDBY, Mode.ACTIVE, Mode.DEGRADED, Mode.FAULT] == [0, 1, 2, 3, 4]
+
+
+#: one case per row of TRANSITIONS: (row, state, inputs, expected mode, expected reason)
+ROW_CASES: list[tuple[int, ModeState, ModeInputs, Mode, Reason]] = [
+    (1, state(Mode.ACTIVE), replace(GOOD, enabled=False), Mode.OFF, Reason.DISABLED),
+    (1, state(Mode.FAULT), replace(GOOD, enabled=False), Mode.OFF, Reason.DISABLED),
+    (2, state(Mode.OFF), GOOD, Mode.INIT, Reason.STARTING),
+    (3, state(Mode.OFF), replace(GOOD, enabled=False), Mode.OFF, Reason.DISABLED),
+    (
+        4,
+        state(Mode.FAULT, reason=Reason.INIT_TIMEOUT),
+        GOOD,
+        Mode.FAULT,
+        Reason.INIT_TIMEOUT,
+    ),
+    (5, state(Mode.ACTIVE), replace(GOOD, internal_fault=True), Mode.FAULT, Reason.INTERNAL_FAULT),
+    (5, state(Mode.INIT), replace(GOOD, internal_fault=True), Mode.FAULT, Reason.INTERNAL_FAULT),
+    (6, state(Mode.ACTIVE), replace(GOOD, command_rad=math.nan), Mode.FAULT, Reason.LAW_NOT_FINITE),
+    (7, state(Mode.INIT), GOOD, Mode.STANDBY, Reason.ARMING),
+    (
+        8,
+        state(Mode.INIT, cycles_in_mode=CFG.init_timeout_cycles - 1),
+        replace(GOOD, camera=MISSING),
+        Mode.FAULT,
+        Reason.INIT_TIMEOUT,
+    ),
+    (9, state(Mode.INIT), replace(GOOD, camera=MISSING), Mode.INIT, Reason.STARTING),
+    (10, state(Mode.ACTIVE), replace(GOOD, camera=MISSING), Mode.DEGRADED, Reason.CAMERA_MISSING),
+    (
+        10,
+        state(Mode.ACTIVE),
+        replace(GOOD, actuator=IMPLAUSIBLE),
+        Mode.DEGRADED,
+        Reason.ACTUATOR_IMPLAUSIBLE,
+    ),
+    (
+        11,
+        state(Mode.ACTIVE),
+        replace(GOOD, speed_mps=36.0),
+        Mode.PASSIVE,
+        Reason.SPEED_NOT_CERTIFIED,
+    ),
+    (12, state(Mode.ACTIVE), GOOD, Mode.ACTIVE, Reason.NONE),
+    (13, state(Mode.STANDBY), replace(GOOD, speed=MISSING), Mode.STANDBY, Reason.SPEED_MISSING),
+    (
+        14,
+        state(Mode.STANDBY),
+        replace(GOOD, speed_mps=14.0),
+        Mode.PASSIVE,
+        Reason.SPEED_NOT_CERTIFIED,
+    ),
+    (
+        15,
+        state(Mode.STANDBY, valid_cycles=CFG.arm_cycles - 1),
+        GOOD,
+        Mode.ACTIVE,
+        Reason.NONE,
+    ),
+    (16, state(Mode.STANDBY), GOOD, Mode.STANDBY, Reason.ARMING),
+    (17, state(Mode.DEGRADED), GOOD, Mode.STANDBY, Reason.ARMING),
+    (
+        18,
+        state(Mode.DEGRADED, cycles_in_mode=CFG.degraded_timeout_cycles - 1),
+        replace(GOOD, steering=IMPLAUSIBLE),
+        Mode.STANDBY,
+        Reason.STEERING_IMPLAUSIBLE,
+    ),
+    (
+        19,
+        state(Mode.DEGRADED),
+        replace(GOOD, steering=MISSING),
+        Mode.DEGRADED,
+        Reason.STEERING_MISSING,
+    ),
+    (
+        20,
+        state(Mode.PASSIVE),
+        replace(GOOD, camera=IMPLAUSIBLE),
+        Mode.STANDBY,
+        Reason.CAMERA_IMPLAUSIBLE,
+    ),
+    (21, state(Mode.PASSIVE), replace(GOOD, speed_mps=34.5), Mode.STANDBY, Reason.ARMING),
+    (
+        22,
+        state(Mode.PASSIVE),
+        replace(GOOD, speed_mps=34.6),
+        Mode.PASSIVE,
+        Reason.SPEED_NOT_CERTIFIED,
+    ),
+]
+
+
+@pytest.mark.parametrize(("row", "before", "inputs", "mode", "reason"), ROW_CASES)
+def test_each_transition(
+    row: int, before: ModeState, inputs: ModeInputs, mode: Mode, reason: Reason
+) -> None:
+    assert transition_index(before, inputs) == row - 1
+    after, out = step(before, inputs)
+    assert (after.mode, after.reason) == (out.mode, out.reason) == (mode, reason)
+
+
+def test_every_row_has_a_case() -> None:
+    assert {case[0] for case in ROW_CASES} == set(range(1, len(TRANSITIONS) + 1))
+
+
+def test_the_first_bad_input_names_the_reason() -> None:
+    inputs = replace(GOOD, steering=MISSING, actuator=IMPLAUSIBLE)
+    assert step(state(Mode.ACTIVE), inputs)[1].reason is Reason.STEERING_MISSING
+    inputs = replace(inputs, camera=IMPLAUSIBLE)
+    assert step(state(Mode.ACTIVE), inputs)[1].reason is Reason.CAMERA_IMPLAUSIBLE
+
+
+# --- leaving ACTIVE: a bounded fade, never a jump ----------------------------------------
+
+LEAVE_ACTIVE = {
+    "camera lost": replace(GOOD, camera=MISSING),
+    "actuator implausible": replace(GOOD, actuator=IMPLAUSIBLE),
+    "speed not certified": replace(GOOD, speed_mps=35.2),
+    "speed lost": replace(GOOD, speed=MISSING, speed_mps=math.nan),
+    "law NaN": replace(GOOD, command_rad=math.nan),
+    "internal fault": replace(GOOD, internal_fault=True),
+    "switched off": replace(GOOD, enabled=False),
+}
+
+
+@pytest.mark.parametrize("cause", list(LEAVE_ACTIVE))
+def test_leaving_active_fades_out_at_the_rate_limit(cause: str) -> None:
+    machine = at_full_authority(25.0)
+    inputs = LEAVE_ACTIVE[cause]
+    previous = machine.state.output_rad
+    speed = inputs.speed_mps if inputs.speed is InputStatus.VALID else math.nan
+    step_max = max_rate_rad_s(speed) * DT
+    cycles = 0
+    while True:
+        out = machine.step(inputs)
+        cycles += 1
+        assert out.mode is not Mode.ACTIVE
+        assert 0.0 <= previous - out.correction_rad <= step_max + EPS  # monotone, bounded
+        assert out.active is (out.correction_rad != 0.0)  # GWC_Active held during the fade
+        previous = out.correction_rad
+        if previous == 0.0:
+            break
+    assert cycles == math.ceil(max_angle_rad(25.0) / step_max - 1e-9)
+    assert not machine.step(inputs).active
+
+
+def test_degraded_fades_and_does_not_hold() -> None:
+    machine = at_full_authority()
+    before = machine.state.output_rad
+    out = machine.step(replace(GOOD, camera=MISSING, command_rad=before))
+    assert out.mode is Mode.DEGRADED and out.correction_rad < before
+
+
+# --- re-entry ----------------------------------------------------------------------------
+
+
+def test_reentry_needs_arm_cycles_consecutive_valid_cycles_and_resets_the_law() -> None:
+    machine = active_machine()
+    machine.step(replace(GOOD, camera=MISSING))
+    assert machine.state.mode is Mode.DEGRADED
+    outputs = run(machine, replace(GOOD, command_rad=0.01), CFG.arm_cycles)
+    assert [o.mode for o in outputs] == [Mode.STANDBY] * (CFG.arm_cycles - 1) + [Mode.ACTIVE]
+    assert [o.reset_law for o in outputs] == [False] * (CFG.arm_cycles - 1) + [True]
+    assert outputs[-1].correction_rad == 0.0  # the entering cycle sends no request
+    after = machine.step(replace(GOOD, command_rad=0.01))
+    assert after.correction_rad == pytest.approx(max_rate_rad_s(25.0) * DT)  # then ramps in
+    assert not after.reset_law
+
+
+@pytest.mark.parametrize(
+    "glitch",
+    [
+        replace(GOOD, camera=MISSING),
+        replace(GOOD, speed=IMPLAUSIBLE),
+        replace(GOOD, speed_mps=40.0),
+        replace(GOOD, actuator=MISSING),
+    ],
+)
+def test_one_bad_cycle_restarts_the_count(glitch: ModeInputs) -> None:
+    machine = ModeMachine(state=state(Mode.STANDBY))
+    run(machine, GOOD, CFG.arm_cycles - 1)
+    assert machine.step(glitch).mode in (Mode.STANDBY, Mode.PASSIVE)
+    outputs = run(machine, GOOD, CFG.arm_cycles + 1)  # PASSIVE goes back to STANDBY at once
+    # ACTIVE on exactly the arm_cycles-th good cycle after the glitch, not earlier
+    assert [o.mode for o in outputs].index(Mode.ACTIVE) == CFG.arm_cycles - 1
+
+
+def test_no_reentry_before_the_fade_is_complete() -> None:
+    machine = at_full_authority(15.0)
+    machine.step(replace(GOOD, camera=MISSING, speed_mps=15.0))
+    fade_cycles = math.ceil(max_angle_rad(15.0) / (max_rate_rad_s(15.0) * DT))
+    assert fade_cycles > CFG.arm_cycles  # the interesting case
+    outputs = run(machine, replace(GOOD, speed_mps=15.0), fade_cycles + 1)
+    first_active = [o.mode for o in outputs].index(Mode.ACTIVE)
+    assert all(o.correction_rad != 0.0 for o in outputs[: first_active - 1])
+    assert outputs[first_active - 1].correction_rad == 0.0 or first_active == 0
+    assert outputs[first_active].reset_law
+
+
+# --- the other modes ---------------------------------------------------------------------
+
+
+def test_fault_latches_until_switched_off() -> None:
+    machine = active_machine()
+    machine.step(replace(GOOD, internal_fault=True))
+    outputs = run(machine, GOOD, 500)
+    assert {(o.mode, o.reason) for o in outputs} == {(Mode.FAULT, Reason.INTERNAL_FAULT)}
+    assert machine.step(replace(GOOD, enabled=False)).mode is Mode.OFF
+    assert machine.step(GOOD).mode is Mode.INIT
+
+
+def test_init_times_out_into_fault() -> None:
+    machine = ModeMachine()
+    outputs = run(machine, replace(GOOD, camera=MISSING), CFG.init_timeout_cycles + 2)
+    assert outputs[CFG.init_timeout_cycles - 1].mode is Mode.INIT
+    assert outputs[-1].mode is Mode.FAULT and outputs[-1].reason is Reason.INIT_TIMEOUT
+
+
+def test_degraded_times_out_into_standby() -> None:
+    machine = active_machine()
+    outputs = run(machine, replace(GOOD, camera=MISSING), CFG.degraded_timeout_cycles + 2)
+    assert outputs[0].mode is Mode.DEGRADED
+    assert outputs[-1].mode is Mode.STANDBY and outputs[-1].reason is Reason.CAMERA_MISSING
+
+
+def test_passive_hysteresis() -> None:
+    machine = active_machine()
+    assert machine.step(replace(GOOD, speed_mps=35.1)).mode is Mode.PASSIVE
+    assert machine.step(replace(GOOD, speed_mps=34.9)).mode is Mode.PASSIVE  # inside, not deep
+    assert machine.step(replace(GOOD, speed_mps=34.4)).mode is Mode.STANDBY
+
+
+def test_outside_active_the_request_is_ignored() -> None:
+    machine = ModeMachine(state=state(Mode.STANDBY))
+    out = machine.step(replace(GOOD, command_rad=0.05))
+    assert out.correction_rad == 0.0 and not out.active and not out.limited
+
+
+def test_machine_reset() -> None:
+    machine = active_machine()
+    machine.reset()
+    assert machine.state == ModeState()
+
+
+@pytest.mark.parametrize(
+    ("changes", "message"),
+    [
+        ({"dt_s": 0.0}, "dt_s"),
+        ({"arm_cycles": 0}, "arm_cycles >= 1"),
+        ({"speed_hysteresis_mps": 11.0}, "hysteresis"),
+    ],
+)
+def test_configuration_errors(changes: dict[str, object], message: str) -> None:
+    with pytest.raises(ModeError, match=message):
+        ModeConfig(**changes)  # type: ignore[arg-type]
+
+
+# --- properties --------------------------------------------------------------------------
+
+statuses = st.sampled_from(list(InputStatus))
+cycle_inputs = st.builds(
+    ModeInputs,
+    enabled=st.just(True) | st.booleans(),
+    camera=statuses | st.just(InputStatus.VALID),
+    speed=statuses | st.just(InputStatus.VALID),
+    steering=st.just(InputStatus.VALID) | statuses,
+    actuator=st.just(InputStatus.VALID) | statuses,
+    speed_mps=st.floats(10.0, 40.0) | st.just(25.0),
+    command_rad=st.floats(-0.2, 0.2) | st.sampled_from([0.0, math.nan, math.inf, 1.0, -1.0]),
+    internal_fault=st.just(False) | st.booleans(),
+)
+
+
+@settings(max_examples=300, deadline=None)
+@given(st.lists(st.tuples(cycle_inputs, st.integers(1, 40)), min_size=1, max_size=40))
+def test_random_sequences_never_make_the_output_jump(
+    segments: list[tuple[ModeInputs, int]],
+) -> None:
+    """Whatever the inputs, cycle after cycle: the output moves at most one rate-limited step,
+    stays within the authority unless unwinding, is nonzero only in ACTIVE or while fading,
+    and the law is reset exactly when ACTIVE is entered."""
+    machine = ModeMachine()
+    previous_out, previous_mode = 0.0, Mode.OFF
+    for inputs, repeat in segments:
+        speed = inputs.speed_mps if inputs.speed is InputStatus.VALID else math.nan
+        for _ in range(repeat):
+            out = machine.step(inputs)
+            assert math.isfinite(out.correction_rad)
+            assert abs(out.correction_rad - previous_out) <= max_rate_rad_s(speed) * DT + EPS
+            assert abs(out.correction_rad) <= max_angle_rad(speed) + EPS or abs(
+                out.correction_rad
+            ) < abs(previous_out)
+            if out.mode is not Mode.ACTIVE:
+                assert abs(out.correction_rad) <= abs(previous_out)
+            assert out.reset_law is (out.mode is Mode.ACTIVE and previous_mode is not Mode.ACTIVE)
+            if out.mode is Mode.ACTIVE and previous_mode is not Mode.ACTIVE:
+                assert previous_mode is Mode.STANDBY
+            previous_out, previous_mode = out.correction_rad, out.mode
+
+
+def test_a_long_random_walk_visits_every_mode_within_the_limits() -> None:
+    """A seeded walk biased toward good inputs, so that ACTIVE is reached and left often."""
+    import random
+
+    rng = random.Random(9)
+    machine = ModeMachine()
+    seen: set[Mode] = set()
+    previous = 0.0
+    inputs = GOOD
+    for _ in range(50_000):
+        if rng.random() < 0.02:  # change the situation now and then, mostly back to good
+            roll = rng.random()
+            inputs = replace(
+                GOOD,
+                speed_mps=rng.uniform(12.0, 38.0) if roll < 0.9 else 25.0,
+                camera=MISSING if 0.9 <= roll < 0.94 else InputStatus.VALID,
+                actuator=IMPLAUSIBLE if 0.94 <= roll < 0.96 else InputStatus.VALID,
+                internal_fault=0.96 <= roll < 0.965,
+                enabled=not 0.965 <= roll < 0.975,
+                command_rad=math.nan if 0.975 <= roll < 0.98 else rng.uniform(-0.2, 0.2),
+            )
+        out = machine.step(inputs)
+        seen.add(out.mode)
+        speed = inputs.speed_mps if inputs.speed is InputStatus.VALID else math.nan
+        assert abs(out.correction_rad - previous) <= max_rate_rad_s(speed) * DT + EPS
+        previous = out.correction_rad
+    assert seen == set(Mode)
