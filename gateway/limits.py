@@ -36,6 +36,13 @@ speed: at the nominal car, 2.69 deg and 4.49 deg/s at 15 m/s, 1.47 deg and 2.45 
 25 m/s, 1.13 deg and 1.89 deg/s at 35 m/s; below about 10 m/s the actuator's 5 deg is the
 tighter bound. Non-finite speeds get the strictest limits (those of ``max_speed_mps``).
 
+Two readings of the jerk budget. :func:`clamp` (and :class:`BatchLimiter`) take it strictly,
+as a bound on every cycle's rate; the standards bound its 0.5 s moving average, which
+:class:`WindowedLimiter` enforces (the change of a_y over any half second, plus the actuator's
+slew rate per cycle). The strict reading is 10 to 20 times slower than what today's law asks
+for at the onset of fig9 and fig10 (peaks of 15-41 deg/s against 1.9-4.5 deg/s), so which one
+the gateway uses has to be settled against the fig9 road-keeping claim when it is wired.
+
 Priorities: the rate limit is never broken (a step of the wheel is a hazard of its own). If the
 authority shrinks below the previous output (the speed rose), the output unwinds toward the
 authority at the full rate, so it is either within the authority or strictly closer to it.
@@ -61,12 +68,14 @@ __all__ = [
     "ACTUATOR_MAX_ANGLE_RAD",
     "ACTUATOR_MAX_RATE_RAD_S",
     "DEFAULT_LIMITS",
+    "ISO_JERK_WINDOW_S",
     "ISO_LATERAL_ACCEL_MPS2",
     "ISO_LATERAL_JERK_MPS3",
     "BatchLimiter",
     "Limited",
     "LimitsError",
     "SteeringLimits",
+    "WindowedLimiter",
     "clamp",
     "max_angle_rad",
     "max_rate_rad_s",
@@ -80,6 +89,8 @@ BoolArray = NDArray[np.bool_]
 ISO_LATERAL_ACCEL_MPS2: Final = 3.0
 #: ISO 11270:2014 5.4 LKAS_Lat_Jerk_max, moving average over 0.5 s; UN R79 5.6.2.1.3 [m/s^3]
 ISO_LATERAL_JERK_MPS3: Final = 5.0
+#: ISO 11270 5.4 / UN R79: the jerk criterion is a moving average over half a second [s]
+ISO_JERK_WINDOW_S: Final = 0.5
 #: the steering actuator's hard authority, front-wheel angle (vehicle_sim ActuatorConfig) [rad]
 ACTUATOR_MAX_ANGLE_RAD: Final = math.radians(5.0)
 #: the steering actuator's slew limit, front-wheel angle (vehicle_sim ActuatorConfig) [rad/s]
@@ -360,3 +371,75 @@ class BatchLimiter:
         np.minimum(target, authority, out=result)
         np.not_equal(result, command_rad, out=self._limited)
         return result, self._limited
+
+
+class WindowedLimiter:
+    """The jerk budget as ISO 11270 and UN R79 measure it: a moving average over 0.5 s.
+
+    :func:`clamp` reads the jerk limit as a bound on every cycle's rate, the strict reading.
+    The standards bound the *0.5 s moving average* of the jerk, i.e. the change of lateral
+    acceleration over any half second: ``|a_y(t) - a_y(t - 0.5 s)| <= j_max * 0.5 s``. This
+    limiter enforces that (with a_y from the same steady-state relation), the authority, and
+    per cycle only the actuator's slew rate, so a correction may start as fast as the actuator
+    allows as long as it stays within the half-second budget. It keeps the last 0.5 s of
+    outputs (as lateral acceleration), so it is an object, not a pure function.
+
+    The window bound is met whenever it is reachable within the actuator's rate; if the speed
+    changes so fast that it is not, the rate wins (as in :func:`clamp`).
+
+    >>> lim = WindowedLimiter()
+    >>> round(math.degrees(lim.clamp(1.0, 0.0, 25.0).command_rad), 2)  # one step: the actuator
+    0.4
+    """
+
+    __slots__ = ("_history", "_index", "dt_s", "limits")
+
+    def __init__(
+        self,
+        limits: SteeringLimits = DEFAULT_LIMITS,
+        dt_s: float = 0.01,
+        window_s: float = ISO_JERK_WINDOW_S,
+    ) -> None:
+        if not (math.isfinite(dt_s) and dt_s > 0.0):
+            raise LimitsError(f"expected dt_s > 0 and finite, but got {dt_s!r}")
+        cycles = round(window_s / dt_s)
+        if cycles < 1 or abs(cycles * dt_s - window_s) > 1e-9 * window_s:
+            raise LimitsError(
+                f"expected a window of a whole number of cycles of {dt_s} s, but got {window_s}"
+            )
+        self.limits = limits
+        self.dt_s = dt_s
+        self._history = [0.0] * cycles  #: lateral acceleration of the last outputs [m/s^2]
+        self._index = 0  #: the oldest entry: the output one window ago
+
+    @property
+    def window_s(self) -> float:
+        return len(self._history) * self.dt_s
+
+    def reset(self) -> None:
+        """Forget the history (a car at rest with no correction)."""
+        self._history = [0.0] * len(self._history)
+        self._index = 0
+
+    def clamp(self, command_rad: float, previous_rad: float, speed_mps: float) -> Limited:
+        """Limit one command; ``previous_rad`` is the output of the previous call."""
+        _check_step(previous_rad, self.dt_s)
+        lim = self.limits
+        inverse_gain = _inverse_gain(speed_mps, lim)
+        authority = max(
+            0.0, min(lim.max_lateral_accel_mps2 * inverse_gain, lim.actuator_max_angle_rad)
+        )
+        step = lim.actuator_max_rate_rad_s * self.dt_s
+        target = 0.0 if math.isnan(command_rad) else command_rad
+        target = min(max(target, -authority), authority)
+        if inverse_gain > 0.0:
+            # the half-second budget around the lateral acceleration of one window ago
+            budget = lim.max_lateral_jerk_mps3 * self.window_s
+            oldest = self._history[self._index]
+            low = (oldest - budget) * inverse_gain
+            high = (oldest + budget) * inverse_gain
+            target = min(max(target, low), high)
+        out = min(max(target, previous_rad - step), previous_rad + step)
+        self._history[self._index] = out / inverse_gain if inverse_gain > 0.0 else 0.0
+        self._index = (self._index + 1) % len(self._history)
+        return Limited(out, out != command_rad)

@@ -18,6 +18,7 @@ from gateway.limits import (
     BatchLimiter,
     LimitsError,
     SteeringLimits,
+    WindowedLimiter,
     clamp,
     max_angle_rad,
     max_rate_rad_s,
@@ -262,3 +263,64 @@ def test_bad_configuration_says_what_was_expected(field: str) -> None:
         SteeringLimits(**kwargs)
     with pytest.raises(LimitsError, match="n >= 1"):
         BatchLimiter(0)
+
+
+# --- the windowed (0.5 s moving-average) reading of the jerk budget ------------------------
+
+
+def lateral_accel(delta_rad: float, speed_mps: float) -> float:
+    return delta_rad / reference_inverse_gain(speed_mps)
+
+
+@settings(max_examples=100, deadline=None)
+@given(
+    st.lists(st.floats(-0.2, 0.2) | st.just(math.nan), min_size=1, max_size=300),
+    st.floats(15.0, 35.0),
+    st.floats(-0.5, 0.5),  # speed change per second [m/s^2]
+)
+def test_windowed_limiter_keeps_the_half_second_jerk_budget(
+    commands: list[float], speed0: float, accel: float
+) -> None:
+    lim = WindowedLimiter()
+    n = round(0.5 / DT_S)
+    actuator_step = ACTUATOR_MAX_RATE_RAD_S * DT_S
+    accels = []
+    previous = 0.0
+    for k, command in enumerate(commands):
+        speed = speed0 + accel * k * DT_S
+        out = lim.clamp(command, previous, speed).command_rad
+        assert abs(out - previous) <= actuator_step + EPS
+        assert abs(out) <= max_angle_rad(speed) + EPS
+        accels.append(lateral_accel(out, speed))
+        previous = out
+    history = [0.0] * n + accels
+    for k in range(n, len(history)):
+        assert abs(history[k] - history[k - n]) <= 5.0 * 0.5 + 1e-9
+
+
+def test_windowed_limiter_is_faster_than_the_strict_rate_but_within_the_window() -> None:
+    lim, strict = WindowedLimiter(), 0.0
+    out = 0.0
+    target = math.radians(1.0)  # fig9-like onset at 25 m/s: well inside the 0.5 s budget
+    for _ in range(3):
+        out = lim.clamp(target, out, 25.0).command_rad
+        strict = clamp(target, strict, 25.0, DT_S).command_rad
+    assert out == target  # three actuator steps of 0.4 deg
+    assert strict < math.radians(0.1)  # the strict reading: 2.45 deg/s
+    # the full authority is more than the 0.5 s budget: it takes a second window
+    lim.reset()
+    out, cycles = 0.0, 0
+    while out < max_angle_rad(25.0):
+        out = lim.clamp(1.0, out, 25.0).command_rad
+        cycles += 1
+    assert 50 < cycles <= 100
+
+
+def test_windowed_limiter_configuration() -> None:
+    assert WindowedLimiter().window_s == pytest.approx(0.5)
+    with pytest.raises(LimitsError, match="whole number of cycles"):
+        WindowedLimiter(dt_s=0.3)
+    with pytest.raises(LimitsError, match="dt_s"):
+        WindowedLimiter(dt_s=0.0)
+    with pytest.raises(LimitsError, match="previous"):
+        WindowedLimiter().clamp(0.0, math.nan, 25.0)
