@@ -409,3 +409,10 @@ def test_a_long_random_walk_visits_every_mode_within_the_limits() -> None:
         assert abs(out.correction_rad - previous) <= max_rate_rad_s(speed) * DT + EPS
         previous = out.correction_rad
     assert seen == set(Mode)
+
+
+def test_the_safety_note_carries_the_generated_table() -> None:
+    from pathlib import Path
+
+    note = Path(__file__).parent.parent / "docs" / "issue9" / "modes.md"
+    assert transition_table_markdown() in note.read_text()

@@ -49,7 +49,7 @@ RFC4493_MESSAGE = bytes.fromhex(
     "30c81c46a35ce411e5fbc1191a0a52eff69f2445df4f9b17ad2b417be66c3710"
 )
 
-#: the proposed DBC definition of the secured GatewayCorrection (docs/issue9-layouts.md)
+#: the proposed DBC definition of the secured GatewayCorrection (docs/issue9/secoc.md)
 PROPOSED_DBC = """VERSION ""
 BU_: GATEWAY EPS_ACTUATOR SIM
 BO_ 256 GatewayCorrection: 8 GATEWAY
@@ -379,3 +379,10 @@ def test_configuration_errors() -> None:
         sender = SecOCSender(auth, freshness=(1 << 64) - 1)
         sender.secure(bytes(4))
         sender.secure(bytes(4))
+
+
+def test_the_layout_note_carries_the_tested_dbc() -> None:
+    note = (Path(__file__).parent.parent / "docs" / "issue9" / "secoc.md").read_text()
+    for line in PROPOSED_DBC.splitlines():
+        if line.startswith((" SG_", "BO_")):
+            assert line.strip() in note, line
