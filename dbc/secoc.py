@@ -70,6 +70,8 @@ from cryptography.hazmat.primitives import cmac
 from cryptography.hazmat.primitives.ciphers import algorithms
 
 from dbc import e2e
+from dbc.lockstep import wire_cycle
+from rda_base.units import DEG_PER_RAD, RAD_PER_DEG
 
 __all__ = [
     "ACCEPTANCE_WINDOW",
@@ -387,13 +389,13 @@ def pack_authentic(
     """
     if not math.isfinite(delta_correction_rad):
         raise SecOCError(f"expected a finite correction angle, but got {delta_correction_rad!r}")
-    raw = round(math.degrees(delta_correction_rad) / ANGLE_SCALE_DEG)
+    raw = round(delta_correction_rad * DEG_PER_RAD / ANGLE_SCALE_DEG)
     raw = min(max(raw, _ANGLE_MIN), _ANGLE_MAX) & ((1 << ANGLE_BITS) - 1)
     bits = (
         (counter & e2e.COUNTER_MASK) << 8
         | int(bool(active)) << ACTIVE_BIT
         | raw << ANGLE_START_BIT
-        | (sync_cycle & 0xFF) << (8 * SYNC_BYTE)
+        | wire_cycle(sync_cycle) << (8 * SYNC_BYTE)
     )
     pdu = bytearray(bits.to_bytes(AUTHENTIC_LENGTH, "little"))
     e2e.protect(pdu, data_ids)
@@ -409,7 +411,7 @@ def unpack_authentic(pdu: bytes | bytearray, data_ids: Sequence[int]) -> Authent
     return AuthenticPayload(
         counter=(bits >> 8) & e2e.COUNTER_MASK,
         active=bool((bits >> ACTIVE_BIT) & 1),
-        delta_correction_rad=math.radians(raw * ANGLE_SCALE_DEG),
+        delta_correction_rad=raw * ANGLE_SCALE_DEG * RAD_PER_DEG,
         sync_cycle=(bits >> (8 * SYNC_BYTE)) & 0xFF,
         crc_ok=e2e.crc_ok(bytes(pdu[:AUTHENTIC_LENGTH]), data_ids),
     )

@@ -30,7 +30,7 @@ single-track model (the steady-state gain of eq. (8), cf. f0 of eq. (21))::
     da_y/dt = u^2 ddelta/dt / (l + K_us u^2)    so     |ddelta/dt| <= j_max (l/u^2 + K_us)
 
 with ``l = a + b`` and the understeer gradient ``K_us`` of the *nominal* car of Table 1
-(:data:`vehicle_sim.params.NOMINAL`). The rate bound treats the car as quasi-static; the 0.5 s
+(:data:`vehicle_model.params.NOMINAL`). The rate bound treats the car as quasi-static; the 0.5 s
 averaging of the jerk criterion is what makes that a fair reading. Both bounds shrink with
 speed: at the nominal car, 2.69 deg and 4.49 deg/s at 15 m/s, 1.47 deg and 2.45 deg/s at
 25 m/s, 1.13 deg and 1.89 deg/s at 35 m/s; below about 10 m/s the actuator's 5 deg is the
@@ -61,8 +61,10 @@ from typing import Final, NamedTuple
 import numpy as np
 from numpy.typing import NDArray
 
-from gateway.reduced import understeer_gradient
-from vehicle_sim.params import NOMINAL, VehicleParams
+from rda_base.units import RAD_PER_DEG
+from timing import GATEWAY_PERIOD_S
+from vehicle_model.params import NOMINAL, VehicleParams
+from vehicle_model.reduced import understeer_gradient
 
 __all__ = [
     "ACTUATOR_MAX_ANGLE_RAD",
@@ -92,9 +94,9 @@ ISO_LATERAL_JERK_MPS3: Final = 5.0
 #: ISO 11270 5.4 / UN R79: the jerk criterion is a moving average over half a second [s]
 ISO_JERK_WINDOW_S: Final = 0.5
 #: the steering actuator's hard authority, front-wheel angle (vehicle_sim ActuatorConfig) [rad]
-ACTUATOR_MAX_ANGLE_RAD: Final = math.radians(5.0)
+ACTUATOR_MAX_ANGLE_RAD: Final = 5.0 * RAD_PER_DEG
 #: the steering actuator's slew limit, front-wheel angle (vehicle_sim ActuatorConfig) [rad/s]
-ACTUATOR_MAX_RATE_RAD_S: Final = math.radians(40.0)
+ACTUATOR_MAX_RATE_RAD_S: Final = 40.0 * RAD_PER_DEG
 
 
 class LimitsError(ValueError):
@@ -397,7 +399,7 @@ class WindowedLimiter:
     def __init__(
         self,
         limits: SteeringLimits = DEFAULT_LIMITS,
-        dt_s: float = 0.01,
+        dt_s: float = GATEWAY_PERIOD_S,
         window_s: float = ISO_JERK_WINDOW_S,
     ) -> None:
         if not (math.isfinite(dt_s) and dt_s > 0.0):

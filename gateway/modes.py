@@ -52,6 +52,7 @@ from typing import Final
 
 from gateway.limits import DEFAULT_LIMITS, SteeringLimits, clamp, ramp_to_zero
 from gateway.plausibility import CERTIFIED_SPEED_MPS, InputStatus
+from timing import GATEWAY_PERIOD_S
 
 __all__ = [
     "DEFAULT_MODE_CONFIG",
@@ -113,7 +114,7 @@ class Reason(IntEnum):
 class ModeConfig:
     """Timing of the mode machine, in gateway cycles of ``dt_s``."""
 
-    dt_s: float = 0.01  #: the gateway period (timing.GATEWAY_PERIOD_S on main)
+    dt_s: float = GATEWAY_PERIOD_S  #: the gateway period
     arm_cycles: int = 20  #: consecutive valid cycles before ACTIVE: 0.2 s
     init_timeout_cycles: int = 300  #: INIT longer than this: FAULT (3 s)
     degraded_timeout_cycles: int = 100  #: DEGRADED longer than this: STANDBY (1 s)

@@ -45,7 +45,8 @@ from enum import IntEnum, IntFlag
 from typing import Final
 
 from dbc.frames import ActuatorState, ActuatorStatus, CameraLane, SteeringAngle, VehicleSpeed
-from vehicle_sim.params import NOMINAL, TABLE1_RANGES
+from rda_base.units import RAD_PER_DEG
+from vehicle_model.params import NOMINAL, TABLE1_RANGES
 
 __all__ = [
     "CERTIFIED_SPEED_MPS",
@@ -118,19 +119,19 @@ def input_status(e2e_valid: bool, fresh: bool, failures: Failures) -> InputStatu
 class PlausibilityConfig:
     """Ranges and bounds of the checks (SI units, front-wheel angles)."""
 
-    max_driver_angle_rad: float = math.radians(35.0)  #: front-wheel lock, about 35 deg
+    max_driver_angle_rad: float = 35.0 * RAD_PER_DEG  #: front-wheel lock, about 35 deg
     max_speed_mps: float = 70.0  #: beyond any car this models (VCU_Speed's DBC range is 100)
     certified_speed_mps: tuple[float, float] = CERTIFIED_SPEED_MPS
     max_abs_y_la_m: float = 30.0  #: farther than any lane a camera still tracks at 45 m
     min_camera_quality: int = 2  #: CAM_Quality MEDIUM
     design_look_ahead_m: float = NOMINAL.x_la  #: x_la the controller was designed for
     look_ahead_tolerance_m: float = 0.5  #: five steps of CAM_LookAheadDist's 0.1 m
-    max_heading_rad: float = math.radians(15.0)  #: psi_max of the jump bound
-    max_side_slip_rad: float = math.radians(5.0)  #: beta_max of the jump bound
+    max_heading_rad: float = 15.0 * RAD_PER_DEG  #: psi_max of the jump bound
+    max_side_slip_rad: float = 5.0 * RAD_PER_DEG  #: beta_max of the jump bound
     friction_coefficient: float = 1.0  #: mu of the jump bound (dry asphalt)
     y_la_margin_m: float = 0.05  #: resolution and noise of the camera
     min_jump_speed_mps: float = 5.0  #: floor of u in the jump bound
-    actuator_angle_tolerance_rad: float = math.radians(5.0) * 1.02  #: authority + 2 %
+    actuator_angle_tolerance_rad: float = 5.0 * RAD_PER_DEG * 1.02  #: authority + 2 %
 
     def __post_init__(self) -> None:
         lo, hi = self.certified_speed_mps

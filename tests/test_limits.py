@@ -24,8 +24,8 @@ from gateway.limits import (
     max_rate_rad_s,
     ramp_to_zero,
 )
+from vehicle_model.params import NOMINAL, TABLE1_RANGES
 from vehicle_sim.actuator import ActuatorConfig
-from vehicle_sim.params import NOMINAL, TABLE1_RANGES
 
 DT_S = 0.01
 #: room for the rounding of prev +- step (a few ulps of the largest angle)

@@ -24,7 +24,7 @@ from gateway.plausibility import (
     max_y_la_jump_m,
     speed_certified,
 )
-from vehicle_sim.params import NOMINAL, TABLE1_RANGES
+from vehicle_model.params import NOMINAL, TABLE1_RANGES
 
 DEG = math.pi / 180.0
 NONFINITE = [math.nan, math.inf, -math.inf]
