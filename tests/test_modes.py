@@ -416,3 +416,35 @@ def test_the_safety_note_carries_the_generated_table() -> None:
 
     note = Path(__file__).parent.parent / "docs" / "issue9" / "modes.md"
     assert transition_table_markdown() in note.read_text()
+
+
+def test_sweep_every_mode_speed_previous_output_and_request() -> None:
+    """opendbc's habit: one step from every mode, at every speed, from a grid of previous
+    outputs, for a grid of requests and input situations: never out of the limits."""
+    import itertools
+
+    speeds = [0.0, 5.0, 10.0, 14.9, 15.0, 20.0, 25.0, 30.0, 35.0, 35.1, 50.0, 70.0]
+    requests = [0.0, 1e-6, -1e-6, 0.01, -0.01, 0.05, -0.05, 1.0, -1.0, math.inf, math.nan]
+    situations = [
+        GOOD,
+        replace(GOOD, camera=MISSING),
+        replace(GOOD, speed=IMPLAUSIBLE),
+        replace(GOOD, internal_fault=True),
+        replace(GOOD, enabled=False),
+    ]
+    checked = 0
+    for mode, speed, situation in itertools.product(Mode, speeds, situations):
+        authority = max_angle_rad(speed)
+        limit_speed = speed if situation.speed is InputStatus.VALID else math.nan
+        step_max = max_rate_rad_s(limit_speed) * DT
+        for fraction, request in itertools.product([-1.0, -0.5, 0.0, 0.3, 1.0], requests):
+            previous = fraction * min(authority, max_angle_rad(limit_speed))
+            before = ModeState(mode=mode, valid_cycles=CFG.arm_cycles, output_rad=previous)
+            inputs = replace(situation, speed_mps=speed, command_rad=request)
+            _, out = step(before, inputs)
+            assert abs(out.correction_rad - previous) <= step_max + EPS
+            assert abs(out.correction_rad) <= authority + EPS
+            if out.mode is not Mode.ACTIVE or out.reset_law:
+                assert abs(out.correction_rad) <= abs(previous)
+            checked += 1
+    assert checked == len(Mode) * len(speeds) * len(situations) * 5 * len(requests)
