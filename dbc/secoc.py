@@ -164,7 +164,8 @@ def load_key(path: str | Path | None = None, environ: Mapping[str, str] | None =
     """The 128-bit SecOC key: from ``path``, else ``RDA_SECOC_KEY``, else the file named by
     ``RDA_SECOC_KEY_FILE``, else :data:`DEVELOPMENT_KEY` (warning once per process).
 
-    A key file holds 32 hex digits (whitespace around them is ignored) or 16 raw bytes.
+    A key file holds 32 hex digits (whitespace around them is ignored) or 16 raw bytes (read
+    as text if all 16 happen to be hex digits, and then rejected as too short).
 
     Raises
     ------
@@ -286,7 +287,9 @@ class SecOCReceiver:
     ----------
     last_freshness
         The last accepted full freshness value; -1 (the default) expects the sender's first
-        frame to carry 0.
+        frame to carry 0. A receiver that restarts must not fall back to -1 under the same
+        key: it would accept a recording of the previous run from its start. Persist this
+        value, or resynchronise from an authenticated full freshness value.
     acceptance_window
         Frames that may be lost in a row, 1..128: a frame is accepted if at most
         ``acceptance_window - 1`` frames were skipped since the last accepted one. Freshness up
