@@ -36,6 +36,12 @@ speed: at the nominal car, 2.69 deg and 4.49 deg/s at 15 m/s, 1.47 deg and 2.45 
 25 m/s, 1.13 deg and 1.89 deg/s at 35 m/s; below about 10 m/s the actuator's 5 deg is the
 tighter bound. Non-finite speeds get the strictest limits (those of ``max_speed_mps``).
 
+Which car: :data:`DEFAULT_LIMITS` converts with the nominal car, as asked; Table 1's most
+responsive corner (m 1100 kg, Cf 100 kN/rad, Cr 80 kN/rad: ``K_us`` 0.0011 instead of 0.00455)
+turns the same angle into up to twice the lateral acceleration (6.3 m/s^2 at 35 m/s in the
+tests' bicycle-model runs). :data:`ROBUST_LIMITS` converts with that corner and keeps every
+corner within the budget, at about half the authority above 25 m/s.
+
 Two readings of the jerk budget. :func:`clamp` (and :class:`BatchLimiter`) take it strictly,
 as a bound on every cycle's rate; the standards bound its 0.5 s moving average, which
 :class:`WindowedLimiter` enforces (the change of a_y over any half second, plus the actuator's
@@ -54,7 +60,9 @@ allocated once, for the batch simulator). The tests check that both give identic
 
 from __future__ import annotations
 
+import itertools
 import math
+from collections.abc import Mapping
 from dataclasses import dataclass
 from typing import Final, NamedTuple
 
@@ -63,7 +71,7 @@ from numpy.typing import NDArray
 
 from rda_base.units import RAD_PER_DEG
 from timing import GATEWAY_PERIOD_S
-from vehicle_model.params import NOMINAL, VehicleParams
+from vehicle_model.params import NOMINAL, TABLE1_RANGES, VehicleParams
 from vehicle_model.reduced import understeer_gradient
 
 __all__ = [
@@ -73,12 +81,14 @@ __all__ = [
     "ISO_JERK_WINDOW_S",
     "ISO_LATERAL_ACCEL_MPS2",
     "ISO_LATERAL_JERK_MPS3",
+    "ROBUST_LIMITS",
     "BatchLimiter",
     "Limited",
     "LimitsError",
     "SteeringLimits",
     "WindowedLimiter",
     "clamp",
+    "least_understeer_params",
     "max_angle_rad",
     "max_rate_rad_s",
     "ramp_to_zero",
@@ -169,6 +179,29 @@ class SteeringLimits:
 
 #: the nominal car of Table 1 with the ISO 11270 / UN R79 budget and the actuator's caps
 DEFAULT_LIMITS: Final = SteeringLimits.from_params(NOMINAL)
+
+
+def least_understeer_params(
+    ranges: Mapping[str, tuple[float, float]] = TABLE1_RANGES, base: VehicleParams = NOMINAL
+) -> VehicleParams:
+    """The corner of Table 1's (m, Cf, Cr) box with the smallest understeer gradient: the car
+    whose steady lateral acceleration per unit of steering is the largest.
+
+    >>> p = least_understeer_params()
+    >>> (p.m, p.Cf, p.Cr)
+    (1100.0, 100000.0, 80000.0)
+    """
+    names = ("m", "Cf", "Cr")
+    corners = (
+        base.replace(**dict(zip(names, values, strict=True)))
+        for values in itertools.product(*(ranges[n] for n in names))
+    )
+    return min(corners, key=understeer_gradient)
+
+
+#: the same budget for the most responsive car of Table 1 (K_us = 0.0011 rad s^2/m against the
+#: nominal 0.00455): it holds the budget on every corner of Table 1, DEFAULT_LIMITS does not
+ROBUST_LIMITS: Final = SteeringLimits.from_params(least_understeer_params())
 
 
 class Limited(NamedTuple):
