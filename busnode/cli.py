@@ -12,6 +12,7 @@ import signal
 import sys
 import threading
 import traceback
+import warnings
 from collections.abc import Callable, Iterator, Sequence
 from pathlib import Path
 from types import FrameType
@@ -32,6 +33,7 @@ class ArgumentParser(argparse.ArgumentParser):
 def dispatch(parser: argparse.ArgumentParser, argv: Sequence[str] | None, prog: str) -> int:
     """Parse, run ``args.func``, and turn the project's errors into one line and status 2."""
     args, extra = parser.parse_known_args(list(sys.argv[1:] if argv is None else argv))
+    one_line_warnings(prog if not getattr(args, "command", None) else f"{prog} {args.command}")
     if extra and not getattr(args, "accepts_any_arguments", False):
         parser.error(f"unrecognized arguments: {' '.join(extra)}")
     if getattr(args, "command", None):
@@ -68,6 +70,16 @@ def add_debug_argument(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--debug", action="store_true", default=argparse.SUPPRESS, help="show tracebacks"
     )
+
+
+def one_line_warnings(prog: str) -> None:
+    """Show warnings (e.g. the SecOC development key's) as one line: ``PROG: warning: ...``."""
+
+    def show(message: Warning | str, category: type[Warning], filename: str, lineno: int,
+             file: Any = None, line: str | None = None) -> None:  # fmt: skip
+        print(f"{prog}: warning: {message}", file=sys.stderr if file is None else file)
+
+    warnings.showwarning = show
 
 
 def add_node_arguments(parser: argparse.ArgumentParser) -> None:

@@ -299,12 +299,14 @@ class _Spec:
         "cycle_time_s",
         "data_ids",
         "decode_signals",
+        "e2e_length",
         "encode_signals",
         "frame_id",
         "frame_type",
         "from_signals",
         "length",
         "limits",
+        "secoc_signals",
         "to_signals",
     )
 
@@ -337,6 +339,18 @@ class _Spec:
         _check_layout(signals, self.crc_signal, 0, 8, where)
         _check_layout(signals, self.counter_signal, 8, 4, where)
         expected = {*binding.to_signals(binding.probe), self.crc_signal, self.counter_signal}
+        # A SecOC-secured message (<prefix>_Freshness, <prefix>_MAC): E2E covers the authentic
+        # PDU before the freshness byte; the node's SecOC sender fills freshness and MAC.
+        self.secoc_signals = tuple(
+            name for name in (f"{binding.prefix}_Freshness", f"{binding.prefix}_MAC")
+            if name in signals
+        )  # fmt: skip
+        self.e2e_length: int | None = None
+        if self.secoc_signals:
+            if len(self.secoc_signals) != 2:
+                raise DbcError(f"expected both {binding.prefix}_Freshness and _MAC in {where}")
+            self.e2e_length = signals[f"{binding.prefix}_Freshness"].start // 8
+            expected.update(self.secoc_signals)
         if expected != set(signals):
             raise DbcError(
                 f"expected signals {sorted(expected)} in {where}, but got {sorted(signals)}"
@@ -348,7 +362,7 @@ class _Spec:
         self.limits = tuple(
             (name, float(s.minimum), float(s.maximum))
             for name, s in signals.items()
-            if name not in (self.crc_signal, self.counter_signal)
+            if name not in (self.crc_signal, self.counter_signal, *self.secoc_signals)
             and s.minimum is not None
             and s.maximum is not None
         )
@@ -412,6 +426,10 @@ class Codec:
         """Send period of a frame type, from the DBC's GenMsgCycleTime."""
         return self._by_type[frame_type].cycle_time_s
 
+    def secured(self, frame_type: type[Frame]) -> bool:
+        """Whether frames of this type carry a SecOC freshness value and MAC."""
+        return bool(self._by_type[frame_type].secoc_signals)
+
     def data_ids(self, frame_type: type[Frame]) -> tuple[int, ...]:
         """E2E profile 2 DataIDList of a frame type, indexed by the counter."""
         return self._by_type[frame_type].data_ids
@@ -445,8 +463,10 @@ class Codec:
                 signals[name] = lo if value < lo else hi
         signals[spec.crc_signal] = 0
         signals[spec.counter_signal] = counter
+        for name in spec.secoc_signals:
+            signals[name] = 0
         payload = bytearray(spec.encode_signals(signals, scaling=True, strict=False))
-        e2e.protect(payload, spec.data_ids)
+        e2e.protect(payload, spec.data_ids, spec.e2e_length)
         return can.Message(
             arbitration_id=spec.frame_id, data=payload, is_extended_id=False, dlc=spec.length
         )
@@ -467,7 +487,7 @@ class Codec:
             counter = e2e.counter_of(data) if len(data) >= 2 else None
             return Decoded(spec.frame_type, None, counter, False, False)
         payload = bytes(data)
-        crc_ok = e2e.crc_ok(payload, spec.data_ids)
+        crc_ok = e2e.crc_ok(payload, spec.data_ids, spec.e2e_length)
         try:
             frame: Frame | None = spec.from_signals(
                 spec.decode_signals(payload, decode_choices=False)

@@ -63,9 +63,14 @@ def crc(payload: bytes | bytearray, data_id: int) -> int:
     return calculate_crc8_h2f(bytes((data_id,)), partial, False)
 
 
-def protect(payload: bytearray, data_ids: Sequence[int]) -> None:
-    """Write the CRC into byte 0, using the counter already in byte 1 to pick the Data ID."""
-    payload[CRC_BYTE] = crc(payload, data_ids[payload[COUNTER_BYTE] & COUNTER_MASK])
+def protect(payload: bytearray, data_ids: Sequence[int], length: int | None = None) -> None:
+    """Write the CRC into byte 0, using the counter already in byte 1 to pick the Data ID.
+
+    ``length``: the CRC covers bytes 1..length-1 only (a SecOC-secured frame, whose E2E-protected
+    authentic PDU is its first ``length`` bytes); the whole payload if None.
+    """
+    covered = payload if length is None else payload[:length]
+    payload[CRC_BYTE] = crc(covered, data_ids[payload[COUNTER_BYTE] & COUNTER_MASK])
 
 
 def counter_of(payload: bytes | bytearray) -> int:
@@ -73,9 +78,11 @@ def counter_of(payload: bytes | bytearray) -> int:
     return payload[COUNTER_BYTE] & COUNTER_MASK
 
 
-def crc_ok(payload: bytes | bytearray, data_ids: Sequence[int]) -> bool:
-    """True if byte 0 holds the CRC for this payload and its counter's Data ID."""
-    return crc(payload, data_ids[counter_of(payload)]) == payload[CRC_BYTE]
+def crc_ok(payload: bytes | bytearray, data_ids: Sequence[int], length: int | None = None) -> bool:
+    """True if byte 0 holds the CRC for this payload (its first ``length`` bytes, if given)
+    and its counter's Data ID."""
+    covered = payload if length is None else payload[:length]
+    return crc(covered, data_ids[counter_of(payload)]) == payload[CRC_BYTE]
 
 
 class Counter:

@@ -71,6 +71,7 @@ from cryptography.hazmat.primitives.ciphers import algorithms
 
 from dbc import e2e
 from dbc.lockstep import wire_cycle
+from rda_base.errors import ConfigError
 from rda_base.units import DEG_PER_RAD, RAD_PER_DEG
 
 __all__ = [
@@ -131,8 +132,9 @@ class SecOCError(ValueError):
     """A SecOC call or configuration that makes no sense (a programming error)."""
 
 
-class SecOCKeyError(SecOCError):
-    """The key could not be loaded: says where it looked and what it expected."""
+class SecOCKeyError(SecOCError, ConfigError):
+    """The key could not be loaded: says where it looked and what it expected (bad user
+    configuration: the command line reports it in one line, exit status 2)."""
 
 
 class DevelopmentKeyWarning(UserWarning):

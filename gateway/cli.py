@@ -66,25 +66,42 @@ def configure(parser: argparse.ArgumentParser) -> None:
         help="stop after S seconds of node time (simulation time with --clock sync); "
         "default: run until SIGINT/SIGTERM",
     )
+    parser.add_argument(
+        "--secoc-key-file",
+        type=Path,
+        metavar="PATH",
+        default=None,
+        help="the AES-128 key that authenticates GatewayCorrection (SecOC; 32 hex digits); "
+        "default: $RDA_SECOC_KEY, else the file $RDA_SECOC_KEY_FILE, else the built-in "
+        "development key (with a warning)",
+    )
+    parser.add_argument(
+        "--freshness-file",
+        type=Path,
+        metavar="PATH",
+        default=None,
+        help="keep the SecOC freshness counter in PATH, so a restarted gateway resumes above "
+        "every value it sent and the actuator accepts it (default: start at 0)",
+    )
     add_node_arguments(parser)
     parser.set_defaults(func=run, command="gateway")
 
 
 def run(args: argparse.Namespace) -> int:
     from dbc.codec import Codec
-    from gateway.node import GatewayNode, build_gateway, gateway_receive_ids
+    from gateway.node import GatewayNode, build_gateway, checked_bank, gateway_receive_ids
 
     check_duration(args.duration)
     check_stats_path(args.stats_json)
     codec = Codec.default()
-    node = build_gateway(
-        None, codec, method=args.method, controller=args.controller,
-        clock_mode=args.clock, duration_s=args.duration,
-    )  # fmt: skip  # built (and checked) before the bus is opened
+    checked_bank(codec, args.controller)  # before the bus is opened
 
     def make_node(bus: Any) -> GatewayNode:
-        node.bus = bus
-        return node
+        return build_gateway(
+            bus, codec, method=args.method, controller=args.controller,
+            clock_mode=args.clock, duration_s=args.duration,
+            key_file=args.secoc_key_file, freshness_file=args.freshness_file,
+        )  # fmt: skip
 
     def describe(stats: dict[str, Any]) -> str:
         modes = {k: v for k, v in stats["mode_cycles"].items() if v}

@@ -55,7 +55,10 @@ from dbc.codec import (
 )
 from dbc.e2e import Counter, E2EReceiver, E2EStatus
 from dbc.lockstep import wire_cycle
+from dbc.secoc import AUTHENTIC_LENGTH, Authenticator, SecOCSender, load_key
 from gateway.control_law import ControlLaw
+from gateway.controller import ControllerBank
+from gateway.freshness import FreshnessFile
 from gateway.inputs import INPUT_TYPES, GatewayInputs
 from rda_base.errors import ConfigError
 from timing.clock import Clock
@@ -120,6 +123,8 @@ class GatewayNode(CanNode):
         duration_s: float | None = None,
         recv_timeout_s: float = 0.05,
         inputs: GatewayInputs | None = None,
+        secoc: SecOCSender | None = None,
+        freshness_file: FreshnessFile | None = None,
     ) -> None:
         period = law.dt_s if period_s is None else period_s
         if not (math.isfinite(period) and period > 0):
@@ -141,6 +146,12 @@ class GatewayNode(CanNode):
         self.duration_s = duration_s
         self.recv_timeout_s = recv_timeout_s
         self.inputs = inputs or GatewayInputs(codec)
+        #: signs every GatewayCorrection (SecOC); the key comes from the environment if None
+        self.secoc = secoc or SecOCSender(Authenticator(load_key()))
+        self._freshness_file = freshness_file
+        if freshness_file is not None:
+            self.secoc.freshness = max(self.secoc.freshness, freshness_file.start)
+        self._secured = codec.secured(GatewayCorrection)
         self._sync_rx = E2EReceiver()
         self._sync_id = codec.frame_id(SimSync)
         self._counters = {GatewayCorrection: Counter(), GatewayStatus: Counter()}
@@ -254,7 +265,12 @@ class GatewayNode(CanNode):
         return wire_cycle(self.last_sync_cycle or 0)
 
     def _encode(self, frame: GatewayCorrection | GatewayStatus) -> can.Message:
-        return self.codec.encode(frame, self._counters[type(frame)].next())
+        msg = self.codec.encode(frame, self._counters[type(frame)].next())
+        if self._secured and type(frame) is GatewayCorrection:
+            msg.data = self.secoc.secure(msg.data[:AUTHENTIC_LENGTH])
+            if self._freshness_file is not None:  # before the frame goes out: never reused
+                self._freshness_file.save(self.secoc.freshness)
+        return msg
 
     def _sync_errors(self) -> int:
         counts = self.sync_counts
@@ -399,6 +415,26 @@ class GatewayNode(CanNode):
         }
 
 
+def checked_bank(codec: Codec, controller: str | Path | None = None) -> ControllerBank:
+    """The controller bank ``controller`` (the packaged one if None), checked against the DBC.
+
+    Raises
+    ------
+    ConfigError
+        The bank's sample time is not the DBC's GatewayCorrection cycle time.
+    """
+    from gateway.controller import load_bank
+
+    bank = load_bank(controller)
+    period_s = codec.cycle_time_s(GatewayCorrection)
+    if abs(bank.dt_s - period_s) > 1e-9:
+        raise ConfigError(
+            f"expected a controller with sample time {period_s:g} s (GatewayCorrection's cycle "
+            f"time in the DBC), but {controller or 'the packaged bank'} has {bank.dt_s:g} s"
+        )
+    return bank
+
+
 def build_gateway(
     bus: can.BusABC | None,
     codec: Codec,
@@ -408,27 +444,20 @@ def build_gateway(
     clock: Clock | None = None,
     clock_mode: ClockMode = "wall",
     duration_s: float | None = None,
+    key_file: str | Path | None = None,
+    freshness_file: str | Path | None = None,
 ) -> GatewayNode:
     """The gateway as ``rda gateway``, ``rda run`` and the tests build it: the law of
-    ``method`` on the controller bank ``controller`` (the packaged one if None).
-
-    Raises
-    ------
-    ConfigError
-        The bank's sample time is not the DBC's GatewayCorrection cycle time.
+    ``method`` on the controller bank ``controller`` (:func:`checked_bank`), signing its
+    corrections with the SecOC key of ``key_file`` (else the environment's, see
+    :func:`dbc.secoc.load_key`), its freshness kept in ``freshness_file`` if given.
     """
     from gateway.control_law import LawConfig, Method
-    from gateway.controller import load_bank
     from timing.clock import MonotonicClock
 
-    bank = load_bank(controller)
-    period_s = codec.cycle_time_s(GatewayCorrection)
-    if abs(bank.dt_s - period_s) > 1e-9:
-        raise ConfigError(
-            f"expected a controller with sample time {period_s:g} s (GatewayCorrection's cycle "
-            f"time in the DBC), but {controller or 'the packaged bank'} has {bank.dt_s:g} s"
-        )
-    law = ControlLaw(bank, LawConfig(method=Method(method)))
+    law = ControlLaw(checked_bank(codec, controller), LawConfig(method=Method(method)))
     return GatewayNode(
-        bus, codec, law, clock or MonotonicClock(), clock_mode=clock_mode, duration_s=duration_s
-    )
+        bus, codec, law, clock or MonotonicClock(), clock_mode=clock_mode, duration_s=duration_s,
+        secoc=SecOCSender(Authenticator(load_key(key_file))),
+        freshness_file=FreshnessFile(freshness_file) if freshness_file else None,
+    )  # fmt: skip

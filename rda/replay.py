@@ -14,10 +14,11 @@ from dataclasses import dataclass, field
 import can
 
 from dbc.codec import Codec, GatewayCorrection, GatewayStatus, SimSync
+from dbc.secoc import AUTHENTIC_LENGTH, Authenticator
 from gateway.control_law import ControlLaw, LawConfig, Method
 from gateway.controller import ControllerBank
 from gateway.node import GatewayNode, gateway_receive_ids
-from rda_base.errors import UsageError
+from rda_base.errors import LogError, UsageError
 from timing.clock import FakeClock
 
 
@@ -49,6 +50,27 @@ def _same(a: can.Message, b: can.Message) -> bool:
     )
 
 
+def recover_freshness(
+    authenticator: Authenticator, frame: bytes, search_blocks: int = 1 << 16
+) -> int:
+    """The full freshness value a logged secured frame was sent with, found from its MAC.
+
+    The frame carries the value's low 8 bits; the candidates ``low + 256 j`` are tried until
+    one reproduces the frame's MAC (a gateway started with a freshness file does not start at
+    0). Raises LogError if none of the first ``search_blocks`` does: the log was made with
+    another key.
+    """
+    authentic, low, mac = frame[:AUTHENTIC_LENGTH], frame[AUTHENTIC_LENGTH], frame[5:8]
+    for j in range(search_blocks):
+        fv = low + 256 * j
+        if authenticator.truncated_mac(authentic, fv) == mac:
+            return fv
+    raise LogError(
+        "the log's GatewayCorrection MACs do not match this SecOC key: expected the key the "
+        "gateway ran with (--secoc-key-file, $RDA_SECOC_KEY or $RDA_SECOC_KEY_FILE)"
+    )
+
+
 def replay(
     frames: list[can.Message], codec: Codec, bank: ControllerBank, method: Method
 ) -> ReplayResult:
@@ -61,6 +83,11 @@ def replay(
             "the log has no SimSync frames: replay needs a lock-step (--clock sync) run"
         )
     node = GatewayNode(None, codec, ControlLaw(bank, LawConfig(method=method)), FakeClock())
+    correction_id = codec.frame_id(GatewayCorrection)
+    first = next((m for m in frames if m.arbitration_id == correction_id), None)
+    if first is not None and codec.secured(GatewayCorrection):
+        # the MACs are recomputed: start where the logged gateway's freshness started
+        node.secoc.freshness = recover_freshness(node.secoc.authenticator, bytes(first.data))
     pending: list[can.Message] = []
     expected: list[tuple[int | None, can.Message]] = []
     produced: list[tuple[int | None, can.Message]] = []

@@ -34,6 +34,7 @@ from dbc.codec import (
     load_database,
 )
 from dbc.frames import SimTruth
+from dbc.secoc import DEVELOPMENT_KEY, Authenticator, SecOCReceiver, VerifyStatus
 from rda_base.errors import DbcError
 from rda_base.units import RAD_PER_DEG
 
@@ -43,7 +44,7 @@ DBC_PATH = Path(__file__).resolve().parents[1] / "dbc" / "rda.dbc"
 HALF_LSB = {
     "delta_driver_rad": 0.0005 * RAD_PER_DEG,
     "delta_applied_rad": 0.0005 * RAD_PER_DEG,
-    "delta_correction_rad": 0.0005 * RAD_PER_DEG,
+    "delta_correction_rad": 0.0025 * RAD_PER_DEG,  # 0.005 deg: the SecOC layout
     "y_la_m": 0.0005,
     "y_la_desired_est_m": 0.0005,
     "look_ahead_m": 0.05,
@@ -87,8 +88,8 @@ ROUND_TRIP: list[Frame] = [
     ActuatorStatus(MIN_ANGLE_RAD, ActuatorState.ACTIVE, saturated=False, rate_limited=True),
     GatewayCorrection(0.0, False),
     GatewayCorrection(-0.0201, True),
-    GatewayCorrection(MAX_ANGLE_RAD, True),
-    GatewayCorrection(MIN_ANGLE_RAD, True),
+    GatewayCorrection(5.115 * RAD_PER_DEG, True),  # the secured layout: 11 bits, +-5.12 deg
+    GatewayCorrection(-5.12 * RAD_PER_DEG, True),
     *(GatewayStatus(mode, Faults.NONE, 0, 0.0) for mode in GatewayMode),
     *(GatewayStatus(GatewayMode.DEGRADED, flag, 7, -0.25) for flag in Faults),
     GatewayStatus(GatewayMode.FAULT, Faults(0b111111), 65535, 32.767),
@@ -254,7 +255,9 @@ def test_crc_agrees_with_cantools_profile2(codec: Codec, frame: Frame) -> None:
         msg = codec.encode(frame, counter)
         assert msg.data[1] & 0x0F == counter
         data_id = codec.data_ids(type(frame))[counter]
-        assert check_profile2_crc(bytes(msg.data), data_id) is True
+        # a SecOC-secured frame's E2E covers its authentic PDU, bytes 0..3
+        covered = bytes(msg.data[:4] if codec.secured(type(frame)) else msg.data)
+        assert check_profile2_crc(covered, data_id) is True
 
 
 # --- faults on the bus are data, not exceptions ----------------------------------------------
@@ -339,7 +342,11 @@ def test_data_id_differs_per_message(codec: Codec) -> None:
                 replay = corrupt(msg, msg.data, arbitration_id=codec.frame_id(other))
                 decoded = codec.decode(replay)
                 assert decoded is not None and decoded.frame_type is other
-                assert not decoded.crc_ok, (frame, other)
+                if codec.secured(other):  # a 4-byte E2E CRC, then the MAC catches it
+                    receiver = SecOCReceiver(Authenticator(DEVELOPMENT_KEY))
+                    assert receiver.verify(bytes(replay.data)) is not VerifyStatus.OK
+                else:
+                    assert not decoded.crc_ok, (frame, other)
 
 
 def test_decode_accepts_bytes_and_bytearray(codec: Codec) -> None:

@@ -39,6 +39,7 @@ from gateway.inputs import TIMEOUT_CYCLES, GatewayInputs
 from gateway.node import GatewayNode, gateway_receive_ids
 from rda import cli
 from rda_base.units import RAD_PER_DEG
+from tests.wire_util import CORRECTION_HALF_LSB_RAD
 from timing.clock import FakeClock
 
 PERIOD_S = 0.01
@@ -224,7 +225,7 @@ def test_cycle_feeds_the_law_exactly_the_latched_values() -> None:
         assert node.last_correction_rad == want
         correction = decode(out[0])
         assert isinstance(correction, GatewayCorrection) and correction.active
-        assert correction.delta_correction_rad == pytest.approx(want, abs=0.0005 * RAD_PER_DEG)
+        assert correction.delta_correction_rad == pytest.approx(want, abs=CORRECTION_HALF_LSB_RAD)
     assert node.mode is GatewayMode.ACTIVE
 
 

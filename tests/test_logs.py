@@ -17,9 +17,10 @@ from dbc.codec import (
 from dbc.e2e import Counter
 from rda.logs import decode_log
 from rda_base.errors import LogError
+from tests.wire_util import CORRECTION_HALF_LSB_RAD
 
 CODEC = Codec.default()
-LSB_RAD = 0.001 * 3.141592653589793 / 180  # the DBC's angle resolution
+LSB_RAD = 2 * CORRECTION_HALF_LSB_RAD  # GWC_CorrectionAngle's resolution
 
 
 def frame(f: object, counter: Counter, t: float) -> can.Message:

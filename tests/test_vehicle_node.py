@@ -34,6 +34,7 @@ from dbc.codec import (
 from dbc.e2e import Counter
 from rda import cli
 from rda_base.units import RAD_PER_DEG
+from tests.wire_util import CORRECTION_HALF_LSB_RAD, Signer, genuine
 from timing.clock import FakeClock, MonotonicClock
 from vehicle_model.params import NOMINAL
 from vehicle_sim.actuator import ActuatorConfig
@@ -88,14 +89,16 @@ class ScriptedGateway:
 
 
 def corrections(values: Callable[[int], tuple[float, bool] | None]) -> Answer:
-    """An answer function sending GatewayCorrection(*values(k)) with a proper alive counter."""
+    """An answer function sending GatewayCorrection(*values(k)) with a proper alive counter,
+    signed as the genuine gateway signs it (SecOC)."""
     counter = Counter()
+    signer = Signer()
 
     def answer(k: int) -> list[can.Message]:
         value = values(k)
         if value is None:
             return []
-        return [CODEC.encode(GatewayCorrection(*value, sync_cycle=k), counter.next())]
+        return [signer.sign(CODEC.encode(GatewayCorrection(*value, sync_cycle=k), counter.next()))]
 
     return answer
 
@@ -242,9 +245,34 @@ def test_a_spoofed_correction_with_a_bad_crc_is_ignored(
     node, frames = run_sync(buses, spoof_then_answer, sim, 0.3)
     applied = [f.delta_applied_rad for f in frames if isinstance(f, ActuatorStatus)]
     # never the spoof's 4 deg
-    assert max(applied) == pytest.approx(0.5 * RAD_PER_DEG, abs=0.0005 * RAD_PER_DEG)
+    assert max(applied) == pytest.approx(0.5 * RAD_PER_DEG, abs=CORRECTION_HALF_LSB_RAD)
     assert sim.actuator.output.delta_applied_rad == pytest.approx(0.5 * RAD_PER_DEG, abs=1e-6)
-    assert node.stats()["e2e"]["GatewayCorrection"]["crc_error"] == 30
+    secoc = node.stats()["secoc"]
+    assert secoc["ok"] == 30 and sum(secoc.values()) == 60  # SecOC drops every spoof
+    assert node.sync_timeouts == 0 and node.commands_applied == 30
+
+
+def test_a_forged_correction_with_a_valid_crc_and_counter_is_ignored(
+    buses: tuple[can.BusABC, can.BusABC, can.BusABC],
+) -> None:
+    """What E2E alone let through: an attacker who read the DBC's Data IDs computes a valid CRC,
+    uses the next alive counter and the right sync cycle, and sends first. Without the key
+    its MAC fails: the actuator applies only the genuine answers."""
+    good = corrections(lambda k: (0.5 * RAD_PER_DEG, True))
+    forger = Counter(start=0)
+
+    def forge_then_answer(k: int) -> list[can.Message]:
+        frame = GatewayCorrection(4.0 * RAD_PER_DEG, True, sync_cycle=k)
+        data = bytearray(CODEC.encode(frame, forger.next()).data)
+        data[4] = k & 0xFF  # even the right freshness: the MAC is what it cannot make
+        return [can.Message(arbitration_id=0x100, data=data, is_extended_id=False), *good(k)]
+
+    sim = simulator()
+    node, frames = run_sync(buses, forge_then_answer, sim, 0.3)
+    applied = [f.delta_applied_rad for f in frames if isinstance(f, ActuatorStatus)]
+    assert max(applied) == pytest.approx(0.5 * RAD_PER_DEG, abs=CORRECTION_HALF_LSB_RAD)
+    stats = node.stats()
+    assert stats["secoc"]["auth_failed"] == 30 and stats["secoc"]["ok"] == 30
     assert node.sync_timeouts == 0 and node.commands_applied == 30
 
 
@@ -252,20 +280,24 @@ def test_on_frame_accepts_only_e2e_good_active_corrections(
     buses: tuple[can.BusABC, can.BusABC, can.BusABC],
 ) -> None:
     node = VehicleNode(buses[0], CODEC, simulator(), FakeClock())
-    ok = CODEC.encode(GatewayCorrection(0.2 * RAD_PER_DEG, True), 0)
+    signer = Signer()
+    plain = CODEC.encode(GatewayCorrection(0.2 * RAD_PER_DEG, True), 0)
+    ok = signer.sign(plain)
     answered, command = node.on_frame(ok)
     assert answered is True
-    assert command == pytest.approx(0.2 * RAD_PER_DEG, abs=0.0005 * RAD_PER_DEG)
+    assert command == pytest.approx(0.2 * RAD_PER_DEG, abs=CORRECTION_HALF_LSB_RAD)
     for msg, answer in [
-        (ok, (False, None)),  # repeated counter: not an answer
-        (CODEC.encode(GatewayCorrection(0.3 * RAD_PER_DEG, True), 5), (True, None)),  # jumped
-        (CODEC.encode(GatewayCorrection(0.3 * RAD_PER_DEG, False), 6), (True, None)),  # inactive
+        (ok, (False, None)),  # the same frame again: a replay, dropped by SecOC
+        (signer.sign(plain), (False, None)),  # authentic, but a repeated counter: not an answer
+        (genuine(CODEC, GatewayCorrection(0.3 * RAD_PER_DEG, True), 5, signer), (True, None)),
+        (genuine(CODEC, GatewayCorrection(0.3 * RAD_PER_DEG, False), 6, signer), (True, None)),
         (truncated(ok), (False, None)),  # wrong length: not an answer
     ]:
         assert node.on_frame(msg) == answer
     counts = node.stats()["e2e"]["GatewayCorrection"]
-    assert counts["ok"] == 2 and counts["repeated"] == 1
-    assert counts["wrong_sequence"] == 1 and counts["length_error"] == 1
+    assert counts["ok"] == 2 and counts["repeated"] == 1 and counts["wrong_sequence"] == 1
+    secoc = node.stats()["secoc"]
+    assert secoc["ok"] == 4 and secoc["replayed"] == 1 and secoc["length_error"] == 1
     assert node.inactive_corrections == 1
 
 
@@ -275,14 +307,15 @@ def test_a_late_answer_to_an_earlier_cycle_is_not_taken_for_this_one(
     """Lock step: a correction answering SimSync 6 that arrives while cycle 7 waits (after a
     timeout, say) is stale; only the answer to 7 counts. The cycle travels modulo 256."""
     node = VehicleNode(buses[0], CODEC, simulator(), FakeClock())
-    late = CODEC.encode(GatewayCorrection(0.2 * RAD_PER_DEG, True, sync_cycle=6), 0)
-    right = CODEC.encode(GatewayCorrection(0.3 * RAD_PER_DEG, True, sync_cycle=7), 1)
+    signer = Signer()
+    late = genuine(CODEC, GatewayCorrection(0.2 * RAD_PER_DEG, True, sync_cycle=6), 0, signer)
+    right = genuine(CODEC, GatewayCorrection(0.3 * RAD_PER_DEG, True, sync_cycle=7), 1, signer)
     assert node.on_frame(late, expect_cycle=7) == (False, None)
     answered, command = node.on_frame(right, expect_cycle=7)
     assert answered is True
-    assert command == pytest.approx(0.3 * RAD_PER_DEG, abs=0.0005 * RAD_PER_DEG)
+    assert command == pytest.approx(0.3 * RAD_PER_DEG, abs=CORRECTION_HALF_LSB_RAD)
     assert node.stale_corrections == 1
-    wrapped = CODEC.encode(GatewayCorrection(0.1 * RAD_PER_DEG, True, sync_cycle=263), 2)
+    wrapped = genuine(CODEC, GatewayCorrection(0.1 * RAD_PER_DEG, True, sync_cycle=263), 2, signer)
     assert CODEC.decode(wrapped).frame.sync_cycle == 7  # type: ignore[union-attr]
     assert node.on_frame(wrapped, expect_cycle=263)[0] is True
 

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 from collections.abc import Sequence
+from pathlib import Path
 from typing import Any
 
 from busnode.cli import (
@@ -104,6 +105,15 @@ def configure(parser: argparse.ArgumentParser) -> None:
         help="the actuator zeroes the correction after S seconds without a valid command "
         "(default: %(default)s)",
     )
+    parser.add_argument(
+        "--secoc-key-file",
+        type=Path,
+        metavar="PATH",
+        default=None,
+        help="the AES-128 key the actuator verifies GatewayCorrection with (SecOC; 32 hex "
+        "digits); default: $RDA_SECOC_KEY, else the file $RDA_SECOC_KEY_FILE, else the "
+        "built-in development key (with a warning)",
+    )
     add_node_arguments(parser)
     parser.set_defaults(func=run, command="vehicle")
 
@@ -139,6 +149,7 @@ def run(args: argparse.Namespace) -> int:
             bus, codec, scenario=args.scenario, params=args.param, plant=args.plant,
             actuator=actuator, clock_mode=args.clock, duration_s=args.duration,
             sync_timeout_s=args.sync_timeout, gateway_wait_s=args.gateway_wait,
+            key_file=args.secoc_key_file,
         )  # fmt: skip
 
     def describe(stats: dict[str, Any]) -> str:

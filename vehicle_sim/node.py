@@ -37,6 +37,7 @@ from __future__ import annotations
 
 import threading
 from collections.abc import Sequence
+from pathlib import Path
 from typing import Any, Final
 
 import can
@@ -58,6 +59,7 @@ from dbc.codec import (
 )
 from dbc.e2e import Counter, E2EReceiver, E2EStatus
 from dbc.lockstep import answers
+from dbc.secoc import Authenticator, SecOCReceiver, VerifyStatus, load_key
 from timing.clock import Clock
 from timing.ratekeeper import RateKeeper
 from vehicle_sim.actuator import ActuatorConfig
@@ -114,6 +116,7 @@ class VehicleNode(CanNode):
         duration_s: float | None = None,
         sync_timeout_s: float = 1.0,
         gateway_wait_s: float = 10.0,
+        secoc: SecOCReceiver | None = None,
     ) -> None:
         if clock_mode not in ("wall", "sync"):
             raise ValueError(f"expected clock_mode 'wall' or 'sync', but got {clock_mode!r}")
@@ -136,6 +139,9 @@ class VehicleNode(CanNode):
         self._counters = {t: Counter() for t in _SENT_TYPES}
         self._correction_id = codec.frame_id(GatewayCorrection)
         self._correction_rx = E2EReceiver()
+        #: verifies every GatewayCorrection's MAC and freshness before anything else (SecOC)
+        self.secoc = secoc or SecOCReceiver(Authenticator(load_key()))
+        self._secured = codec.secured(GatewayCorrection)
         #: state, all of it data: read it, or take :meth:`stats`
         self.cycles = 0
         self.correction_counts: dict[E2EStatus, int] = dict.fromkeys(E2EStatus, 0)
@@ -206,6 +212,8 @@ class VehicleNode(CanNode):
             return False, None
         if decoded.frame_type is not GatewayCorrection:
             return False, None
+        if self._secured and self.secoc.verify(bytes(msg.data)) is not VerifyStatus.OK:
+            return False, None  # forged, replayed or stale: as if it never came
         status = self._correction_rx.check(decoded)
         frame = decoded.frame
         if status is E2EStatus.OK and not isinstance(frame, GatewayCorrection):
@@ -352,6 +360,7 @@ class VehicleNode(CanNode):
                     status.value: n for status, n in self.correction_counts.items()
                 }
             },
+            "secoc": {status.value: n for status, n in self.secoc.counts.items()},
             "inactive_corrections": self.inactive_corrections,
             "commands_applied": self.commands_applied,
             "commands_missing": self.commands_missing,
@@ -378,6 +387,7 @@ def build_vehicle(
     duration_s: float | None = None,
     sync_timeout_s: float = 1.0,
     gateway_wait_s: float = 10.0,
+    key_file: str | Path | None = None,
 ) -> VehicleNode:
     """The vehicle node as ``rda vehicle``, ``rda run`` and the tests build it: ``scenario``
     on the nominal car with ``--param`` style ``params`` overrides, at the DBC's period."""
@@ -401,4 +411,5 @@ def build_vehicle(
         duration_s=duration_s,
         sync_timeout_s=sync_timeout_s,
         gateway_wait_s=gateway_wait_s,
+        secoc=SecOCReceiver(Authenticator(load_key(key_file))),
     )

@@ -94,6 +94,8 @@ GATEWAY_SENDS = (GatewayCorrection, GatewayStatus)
 GATEWAY_READS = (SteeringAngle, CameraLane, VehicleSpeed, ActuatorStatus, SimSync)
 
 #: lock step: how long the vehicle waits for each answer. Never reached in a healthy run; a
+#: the gateway's SecOC freshness counter, in the run's folder (kept across a restart)
+FRESHNESS = "gateway.freshness"
 #: hang bound only (the restart run, which needs timeouts, sets its own).
 SYNC_TIMEOUT_S = 60.0
 #: candump's socket receive buffer: big enough to queue a whole cangen burst, which candump
@@ -211,7 +213,9 @@ def run_nodes(
         ):
             filters_before = kernel_filters(channel)
             all_before = receive_all_sockets(channel)
-            gateway = nodes.start("gateway", "gateway", "--clock", "sync")
+            gateway = nodes.start(
+                "gateway", "gateway", "--clock", "sync", "--freshness-file", str(folder / FRESHNESS)
+            )
             vehicle = nodes.start(
                 "vehicle", "vehicle", "--clock", "sync", "--scenario", scenario,
                 "--gateway-wait", str(HANG_S), "--sync-timeout", str(SYNC_TIMEOUT_S),
@@ -483,7 +487,8 @@ def test_every_frame_in_the_log_passes_e2e(clean_run: NodeRun) -> None:
             continue
         counter = data[1] & 0x0F
         data_id = CODEC.data_ids(frame_type)[counter]
-        if compute_profile2_crc(data, data_id) != data[0]:
+        covered = data[:4] if CODEC.secured(frame_type) else data  # SecOC: the authentic PDU
+        if compute_profile2_crc(covered, data_id) != data[0]:
             failures[name, "crc"] += 1
         previous = last.get(m.arbitration_id)
         if previous is not None and counter != (previous + 1) % 16:
@@ -670,12 +675,10 @@ def test_spoofed_corrections_are_never_applied(injected_run: NodeRun) -> None:
     with the vehicle frozen: a 2 deg correction with a bad CRC, and one with a right CRC but
     its counter 5 past the real gateway's.
 
-    Expected: the vehicle counts one CRC_ERROR and two WRONG_SEQUENCE (the spoof, and the real
-    correction after it) and applies neither spoof. The lock step takes the right-CRC spoof
-    for the cycle's answer, though not a usable one (the vehicle's documented protocol), so
-    for one cycle, or two when the real answer of that cycle races past the vehicle's next
-    drain, it has no usable command (commands_missing 1 or 2, stale_corrections 1, no sync
-    timeout), and the actuator holds its last value, a real correction. In the log, every
+    Expected: SecOC drops both before E2E sees them (the right-CRC spoof has no valid MAC):
+    the vehicle's SecOC counts two failures, its E2E counts nothing but OK, and neither spoof
+    is taken for an answer, so no command is missing and nothing is stale (before SecOC the
+    right-CRC spoof was taken for the cycle's answer, though not a usable one). In the log, every
     ActuatorStatus's applied angle is exactly (same 0.001 deg scale) the real correction of
     the cycle before, or of the cycle before that, or the previous applied value: the real
     answer the vehicle did not wait for can come in late and be taken for the next cycle's
@@ -687,11 +690,14 @@ def test_spoofed_corrections_are_never_applied(injected_run: NodeRun) -> None:
     vehicle = run.vehicle
     e2e = vehicle["e2e"]["GatewayCorrection"]
     errors = {k: n for k, n in e2e.items() if k != "ok" and n}
-    assert errors == {"crc_error": 1, "wrong_sequence": 2}, e2e
+    assert errors == {}, e2e
+    secoc = vehicle["secoc"]
+    assert sum(n for k, n in secoc.items() if k != "ok") == 2, secoc
+    assert secoc["ok"] == e2e["ok"]  # every genuine correction was accepted
     assert vehicle["cycles"] == STEPS and vehicle["sync_timeouts"] == 0
     missing = vehicle["commands_missing"]
-    assert missing in (1, 2) and vehicle["commands_applied"] == STEPS - missing
-    assert vehicle["stale_corrections"] == 1
+    assert missing == 0 and vehicle["commands_applied"] == STEPS
+    assert vehicle["stale_corrections"] == 0
 
     got = series(run.node_frames(), STEPS)
     assert len(got.actuator) == STEPS
@@ -764,7 +770,12 @@ def kill_and_restart_gateway(r: Running) -> None:
     r.notes["paused_after_cycle"] = r.cycle()
     statuses = r.monitor.count(ID[GatewayStatus])
     started = time.monotonic()
-    gateway = r.nodes.start("gateway-restarted", "gateway", "--clock", "sync")
+    # the same freshness file: the new gateway resumes above every SecOC freshness value the
+    # old one sent, so the actuator accepts it (a gateway starting at 0 would be refused)
+    gateway = r.nodes.start(
+        "gateway-restarted", "gateway", "--clock", "sync",
+        "--freshness-file", str(r.nodes.folder / FRESHNESS),
+    )  # fmt: skip
     r.monitor.wait_until(
         lambda m: m.count(ID[GatewayStatus]) > statuses or not gateway.alive(),
         "the new gateway's hello",

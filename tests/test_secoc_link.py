@@ -1,0 +1,188 @@
+"""The authenticated actuator link end to end: the gateway signs, the actuator verifies.
+
+An attacker who knows the DBC (and so every E2E Data ID) forges corrections with a valid CRC,
+the next alive counter, the right sync cycle and even the right freshness byte, during a
+safe-driver lock-step run: the actuator must apply none of them, and every genuine correction.
+A recorded correction sent again must be dropped too, and a replay of the whole log still
+reproduces every byte, MACs included.
+"""
+
+from __future__ import annotations
+
+import threading
+import uuid
+from collections.abc import Sequence
+from pathlib import Path
+
+import can
+import pytest
+
+from busnode.bus import open_bus, shutdown_bus
+from dbc.codec import ActuatorStatus, Codec, GatewayCorrection, SimSync
+from dbc.e2e import Counter
+from dbc.secoc import Authenticator, SecOCReceiver, VerifyStatus, load_key
+from gateway.control_law import Method
+from gateway.controller import load_bank
+from rda.replay import recover_freshness, replay
+from rda.wiring import NodePlan, build_nodes
+from rda_base.units import RAD_PER_DEG
+from tests.cli_util import assert_usage_error, rda
+
+CODEC = Codec.default()
+CORRECTION_ID = CODEC.frame_id(GatewayCorrection)
+SYNC_ID = CODEC.frame_id(SimSync)
+SPOOF_RAD = 3.0 * RAD_PER_DEG
+
+
+class Attacker:
+    """On every SimSync, sends a forged correction before the gateway can answer, and replays
+    the genuine correction it recorded for the previous cycle."""
+
+    def __init__(self, bus: can.BusABC) -> None:
+        self.bus = bus
+        self.counter = Counter()
+        self.recorded: can.Message | None = None
+        self.forged = 0
+        self.replayed = 0
+        self.log: list[can.Message] = []
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, daemon=True)
+        self._thread.start()
+
+    def _run(self) -> None:
+        while not self._stop.is_set():
+            msg = self.bus.recv(timeout=0.05)
+            if msg is None:
+                continue
+            self.log.append(msg)
+            if msg.arbitration_id == CORRECTION_ID and not msg.is_extended_id:
+                self.recorded = msg
+            if msg.arbitration_id != SYNC_ID:
+                continue
+            decoded = CODEC.decode(msg)
+            if decoded is None or not isinstance(decoded.frame, SimSync):
+                continue
+            k = decoded.frame.cycle
+            data = bytearray(
+                CODEC.encode(GatewayCorrection(SPOOF_RAD, True, k), self.counter.next()).data
+            )
+            data[4] = k & 0xFF  # the freshness the genuine k-th frame carries
+            forged = can.Message(arbitration_id=CORRECTION_ID, data=data, is_extended_id=False)
+            self.bus.send(forged)
+            self.forged += 1
+            if self.recorded is not None:
+                self.bus.send(self.recorded)
+                self.replayed += 1
+
+    def stop(self) -> None:
+        self._stop.set()
+        self._thread.join(timeout=10)
+
+
+def test_forged_and_replayed_corrections_are_never_applied() -> None:
+    channel = f"secoc-{uuid.uuid4().hex[:8]}"
+    buses: list[can.BusABC] = []
+
+    def bus_for(ids: Sequence[int] | None) -> can.BusABC:
+        bus = open_bus({"interface": "virtual", "channel": channel}, receive_ids=ids)
+        buses.append(bus)
+        return bus
+
+    try:
+        attacker = Attacker(bus_for(None))
+        plan = NodePlan(scenario="gentle-weave", duration_s=3.0, sync_timeout_s=30.0)
+        gateway, vehicle = build_nodes(plan, bus_for, CODEC)
+        stop = threading.Event()
+        thread = threading.Thread(target=gateway.run, args=(stop,))
+        thread.start()
+        vehicle.run(threading.Event())
+        stop.set()
+        thread.join(timeout=30)
+        attacker.stop()
+    finally:
+        for bus in buses:
+            shutdown_bus(bus)
+    stats = vehicle.stats()
+    secoc = stats["secoc"]
+    genuine = gateway.stats()["sent"]["GatewayCorrection"] - 1  # less its last words
+    assert attacker.forged == 300 and attacker.replayed >= 299
+    assert secoc["ok"] >= genuine  # every genuine answer accepted (its last words too, if seen)
+    rejected = sum(n for status, n in secoc.items() if status != "ok")
+    # every correction the actuator read was classified; only the genuine ones were accepted
+    assert stats["received"]["GatewayCorrection"] == sum(secoc.values())
+    assert secoc["ok"] in (genuine, genuine + 1)  # + the last words, if read in time
+    # the attack frames of the last cycles may come after the actuator stopped reading
+    sent = attacker.forged + attacker.replayed
+    assert sent - 8 <= rejected <= sent
+    # a forgery that came after the genuine frame of its cycle is refused as REPLAYED, one
+    # that came first fails its MAC
+    assert secoc["auth_failed"] + secoc["replayed"] == rejected and secoc["auth_failed"] > 0
+    applied = [
+        d.frame.delta_applied_rad
+        for m in attacker.log
+        if (d := CODEC.decode(m)) is not None and isinstance(d.frame, ActuatorStatus)
+    ]
+    assert len(applied) == 300 and set(applied) == {0.0}  # not one cycle with a forged angle
+    assert stats["commands_applied"] == 300 and stats["sync_timeouts"] == 0
+    # the safe driver gets exactly zero: no forged 3 deg ever reached the wheel
+    assert vehicle.sim.actuator.output.delta_applied_rad == 0.0
+    assert stats["inactive_corrections"] == 0
+
+
+def test_replay_recomputes_the_macs_from_any_starting_freshness(tmp_path: Path) -> None:
+    """A gateway resumed from a freshness file starts far from 0; the replay finds where from
+    the first logged MAC and reproduces every byte."""
+    from gateway.freshness import FreshnessFile
+
+    (tmp_path / "fv").write_text("70000\n")
+    channel = f"secoc-{uuid.uuid4().hex[:8]}"
+    buses: list[can.BusABC] = []
+
+    def bus_for(ids: Sequence[int] | None) -> can.BusABC:
+        bus = open_bus({"interface": "virtual", "channel": channel}, receive_ids=ids)
+        buses.append(bus)
+        return bus
+
+    try:
+        log_bus = bus_for(None)
+        gateway, vehicle = build_nodes(NodePlan(scenario="fig10", duration_s=2.0), bus_for, CODEC)
+        store = FreshnessFile(tmp_path / "fv")
+        gateway._freshness_file = store
+        gateway.secoc.freshness = store.start
+        vehicle.secoc.resynchronise(store.start - 1)  # the actuator knew the old run
+        stop = threading.Event()
+        thread = threading.Thread(target=gateway.run, args=(stop,))
+        thread.start()
+        vehicle.run(threading.Event())
+        stop.set()
+        thread.join(timeout=30)
+        frames = []
+        while (msg := log_bus.recv(timeout=0.2)) is not None:
+            frames.append(msg)
+    finally:
+        for bus in buses:
+            shutdown_bus(bus)
+    assert vehicle.stats()["secoc"]["ok"] >= 200
+    assert int((tmp_path / "fv").read_text()) == gateway.secoc.freshness
+    first = next(m for m in frames if m.arbitration_id == CORRECTION_ID)
+    assert recover_freshness(Authenticator(load_key()), bytes(first.data)) == 70000
+    result = replay(frames, CODEC, load_bank(), Method.PROPOSED)
+    assert result.ok, result.mismatches[:3]
+
+
+def test_a_receiver_with_another_key_accepts_nothing() -> None:
+    from dbc.secoc import SecOCSender
+
+    sender = SecOCSender(Authenticator(load_key()))
+    receiver = SecOCReceiver(Authenticator(bytes(range(16))))
+    msg = CODEC.encode(GatewayCorrection(0.001, True), 0)
+    for _ in range(50):
+        assert receiver.verify(sender.secure(msg.data[:4])) is not VerifyStatus.OK
+
+
+@pytest.mark.parametrize("node", ["gateway", "vehicle"])
+def test_a_bad_key_file_is_a_one_line_error(tmp_path: Path, node: str) -> None:
+    key = tmp_path / "key"
+    key.write_text("not hex at all\n")
+    out = rda(node, "-i", "virtual", "-c", "x", "--secoc-key-file", str(key), "--duration", "0.1")
+    assert_usage_error(out, "key")
