@@ -76,6 +76,8 @@ _FAULT_SIGNALS: Final = tuple(
         (Faults.ACTUATOR_TIMEOUT, "GWS_FltActuatorTimeout"),
         (Faults.E2E_ERROR, "GWS_FltE2E"),
         (Faults.OVERRUN, "GWS_FltOverrun"),
+        (Faults.IMPLAUSIBLE, "GWS_FltImplausible"),
+        (Faults.SPEED_NOT_CERTIFIED, "GWS_FltSpeedNotCertified"),
     )
 )
 

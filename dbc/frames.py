@@ -40,6 +40,8 @@ class Faults(IntFlag):
     ACTUATOR_TIMEOUT = 1 << 3
     E2E_ERROR = 1 << 4
     OVERRUN = 1 << 5
+    IMPLAUSIBLE = 1 << 6  #: an input frame failed a plausibility check (gateway.plausibility)
+    SPEED_NOT_CERTIFIED = 1 << 7  #: the speed is outside the range the controller is certified for
 
 
 @dataclass(frozen=True, slots=True)

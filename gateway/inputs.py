@@ -8,7 +8,13 @@ real time). Every reception goes through that message's :class:`dbc.e2e.E2ERecei
   **not** latched, only counted (per message, per :class:`dbc.e2e.E2EStatus`);
 * a frame that passes E2E but whose sender flags its data invalid (``valid=False``, a camera
   quality of NONE, an actuator in FAULT) makes that input unusable at once, until the next good
-  frame; the last good value stays latched, for diagnostics.
+  frame; the last good value stays latched, for diagnostics;
+* a frame that passes E2E but fails a plausibility check of :mod:`gateway.plausibility` (a
+  value out of its physical range, a y_la jump the car cannot make, a camera quality below
+  what the DDE needs, a camera look-ahead other than the designed ``x_la``) is not latched
+  either, and makes the input unusable until a plausible frame comes; GatewayStatus shows it
+  (``GWS_FltImplausible``). A speed outside the certified 15..35 m/s is latched (it is a true
+  speed) but makes the input unusable for the law (``GWS_FltSpeedNotCertified``).
 
 Missing or bad data is *state*, never an exception: :meth:`GatewayInputs.fresh` and
 :meth:`GatewayInputs.faults` say what is usable now. An input is fresh while the age of its
@@ -39,6 +45,15 @@ from dbc.codec import (
     VehicleSpeed,
 )
 from dbc.e2e import E2EReceiver, E2EStatus
+from gateway.plausibility import (
+    DEFAULT_PLAUSIBILITY,
+    Failures,
+    PlausibilityConfig,
+    check_actuator,
+    check_camera,
+    check_speed,
+    check_steering,
+)
 
 __all__ = ["INPUT_TYPES", "TIMEOUT_CYCLES", "GatewayInputs", "InputState"]
 
@@ -61,6 +76,8 @@ _TIMEOUT_FAULT: Final[dict[type[Frame], int]] = {
     ActuatorStatus: int(Faults.ACTUATOR_TIMEOUT),
 }
 _E2E_ERROR: Final = int(Faults.E2E_ERROR)
+_IMPLAUSIBLE: Final = int(Faults.IMPLAUSIBLE)
+_SPEED_NOT_CERTIFIED: Final = int(Faults.SPEED_NOT_CERTIFIED)
 
 
 def data_valid(frame: Frame) -> bool:
@@ -80,8 +97,10 @@ class InputState:
     __slots__ = (
         "counts",
         "frame_type",
+        "implausible",
         "invalid_data",
         "last_error_s",
+        "last_failures",
         "received_s",
         "receiver",
         "timeout_s",
@@ -96,6 +115,10 @@ class InputState:
         self.counts: dict[E2EStatus, int] = dict.fromkeys(E2EStatus, 0)
         #: E2E-good frames whose sender flagged the data invalid
         self.invalid_data = 0
+        #: E2E-good frames that failed a plausibility check (:mod:`gateway.plausibility`)
+        self.implausible = 0
+        #: what the last E2E-good frame failed (``Failures.NONE``: nothing)
+        self.last_failures = Failures.NONE
         self.value: Frame | None = None  #: the latest valid value
         self.received_s = -math.inf  #: when ``value`` was received
         self.usable = False  #: did the last E2E-good frame carry valid data?
@@ -107,6 +130,7 @@ class InputState:
         self.received_s = -math.inf
         self.usable = False
         self.last_error_s = -math.inf
+        self.last_failures = Failures.NONE
 
     def age_s(self, now_s: float) -> float:
         """Age of the latched value (inf before the first one)."""
@@ -139,10 +163,12 @@ class GatewayInputs:
         timeout_cycles: float = TIMEOUT_CYCLES,
         max_delta: int = 1,
         e2e_fault_hold_s: float | None = None,
+        plausibility: PlausibilityConfig = DEFAULT_PLAUSIBILITY,
     ) -> None:
         if not (math.isfinite(timeout_cycles) and timeout_cycles > 0):
             raise ValueError(f"expected timeout_cycles > 0, but got {timeout_cycles!r}")
         self.timeout_cycles = timeout_cycles
+        self.plausibility = plausibility
         self.e2e_fault_hold_s = (
             codec.cycle_time_s(GatewayStatus) if e2e_fault_hold_s is None else e2e_fault_hold_s
         )
@@ -174,14 +200,37 @@ class GatewayInputs:
             state.last_error_s = t_s
             self.e2e_errors += 1
             return status
-        if data_valid(frame):
-            state.value = frame
-            state.received_s = t_s
-            state.usable = True
-        else:
+        if not data_valid(frame):
             state.invalid_data += 1
             state.usable = False
+            return status
+        failures = self._plausibility(frame, state, t_s)
+        state.last_failures = failures
+        if failures.usable():
+            state.value = frame
+            state.received_s = t_s
+            state.usable = failures.certified()  # an uncertified speed is a speed, not usable
+        else:
+            state.implausible += 1
+            state.usable = False
         return status
+
+    def _plausibility(self, frame: Frame, state: InputState, t_s: float) -> Failures:
+        """The checks of :mod:`gateway.plausibility` on one E2E-good, sender-valid frame."""
+        if isinstance(frame, CameraLane):
+            speed = self.speed
+            previous = self.camera  # the last frame used: a rejected one never becomes it
+            return check_camera(
+                frame, previous, t_s - state.received_s if previous else 0.0,
+                speed.speed_mps if speed is not None else math.nan, self.plausibility,
+            )  # fmt: skip
+        if isinstance(frame, VehicleSpeed):
+            return check_speed(frame, self.plausibility)
+        if isinstance(frame, SteeringAngle):
+            return check_steering(frame, self.plausibility)
+        if isinstance(frame, ActuatorStatus):
+            return check_actuator(frame, self.plausibility)
+        return Failures.NONE
 
     def reset(self) -> None:
         """Forget every latched value and E2E reference (counts are kept)."""
@@ -229,6 +278,12 @@ class GatewayInputs:
                 bits |= _TIMEOUT_FAULT[frame_type]
             if now_s - state.last_error_s <= self.e2e_fault_hold_s:
                 bits |= _E2E_ERROR
+            failures = state.last_failures
+            if failures:
+                if failures & ~Failures.SPEED_NOT_CERTIFIED:
+                    bits |= _IMPLAUSIBLE
+                if failures & Failures.SPEED_NOT_CERTIFIED:
+                    bits |= _SPEED_NOT_CERTIFIED
         return bits
 
     def faults(self, now_s: float) -> Faults:
@@ -245,5 +300,6 @@ class GatewayInputs:
         for frame_type, state in self.states.items():
             row = {status.value: n for status, n in state.counts.items()}
             row["invalid_data"] = state.invalid_data
+            row["implausible"] = state.implausible
             out[frame_type.__name__] = row
         return out

@@ -92,7 +92,7 @@ ROUND_TRIP: list[Frame] = [
     GatewayCorrection(-5.12 * RAD_PER_DEG, True),
     *(GatewayStatus(mode, Faults.NONE, 0, 0.0) for mode in GatewayMode),
     *(GatewayStatus(GatewayMode.DEGRADED, flag, 7, -0.25) for flag in Faults),
-    GatewayStatus(GatewayMode.FAULT, Faults(0b111111), 65535, 32.767),
+    GatewayStatus(GatewayMode.FAULT, Faults(0b11111111), 65535, 56.0),  # fig9's desired path
     GatewayStatus(GatewayMode.ACTIVE, Faults.E2E_ERROR | Faults.OVERRUN, 1, -32.768),
     SimSync(0),
     SimSync(1),
@@ -172,8 +172,8 @@ def test_every_frame_type_is_covered() -> None:
         (VehicleSpeed(-1.0), VehicleSpeed(0.0)),
         (VehicleSpeed(150.0), VehicleSpeed(100.0)),
         (
-            GatewayStatus(GatewayMode.ACTIVE, Faults.NONE, 70000, 40.0),
-            GatewayStatus(GatewayMode.ACTIVE, Faults.NONE, 65535, 32.767),
+            GatewayStatus(GatewayMode.ACTIVE, Faults.NONE, 70000, 600.0),  # 20 bits: +-524 m
+            GatewayStatus(GatewayMode.ACTIVE, Faults.NONE, 65535, 524.287),
         ),
         (SimSync(2**32 + 5), SimSync(5)),
         (SimTruth(1e4, -1e4), SimTruth(8388.607, -8388.608)),
