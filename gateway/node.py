@@ -54,11 +54,11 @@ from dbc.codec import (
     SimSync,
 )
 from dbc.e2e import Counter, E2EReceiver, E2EStatus
+from dbc.freshness import FreshnessFile
 from dbc.lockstep import wire_cycle
 from dbc.secoc import AUTHENTIC_LENGTH, Authenticator, SecOCSender, load_key
 from gateway.control_law import ControlLaw
 from gateway.controller import ControllerBank
-from gateway.freshness import FreshnessFile
 from gateway.inputs import INPUT_TYPES, GatewayInputs
 from rda_base.errors import ConfigError
 from timing.clock import Clock

@@ -132,7 +132,7 @@ def test_forged_and_replayed_corrections_are_never_applied() -> None:
 def test_replay_recomputes_the_macs_from_any_starting_freshness(tmp_path: Path) -> None:
     """A gateway resumed from a freshness file starts far from 0; the replay finds where from
     the first logged MAC and reproduces every byte."""
-    from gateway.freshness import FreshnessFile
+    from dbc.freshness import FreshnessFile
 
     (tmp_path / "fv").write_text("70000\n")
     channel = f"secoc-{uuid.uuid4().hex[:8]}"
@@ -186,3 +186,75 @@ def test_a_bad_key_file_is_a_one_line_error(tmp_path: Path, node: str) -> None:
     key.write_text("not hex at all\n")
     out = rda(node, "-i", "virtual", "-c", "x", "--secoc-key-file", str(key), "--duration", "0.1")
     assert_usage_error(out, "key")
+
+
+def _run_with_state(
+    tmp_path: Path, scenario: str, inject: list[can.Message] | None = None
+) -> tuple[list[can.Message], dict[str, object]]:
+    """One lock-step run whose gateway and actuator keep their freshness in ``tmp_path``;
+    ``inject`` (recorded corrections) is sent onto the bus, a few per cycle, during the run."""
+    from dbc.freshness import FreshnessFile
+
+    channel = f"secoc-{uuid.uuid4().hex[:8]}"
+    buses: list[can.BusABC] = []
+
+    def bus_for(ids: Sequence[int] | None) -> can.BusABC:
+        bus = open_bus({"interface": "virtual", "channel": channel}, receive_ids=ids)
+        buses.append(bus)
+        return bus
+
+    pending = list(inject or [])
+    frames: list[can.Message] = []
+    try:
+        log_bus = bus_for(None)
+        attacker = bus_for(None)
+        gateway, vehicle = build_nodes(NodePlan(scenario=scenario, duration_s=2.0), bus_for, CODEC)
+        sender_state = FreshnessFile(tmp_path / "gateway.fv")
+        gateway._freshness_file = sender_state
+        gateway.secoc.freshness = sender_state.start
+        vehicle._secoc_state = FreshnessFile(tmp_path / "actuator.fv", -1)
+        vehicle.secoc.resynchronise(vehicle._secoc_state.start)
+        stop = threading.Event()
+
+        def replay_attack() -> None:
+            while pending and not stop.is_set():
+                msg = attacker.recv(timeout=0.05)
+                if msg is not None and msg.arbitration_id == SYNC_ID:
+                    for _ in range(2):
+                        if pending:
+                            attacker.send(pending.pop(0))
+
+        threads = [threading.Thread(target=gateway.run, args=(stop,)),
+                   threading.Thread(target=replay_attack)]  # fmt: skip
+        for t in threads:
+            t.start()
+        vehicle.run(threading.Event())
+        stop.set()
+        for t in threads:
+            t.join(timeout=30)
+        while (msg := log_bus.recv(timeout=0.2)) is not None:
+            frames.append(msg)
+    finally:
+        for bus in buses:
+            shutdown_bus(bus)
+    return frames, vehicle.stats()
+
+
+def test_a_recording_of_an_earlier_drive_is_refused_by_a_restarted_car(tmp_path: Path) -> None:
+    """Drive 1 (fig10, it corrects) is recorded. Drive 2 (a safe driver) restarts both nodes
+    from their freshness files while an attacker plays drive 1's corrections onto the bus:
+    the actuator accepts drive 2's every correction and none of drive 1's."""
+    first, _ = _run_with_state(tmp_path, "fig10")
+    recorded = [m for m in first if m.arbitration_id == CORRECTION_ID]
+    assert len(recorded) >= 200
+    second, stats = _run_with_state(tmp_path, "gentle-weave", inject=recorded[:300])
+    secoc = stats["secoc"]
+    assert isinstance(secoc, dict) and secoc["ok"] >= 200
+    injected = sum(1 for m in second if m.arbitration_id == CORRECTION_ID) - secoc["ok"]
+    assert injected > 100 and sum(n for k, n in secoc.items() if k != "ok") >= injected - 2
+    applied = {
+        d.frame.delta_applied_rad
+        for m in second
+        if (d := CODEC.decode(m)) is not None and isinstance(d.frame, ActuatorStatus)
+    }
+    assert applied == {0.0}

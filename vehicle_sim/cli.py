@@ -114,6 +114,14 @@ def configure(parser: argparse.ArgumentParser) -> None:
         "digits); default: $RDA_SECOC_KEY, else the file $RDA_SECOC_KEY_FILE, else the "
         "built-in development key (with a warning)",
     )
+    parser.add_argument(
+        "--secoc-state-file",
+        type=Path,
+        metavar="PATH",
+        default=None,
+        help="keep the actuator's last accepted SecOC freshness value in PATH, so a restarted "
+        "car refuses a recording of an earlier drive (default: accept from 0)",
+    )
     add_node_arguments(parser)
     parser.set_defaults(func=run, command="vehicle")
 
@@ -149,7 +157,7 @@ def run(args: argparse.Namespace) -> int:
             bus, codec, scenario=args.scenario, params=args.param, plant=args.plant,
             actuator=actuator, clock_mode=args.clock, duration_s=args.duration,
             sync_timeout_s=args.sync_timeout, gateway_wait_s=args.gateway_wait,
-            key_file=args.secoc_key_file,
+            key_file=args.secoc_key_file, secoc_state_file=args.secoc_state_file,
         )  # fmt: skip
 
     def describe(stats: dict[str, Any]) -> str:

@@ -58,6 +58,7 @@ from dbc.codec import (
     VehicleSpeed,
 )
 from dbc.e2e import Counter, E2EReceiver, E2EStatus
+from dbc.freshness import FreshnessFile
 from dbc.lockstep import answers
 from dbc.secoc import Authenticator, SecOCReceiver, VerifyStatus, load_key
 from timing.clock import Clock
@@ -117,6 +118,7 @@ class VehicleNode(CanNode):
         sync_timeout_s: float = 1.0,
         gateway_wait_s: float = 10.0,
         secoc: SecOCReceiver | None = None,
+        secoc_state: FreshnessFile | None = None,
     ) -> None:
         if clock_mode not in ("wall", "sync"):
             raise ValueError(f"expected clock_mode 'wall' or 'sync', but got {clock_mode!r}")
@@ -142,6 +144,9 @@ class VehicleNode(CanNode):
         #: verifies every GatewayCorrection's MAC and freshness before anything else (SecOC)
         self.secoc = secoc or SecOCReceiver(Authenticator(load_key()))
         self._secured = codec.secured(GatewayCorrection)
+        self._secoc_state = secoc_state
+        if secoc_state is not None:
+            self.secoc.resynchronise(max(self.secoc.last_freshness, secoc_state.start))
         #: state, all of it data: read it, or take :meth:`stats`
         self.cycles = 0
         self.correction_counts: dict[E2EStatus, int] = dict.fromkeys(E2EStatus, 0)
@@ -212,8 +217,11 @@ class VehicleNode(CanNode):
             return False, None
         if decoded.frame_type is not GatewayCorrection:
             return False, None
-        if self._secured and self.secoc.verify(bytes(msg.data)) is not VerifyStatus.OK:
-            return False, None  # forged, replayed or stale: as if it never came
+        if self._secured:
+            if self.secoc.verify(bytes(msg.data)) is not VerifyStatus.OK:
+                return False, None  # forged, replayed or stale: as if it never came
+            if self._secoc_state is not None:
+                self._secoc_state.save(self.secoc.last_freshness)
         status = self._correction_rx.check(decoded)
         frame = decoded.frame
         if status is E2EStatus.OK and not isinstance(frame, GatewayCorrection):
@@ -388,6 +396,7 @@ def build_vehicle(
     sync_timeout_s: float = 1.0,
     gateway_wait_s: float = 10.0,
     key_file: str | Path | None = None,
+    secoc_state_file: str | Path | None = None,
 ) -> VehicleNode:
     """The vehicle node as ``rda vehicle``, ``rda run`` and the tests build it: ``scenario``
     on the nominal car with ``--param`` style ``params`` overrides, at the DBC's period."""
@@ -412,4 +421,5 @@ def build_vehicle(
         sync_timeout_s=sync_timeout_s,
         gateway_wait_s=gateway_wait_s,
         secoc=SecOCReceiver(Authenticator(load_key(key_file))),
+        secoc_state=FreshnessFile(secoc_state_file, -1) if secoc_state_file else None,
     )

@@ -26,6 +26,7 @@ the frames land, however slowly the guest goes.
 from __future__ import annotations
 
 import json
+import subprocess
 import time
 from collections import Counter
 from collections.abc import Callable, Sequence
@@ -71,6 +72,7 @@ from tests.hil.helpers import (
     BusMonitor,
     Node,
     Nodes,
+    can_tool,
     cangen,
     cansend,
     kernel_filters,
@@ -196,6 +198,7 @@ def run_nodes(
     *,
     vehicle_args: Sequence[str] = (),
     during: Callable[[Running], None] | None = None,
+    freshness_seed: int | None = None,
 ) -> NodeRun:
     """Gateway and vehicle as two processes in lock step on ``channel``, candump recording.
 
@@ -205,6 +208,9 @@ def run_nodes(
     """
     started = time.monotonic()
     folder = hil_out / "runs" / name
+    if freshness_seed is not None:  # as if the gateway had run before: resume from there
+        folder.mkdir(parents=True, exist_ok=True)
+        (folder / FRESHNESS).write_text(f"{freshness_seed}\n")
     dump = Candump(channel, hil_out / "candump" / f"{name}.log", ("-r", str(CANDUMP_RCVBUF)))
     try:
         with (
@@ -736,6 +742,69 @@ def test_a_flood_of_foreign_frames_never_reaches_the_gateway(injected_run: NodeR
     assert run.vehicle["cycles"] == STEPS and run.vehicle["sync_timeouts"] == 0
     assert run.gateway["cycles"] == STEPS
     check_gateway_reads_only_its_ids(run)
+
+
+# --- 4b. a recorded drive replayed with canplayer -------------------------------------------
+
+
+def replay_recorded_corrections(recording: Path) -> Callable[[Running], None]:
+    """``during``: play ``recording`` (GatewayCorrection frames only) onto vcan0 with
+    can-utils' canplayer, 5 ms apart, while the run goes on."""
+
+    def play(r: Running) -> None:
+        r.monitor.wait_until(lambda m: r.cycle() >= 50 or not r.vehicle.alive(), "cycle 50")
+        out = subprocess.run(
+            [can_tool("canplayer"), "-I", str(recording), "-t", "-g", "5"],
+            capture_output=True, text=True, timeout=HANG_S,
+        )  # fmt: skip
+        r.notes["canplayer_exit"] = out.returncode
+        r.notes["canplayer_stderr"] = out.stderr.strip()[-200:]
+
+    return play
+
+
+@pytest.fixture(scope="module")
+def replayed_run(vcan_required: str, hil_out: Path, fig10_run: NodeRun) -> NodeRun:
+    """A safe driver (gentle-weave); the car and the gateway resume their SecOC freshness
+    (the gateway from 100000, the actuator having accepted up to 99999) as after an earlier
+    drive; meanwhile canplayer replays the corrections of the fig10 drive recorded above."""
+    lines = [ln for ln in fig10_run.log_path.read_text().splitlines() if " 100#" in ln]
+    recording = hil_out / "candump" / "fig10-corrections.log"
+    recording.write_text("\n".join(lines) + "\n")
+    state = hil_out / "runs" / "replayed-actuator.fv"
+    state.write_text("99999\n")
+    return run_nodes(
+        hil_out, vcan_required, "gentle-weave-replayed", "gentle-weave",
+        vehicle_args=["--secoc-state-file", str(state)],
+        during=replay_recorded_corrections(recording), freshness_seed=100000,
+    )  # fmt: skip
+
+
+def test_a_recorded_drive_replayed_with_canplayer_is_refused(
+    replayed_run: NodeRun, fig10_run: NodeRun
+) -> None:
+    """Expected: canplayer sent every recorded correction (they carried fig10's non-zero
+    angles, with valid CRCs, counters and MACs of their own drive); the actuator accepted every
+    correction of this drive and none of the recording (each is refused by SecOC as replayed,
+    stale or with a MAC that does not fit the freshness it would stand for), so the applied
+    angle of this safe drive is exactly 0.0 throughout; the run completes."""
+    run = replayed_run
+    assert run.notes["canplayer_exit"] == 0, run.notes
+    recorded = of_type(fig10_run.frames, GatewayCorrection)
+    assert any(c.delta_correction_rad != 0.0 for c in recorded)
+    vehicle = run.vehicle
+    secoc = vehicle["secoc"]
+    genuine = run.gateway["sent"]["GatewayCorrection"]
+    assert vehicle["received"]["GatewayCorrection"] == sum(secoc.values())
+    assert secoc["ok"] in (genuine - 1, genuine)  # the last words may come after the car stops
+    replayed = sum(1 for m in run.frames if m.arbitration_id == ID[GatewayCorrection]) - genuine
+    assert replayed >= len(recorded) - 1, (replayed, len(recorded))
+    rejected = sum(n for k, n in secoc.items() if k != "ok")
+    assert rejected >= 0.9 * replayed and rejected > 1000, secoc  # the rest came after the end
+    cycles = vehicle["steps_planned"]
+    assert vehicle["cycles"] == cycles and vehicle["sync_timeouts"] == 0
+    applied = [a.delta_applied_rad for a in of_type(run.frames, ActuatorStatus)]
+    assert len(applied) == cycles and set(applied) == {0.0}
 
 
 # --- 5. the gateway killed and restarted -----------------------------------------------------
