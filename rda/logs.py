@@ -76,13 +76,21 @@ def _decoded(frames: list[can.Message], codec: Codec) -> Iterator[tuple[can.Mess
 
 
 def decode_log(
-    frames: list[can.Message], codec: Codec, dt_s: float = GATEWAY_PERIOD_S
+    frames: list[can.Message],
+    codec: Codec,
+    dt_s: float = GATEWAY_PERIOD_S,
+    key: bytes | None = None,
 ) -> tuple[Trace, LogStats]:
     """One trace row per gateway correction frame, with the latest value of everything else.
 
     In lock-step logs the time is the SimSync cycle times ``dt_s``; otherwise the frame's
-    timestamp from the start of the log.
+    timestamp from the start of the log. With the SecOC ``key``, corrections that fail their
+    MAC or freshness (an attacker's, ``rda run --inject spoof``/``replay``) are left out, as
+    the actuator leaves them out.
     """
+    from dbc.secoc import Authenticator, SecOCReceiver, VerifyStatus
+
+    receiver = SecOCReceiver(Authenticator(key)) if key is not None else None
     stats = LogStats()
     latest: dict[str, float] = {
         k: math.nan for k in ("dd", "yla", "est", "ycg", "true", "speed")
@@ -121,6 +129,8 @@ def decode_log(
         elif isinstance(f, SimSync):
             pairing.on_sync(f.cycle)
         elif isinstance(f, GatewayCorrection):
+            if receiver is not None and receiver.verify(bytes(msg.data)) is not VerifyStatus.OK:
+                continue
             if pairing.synced:
                 cycle = pairing.on_correction()
                 if cycle is None:
@@ -157,14 +167,17 @@ def decode_log(
     return trace, stats
 
 
-def log_summary(log: Path, dbc: Path | None = None) -> tuple[Trace, dict[str, Any]]:
-    """Decode ``log`` and compute the run summary from the bus alone."""
+def log_summary(
+    log: Path, dbc: Path | None = None, key: bytes | None = None
+) -> tuple[Trace, dict[str, Any]]:
+    """Decode ``log`` and compute the run summary from the bus alone (genuine corrections
+    only, if the SecOC ``key`` is given: see :func:`decode_log`)."""
     from dbc.codec import load_database
     from rda.trace import summarize
     from vehicle_model.highway import HIGHWAY
 
     codec = Codec(load_database(dbc)) if dbc else Codec.default()
-    trace, stats = decode_log(read_log(log), codec)
+    trace, stats = decode_log(read_log(log), codec, key=key)
     summary = summarize(trace, HIGHWAY.safe_limit_m, HIGHWAY.road_border_m)
     summary.update(
         frames=stats.frames,

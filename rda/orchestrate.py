@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import contextlib
 import json
+import signal
 import subprocess
 import tempfile
 import threading
@@ -28,9 +29,12 @@ from typing import Any
 import can
 
 from busnode.bus import Transport, TransportRequest, choose_transport, shutdown_bus
-from rda.child import collect_lines, spawn, terminate
+from rda.attacker import Attacker
+from rda.child import collect_lines, signal_group, spawn, terminate
+from rda.faults import FaultPlan
+from rda.lifecycle import InProcessLifecycle, ProcessLifecycle
 from rda.remote_hub import RemoteHub
-from rda.wiring import NodePlan, build_nodes, node_argv
+from rda.wiring import NodePlan, build_nodes, build_plan_gateway, node_argv
 from rda_base.errors import StartupError, UsageError
 from timing import GATEWAY_PERIOD_S
 
@@ -44,6 +48,8 @@ class RunConfig:
     transport: TransportRequest = "auto"
     channel: str = "vcan0"
     log_path: Path = Path("out/run.log")
+    #: faults to inject (``--inject``); the car's must also be in ``plan.inject``
+    faults: FaultPlan = field(default_factory=FaultPlan)
 
 
 @dataclass
@@ -54,6 +60,8 @@ class RunResult:
     gateway_stats: dict[str, Any]
     vehicle_stats: dict[str, Any]
     frames_logged: int
+    #: frames the attacker sent per fault spec (spoof, replay, flood)
+    attacker_sent: dict[str, int] = field(default_factory=dict)
 
 
 class ProgressListener(can.Listener):
@@ -121,43 +129,112 @@ def run(config: RunConfig, progress: Callable[[float], None] | None = None) -> R
             progress(sync_frames * dt if lock_step else time.monotonic() - started)
 
     wall0 = time.perf_counter()
+    attacker = Attacker(config.faults.attacker, codec, dt) if config.faults.attacker else None
     if transport == "virtual":
-        g, v, frames = _run_in_process(config, codec, sync_id, report)
+        g, v, frames = _run_in_process(config, codec, sync_id, report, attacker)
     else:
-        g, v, frames = _run_processes(config, transport, sync_id, report)
-    return RunResult(transport, config.log_path, time.perf_counter() - wall0, g, v, frames)
+        g, v, frames = _run_processes(config, transport, sync_id, report, attacker)
+    wall_s = time.perf_counter() - wall0
+    sent = dict(attacker.sent) if attacker else {}
+    return RunResult(transport, config.log_path, wall_s, g, v, frames, sent)
+
+
+@contextlib.contextmanager
+def _attacking(attacker: Attacker | None, bus: Callable[[], can.BusABC]) -> Iterator[None]:
+    """The attacker as a third participant, on a bus of its own, for the run's duration."""
+    if attacker is None:
+        yield
+        return
+    stop = threading.Event()
+    thread = threading.Thread(target=attacker.run, args=(bus(), stop), name="attacker")
+    thread.start()
+    try:
+        yield
+    finally:
+        stop.set()
+        thread.join(timeout=10.0)
+
+
+def _merged_gateway_stats(instances: Sequence[dict[str, Any]]) -> dict[str, Any]:
+    """One gateway's stats for a run with restarts: the last one's, frames sent summed over
+    every instance that could report (a SIGKILLed process cannot)."""
+    merged = dict(instances[-1])
+    sent: dict[str, int] = {}
+    for stats in instances:
+        for name, n in stats.get("sent", {}).items():
+            sent[name] = sent.get(name, 0) + n
+    merged["sent"] = sent
+    merged["instances"] = list(instances)
+    return merged
 
 
 # --------------------------------------------------------------------------- in process
 def _run_in_process(
-    config: RunConfig, codec: Any, sync_id: int, report: Callable[[int], None]
+    config: RunConfig,
+    codec: Any,
+    sync_id: int,
+    report: Callable[[int], None],
+    attacker: Attacker | None = None,
 ) -> tuple[dict[str, Any], dict[str, Any], int]:
     from busnode.bus import open_bus
+    from gateway.node import gateway_receive_ids
 
     channel = f"rda-run-{uuid.uuid4().hex[:8]}"
     kwargs = {"interface": "virtual", "channel": channel}
     buses: list[can.BusABC] = []
+    faults = config.faults
+    lifecycle = (
+        InProcessLifecycle(faults.kill_s, faults.restart_s, codec, GATEWAY_PERIOD_S)
+        if faults.kill_s is not None
+        else None
+    )
+    gateway_ids = gateway_receive_ids(codec)
 
-    def bus_for(ids: Sequence[int] | None) -> can.BusABC:
+    def raw_bus(ids: Sequence[int] | None) -> can.BusABC:
         bus = open_bus(kwargs, receive_ids=ids)
         buses.append(bus)
         return bus
 
+    def bus_for(ids: Sequence[int] | None) -> can.BusABC:
+        bus = raw_bus(ids)
+        if lifecycle is None:
+            return bus
+        is_gateway = ids is not None and list(ids) == gateway_ids
+        proxy = lifecycle.gateway_bus(bus) if is_gateway else lifecycle.vehicle_bus(bus)
+        buses.append(proxy)
+        return proxy
+
     try:
-        log_bus = bus_for(None)
+        log_bus = raw_bus(None)
         gateway, vehicle = build_nodes(config.plan, bus_for, codec)
+        restart_bus = lifecycle.restart_bus(raw_bus(gateway_ids)) if lifecycle else None
+        if restart_bus is not None:
+            buses.append(restart_bus)
         listener = ProgressListener(sync_id, report)
         stop_gw, stop_veh = threading.Event(), threading.Event()
-        with bus_logger(log_bus, config.log_path, listener, "virtual0"):
-            gw_thread = threading.Thread(target=gateway.run, args=(stop_gw,), name="gateway")
-            gw_thread.start()
+        with (
+            bus_logger(log_bus, config.log_path, listener, "virtual0"),
+            _attacking(attacker, lambda: raw_bus(None)),
+        ):
+            if lifecycle is None:
+                gw_thread = threading.Thread(target=gateway.run, args=(stop_gw,), name="gateway")
+                gw_thread.start()
+            else:
+                lifecycle.start(
+                    gateway, stop_gw, lambda bus: build_plan_gateway(config.plan, bus, codec)
+                )
             try:
                 vehicle.run(stop_veh)
             finally:
                 stop_gw.set()
-                gw_thread.join(timeout=10.0)
+                if lifecycle is None:
+                    gw_thread.join(timeout=10.0)
+                else:
+                    lifecycle.join(10.0)
             _quiesce(listener)
-        return gateway.stats(), vehicle.stats(), listener.frames
+        instances = lifecycle.gateways if lifecycle else [gateway]
+        g = _merged_gateway_stats([n.stats() for n in instances])
+        return g, vehicle.stats(), listener.frames
     finally:
         for bus in buses:
             shutdown_bus(bus)
@@ -186,9 +263,14 @@ def _spawn(name: str, argv: Sequence[str]) -> _Child:
 
 
 def _run_processes(
-    config: RunConfig, transport: Transport, sync_id: int, report: Callable[[int], None]
+    config: RunConfig,
+    transport: Transport,
+    sync_id: int,
+    report: Callable[[int], None],
+    attacker: Attacker | None = None,
 ) -> tuple[dict[str, Any], dict[str, Any], int]:
     from busnode.bus import open_bus
+    from dbc.codec import Codec
 
     with contextlib.ExitStack() as stack:
         if transport == "remote":
@@ -202,30 +284,68 @@ def _run_processes(
         tmp = Path(stack.enter_context(tempfile.TemporaryDirectory(prefix="rda-run-")))
         listener = ProgressListener(sync_id, report)
         log_channel = config.channel if transport == "socketcan" else "hub0"
-        stack.enter_context(bus_logger(log_bus, config.log_path, listener, log_channel))
+        notifier = stack.enter_context(
+            bus_logger(log_bus, config.log_path, listener, log_channel)
+        )
+        stack.enter_context(_attacking(attacker, lambda: _own_bus(stack, bus_kwargs)))
 
         children: list[_Child] = []
+        gateways: list[_Child] = []  # the gateway processes, the running one last
+        killed: set[int] = set()  # pids SIGKILLed on purpose (gateway-kill)
+
+        def kill() -> None:
+            killed.add(gateways[-1].proc.pid)
+            signal_group(gateways[-1].proc, signal.SIGKILL)
+
+        def restart() -> None:
+            argv = node_argv("gateway", config.plan, bus_args, tmp / f"g{len(gateways)}.json")
+            child = _spawn("gateway", argv)
+            children.append(child)
+            gateways.append(child)
+
+        faults = config.faults
+        if faults.kill_s is not None:
+            codec = Codec.default()
+            notifier.add_listener(
+                ProcessLifecycle(
+                    faults.kill_s, faults.restart_s, codec, GATEWAY_PERIOD_S, kill, restart
+                )
+            )
         try:
-            gateway = _spawn("gateway", node_argv("gateway", config.plan, bus_args, tmp / "g.json"))
+            argv = node_argv("gateway", config.plan, bus_args, tmp / "g0.json")
+            gateway = _spawn("gateway", argv)
             children.append(gateway)
+            gateways.append(gateway)
             vehicle = _spawn("vehicle", node_argv("vehicle", config.plan, bus_args, tmp / "v.json"))
             children.append(vehicle)
             while vehicle.proc.poll() is None:
-                if gateway.proc.poll() is not None:
-                    _fail(gateway)
+                current = gateways[-1]
+                if current.proc.poll() is not None and current.proc.pid not in killed:
+                    _fail(current)
                 time.sleep(0.05)
             if vehicle.proc.returncode != 0:
                 _fail(vehicle)
-            terminate(gateway.proc, 10.0)  # SIGTERM: a last zero correction and status OFF
-            if gateway.proc.returncode != 0:
-                _fail(gateway)
+            current = gateways[-1]
+            if current.proc.pid not in killed:
+                terminate(current.proc, 10.0)  # SIGTERM: a last zero correction and status OFF
+                if current.proc.returncode != 0:
+                    _fail(current)
             _quiesce(listener)
         finally:
             for child in children:
                 terminate(child.proc, 5.0)
-        g = json.loads((tmp / "g.json").read_text())
+        reports = [tmp / f"g{i}.json" for i in range(len(gateways))]
+        g = _merged_gateway_stats([json.loads(p.read_text()) for p in reports if p.exists()])
         v = json.loads((tmp / "v.json").read_text())
         return g, v, listener.frames
+
+
+def _own_bus(stack: contextlib.ExitStack, bus_kwargs: dict[str, Any]) -> can.BusABC:
+    from busnode.bus import open_bus
+
+    bus = open_bus(bus_kwargs)
+    stack.callback(shutdown_bus, bus)
+    return bus
 
 
 def _fail(child: _Child) -> None:

@@ -42,6 +42,20 @@ class NodePlan:
     sync_timeout_s: float = 1.0
     #: how long the simulator waits for the gateway's hello before cycle 0 [s, wall]
     gateway_wait_s: float = 300.0
+    #: the gateway keeps its SecOC freshness here (so a restarted one resumes above it)
+    freshness_file: Path | None = None
+    #: sensor faults the car injects (``--inject`` specs, :mod:`vehicle_sim.faults`)
+    inject: tuple[str, ...] = ()
+
+
+def build_plan_gateway(
+    plan: NodePlan, bus: can.BusABC, codec: Codec, clock: Clock | None = None
+) -> GatewayNode:
+    """The gateway of ``plan`` on ``bus`` (also what a restarted gateway is built with)."""
+    return build_gateway(
+        bus, codec, method=plan.method, controller=plan.controller, clock=clock,
+        clock_mode=plan.clock, freshness_file=plan.freshness_file,
+    )  # fmt: skip
 
 
 def build_nodes(
@@ -51,16 +65,16 @@ def build_nodes(
     clock: Clock | None = None,
 ) -> tuple[GatewayNode, VehicleNode]:
     """Both nodes, each on its own bus from ``open_bus`` with its receive filter."""
+    from vehicle_sim.faults import parse_sensor_fault
+
     codec = codec or Codec.default()
-    gateway = build_gateway(
-        open_bus(gateway_receive_ids(codec)), codec, method=plan.method,
-        controller=plan.controller, clock=clock, clock_mode=plan.clock,
-    )  # fmt: skip
+    gateway = build_plan_gateway(plan, open_bus(gateway_receive_ids(codec)), codec, clock)
     vehicle = build_vehicle(
         open_bus(vehicle_receive_ids(codec)), codec, scenario=plan.scenario,
         params=plan.params, plant=plan.plant, clock=clock, clock_mode=plan.clock,
         duration_s=plan.duration_s, sync_timeout_s=plan.sync_timeout_s,
         gateway_wait_s=plan.gateway_wait_s,
+        faults=[parse_sensor_fault(spec) for spec in plan.inject],
     )  # fmt: skip
     return gateway, vehicle
 
@@ -78,6 +92,8 @@ def node_argv(
         argv += ["--method", plan.method]
         if plan.controller:
             argv += ["--controller", str(plan.controller)]
+        if plan.freshness_file:
+            argv += ["--freshness-file", str(plan.freshness_file)]
     else:
         argv += [
             "--scenario", plan.scenario, "--plant", plan.plant,
@@ -88,6 +104,8 @@ def node_argv(
             argv += ["--duration", str(plan.duration_s)]
         for p in plan.params:
             argv += ["--param", p]
+        for spec in plan.inject:
+            argv += ["--inject", spec]
     if stats_path is not None:
         argv += ["--stats-json", str(stats_path)]
     return argv

@@ -56,3 +56,7 @@ class TransportError(UsageError):
 
 class StartupError(RdaError, RuntimeError):
     """A node, hub or VM failed to start. Whatever was started has been stopped."""
+
+
+class FaultSpecError(UsageError):
+    """An ``--inject`` fault specification that cannot be parsed or makes no sense."""

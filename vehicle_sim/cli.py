@@ -38,6 +38,7 @@ The bus comes from --interface/--channel/--bitrate, else python-can's configurat
 def configure(parser: argparse.ArgumentParser) -> None:
     """Add the vehicle node's options (``rda vehicle`` and ``python -m vehicle_sim``)."""
     from vehicle_sim.actuator import ActuatorConfig
+    from vehicle_sim.faults import SENSOR_KINDS
     from vehicle_sim.scenarios import SCENARIOS
 
     actuator = ActuatorConfig()
@@ -114,6 +115,14 @@ def configure(parser: argparse.ArgumentParser) -> None:
         "digits); default: $RDA_SECOC_KEY, else the file $RDA_SECOC_KEY_FILE, else the "
         "built-in development key (with a warning)",
     )
+    parser.add_argument(
+        "--inject",
+        action="append",
+        default=[],
+        metavar="SPEC",
+        help="inject a sensor fault KIND@START[-END][:KEY=VALUE,...] (simulated seconds); "
+        "repeatable. Kinds: " + ", ".join(SENSOR_KINDS) + " (see `rda run --help`)",
+    )
     add_node_arguments(parser)
     parser.set_defaults(func=run, command="vehicle")
 
@@ -122,6 +131,7 @@ def run(args: argparse.Namespace) -> int:
     from dbc.codec import Codec
     from vehicle_model.params import params_with_overrides
     from vehicle_sim.actuator import ActuatorConfig
+    from vehicle_sim.faults import parse_sensor_fault
     from vehicle_sim.node import VehicleNode, build_vehicle, vehicle_receive_ids
     from vehicle_sim.scenarios import get_scenario
 
@@ -143,13 +153,14 @@ def run(args: argparse.Namespace) -> int:
     codec = Codec.default()
     scenario = get_scenario(args.scenario)
     params_with_overrides(args.param)  # checked before the bus is opened
+    faults = [parse_sensor_fault(spec) for spec in args.inject]
 
     def make_node(bus: Any) -> VehicleNode:
         return build_vehicle(
             bus, codec, scenario=args.scenario, params=args.param, plant=args.plant,
             actuator=actuator, clock_mode=args.clock, duration_s=args.duration,
             sync_timeout_s=args.sync_timeout, gateway_wait_s=args.gateway_wait,
-            key_file=args.secoc_key_file,
+            key_file=args.secoc_key_file, faults=faults,
         )  # fmt: skip
 
     def describe(stats: dict[str, Any]) -> str:

@@ -63,6 +63,7 @@ from dbc.secoc import Authenticator, SecOCReceiver, VerifyStatus, load_key
 from timing.clock import Clock
 from timing.ratekeeper import RateKeeper
 from vehicle_sim.actuator import ActuatorConfig
+from vehicle_sim.faults import SensorFault, SensorFaults
 from vehicle_sim.simulator import Measurements, VehicleSimulator
 
 __all__ = ["PERIODIC_TYPES", "VehicleNode", "build_vehicle", "vehicle_receive_ids"]
@@ -103,6 +104,8 @@ class VehicleNode(CanNode):
         Sync mode: how long one cycle waits for the gateway's correction [s, wall].
     gateway_wait_s
         Sync mode: how long to wait for the gateway before cycle 0 [s, wall]; 0 to not wait.
+    faults
+        Sensor faults to inject (:mod:`vehicle_sim.faults`), applied in :meth:`frames_for`.
     """
 
     def __init__(
@@ -117,6 +120,7 @@ class VehicleNode(CanNode):
         sync_timeout_s: float = 1.0,
         gateway_wait_s: float = 10.0,
         secoc: SecOCReceiver | None = None,
+        faults: SensorFaults | None = None,
     ) -> None:
         if clock_mode not in ("wall", "sync"):
             raise ValueError(f"expected clock_mode 'wall' or 'sync', but got {clock_mode!r}")
@@ -142,6 +146,7 @@ class VehicleNode(CanNode):
         #: verifies every GatewayCorrection's MAC and freshness before anything else (SecOC)
         self.secoc = secoc or SecOCReceiver(Authenticator(load_key()))
         self._secured = codec.secured(GatewayCorrection)
+        self.faults = faults or SensorFaults((), codec)
         #: state, all of it data: read it, or take :meth:`stats`
         self.cycles = 0
         self.correction_counts: dict[E2EStatus, int] = dict.fromkeys(E2EStatus, 0)
@@ -186,9 +191,13 @@ class VehicleNode(CanNode):
             )
         if k % every[SimTruth] == 0:
             frames.append(SimTruth(self.sim.car.y_cg_m, self.sim.shadow.y_la_m))
+        t_s = k * self.sim.dt_s
+        if self.faults:  # the fault-injection hook: sensor values, then the wire
+            frames = self.faults.on_frames(frames, t_s)
         if self.clock_mode == "sync":
             frames.append(SimSync(k))
-        return [self.codec.encode(f, self._counters[type(f)].next()) for f in frames]
+        msgs = [self.codec.encode(f, self._counters[type(f)].next()) for f in frames]
+        return self.faults.on_messages(msgs, t_s) if self.faults else msgs
 
     # ------------------------------------------------------------------- CAN in
     def on_frame(
@@ -369,6 +378,7 @@ class VehicleNode(CanNode):
             "overruns": self.overruns,
             "gateway_modes": {m.name: n for m, n in self.gateway_modes.items()},
             "max_abs_y_cg_m": self.sim.max_abs_y_cg_m,
+            "faults_applied": dict(self.faults.applied),
             "failure": self.failure,
             "frame_ids": ids,
         }
@@ -388,6 +398,7 @@ def build_vehicle(
     sync_timeout_s: float = 1.0,
     gateway_wait_s: float = 10.0,
     key_file: str | Path | None = None,
+    faults: Sequence[SensorFault] = (),
 ) -> VehicleNode:
     """The vehicle node as ``rda vehicle``, ``rda run`` and the tests build it: ``scenario``
     on the nominal car with ``--param`` style ``params`` overrides, at the DBC's period."""
@@ -412,4 +423,5 @@ def build_vehicle(
         sync_timeout_s=sync_timeout_s,
         gateway_wait_s=gateway_wait_s,
         secoc=SecOCReceiver(Authenticator(load_key(key_file))),
+        faults=SensorFaults(faults, codec),
     )

@@ -5,11 +5,23 @@ from __future__ import annotations
 import argparse
 import json
 import sys
+import tempfile
 import textwrap
+from dataclasses import replace
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from rda.choices import method_names
+
+if TYPE_CHECKING:
+    from rda.faults import FaultPlan
+    from rda.wiring import NodePlan
+
+
+def fault_help() -> str:
+    from rda.faults import help_text
+
+    return help_text()
 
 
 def add_subparser(sub: Any) -> None:
@@ -24,7 +36,9 @@ def add_subparser(sub: Any) -> None:
             "per ID, E2E errors and overruns.",
             width=88,
         ),
-        epilog="example:  rda run --scenario fig10 --log out/fig10.log --plot out/fig10.png",
+        epilog="example:  rda run --scenario fig10 --log out/fig10.log --plot out/fig10.png\n"
+        "          rda run --scenario fig2 --transport virtual --inject camera-dropout@2.0-2.5 "
+        "--inject gateway-kill@3.0-3.5\n\n" + fault_help(),
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
     p.add_argument("--scenario", default="fig10", help="scenario (see 'rda simulate --list')")
@@ -54,6 +68,11 @@ def add_subparser(sub: Any) -> None:
     )
     p.add_argument("--summary-json", type=Path, help="write the summary as JSON")
     p.add_argument("--plot", type=Path, help="write a Fig. 10-style PNG decoded from the log")
+    p.add_argument(
+        "--inject", action="append", default=[], metavar="SPEC",
+        help="inject a fault, KIND@START[-END][:KEY=VALUE,...] in simulated seconds; "
+        "repeatable (kinds below). Lock step (--clock sync) only",
+    )  # fmt: skip
     p.add_argument("--quiet", action="store_true", help="no progress lines")
     p.set_defaults(func=run)
 
@@ -68,26 +87,46 @@ def describe_transport(transport: str, channel: str) -> str:
 
 
 def run(args: argparse.Namespace) -> int:
-    from rda.commands.report import format_log_summary
     from rda.commands.simulate import parse_params
-    from rda.logs import log_summary
+    from rda.faults import parse_faults
     from rda.orchestrate import RunConfig
-    from rda.orchestrate import run as run_nodes
     from rda.wiring import NodePlan
-    from rda_base.errors import UsageError
+    from rda_base.errors import FaultSpecError, UsageError
     from vehicle_sim.scenarios import get_scenario
 
     scenario = get_scenario(args.scenario)  # fail fast, before anything starts
     parse_params(args.param)
     if args.duration is not None and not args.duration > 0:
         raise UsageError(f"--duration must be > 0 s, got {args.duration}")
+    faults = parse_faults(args.inject)
+    if faults and args.clock != "sync":
+        raise FaultSpecError("--inject needs --clock sync (fault windows are in simulated time)")
     total = args.duration or scenario.duration_s
-    plan = NodePlan(
-        scenario=args.scenario, method=args.method, clock=args.clock,
-        duration_s=args.duration, params=tuple(args.param), plant=args.plant,
-        controller=args.controller,
-    )  # fmt: skip
-    config = RunConfig(plan, args.transport, args.channel, args.log)
+    with tempfile.TemporaryDirectory(prefix="rda-faults-") as tmp:
+        plan = NodePlan(
+            scenario=args.scenario, method=args.method, clock=args.clock,
+            duration_s=args.duration, params=tuple(args.param), plant=args.plant,
+            controller=args.controller, inject=faults.sensor_specs,
+        )  # fmt: skip
+        plan = fault_plan(plan, faults, args.transport, Path(tmp))
+        config = RunConfig(plan, args.transport, args.channel, args.log, faults)
+        return _run(args, config, total)
+
+
+def fault_plan(plan: NodePlan, faults: FaultPlan, transport: str, tmp: Path) -> NodePlan:
+    """``plan`` as faults need it: a gateway that can be killed keeps its SecOC freshness in
+    a file (so its restart resumes above it), and on two processes the vehicle waits 0.1 s
+    (wall) for an answer instead of 1 s, so the cycles without a gateway pass quickly."""
+    if faults.kill_s is None:
+        return plan
+    sync_timeout_s = plan.sync_timeout_s if transport == "virtual" else 0.1
+    return replace(plan, freshness_file=tmp / "freshness", sync_timeout_s=sync_timeout_s)
+
+
+def _run(args: argparse.Namespace, config: Any, total: float) -> int:
+    from rda.commands.report import format_log_summary
+    from rda.logs import log_summary
+    from rda.orchestrate import run as run_nodes
 
     what = "simulated" if args.clock == "sync" else "elapsed (wall clock)"
 
@@ -96,7 +135,12 @@ def run(args: argparse.Namespace) -> int:
             print(f"  .. {t_s:6.2f} / {total:g} s {what}", file=sys.stderr, flush=True)
 
     result = run_nodes(config, progress=progress)
-    trace, summary = log_summary(result.log_path)
+    key = None
+    if config.faults:  # an attacker's corrections are in the log too: only genuine ones count
+        from dbc.secoc import load_key
+
+        key = load_key()
+    trace, summary = log_summary(result.log_path, key=key)
     summary.update(
         scenario=args.scenario,
         method=args.method,
@@ -111,12 +155,30 @@ def run(args: argparse.Namespace) -> int:
         vehicle_sync_timeouts=result.vehicle_stats.get("sync_timeouts", 0),
         gateway_mode_cycles=result.gateway_stats.get("mode_cycles", {}),
     )
+    if config.faults:
+        from dbc.codec import Codec
+        from rda.fault_report import fault_summary, read_cycles
+        from rda.logs import read_log
+
+        assert key is not None
+        cycles = read_cycles(read_log(result.log_path), Codec.default(), key)
+        summary.update(
+            faults=fault_summary(cycles, config.faults.windows),
+            attacker_sent=result.attacker_sent,
+            log_secoc=cycles.secoc,
+            actuator_secoc=result.vehicle_stats.get("secoc", {}),
+            vehicle_faults_applied=result.vehicle_stats.get("faults_applied", {}),
+        )
     print(
         f"{args.scenario} / {args.method} over {result.transport} ({args.clock} clock): "
         f"{total:g} s simulated in {result.wall_time_s:.2f} s wall "
         f"({summary['realtime_factor']:.1f}x real time); log {result.log_path}"
     )
     print(format_log_summary(summary))
+    if config.faults:
+        from rda.fault_report import format_fault_summary
+
+        print(format_fault_summary(summary["faults"]))
     if args.summary_json:
         args.summary_json.parent.mkdir(parents=True, exist_ok=True)
         args.summary_json.write_text(json.dumps(summary, indent=1) + "\n")

@@ -1,0 +1,172 @@
+"""``rda run --inject SPEC``: every fault a run can inject, and who injects it.
+
+One grammar for all (defined in :mod:`vehicle_sim.faults`)::
+
+    KIND@START[-END][:KEY=VALUE[,KEY=VALUE...]]     START, END: simulated seconds
+
+Who does what:
+
+* the car's sensors (:data:`vehicle_sim.faults.SENSOR_KINDS`): applied by the vehicle node;
+* an attacker, a third participant on the bus driven by the SimSync frames it sees
+  (:data:`ATTACKER_KINDS`, :mod:`rda.attacker`);
+* the gateway's process (:data:`LIFECYCLE_KINDS`): killed and restarted by the orchestrator
+  (:mod:`rda.lifecycle`). ``gateway-kill@T1-T2`` is ``gateway-kill@T1`` plus
+  ``gateway-restart@T2``.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass, replace
+from typing import Final
+
+from rda_base.errors import FaultSpecError
+from vehicle_sim.faults import SENSOR_KINDS, FaultWindow, SensorFault, parse_window, sensor_fault
+
+__all__ = [
+    "ALL_KINDS",
+    "ATTACKER_KINDS",
+    "LIFECYCLE_KINDS",
+    "FaultPlan",
+    "help_text",
+    "parse_faults",
+]
+
+ATTACKER_KINDS: Final[dict[str, tuple[str, dict[str, str]]]] = {
+    "spoof": (
+        "forged GatewayCorrection of ANGLE deg on every SimSync: valid CRC, next counter, the "
+        "right sync cycle and freshness byte, but no key (a wrong MAC)",
+        {"angle": "3.0"},
+    ),
+    "replay": (
+        "genuine GatewayCorrection frames recorded from FROM s on, sent again byte for byte, "
+        "one per SimSync",
+        {"from": "0"},
+    ),
+    "flood": (
+        "N frames per SimSync on ID (hex; 'foreign' = random IDs no node uses, 0x000 = the "
+        "highest priority)",
+        {"id": "0x000", "n": "20"},
+    ),
+}
+LIFECYCLE_KINDS: Final[dict[str, tuple[str, dict[str, str]]]] = {
+    "gateway-kill": (
+        "the gateway dies at START without last words (SIGKILL); with -END it restarts at END",
+        {},
+    ),
+    "gateway-restart": (
+        "a new gateway process starts at START, its SecOC freshness kept in a file",
+        {},
+    ),
+}
+ALL_KINDS: Final = {**SENSOR_KINDS, **ATTACKER_KINDS, **LIFECYCLE_KINDS}
+
+
+@dataclass(frozen=True)
+class FaultPlan:
+    """The faults of one run, split by who injects them. ``windows`` keeps the user's order."""
+
+    windows: tuple[FaultWindow, ...] = ()
+    sensor: tuple[SensorFault, ...] = ()
+    attacker: tuple[FaultWindow, ...] = ()
+    kill_s: float | None = None
+    restart_s: float | None = None
+
+    def __bool__(self) -> bool:
+        return bool(self.windows)
+
+    @property
+    def sensor_specs(self) -> tuple[str, ...]:
+        return tuple(f.window.text for f in self.sensor)
+
+
+def _check_attacker(window: FaultWindow) -> None:
+    opts = window.options
+    try:
+        if window.kind == "spoof":
+            angle = float(opts["angle"])
+            if not math.isfinite(angle):
+                raise ValueError
+        elif window.kind == "replay":
+            start = float(opts["from"])
+            if not 0 <= start < window.start_s:
+                raise FaultSpecError(
+                    f"--inject {window.text!r}: expected from in [0, START), so something is "
+                    f"recorded before it is replayed, but got {opts['from']!r}"
+                )
+        elif window.kind == "flood":
+            n = int(opts["n"])
+            if opts["id"].lower() != "foreign":
+                fid = int(opts["id"], 16)
+                if not 0 <= fid <= 0x7FF:
+                    raise ValueError
+            if not 1 <= n <= 1000:
+                raise ValueError
+    except FaultSpecError:
+        raise
+    except ValueError:
+        raise FaultSpecError(
+            f"--inject {window.text!r}: expected options "
+            + ", ".join(f"{k}={v}" for k, v in ATTACKER_KINDS[window.kind][1].items())
+            + " (angle in deg, id a hex 11-bit ID or 'foreign', n in 1..1000), but got "
+            + ", ".join(f"{k}={v}" for k, v in opts.items())
+        ) from None
+
+
+def parse_faults(specs: Sequence[str]) -> FaultPlan:
+    """Parse every ``--inject`` spec; :class:`FaultSpecError` (one line) on the first bad one."""
+    kinds = {k: opts for k, (_, opts) in ALL_KINDS.items()}
+    windows: list[FaultWindow] = []
+    sensor: list[SensorFault] = []
+    attacker: list[FaultWindow] = []
+    kill_s: float | None = None
+    restart_s: float | None = None
+    for spec in specs:
+        window = parse_window(spec, kinds)
+        windows.append(window)
+        if window.kind in SENSOR_KINDS:
+            sensor.append(sensor_fault(window))
+        elif window.kind in ATTACKER_KINDS:
+            _check_attacker(window)
+            attacker.append(window)
+        else:
+            if window.kind == "gateway-kill":
+                if kill_s is not None:
+                    raise FaultSpecError(f"--inject {spec!r}: the gateway can be killed once")
+                kill_s = window.start_s
+                if math.isfinite(window.end_s):
+                    restart_s = window.end_s
+            else:
+                if restart_s is not None:
+                    raise FaultSpecError(f"--inject {spec!r}: the gateway can be restarted once")
+                restart_s = window.start_s
+    if restart_s is not None and (kill_s is None or restart_s <= kill_s):
+        raise FaultSpecError(
+            "--inject gateway-restart: expected a gateway-kill before it "
+            "(e.g. gateway-kill@9.5 gateway-restart@10.5, or gateway-kill@9.5-10.5)"
+        )
+    if restart_s is not None:  # the kill's window lasts until the restart
+        windows = [
+            replace(w, end_s=restart_s) if w.kind == "gateway-kill" else w for w in windows
+        ]
+    return FaultPlan(tuple(windows), tuple(sensor), tuple(attacker), kill_s, restart_s)
+
+
+def help_text() -> str:
+    """The fault kinds for ``rda run --help``."""
+    lines = [
+        "fault injection (--inject SPEC, repeatable; times are simulated seconds):",
+        "  SPEC = KIND@START[-END][:KEY=VALUE,...]    window [START, END), open-ended without END",
+        "  e.g. camera-dropout@5.0-5.5  counter-jump@3-3.5:id=VehicleSpeed,by=5",
+        "       spoof@2-3:angle=3  gateway-kill@9.5  gateway-restart@10.5",
+        "  ID = SteeringAngle | CameraLane | VehicleSpeed | ActuatorStatus",
+    ]
+    for kind, (text, opts) in ALL_KINDS.items():
+        keys = ",".join(f"{k}={v or 'DEFAULT'}" for k, v in opts.items())
+        lines.append(f"  {kind + (':' + keys if keys else ''):34s} {text}")
+    lines.append(
+        "  nan: a DBC integer field cannot carry NaN; a sensor without a value sends the "
+        "field's not-available pattern (signed: 0x8000.., unsigned: all ones), here flagged valid"
+    )
+    return "\n".join(lines)
