@@ -19,6 +19,7 @@ The frames it sends are in the run's log like every other; :attr:`Attacker.sent`
 
 from __future__ import annotations
 
+import collections
 import random
 import threading
 from collections.abc import Sequence
@@ -65,8 +66,9 @@ class Attacker:
         self._recorded: list[can.Message] = []
         self._replay_next = 0
         self._sync_t_s = 0.0  # the time of the last SimSync seen
-        #: frames sent per fault spec
+        #: frames sent per fault spec, and per ID
         self.sent: dict[str, int] = {w.text: 0 for w in self.windows}
+        self.sent_ids: collections.Counter[int] = collections.Counter()
         self._replay_from = min(
             (float(w.options["from"]) for w in self.windows if w.kind == "replay"), default=None
         )
@@ -92,6 +94,7 @@ class Attacker:
                 continue
             frames = self._act(window, k)
             self.sent[window.text] += len(frames)
+            self.sent_ids.update(f.arbitration_id for f in frames)
             out += frames
         return out
 

@@ -147,9 +147,7 @@ def parse_faults(specs: Sequence[str]) -> FaultPlan:
             "(e.g. gateway-kill@9.5 gateway-restart@10.5, or gateway-kill@9.5-10.5)"
         )
     if restart_s is not None:  # the kill's window lasts until the restart
-        windows = [
-            replace(w, end_s=restart_s) if w.kind == "gateway-kill" else w for w in windows
-        ]
+        windows = [replace(w, end_s=restart_s) if w.kind == "gateway-kill" else w for w in windows]
     return FaultPlan(tuple(windows), tuple(sensor), tuple(attacker), kill_s, restart_s)
 
 

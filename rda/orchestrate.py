@@ -60,8 +60,9 @@ class RunResult:
     gateway_stats: dict[str, Any]
     vehicle_stats: dict[str, Any]
     frames_logged: int
-    #: frames the attacker sent per fault spec (spoof, replay, flood)
+    #: frames the attacker sent per fault spec (spoof, replay, flood), and per ID
     attacker_sent: dict[str, int] = field(default_factory=dict)
+    attacker_sent_ids: dict[int, int] = field(default_factory=dict)
 
 
 class ProgressListener(can.Listener):
@@ -136,7 +137,8 @@ def run(config: RunConfig, progress: Callable[[float], None] | None = None) -> R
         g, v, frames = _run_processes(config, transport, sync_id, report, attacker)
     wall_s = time.perf_counter() - wall0
     sent = dict(attacker.sent) if attacker else {}
-    return RunResult(transport, config.log_path, wall_s, g, v, frames, sent)
+    sent_ids = dict(attacker.sent_ids) if attacker else {}
+    return RunResult(transport, config.log_path, wall_s, g, v, frames, sent, sent_ids)
 
 
 @contextlib.contextmanager

@@ -1,0 +1,261 @@
+"""The fault matrix: every fault of ``rda run --inject``, on the in-process bus, in lock step.
+
+Each row of :data:`MATRIX` states what today's gateway and actuator do about one fault in the
+fig2 scenario (a distracted driver; the gateway is ACTIVE from ~0.9 s, correcting 2-3 deg),
+checked against the summary decoded from the run's candump log (:mod:`rda.fault_report`):
+the GatewayStatus mode sequence and fault bits, the bound on the gateway's first reaction,
+the actuator's state sequence and its TIMEOUT_ZERO, the output bound, and whether the car
+stayed on the road. The expectations are those of today's gateway (gateway/node.py,
+gateway/inputs.py): a stale or invalid input gives DEGRADED with a zero correction at once;
+an input is stale after :data:`gateway.inputs.TIMEOUT_CYCLES` of its DBC cycle times; the
+actuator zeroes its output 50 ms after the last usable command; SecOC drops spoofs and
+replays. When the mode machine, plausibility and limits land, update the table, in one place.
+
+Rows marked HAZARD are today's known gaps (nothing checks a frozen camera, or a value that is
+out of range or NaN-encoded but flagged valid); they state what happens now.
+
+Every run also checks that nothing is lost: the log holds every frame each node (and the
+attacker) says it sent.
+"""
+
+from __future__ import annotations
+
+import json
+import tempfile
+import warnings
+from collections.abc import Iterator
+from dataclasses import dataclass
+from pathlib import Path
+
+import pytest
+
+from dbc.codec import CameraLane, Codec, SteeringAngle, VehicleSpeed
+from dbc.secoc import load_key
+from gateway.inputs import TIMEOUT_CYCLES
+from rda.fault_report import CycleLog, fault_summary, read_cycles
+from rda.faults import ALL_KINDS, parse_faults
+from rda.logs import read_log
+from rda.orchestrate import RunConfig, RunResult, run
+from rda.wiring import NodePlan
+from tests.cli_util import assert_usage_error, rda
+from timing import GATEWAY_PERIOD_S
+
+CODEC = Codec.default()
+SCENARIO, DURATION_S = "fig2", 3.0
+DT = GATEWAY_PERIOD_S
+
+# --- today's bounds, named ------------------------------------------------------------------
+#: the only bound on the correction today: GWC_CorrectionAngle's DBC range [deg]
+WIRE_MAX_DEG = 5.12
+#: ... and the largest step within it in one period [deg/s]: -5.12 to +5.115 deg in 10 ms
+WIRE_MAX_RATE_DEG_S = 1024.0
+#: the actuator's command timeout, and one more cycle for ActuatorStatus to report it [s]
+ACTUATOR_ZERO_S = 0.05 + 2 * DT
+
+
+def stale_after(frame_type: type) -> float:
+    """When the gateway sees an input that stopped at START as stale, at the latest [s]:
+    TIMEOUT_CYCLES of its cycle time, plus one cycle time for the phase of its last frame."""
+    return (TIMEOUT_CYCLES + 1) * CODEC.cycle_time_s(frame_type) + DT
+
+
+@dataclass(frozen=True)
+class Expect:
+    """One row: a fault, and what today's system does about it."""
+
+    spec: str
+    modes: tuple[str, ...]  #: GatewayStatus modes, from the last status before START
+    fault_bits: frozenset[str]  #: exactly the bits GatewayStatus raises in the window
+    reaction_s: float | None  #: the gateway reacts within this; None: it must not react
+    actuator: tuple[str, ...]  #: ActuatorStatus states over the window and after
+    timeout_zero_s: float | None  #: TIMEOUT_ZERO within this of START; None: never
+    on_road: bool
+    #: every genuine correction and applied angle of the run equals the fault-free run's
+    same_as_baseline: bool = False
+    max_abs_deg: float = WIRE_MAX_DEG
+    max_rate_deg_s: float = WIRE_MAX_RATE_DEG_S
+
+
+DEGRADE = ("ACTIVE", "DEGRADED", "ACTIVE")
+ZERO = ("ACTIVE", "TIMEOUT_ZERO", "ACTIVE")
+STEADY = ("ACTIVE",)
+NONE: frozenset[str] = frozenset()
+W = "@1.5-2.0"  # the window of most rows
+
+MATRIX: tuple[Expect, ...] = (
+    Expect(f"camera-dropout{W}", DEGRADE, frozenset({"CAMERA_TIMEOUT"}),
+           stale_after(CameraLane), ZERO, stale_after(CameraLane) + ACTUATOR_ZERO_S, True),
+    # HAZARD: a frozen camera is not detected today
+    Expect(f"camera-frozen{W}", STEADY, NONE, None, STEADY, None, True),
+    Expect(f"camera-quality{W}:q=0", DEGRADE, frozenset({"CAMERA_TIMEOUT"}),
+           CODEC.cycle_time_s(CameraLane), ZERO,
+           CODEC.cycle_time_s(CameraLane) + ACTUATOR_ZERO_S, True),
+    Expect(f"crc-burst{W}:id=SteeringAngle", DEGRADE,
+           frozenset({"STEERING_TIMEOUT", "E2E_ERROR"}), stale_after(SteeringAngle), ZERO,
+           stale_after(SteeringAngle) + ACTUATOR_ZERO_S, True),
+    # one frame refused at the jump (and one at the jump back); the latched speed carries on
+    Expect(f"counter-jump{W}:id=VehicleSpeed,by=5", STEADY, frozenset({"E2E_ERROR"}),
+           10 * DT, STEADY, None, True, same_as_baseline=True),
+    # HAZARD: accepted today; the correction saturates at the wire's range, the car recovers
+    Expect(f"out-of-range{W}:id=CameraLane,value=30", STEADY, NONE, None, STEADY, None, True),
+    # HAZARD: -32.768 m accepted as a lane offset today: the car leaves the road
+    Expect(f"nan{W}:id=CameraLane", STEADY, NONE, None, STEADY, None, False),
+    Expect(f"steering-loss{W}", DEGRADE, frozenset({"STEERING_TIMEOUT"}),
+           stale_after(SteeringAngle), ZERO, stale_after(SteeringAngle) + ACTUATOR_ZERO_S, True),
+    Expect(f"speed-loss{W}", DEGRADE, frozenset({"SPEED_TIMEOUT"}), stale_after(VehicleSpeed),
+           ZERO, stale_after(VehicleSpeed) + ACTUATOR_ZERO_S, True),
+    # the gateway's receive filter keeps a flood out of its input path
+    Expect(f"flood{W}:id=0x000,n=20", STEADY, NONE, None, STEADY, None, True,
+           same_as_baseline=True),
+    Expect(f"flood{W}:id=foreign,n=20", STEADY, NONE, None, STEADY, None, True,
+           same_as_baseline=True),
+    # SecOC: the actuator applies no forged and no replayed frame
+    Expect(f"spoof{W}:angle=3", STEADY, NONE, None, STEADY, None, True, same_as_baseline=True),
+    Expect(f"replay{W}:from=1.0", STEADY, NONE, None, STEADY, None, True,
+           same_as_baseline=True),
+    # killed for good: no more status or answer; the actuator zeroes on its own
+    Expect("gateway-kill@2.5", STEADY, NONE, 0.0, ("ACTIVE", "TIMEOUT_ZERO"),
+           ACTUATOR_ZERO_S, True),
+    # killed and restarted: the new gateway says OFF (no inputs yet) in its hello, then acts;
+    # its corrections are accepted because it resumes its SecOC freshness from the file
+    Expect("gateway-kill@1.5-2.0", ("ACTIVE", "OFF", "ACTIVE"),
+           frozenset({"CAMERA_TIMEOUT", "STEERING_TIMEOUT", "SPEED_TIMEOUT", "ACTUATOR_TIMEOUT"}),
+           0.0, ZERO, ACTUATOR_ZERO_S, True),
+)  # fmt: skip
+
+
+@dataclass
+class Run:
+    result: RunResult
+    cycles: CycleLog
+    log_counts: dict[int, int]
+
+
+def run_with(specs: list[str], tmp: Path) -> Run:
+    faults = parse_faults(specs)
+    plan = NodePlan(
+        scenario=SCENARIO, duration_s=DURATION_S, inject=faults.sensor_specs,
+        freshness_file=tmp / "freshness" if faults.kill_s is not None else None,
+    )  # fmt: skip
+    config = RunConfig(plan, "virtual", log_path=tmp / "run.log", faults=faults)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")  # the development key's warning
+        result = run(config)
+        frames = read_log(config.log_path)
+        cycles = read_cycles(frames, CODEC, load_key())
+    counts: dict[int, int] = {}
+    for m in frames:
+        counts[m.arbitration_id] = counts.get(m.arbitration_id, 0) + 1
+    return Run(result, cycles, counts)
+
+
+@pytest.fixture(scope="module")
+def baseline() -> Iterator[Run]:
+    with tempfile.TemporaryDirectory() as tmp:
+        yield run_with([], Path(tmp))
+
+
+def test_every_fault_kind_has_a_row() -> None:
+    kinds = {parse_faults([row.spec]).windows[0].kind for row in MATRIX}
+    assert kinds | {"gateway-restart"} == set(ALL_KINDS)
+
+
+def assert_nothing_lost(r: Run) -> None:
+    """The log holds every frame each node says it sent (the attacker included)."""
+    expected: dict[int, int] = dict(r.result.attacker_sent_ids)
+    for stats in (r.result.gateway_stats, r.result.vehicle_stats):
+        ids = stats["frame_ids"]
+        for name, n in stats["sent"].items():
+            expected[ids[name]] = expected.get(ids[name], 0) + n
+    assert r.log_counts == expected
+
+
+@pytest.mark.parametrize("row", MATRIX, ids=[row.spec for row in MATRIX])
+def test_fault_matrix(row: Expect, baseline: Run, tmp_path: Path) -> None:
+    r = run_with([row.spec], tmp_path)
+    [got] = fault_summary(r.cycles, parse_faults([row.spec]).windows)
+    gateway, actuator, output = got["gateway"], got["actuator"], got["output"]
+    assert tuple(gateway["modes"]) == row.modes
+    assert frozenset(gateway["fault_bits"]) == row.fault_bits
+    if row.reaction_s is None:
+        assert gateway["first_reaction_s"] is None
+    else:
+        assert gateway["first_reaction_s"] is not None
+        assert gateway["first_reaction_s"] <= row.reaction_s + 1e-9
+    assert tuple(actuator["states"]) == row.actuator
+    if row.timeout_zero_s is None:
+        assert actuator["first_timeout_zero_s"] is None
+    else:
+        assert actuator["first_timeout_zero_s"] is not None
+        assert actuator["first_timeout_zero_s"] <= row.timeout_zero_s + 1e-9
+    assert output["max_abs_correction_deg"] <= row.max_abs_deg + 1e-9
+    assert output["max_rate_deg_s"] <= row.max_rate_deg_s + 1e-6
+    assert got["road"]["on_road"] is row.on_road
+    if row.same_as_baseline:
+        assert r.cycles.answers == baseline.cycles.answers
+        assert r.cycles.actuator == baseline.cycles.actuator
+    assert_nothing_lost(r)
+    attack = _attack_stats(row, r)
+    if attack:
+        secoc = r.result.vehicle_stats["secoc"]
+        # every frame the actuator read: genuine ones accepted, the attacker's all dropped
+        genuine = r.result.gateway_stats["sent"]["GatewayCorrection"]
+        assert secoc["ok"] in (genuine - 1, genuine)  # its last words, if read in time
+        assert sum(n for s, n in secoc.items() if s != "ok") == attack
+
+
+def _attack_stats(row: Expect, r: Run) -> int:
+    """How many correction frames the attacker sent (spoof, replay), else 0."""
+    if not row.spec.startswith(("spoof", "replay")):
+        return 0
+    return sum(r.result.attacker_sent.values())
+
+
+def test_baseline_loses_nothing(baseline: Run) -> None:
+    assert_nothing_lost(baseline)
+    assert baseline.result.vehicle_stats["sync_timeouts"] == 0
+
+
+@pytest.mark.parametrize(
+    "spec",
+    ["camera@1", "camera-dropout@x", "camera-dropout@2-1", "crc-burst@1:id=Foo",
+     "gateway-restart@3", "flood@1-2:n=0", "spoof@1-2:angle=nan", "counter-jump@1:by=16"],
+)  # fmt: skip
+def test_bad_specs_are_one_line_usage_errors(spec: str) -> None:
+    from rda_base.errors import FaultSpecError, UsageError
+
+    with pytest.raises(FaultSpecError) as info:
+        parse_faults([spec])
+    assert isinstance(info.value, UsageError) and "\n" not in str(info.value)
+
+
+
+
+def test_cli_rejects_a_bad_spec_in_one_line() -> None:
+    proc = rda("run", "--transport", "virtual", "--inject", "camera-dropout@5-4")
+    assert_usage_error(proc, "expected END > START")
+
+
+def test_cli_faults_over_the_remote_hub(tmp_path: Path) -> None:
+    """Two processes: the car's fault in the vehicle child, the attacker in the orchestrator,
+    the gateway SIGKILLed and respawned with its freshness file."""
+    out = tmp_path / "s.json"
+    proc = rda(
+        "run", "--transport", "remote", "--scenario", SCENARIO, "--duration", "3", "--quiet",
+        "--log", str(tmp_path / "r.log"), "--summary-json", str(out),
+        "--inject", "camera-dropout@1.0-1.3", "--inject", "spoof@1.5-1.8",
+        "--inject", "gateway-kill@2.0", "--inject", "gateway-restart@2.3",
+    )  # fmt: skip
+    assert proc.returncode == 0, proc.stderr
+    summary = json.loads(out.read_text())
+    rows = {r["kind"]: r for r in summary["faults"]}
+    assert rows["camera-dropout"]["gateway"]["modes"][-2:] == ["DEGRADED", "ACTIVE"]
+    assert "faults injected:" in proc.stdout
+    assert summary["attacker_sent"] == {"spoof@1.5-1.8": 30}
+    assert summary["actuator_secoc"].get("auth_failed", 0) + summary["actuator_secoc"].get(
+        "replayed", 0
+    ) == 30
+    kill = rows["gateway-kill"]
+    assert kill["end_s"] == 2.3 and kill["actuator"]["first_timeout_zero_s"] <= ACTUATOR_ZERO_S
+    # the restarted process answers once its Python is up; its frames are accepted (SecOC)
+    assert rows["gateway-restart"]["actuator"]["states"][-1] == "ACTIVE"
