@@ -229,8 +229,6 @@ def test_bad_specs_are_one_line_usage_errors(spec: str) -> None:
     assert isinstance(info.value, UsageError) and "\n" not in str(info.value)
 
 
-
-
 def test_cli_rejects_a_bad_spec_in_one_line() -> None:
     proc = rda("run", "--transport", "virtual", "--inject", "camera-dropout@5-4")
     assert_usage_error(proc, "expected END > START")
@@ -252,9 +250,11 @@ def test_cli_faults_over_the_remote_hub(tmp_path: Path) -> None:
     assert rows["camera-dropout"]["gateway"]["modes"][-2:] == ["DEGRADED", "ACTIVE"]
     assert "faults injected:" in proc.stdout
     assert summary["attacker_sent"] == {"spoof@1.5-1.8": 30}
-    assert summary["actuator_secoc"].get("auth_failed", 0) + summary["actuator_secoc"].get(
-        "replayed", 0
-    ) == 30
+    assert (
+        summary["actuator_secoc"].get("auth_failed", 0)
+        + summary["actuator_secoc"].get("replayed", 0)
+        == 30
+    )
     kill = rows["gateway-kill"]
     assert kill["end_s"] == 2.3 and kill["actuator"]["first_timeout_zero_s"] <= ACTUATOR_ZERO_S
     # the restarted process answers once its Python is up; its frames are accepted (SecOC)

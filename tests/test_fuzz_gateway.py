@@ -1,0 +1,174 @@
+"""Fuzzing the gateway's input path with hypothesis (a bounded number; the benchmark-style
+``benchmarks/fuzz_gateway.py --frames 100000`` runs the volume).
+
+Frames on every ID and at random: any DLC 0..8, extended IDs, remote and error frames, CAN FD
+frames up to 64 bytes, and sequences of E2E-valid input frames (right CRC, next counter) with
+arbitrary raw signal values (out of range, the not-available patterns, undefined enums). Into
+``on_frame`` + ``cycle`` and into the lock-step ``on_sync_stream``. The gateway must raise
+nothing, send exactly one correction per cycle and a status on every 10th, E2E- and SecOC-good,
+with a finite angle inside the output bound.
+
+Today's gateway does not limit its own command (issue 9, item 1, is not wired into
+gateway/node.py yet): the only bound it keeps is the wire's range of GWC_CorrectionAngle
+(+-5.12 deg), and it steps between 0 and that in one cycle. The properties below check that
+bound; :func:`test_output_within_the_actuator_authority` is the failing example hypothesis found
+against the actuator's +-5 deg and 40 deg/s (:class:`rda.fuzz.OutputBound`), kept as a strict
+xfail: it starts to pass, and so fails as XPASS, when the limits are wired. Then drop the xfail
+and let the properties use ``OutputBound.of(node)``.
+"""
+
+from __future__ import annotations
+
+import math
+
+import can
+import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+
+from dbc.codec import (
+    FRAME_TYPES,
+    ActuatorState,
+    ActuatorStatus,
+    CameraLane,
+    Codec,
+    SteeringAngle,
+    VehicleSpeed,
+)
+from gateway.inputs import INPUT_TYPES
+from rda.fuzz import FrameSource, GatewayHarness, OutputBound
+from rda_base.units import RAD_PER_DEG
+
+CODEC = Codec.default()
+KNOWN_IDS = [CODEC.frame_id(t) for t in FRAME_TYPES]
+INPUT_IDS = [CODEC.frame_id(t) for t in INPUT_TYPES]
+#: what today's gateway keeps: the wire's range, and a step across it in one 10 ms period
+WIRE_BOUND = OutputBound(5.12 * RAD_PER_DEG, 2 * 5.12 * RAD_PER_DEG / 0.01)
+FUZZ = settings(
+    max_examples=200, deadline=None, suppress_health_check=[HealthCheck.too_slow], database=None
+)
+
+ids = st.one_of(st.sampled_from(KNOWN_IDS), st.integers(0, 0x7FF))
+classic = st.builds(
+    lambda fid, data: can.Message(arbitration_id=fid, data=data, is_extended_id=False),
+    ids, st.binary(max_size=8),
+)  # fmt: skip
+extended = st.builds(
+    lambda fid, data: can.Message(arbitration_id=fid, data=data, is_extended_id=True),
+    st.one_of(st.sampled_from(KNOWN_IDS), st.integers(0, (1 << 29) - 1)), st.binary(max_size=8),
+)  # fmt: skip
+remote = st.builds(
+    lambda fid, dlc: can.Message(
+        arbitration_id=fid, is_remote_frame=True, dlc=dlc, is_extended_id=False
+    ),
+    ids, st.integers(0, 8),
+)  # fmt: skip
+error = st.builds(
+    lambda fid, data: can.Message(arbitration_id=fid, is_error_frame=True, data=data),
+    ids, st.binary(max_size=8),
+)  # fmt: skip
+fd = st.builds(
+    lambda fid, data: can.Message(arbitration_id=fid, data=data, is_fd=True, is_extended_id=False),
+    ids, st.one_of(st.binary(max_size=64), st.binary(min_size=64, max_size=64)),
+)  # fmt: skip
+garbage = st.one_of(classic, extended, remote, error, fd)
+#: ("valid", id, payload): made E2E-valid with the next counter when it is pushed
+valid = st.tuples(st.just("valid"), st.sampled_from(INPUT_IDS), st.binary(min_size=8, max_size=8))
+#: one step: a frame, a valid frame, or a cycle
+steps = st.lists(st.one_of(garbage, valid, valid, st.just("cycle")), min_size=1, max_size=120)
+
+
+def _frame(step: object, source: FrameSource) -> can.Message:
+    if isinstance(step, tuple):
+        _, fid, payload = step
+        return source.e2e_valid(fid, bytearray(payload))
+    assert isinstance(step, can.Message)
+    return step
+
+
+@FUZZ
+@given(steps)
+def test_on_frame_and_cycle(sequence: list[object]) -> None:
+    harness = GatewayHarness.build(CODEC)
+    harness.bound = WIRE_BOUND
+    source = FrameSource(CODEC)
+    t_s = 0.0
+    for step in [*sequence, "cycle"]:
+        if step == "cycle":
+            harness.cycle(t_s)
+            t_s += 0.01
+        else:
+            harness.push(_frame(step, source), t_s)
+    assert harness.findings == []
+
+
+@FUZZ
+@given(steps, st.integers(0, 3))
+def test_sync_stream(sequence: list[object], restart_every: int) -> None:
+    harness = GatewayHarness.build(CODEC)
+    harness.bound = WIRE_BOUND
+    source = FrameSource(CODEC)
+    cycles = 0
+    for step in sequence:
+        if step == "cycle":
+            cycles += 1
+            if restart_every and cycles % (restart_every * 7) == 0:
+                source.sync_cycle = -1  # the next sync is cycle 0: a new run
+            harness.sync(source.sync())
+        else:
+            harness.sync(_frame(step, source))
+    assert harness.findings == []
+
+
+def test_fuzz_source_runs_clean_within_the_wire_bound() -> None:
+    """A few thousand frames of the benchmark's source, both paths (fast, repeatable)."""
+    harness = GatewayHarness.build(CODEC)
+    harness.bound = WIRE_BOUND
+    source = FrameSource(CODEC, seed=3)
+    for i in range(4000):
+        harness.push(source.next(), i * 0.0025)
+        if i % 4 == 3:
+            harness.cycle(i * 0.0025)
+    assert harness.cycles == 1000 and harness.findings == []
+
+
+def _inputs(y_la_m: float) -> list[can.Message]:
+    frames = [
+        SteeringAngle(0.0, True),
+        CameraLane(y_la_m, 45.0, 3, True),
+        VehicleSpeed(25.0, True),
+        ActuatorStatus(0.0, ActuatorState.IDLE),
+    ]
+    return [CODEC.encode(f, c) for f, c in zip(frames, [0, 0, 0, 0], strict=True)]
+
+
+@pytest.mark.xfail(
+    strict=True,
+    reason="issue 9 item 1: the gateway does not limit |delta_C| nor its rate yet",
+)
+def test_output_within_the_actuator_authority() -> None:
+    """The example hypothesis found, shrunk by hand: one E2E-valid camera frame claiming the lane
+    is 30 m away (flagged valid, quality high) and the gateway steps to the wire's 5.12 deg in
+    one cycle: above the actuator's 5 deg, at 512 deg/s."""
+    harness = GatewayHarness.build(CODEC)
+    assert harness.bound == OutputBound()  # the actuator's +-5 deg and 40 deg/s
+    for msg in _inputs(30.0):
+        harness.push(msg, 0.0)
+    harness.cycle(0.0)
+
+
+def test_the_authority_regression_example_steps_today() -> None:
+    """What the xfail above sees today, stated: it is the limits that are missing, nothing else."""
+    harness = GatewayHarness.build(CODEC, strict=False)
+    for msg in _inputs(30.0):
+        harness.push(msg, 0.0)
+    harness.cycle(0.0)
+    assert [f.what.split(" ")[0] for f in harness.findings] == ["|delta_C|", "delta_C"]
+    assert math.isclose(abs(harness.last_rad), 5.12 * RAD_PER_DEG, rel_tol=1e-6)
+
+
+def test_harness_catches_a_wrong_frame_count() -> None:
+    """The checker can fail (a mutation check of the oracle)."""
+    harness = GatewayHarness.build(CODEC)
+    with pytest.raises(AssertionError, match="sent IDs"):
+        harness.check([], expect_status=False)
