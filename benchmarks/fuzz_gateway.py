@@ -19,15 +19,24 @@ import sys
 import time
 
 from dbc.codec import Codec
-from rda.fuzz import FrameSource, GatewayHarness
+from rda.fuzz import FrameSource, GatewayHarness, OutputBound
 from timing import GATEWAY_PERIOD_S
 
 FRAMES_PER_CYCLE = 4
 
 
-def fuzz_wall(frames: int, seed: int) -> GatewayHarness:
-    codec = Codec.default()
+def _harness(codec: Codec, bound: str) -> GatewayHarness:
     harness = GatewayHarness.build(codec, strict=False)
+    if bound == "actuator":
+        harness.bound = OutputBound()
+    elif bound == "wire":
+        harness.bound = OutputBound.wire(codec, GATEWAY_PERIOD_S)
+    return harness
+
+
+def fuzz_wall(frames: int, seed: int, bound: str) -> GatewayHarness:
+    codec = Codec.default()
+    harness = _harness(codec, bound)
     source = FrameSource(codec, seed)
     t_s = 0.0
     for i in range(frames):
@@ -38,9 +47,9 @@ def fuzz_wall(frames: int, seed: int) -> GatewayHarness:
     return harness
 
 
-def fuzz_sync(frames: int, seed: int) -> GatewayHarness:
+def fuzz_sync(frames: int, seed: int, bound: str) -> GatewayHarness:
     codec = Codec.default()
-    harness = GatewayHarness.build(codec, strict=False)
+    harness = _harness(codec, bound)
     source = FrameSource(codec, seed + 1)
     for i in range(frames):
         msg = source.sync() if i % FRAMES_PER_CYCLE == FRAMES_PER_CYCLE - 1 else source.next()
@@ -53,6 +62,14 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--frames", type=int, default=100_000, help="frames per path")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--path", choices=("wall", "sync", "both"), default="both")
+    parser.add_argument(
+        "--bound",
+        choices=("actuator", "gateway", "wire"),
+        default="gateway",
+        help="the output bound checked: 'gateway' (default): the gateway's own limits if it "
+        "exposes them, else the actuator's +-5 deg, 40 deg/s; 'actuator': those; 'wire': only "
+        "GWC_CorrectionAngle's DBC range (all that bounds today's gateway)",
+    )
     args = parser.parse_args(argv)
     if args.frames < 1:
         parser.error(f"expected --frames >= 1, but got {args.frames}")
@@ -62,7 +79,7 @@ def main(argv: list[str] | None = None) -> int:
         run = fuzz_wall if path == "wall" else fuzz_sync
         t0 = time.perf_counter()
         try:
-            harness = run(args.frames, args.seed)
+            harness = run(args.frames, args.seed, args.bound)
         except Exception as exc:  # the finding this tool exists for: report, exit 1
             print(f"{path}: the gateway raised {type(exc).__name__}: {exc}")
             status = 1

@@ -46,6 +46,16 @@ class OutputBound:
     max_rate_rad_s: float = limits.ACTUATOR_MAX_RATE_RAD_S
 
     @classmethod
+    def wire(cls, codec: Codec, period_s: float) -> OutputBound:
+        """All that bounds today's gateway: GWC_CorrectionAngle's DBC range, and a step across
+        it in one period."""
+        message = codec.database.get_message_by_frame_id(codec.frame_id(GatewayCorrection))
+        signal = message.get_signal_by_name("GWC_CorrectionAngle")
+        assert signal.minimum is not None and signal.maximum is not None
+        lo, hi = math.radians(signal.minimum), math.radians(signal.maximum)
+        return cls(max(-lo, hi), (hi - lo) / period_s)
+
+    @classmethod
     def of(cls, node: GatewayNode) -> OutputBound:
         """The gateway's own limits if it exposes them (``node.limits``, a
         :class:`gateway.limits.SteeringLimits`: its hard caps), else the actuator's."""

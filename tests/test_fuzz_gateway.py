@@ -43,7 +43,7 @@ CODEC = Codec.default()
 KNOWN_IDS = [CODEC.frame_id(t) for t in FRAME_TYPES]
 INPUT_IDS = [CODEC.frame_id(t) for t in INPUT_TYPES]
 #: what today's gateway keeps: the wire's range, and a step across it in one 10 ms period
-WIRE_BOUND = OutputBound(5.12 * RAD_PER_DEG, 2 * 5.12 * RAD_PER_DEG / 0.01)
+WIRE_BOUND = OutputBound.wire(CODEC, 0.01)
 FUZZ = settings(
     max_examples=200, deadline=None, suppress_health_check=[HealthCheck.too_slow], database=None
 )
