@@ -86,6 +86,7 @@ def read_cycles(frames: Sequence[can.Message], codec: Codec, key: bytes) -> Cycl
     correction_id = codec.frame_id(GatewayCorrection)
     k: int | None = None
     answered = True
+    last_words = False
     pending: list[Any] = []  # vehicle frames: they belong to the next SimSync's cycle
     secured = codec.secured(GatewayCorrection)
     for msg in frames:
@@ -118,7 +119,12 @@ def read_cycles(frames: Sequence[can.Message], codec: Codec, key: bytes) -> Cycl
             if not answered and answers(frame.sync_cycle, k):
                 out.answers[k] = (frame.delta_correction_rad, frame.active)
                 answered = True
+            else:  # answers nothing: a gateway's last words (its status OFF follows)
+                last_words = not frame.active
         elif isinstance(frame, GatewayStatus):
+            if last_words and frame.mode is GatewayMode.OFF:
+                last_words = False
+                continue  # a shutdown at the end of the run, not a reaction to a fault
             out.statuses.append((k, frame.mode, int(frame.faults)))
     out.secoc = {s.value: n for s, n in receiver.counts.items() if n}
     return out

@@ -17,6 +17,7 @@ Who does what:
 from __future__ import annotations
 
 import math
+import textwrap
 from collections.abc import Sequence
 from dataclasses import dataclass, replace
 from typing import Final
@@ -151,20 +152,31 @@ def parse_faults(specs: Sequence[str]) -> FaultPlan:
     return FaultPlan(tuple(windows), tuple(sensor), tuple(attacker), kill_s, restart_s)
 
 
-def help_text() -> str:
+def help_text(width: int = 88) -> str:
     """The fault kinds for ``rda run --help``."""
     lines = [
         "fault injection (--inject SPEC, repeatable; times are simulated seconds):",
-        "  SPEC = KIND@START[-END][:KEY=VALUE,...]    window [START, END), open-ended without END",
-        "  e.g. camera-dropout@5.0-5.5  counter-jump@3-3.5:id=VehicleSpeed,by=5",
-        "       spoof@2-3:angle=3  gateway-kill@9.5  gateway-restart@10.5",
-        "  ID = SteeringAngle | CameraLane | VehicleSpeed | ActuatorStatus",
+        "  SPEC = KIND@START[-END][:KEY=VALUE,...]   window [START, END), open-ended without END",
+        "  e.g.   camera-dropout@5.0-5.5   counter-jump@3-3.5:id=VehicleSpeed,by=5",
+        "         spoof@2-3:angle=3   gateway-kill@9.5   gateway-restart@10.5",
+        "  ID   = SteeringAngle | CameraLane | VehicleSpeed | ActuatorStatus",
+        "",
+        "  KIND[:OPTIONS=DEFAULTS]",
     ]
     for kind, (text, opts) in ALL_KINDS.items():
-        keys = ",".join(f"{k}={v or 'DEFAULT'}" for k, v in opts.items())
-        lines.append(f"  {kind + (':' + keys if keys else ''):34s} {text}")
-    lines.append(
-        "  nan: a DBC integer field cannot carry NaN; a sensor without a value sends the "
-        "field's not-available pattern (signed: 0x8000.., unsigned: all ones), here flagged valid"
+        keys = ",".join(f"{k}={v or '(per ID)'}" for k, v in opts.items())
+        lines.append(f"  {kind}" + (f":{keys}" if keys else ""))
+        lines += textwrap.wrap(text, width, initial_indent=" " * 6, subsequent_indent=" " * 6)
+    note = (
+        "NaN on the wire: a DBC integer field cannot carry NaN; a sensor without a value sends "
+        "its field's not-available raw pattern (signed: 0x8000, unsigned: 0xFFFF), which the "
+        "nan fault sends flagged valid, with a good CRC and counter."
     )
+    lines += ["", *textwrap.wrap(note, width, initial_indent="  ", subsequent_indent="  ")]
+    lines += ["", *textwrap.wrap(
+        "The summary reports per fault what the gateway did (GatewayStatus modes, fault bits, "
+        "time to its first reaction), what the actuator did, the output bound, and whether the "
+        "car stayed on the road, all decoded from the log.",
+        width, initial_indent="  ", subsequent_indent="  ",
+    )]  # fmt: skip
     return "\n".join(lines)
