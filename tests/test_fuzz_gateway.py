@@ -32,6 +32,7 @@ from dbc.codec import (
     ActuatorStatus,
     CameraLane,
     Codec,
+    Frame,
     SteeringAngle,
     VehicleSpeed,
 )
@@ -133,13 +134,13 @@ def test_fuzz_source_runs_clean_within_the_wire_bound() -> None:
 
 
 def _inputs(y_la_m: float) -> list[can.Message]:
-    frames = [
+    frames: list[Frame] = [
         SteeringAngle(0.0, True),
         CameraLane(y_la_m, 45.0, 3, True),
         VehicleSpeed(25.0, True),
         ActuatorStatus(0.0, ActuatorState.IDLE),
     ]
-    return [CODEC.encode(f, c) for f, c in zip(frames, [0, 0, 0, 0], strict=True)]
+    return [CODEC.encode(f, 0) for f in frames]
 
 
 @pytest.mark.xfail(
