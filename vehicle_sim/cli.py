@@ -38,6 +38,7 @@ The bus comes from --interface/--channel/--bitrate, else python-can's configurat
 def configure(parser: argparse.ArgumentParser) -> None:
     """Add the vehicle node's options (``rda vehicle`` and ``python -m vehicle_sim``)."""
     from vehicle_sim.actuator import ActuatorConfig
+    from vehicle_sim.faults import SENSOR_KINDS
     from vehicle_sim.scenarios import SCENARIOS
 
     actuator = ActuatorConfig()
@@ -122,6 +123,14 @@ def configure(parser: argparse.ArgumentParser) -> None:
         help="keep the actuator's last accepted SecOC freshness value in PATH, so a restarted "
         "car refuses a recording of an earlier drive (default: accept from 0)",
     )
+    parser.add_argument(
+        "--inject",
+        action="append",
+        default=[],
+        metavar="SPEC",
+        help="inject a sensor fault KIND@START[-END][:KEY=VALUE,...] (simulated seconds); "
+        "repeatable. Kinds: " + ", ".join(SENSOR_KINDS) + " (see `rda run --help`)",
+    )
     add_node_arguments(parser)
     parser.set_defaults(func=run, command="vehicle")
 
@@ -130,6 +139,7 @@ def run(args: argparse.Namespace) -> int:
     from dbc.codec import Codec
     from vehicle_model.params import params_with_overrides
     from vehicle_sim.actuator import ActuatorConfig
+    from vehicle_sim.faults import parse_sensor_fault
     from vehicle_sim.node import VehicleNode, build_vehicle, vehicle_receive_ids
     from vehicle_sim.scenarios import get_scenario
 
@@ -151,6 +161,7 @@ def run(args: argparse.Namespace) -> int:
     codec = Codec.default()
     scenario = get_scenario(args.scenario)
     params_with_overrides(args.param)  # checked before the bus is opened
+    faults = [parse_sensor_fault(spec) for spec in args.inject]
 
     def make_node(bus: Any) -> VehicleNode:
         return build_vehicle(
@@ -158,6 +169,7 @@ def run(args: argparse.Namespace) -> int:
             actuator=actuator, clock_mode=args.clock, duration_s=args.duration,
             sync_timeout_s=args.sync_timeout, gateway_wait_s=args.gateway_wait,
             key_file=args.secoc_key_file, secoc_state_file=args.secoc_state_file,
+            faults=faults,
         )  # fmt: skip
 
     def describe(stats: dict[str, Any]) -> str:
