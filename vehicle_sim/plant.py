@@ -11,9 +11,9 @@ import math
 from typing import Protocol
 
 import numpy as np
-import scipy.linalg as sla
 from numpy.typing import NDArray
 
+from vehicle_model.discretise import zoh
 from vehicle_model.model import bicycle_coefficients, vehicle_road_model
 from vehicle_model.params import VehicleParams
 
@@ -48,13 +48,8 @@ class LinearPlant:
         B = np.zeros((5, 2))
         B[:4, 0:1] = mdl.B
         B[:4, 1:2] = mdl.E
-        # exp([[A, B], [0, 0]] dt) = [[Ad, Bd], [0, I]]
-        M = np.zeros((7, 7))
-        M[:5, :5] = A * dt_s
-        M[:5, 5:] = B * dt_s
-        E = sla.expm(M)
-        self._Ad = E[:5, :5].copy()
-        self._Bd = E[:5, 5:].copy()
+        # exp([[A, B], [0, 0]] dt) = [[Ad, Bd], [0, I]], on numpy alone (no scipy at start-up)
+        self._Ad, self._Bd = zoh(A, B, dt_s)
         self.x = np.zeros(5)
 
     def reset(self, y0_m: float = 0.0) -> None:
