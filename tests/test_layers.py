@@ -55,6 +55,8 @@ def test_the_contract_is_kept() -> None:
         ("vehicle_sim/actuator.py", "import gateway.control_law", "Layers"),
         ("gateway/controller.py", "import controller_design.design", "design toolchain"),
         ("gateway/controller.py", "import control", "design toolchain"),
+        ("vehicle_sim/plant.py", "import scipy.linalg", "node path"),
+        ("dbc/codec.py", "import matplotlib", "node path"),
     ],
 )
 def test_an_import_against_the_layers_fails(
