@@ -1,26 +1,45 @@
-"""``rda replay LOG``: re-run the gateway on a logged lock-step run and check bit-exactness."""
+"""``rda replay LOG [LOG ...]``: re-run the gateway on logged runs.
+
+A lock-step log is replayed bit-exactly (:mod:`rda.replay`); a wall-clock log open loop on a
+100 Hz grid in the log's time (:mod:`rda.open_loop`). Several logs run in parallel.
+"""
 
 from __future__ import annotations
 
 import argparse
+import sys
 from pathlib import Path
 from typing import Any
 
 from rda.choices import method_names
+from rda_base.errors import UsageError
+
+DEG_PER_RAD = 57.29577951308232
 
 
 def add_subparser(sub: Any) -> None:
     p = sub.add_parser(
         "replay",
-        help="feed a logged run's inputs through the gateway; check outputs are bit-exact",
+        help="feed logged runs through the gateway: lock-step logs bit-exactly, wall-clock "
+        "logs open loop",
         description=(
-            "Feed the input frames of a lock-step log (rda run --clock sync, or candump -L of "
-            "one) through the gateway's own logic, and compare every GatewayCorrection and "
-            "GatewayStatus it produces, byte for byte, with the logged ones. Prints each "
-            "mismatch; exits 1 if there is any."
+            "Feed the input frames of logged runs through the gateway's own code.\n\n"
+            "A lock-step log (rda run --clock sync, or candump -L of one) is checked byte for "
+            "byte: every GatewayCorrection and GatewayStatus it produces must equal the logged "
+            "one. Prints each mismatch; exits 1 if there is any.\n\n"
+            "A wall-clock log (rda run --clock wall, or a test bench's candump; no SimSync "
+            "frames) is replayed open loop: the gateway's cycle runs on a 100 Hz grid in the "
+            "log's time, in phase with the logged corrections, latching each input frame at its "
+            "logged time, as fast as it can. --out writes what it would have sent; --compare "
+            "sets its corrections against the logged ones (a pair has 'the same inputs' when "
+            "both gateways latched the same input frames; while every cycle so far did, the "
+            "corrections must be identical).\n\n"
+            "Several logs run in parallel on the local cores, or on a Dask cluster with "
+            "--scheduler (needs the 'scale' extra)."
         ),
+        formatter_class=argparse.RawDescriptionHelpFormatter,
     )
-    p.add_argument("log", type=Path, help="the log file (candump .log, .asc, .blf, ...)")
+    p.add_argument("log", type=Path, nargs="+", help="log files (candump .log, .asc, .blf, ...)")
     p.add_argument(
         "--method",
         choices=method_names(),
@@ -30,6 +49,31 @@ def add_subparser(sub: Any) -> None:
     p.add_argument("--controller", type=Path, help="controller JSON (default: packaged bank)")
     p.add_argument("--dbc", type=Path, help="DBC file (default: the packaged dbc/rda.dbc)")
     p.add_argument("--max-report", type=int, default=10, help="mismatches to print (default 10)")
+    p.add_argument(
+        "--out",
+        type=Path,
+        metavar="DIR",
+        help="wall-clock logs: write DIR/NAME.replay.log (the log with the recorded gateway's "
+        "frames replaced by the replayed ones, candump format) and DIR/NAME.replay.csv (the "
+        "columns of 'rda report')",
+    )
+    p.add_argument(
+        "--compare",
+        action="store_true",
+        help="wall-clock logs: report the replayed corrections against the logged ones",
+    )
+    p.add_argument(
+        "--workers",
+        type=int,
+        metavar="N",
+        help="local processes for several logs (default: one per core)",
+    )
+    p.add_argument(
+        "--scheduler",
+        metavar="ADDRESS",
+        help="run the logs on the Dask scheduler at ADDRESS (e.g. tcp://127.0.0.1:8786) "
+        "instead of local processes",
+    )
     p.set_defaults(func=run)
 
 
@@ -41,15 +85,12 @@ def _fmt(codec: Any, msg: Any) -> str:
     return f"{msg.arbitration_id:03X}#{bytes(msg.data).hex().upper()} {what}"
 
 
-def run(args: argparse.Namespace) -> int:
-    from dbc.codec import Codec, load_database
+def _bit_exact_single(args: argparse.Namespace, codec: Any, frames: list[Any]) -> int:
+    """One lock-step log: the detailed bit-exact report."""
     from gateway.control_law import Method
     from gateway.controller import load_bank
-    from rda.logs import read_log
     from rda.replay import replay
 
-    codec = Codec(load_database(args.dbc)) if args.dbc else Codec.default()
-    frames = read_log(args.log)
     result = replay(frames, codec, load_bank(args.controller), Method(args.method))
     for mm in result.mismatches[: args.max_report]:
         print(f"mismatch #{mm.index} (cycle {mm.cycle}):")
@@ -63,3 +104,74 @@ def run(args: argparse.Namespace) -> int:
         f"{verdict}"
     )
     return 0 if result.ok else 1
+
+
+def format_result(result: Any) -> str:
+    """One or two lines for one replayed log."""
+    if result.kind == "sync":
+        verdict = "bit-exact" if result.bit_exact else f"{result.mismatches} MISMATCHES"
+        return (
+            f"{result.name}: lock step, {result.mode_cycles['cycles']} cycles, compared "
+            f"{result.compared_frames} gateway frames: {verdict}"
+        )
+    modes = ", ".join(f"{k} {v}" for k, v in result.mode_cycles.items())
+    line = f"{result.name}: open loop, {len(result.cycles)} cycles ({modes})"
+    c = result.comparison
+    if c is not None:
+        line += (
+            f"\n  compared {c.paired} logged corrections: {c.identical} identical; "
+            f"{c.same_inputs} with the same inputs, {c.identical_same_inputs} of them identical; "
+            f"the first {c.same_history} in step ({c.mismatched_in_history} differ); max diff "
+            f"{c.max_abs_diff_rad * DEG_PER_RAD:.4f} deg, with the same inputs "
+            f"{c.max_abs_diff_same_inputs_rad * DEG_PER_RAD:.4f} deg (peak "
+            f"{c.peak_logged_rad * DEG_PER_RAD:.3f} deg); ACTIVE cycles logged "
+            f"{c.logged_active}, replayed {c.replayed_active}"
+        )
+    return line
+
+
+def run(args: argparse.Namespace) -> int:
+    from dbc.codec import Codec, load_database
+
+    if args.workers is not None and args.workers < 1:
+        raise UsageError(f"expected --workers >= 1, but got {args.workers}")
+    if args.out is not None and not args.out.is_dir():
+        raise UsageError(f"--out: folder {args.out} does not exist")
+    codec = Codec(load_database(args.dbc)) if args.dbc else Codec.default()
+    wall_options = args.out is not None or args.compare or args.scheduler is not None
+    if len(args.log) == 1 and not wall_options:
+        from dbc.codec import SimSync
+        from rda.logs import read_log
+
+        frames = read_log(args.log[0])
+        sync_id = codec.frame_id(SimSync)
+        if any(m.arbitration_id == sync_id for m in frames):
+            return _bit_exact_single(args, codec, frames)
+    from rda.open_loop import LogJob, ReplayOptions, replay_many, write_outputs
+
+    jobs = [LogJob.from_path(p) for p in args.log]
+    options = ReplayOptions(
+        method=args.method,
+        controller=str(args.controller) if args.controller else None,
+        dbc=str(args.dbc) if args.dbc else None,
+    )
+    done = [0]
+
+    def progress(result: Any) -> None:
+        done[0] += 1
+        if len(jobs) > 1:
+            print(f"[{done[0]}/{len(jobs)}] {result.name}", file=sys.stderr, flush=True)
+
+    results = replay_many(
+        jobs, options, with_compare=args.compare, workers=args.workers,
+        scheduler=args.scheduler, progress=progress,
+    )  # fmt: skip
+    status = 0
+    for result in results:
+        print(format_result(result))
+        if result.kind == "sync":
+            status = status if result.bit_exact else 1
+        elif args.out is not None:
+            log_path, csv_path = write_outputs(result, args.out, codec)
+            print(f"  wrote {log_path} and {csv_path}")
+    return status

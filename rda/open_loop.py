@@ -1,0 +1,446 @@
+"""Open-loop replay of a recorded wall-clock drive (openpilot's process replay, for our ECU).
+
+A wall-clock log (``rda run --clock wall``, or candump of a test bench's drive) has no
+SimSync frames: the gateway that recorded it ran on its own monotonic clock. This module runs
+the gateway's own code over the log's input frames, exactly as the live node does it
+(:meth:`gateway.node.GatewayNode.on_frame` per received frame, :meth:`GatewayNode.cycle` per
+period), but with a fake clock: as fast as it can, and open loop (the corrections it computes
+do not reach the car; the car's frames are the recorded ones).
+
+The grid
+    Cycle ``k`` runs at log time ``t_k = t0 + k * period`` (100 Hz). It latches every input
+    frame stamped before ``t_k``, with its log timestamp as its receive time, so the input
+    timeouts see the recorded ages. ``t0`` puts the grid in phase with the recorded gateway:
+    the median phase of its logged corrections (a correction is logged right after the cycle
+    that made it). A log without corrections starts its grid at its first frame.
+
+Comparing (:func:`compare`)
+    Each logged correction is paired with the replayed cycle of its grid period (a live cycle
+    runs at its deadline or later, so a late one keeps its own period). Its inputs are
+    "the same" when the latest frame of each input stamped before the logged correction is
+    the latest one stamped before the replayed cycle: the two gateways latched the same frames.
+    The live gateway's cycle instants jitter (wake-up latency, load), so a frame that arrived
+    close to a deadline can fall on either side: then, and from then on while the law's
+    states remember it, the two differ. While every cycle so far latched the same frames
+    (:attr:`Comparison.same_history`) the corrections are the same bit for bit: the same code
+    on the same inputs.
+
+Parallel: :func:`replay_many` runs several logs on local cores (``ProcessPoolExecutor``) or on
+a Dask cluster (``scheduler``: the ``distributed`` package, the ``scale`` extra). A task
+carries the log's bytes, not its path, so a worker needs no shared file system.
+"""
+
+from __future__ import annotations
+
+import bisect
+import math
+import os
+import tempfile
+from collections.abc import Callable, Sequence
+from concurrent.futures import ProcessPoolExecutor
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import can
+
+from dbc.codec import Codec, GatewayCorrection, GatewayMode, GatewayStatus, SimSync
+from gateway.inputs import INPUT_TYPES
+from rda_base.errors import LogError, UsageError
+
+__all__ = [
+    "Comparison",
+    "LogJob",
+    "OpenLoopResult",
+    "ReplayOptions",
+    "compare",
+    "open_loop",
+    "replay_job",
+    "replay_many",
+]
+
+#: pairing a logged correction with its cycle: one stamped up to this fraction of a period
+#: before the grid point still belongs to it (the grid is at the *median* live phase)
+_EARLY_FRACTION = 0.1
+#: a frame as plain data (picklable, small): (timestamp, arbitration_id, data)
+RawFrame = tuple[float, int, bytes]
+
+
+@dataclass(frozen=True)
+class ReplayOptions:
+    """What the replayed gateway runs: the method and controller bank of the recorded one."""
+
+    method: str = "proposed"
+    controller: str | None = None  #: controller bank JSON (None: the packaged bank)
+    dbc: str | None = None  #: DBC file (None: the packaged one)
+
+
+@dataclass(frozen=True)
+class CycleRecord:
+    """One replayed cycle."""
+
+    t_s: float  #: log time of the cycle
+    correction_rad: float  #: as sent on the wire (decoded back, so CAN-quantised)
+    active: bool  #: ``GWC_Active``
+    mode: GatewayMode
+    latched: tuple[int, ...]  #: log index of the latest input frame of each type, -1: none
+
+
+@dataclass
+class Comparison:
+    """The replayed corrections against the logged ones (see the module docstring).
+
+    Angles in rad. ``*_active`` counts are cycles whose correction is non-zero with
+    ``GWC_Active = 1`` (the gateway's ACTIVE mode).
+    """
+
+    paired: int = 0  #: logged corrections paired with a replayed cycle
+    same_inputs: int = 0  #: ... of which latched the same input frames
+    same_history: int = 0  #: leading pairs whose every cycle so far latched the same frames
+    identical: int = 0  #: pairs with bit-identical corrections
+    identical_same_inputs: int = 0  #: ... among those with the same inputs
+    mismatched_in_history: int = 0  #: different corrections within ``same_history`` (a bug)
+    max_abs_diff_rad: float = 0.0
+    max_abs_diff_same_inputs_rad: float = 0.0
+    peak_logged_rad: float = 0.0  #: the largest logged correction, for scale
+    logged_active: int = 0
+    replayed_active: int = 0
+
+    def as_dict(self) -> dict[str, Any]:
+        return dict(self.__dict__)
+
+
+@dataclass
+class OpenLoopResult:
+    """A replayed log: per-cycle records, the frames the gateway would have sent, and the log
+    with the recorded gateway's frames replaced by those (``merged``, time-ordered)."""
+
+    name: str
+    kind: str  #: "wall" (open loop) or "sync" (lock-step, bit-exact check)
+    cycles: list[CycleRecord] = field(default_factory=list)
+    sent: list[RawFrame] = field(default_factory=list)
+    merged: list[RawFrame] = field(default_factory=list)
+    mode_cycles: dict[str, int] = field(default_factory=dict)
+    comparison: Comparison | None = None
+    #: lock-step logs: the bit-exact replay's verdict
+    bit_exact: bool | None = None
+    compared_frames: int = 0
+    mismatches: int = 0
+    grid_t0_s: float = math.nan
+
+
+def _raw(msg: can.Message) -> RawFrame:
+    return (float(msg.timestamp), int(msg.arbitration_id), bytes(msg.data))
+
+
+def _message(raw: RawFrame) -> can.Message:
+    ts, fid, data = raw
+    return can.Message(timestamp=ts, arbitration_id=fid, data=data, is_extended_id=False)
+
+
+def _grid_t0(correction_times: Sequence[float], period_s: float) -> float | None:
+    """The grid origin in phase with the logged corrections: the first one's time moved by
+    the median phase of all of them (robust to a few late cycles)."""
+    if not correction_times:
+        return None
+    first = correction_times[0]
+    residuals = sorted(
+        (t - first) - round((t - first) / period_s) * period_s for t in correction_times
+    )
+    return first + residuals[len(residuals) // 2]
+
+
+def open_loop(
+    frames: Sequence[can.Message],
+    codec: Codec,
+    options: ReplayOptions = ReplayOptions(),  # noqa: B008  # frozen: a safe default
+    name: str = "log",
+) -> OpenLoopResult:
+    """Run the gateway open loop over a wall-clock log's input frames on a 100 Hz grid.
+
+    Raises
+    ------
+    LogError
+        The log is a lock-step one (it has SimSync frames), or holds no input frames.
+    """
+    from gateway.node import build_gateway
+    from timing.clock import FakeClock
+
+    sync_id = codec.frame_id(SimSync)
+    corr_id = codec.frame_id(GatewayCorrection)
+    status_id = codec.frame_id(GatewayStatus)
+    input_ids = [codec.frame_id(t) for t in INPUT_TYPES]
+    if any(m.arbitration_id == sync_id for m in frames):
+        raise LogError(f"{name}: has SimSync frames: a lock-step log, replayed bit-exactly")
+    ordered = sorted(frames, key=lambda m: m.timestamp)  # stable: log order within a stamp
+    inputs = [(i, m) for i, m in enumerate(ordered) if m.arbitration_id in input_ids]
+    if not inputs:
+        raise LogError(
+            f"{name}: expected gateway input frames (IDs "
+            f"{', '.join(f'0x{i:03X}' for i in input_ids)}), but the log has none"
+        )
+    node = build_gateway(
+        None, codec, method=options.method, controller=options.controller, clock=FakeClock()
+    )
+    period = node.period_s
+    logged = [m.timestamp for m in ordered if m.arbitration_id == corr_id]
+    t0 = _grid_t0(logged, period)
+    if t0 is None:
+        t0 = ordered[0].timestamp
+    t_end = max(logged[-1] if logged else -math.inf, inputs[-1][1].timestamp)
+    result = OpenLoopResult(name=name, kind="wall", grid_t0_s=t0)
+    latest = dict.fromkeys(input_ids, -1)
+    sent: list[RawFrame] = []
+    j = 0
+    k = 0
+    while True:
+        t_k = t0 + k * period
+        if t_k > t_end + 1e-9:
+            break
+        while j < len(inputs) and inputs[j][1].timestamp < t_k:
+            index, msg = inputs[j]
+            node.on_frame(msg, msg.timestamp)
+            latest[msg.arbitration_id] = index
+            j += 1
+        out = node.cycle(t_k)
+        correction = codec.decode(out[0])
+        assert correction is not None and isinstance(correction.frame, GatewayCorrection)
+        result.cycles.append(
+            CycleRecord(
+                t_k,
+                correction.frame.delta_correction_rad,
+                correction.frame.active,
+                node.mode,
+                tuple(latest[fid] for fid in input_ids),
+            )
+        )
+        sent.extend((t_k, m.arbitration_id, bytes(m.data)) for m in out)
+        k += 1
+    t_last = t0 + (k - 1) * period
+    sent.extend((t_last, m.arbitration_id, bytes(m.data)) for m in node.shutdown_frames(t_last))
+    result.sent = sent
+    result.mode_cycles = {m.name: n for m, n in node.mode_cycles.items() if n}
+    others = [_raw(m) for m in ordered if m.arbitration_id not in (corr_id, status_id)]
+    result.merged = sorted(others + sent, key=lambda f: f[0])
+    return result
+
+
+def _is_active(correction_rad: float, active: bool) -> bool:
+    return active and correction_rad != 0.0
+
+
+def compare(
+    frames: Sequence[can.Message], result: OpenLoopResult, codec: Codec
+) -> Comparison:
+    """The replayed corrections against the logged ones (see the module docstring)."""
+    corr_id = codec.frame_id(GatewayCorrection)
+    input_ids = [codec.frame_id(t) for t in INPUT_TYPES]
+    ordered = sorted(frames, key=lambda m: m.timestamp)
+    stamps: dict[int, list[float]] = {fid: [] for fid in input_ids}
+    indexes: dict[int, list[int]] = {fid: [] for fid in input_ids}
+    for i, m in enumerate(ordered):
+        if m.arbitration_id in stamps:
+            stamps[m.arbitration_id].append(m.timestamp)
+            indexes[m.arbitration_id].append(i)
+
+    def latched_before(t_s: float) -> tuple[int, ...]:
+        out = []
+        for fid in input_ids:
+            n = bisect.bisect_left(stamps[fid], t_s)
+            out.append(indexes[fid][n - 1] if n else -1)
+        return tuple(out)
+
+    cmp = Comparison()
+    cycles = result.cycles
+    cmp.replayed_active = sum(_is_active(c.correction_rad, c.active) for c in cycles)
+    if not cycles:
+        return cmp
+    period = cycles[1].t_s - cycles[0].t_s if len(cycles) > 1 else 0.01
+    in_history = True
+    previous_k = -1
+    for m in ordered:
+        if m.arbitration_id != corr_id:
+            continue
+        dec = codec.decode(m)
+        if dec is None or not dec.ok or not isinstance(dec.frame, GatewayCorrection):
+            continue
+        logged = dec.frame
+        cmp.logged_active += _is_active(logged.delta_correction_rad, logged.active)
+        cmp.peak_logged_rad = max(cmp.peak_logged_rad, abs(logged.delta_correction_rad))
+        # The live cycle k runs at its deadline t_k or later (never much before: the grid is
+        # in phase with the typical cycle), so a late cycle still belongs to its own k.
+        k = math.floor((m.timestamp - result.grid_t0_s) / period + _EARLY_FRACTION)
+        if not 0 <= k < len(cycles):
+            in_history = False
+            continue
+        cycle = cycles[k]
+        cmp.paired += 1
+        same = latched_before(m.timestamp) == cycle.latched
+        # a skipped live cycle (an overrun) or a repeated pairing breaks the history too
+        in_history = in_history and same and k == previous_k + 1
+        previous_k = k
+        diff = abs(logged.delta_correction_rad - cycle.correction_rad)
+        equal = (logged.delta_correction_rad, logged.active) == (cycle.correction_rad, cycle.active)
+        cmp.max_abs_diff_rad = max(cmp.max_abs_diff_rad, diff)
+        cmp.identical += equal
+        if same:
+            cmp.same_inputs += 1
+            cmp.identical_same_inputs += equal
+            cmp.max_abs_diff_same_inputs_rad = max(cmp.max_abs_diff_same_inputs_rad, diff)
+        if in_history:
+            cmp.same_history += 1
+            cmp.mismatched_in_history += not equal
+    return cmp
+
+
+# ------------------------------------------------------------------------ many logs at once
+@dataclass(frozen=True)
+class LogJob:
+    """One log to replay, as data: its name, file suffix and bytes (a worker needs no
+    shared file system)."""
+
+    name: str
+    suffix: str
+    content: bytes
+
+    @classmethod
+    def from_path(cls, path: Path) -> LogJob:
+        if not path.is_file():
+            raise LogError(f"log file {path} does not exist")
+        return cls(str(path), path.suffix, path.read_bytes())
+
+
+def _read_job(job: LogJob) -> list[can.Message]:
+    from rda.logs import read_log
+
+    fd, tmp = tempfile.mkstemp(suffix=job.suffix or ".log")
+    try:
+        with os.fdopen(fd, "wb") as fh:
+            fh.write(job.content)
+        try:
+            return read_log(tmp)
+        except LogError as exc:
+            raise LogError(str(exc).replace(tmp, job.name)) from None
+    finally:
+        os.unlink(tmp)
+
+
+def replay_job(job: LogJob, options: ReplayOptions, with_compare: bool) -> OpenLoopResult:
+    """Replay one log, whatever its clock: a wall-clock log open loop (and compared with
+    its corrections if ``with_compare``), a lock-step log bit-exactly (:mod:`rda.replay`).
+    The task a local process or a Dask worker runs."""
+    from dbc.codec import load_database
+
+    codec = Codec(load_database(options.dbc)) if options.dbc else Codec.default()
+    frames = _read_job(job)
+    sync_id = codec.frame_id(SimSync)
+    if any(m.arbitration_id == sync_id for m in frames):
+        from gateway.control_law import Method
+        from gateway.controller import load_bank
+        from rda.replay import replay
+
+        exact = replay(frames, codec, load_bank(options.controller), Method(options.method))
+        return OpenLoopResult(
+            name=job.name,
+            kind="sync",
+            bit_exact=exact.ok,
+            compared_frames=exact.compared,
+            mismatches=len(exact.mismatches),
+            mode_cycles={"cycles": exact.cycles},
+        )
+    result = open_loop(frames, codec, options, job.name)
+    if with_compare:
+        result.comparison = compare(frames, result, codec)
+    return result
+
+
+def replay_many(
+    jobs: Sequence[LogJob],
+    options: ReplayOptions,
+    *,
+    with_compare: bool = False,
+    workers: int | None = None,
+    scheduler: str | None = None,
+    progress: Callable[[OpenLoopResult], None] | None = None,
+) -> list[OpenLoopResult]:
+    """Replay ``jobs`` in parallel; the results in the order of ``jobs``.
+
+    ``scheduler``: a Dask scheduler address (``tcp://127.0.0.1:8786``) to run on; else local
+    processes, ``workers`` of them (default: one per core, at most one per log; one log runs
+    in this process).
+
+    Raises
+    ------
+    UsageError
+        ``scheduler`` is given but the ``distributed`` package is not installed, or cannot
+        be reached.
+    """
+    if scheduler is not None:
+        return _on_dask(jobs, options, with_compare, scheduler, progress)
+    n = min(len(jobs), workers or os.cpu_count() or 1)
+    if n <= 1:
+        results = []
+        for job in jobs:
+            results.append(replay_job(job, options, with_compare))
+            if progress:
+                progress(results[-1])
+        return results
+    with ProcessPoolExecutor(max_workers=n) as pool:
+        futures = [pool.submit(replay_job, job, options, with_compare) for job in jobs]
+        out = []
+        for fut in futures:
+            out.append(fut.result())
+            if progress:
+                progress(out[-1])
+        return out
+
+
+def _on_dask(
+    jobs: Sequence[LogJob],
+    options: ReplayOptions,
+    with_compare: bool,
+    scheduler: str,
+    progress: Callable[[OpenLoopResult], None] | None,
+) -> list[OpenLoopResult]:
+    try:
+        from distributed import Client
+    except ImportError:
+        raise UsageError(
+            "--scheduler needs the 'distributed' package: pip install 'rda-gateway[scale]'"
+        ) from None
+    try:
+        client = Client(scheduler, timeout=10)
+    except (OSError, TimeoutError) as exc:
+        raise UsageError(f"cannot reach the Dask scheduler at {scheduler}: {exc}") from None
+    try:
+        futures = [
+            client.submit(replay_job, job, options, with_compare, pure=False) for job in jobs
+        ]
+        out = []
+        for fut in futures:
+            out.append(fut.result())
+            if progress:
+                progress(out[-1])
+        return out
+    finally:
+        client.close()
+
+
+def write_outputs(result: OpenLoopResult, out_dir: Path, codec: Codec) -> tuple[Path, Path]:
+    """``OUT/STEM.replay.log`` (the log, the gateway's frames replaced by the replayed ones)
+    and ``OUT/STEM.replay.csv`` (what ``rda report`` makes of it)."""
+    from rda.logs import decode_log
+
+    stem = Path(result.name).stem
+    log_path = out_dir / f"{stem}.replay.log"
+    csv_path = out_dir / f"{stem}.replay.csv"
+    messages = [_message(f) for f in result.merged]
+    writer = can.Logger(str(log_path), channel="replay")
+    try:
+        for msg in messages:
+            writer.on_message_received(msg)
+    finally:
+        writer.stop()
+    trace, _ = decode_log(messages, codec)
+    trace.write_csv(csv_path)
+    return log_path, csv_path
