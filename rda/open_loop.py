@@ -126,7 +126,7 @@ class OpenLoopResult:
     bit_exact: bool | None = None
     compared_frames: int = 0
     mismatches: int = 0
-    grid_t0_s: float = math.nan
+    grid_t0_s: float | None = None  #: the grid's origin (log time), open loop only
 
 
 def _raw(msg: can.Message) -> RawFrame:
@@ -153,7 +153,7 @@ def _grid_t0(correction_times: Sequence[float], period_s: float) -> float | None
 def open_loop(
     frames: Sequence[can.Message],
     codec: Codec,
-    options: ReplayOptions = ReplayOptions(),  # noqa: B008  # frozen: a safe default
+    options: ReplayOptions = ReplayOptions(),  # frozen: a safe default
     name: str = "log",
 ) -> OpenLoopResult:
     """Run the gateway open loop over a wall-clock log's input frames on a 100 Hz grid.
@@ -214,9 +214,10 @@ def open_loop(
                 tuple(latest[fid] for fid in input_ids),
             )
         )
-        sent.extend((t_k, m.arbitration_id, bytes(m.data)) for m in out)
+        # stamped to the microsecond, as a candump log keeps them
+        sent.extend((round(t_k, 6), m.arbitration_id, bytes(m.data)) for m in out)
         k += 1
-    t_last = t0 + (k - 1) * period
+    t_last = round(t0 + (k - 1) * period, 6)
     sent.extend((t_last, m.arbitration_id, bytes(m.data)) for m in node.shutdown_frames(t_last))
     result.sent = sent
     result.mode_cycles = {m.name: n for m, n in node.mode_cycles.items() if n}
@@ -227,6 +228,21 @@ def open_loop(
 
 def _is_active(correction_rad: float, active: bool) -> bool:
     return active and correction_rad != 0.0
+
+
+def _last_words(ordered: Sequence[can.Message], codec: Codec) -> can.Message | None:
+    """The logged gateway's zero correction on shutdown (followed by a status with mode OFF),
+    which answers no cycle; None if the log has none."""
+    corr_id = codec.frame_id(GatewayCorrection)
+    status_id = codec.frame_id(GatewayStatus)
+    last = next((m for m in reversed(ordered) if m.arbitration_id == corr_id), None)
+    status = next((m for m in reversed(ordered) if m.arbitration_id == status_id), None)
+    if last is None or status is None or status.timestamp < last.timestamp:
+        return None
+    dec = codec.decode(status)
+    if dec is None or not isinstance(dec.frame, GatewayStatus) or dec.frame.mode != GatewayMode.OFF:
+        return None
+    return last
 
 
 def compare(
@@ -252,14 +268,16 @@ def compare(
 
     cmp = Comparison()
     cycles = result.cycles
+    t0 = result.grid_t0_s
     cmp.replayed_active = sum(_is_active(c.correction_rad, c.active) for c in cycles)
-    if not cycles:
+    if not cycles or t0 is None:
         return cmp
     period = cycles[1].t_s - cycles[0].t_s if len(cycles) > 1 else 0.01
     in_history = True
     previous_k = -1
+    last_words = _last_words(ordered, codec)
     for m in ordered:
-        if m.arbitration_id != corr_id:
+        if m.arbitration_id != corr_id or m is last_words:
             continue
         dec = codec.decode(m)
         if dec is None or not dec.ok or not isinstance(dec.frame, GatewayCorrection):
@@ -269,7 +287,7 @@ def compare(
         cmp.peak_logged_rad = max(cmp.peak_logged_rad, abs(logged.delta_correction_rad))
         # The live cycle k runs at its deadline t_k or later (never much before: the grid is
         # in phase with the typical cycle), so a late cycle still belongs to its own k.
-        k = math.floor((m.timestamp - result.grid_t0_s) / period + _EARLY_FRACTION)
+        k = math.floor((m.timestamp - t0) / period + _EARLY_FRACTION)
         if not 0 <= k < len(cycles):
             in_history = False
             continue
@@ -409,7 +427,7 @@ def _on_dask(
             "--scheduler needs the 'distributed' package: pip install 'rda-gateway[scale]'"
         ) from None
     try:
-        client = Client(scheduler, timeout=10)
+        client = Client(scheduler, timeout=10)  # type: ignore[no-untyped-call]
     except (OSError, TimeoutError) as exc:
         raise UsageError(f"cannot reach the Dask scheduler at {scheduler}: {exc}") from None
     try:
@@ -423,7 +441,7 @@ def _on_dask(
                 progress(out[-1])
         return out
     finally:
-        client.close()
+        client.close()  # type: ignore[no-untyped-call]
 
 
 def write_outputs(result: OpenLoopResult, out_dir: Path, codec: Codec) -> tuple[Path, Path]:

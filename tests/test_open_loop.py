@@ -1,0 +1,262 @@
+"""Open-loop replay of wall-clock logs (``rda replay`` on a log without SimSync frames).
+
+What "agrees with the run that recorded it" means here, precisely (see :mod:`rda.open_loop`):
+each logged correction is paired with the replayed cycle of its grid period. The pair has the
+*same inputs* when the latest frame of each input stamped before the logged correction is the
+latest one the replayed cycle latched. While every pair so far had the same inputs and the live
+gateway skipped no cycle (``same_history``), the corrections must be bit-identical: that is the
+deterministic claim, asserted exactly. How long that lasts depends on the live run's jitter, so
+beyond it only counts are compared, with tolerances, never timings.
+"""
+
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+
+import can
+import pytest
+
+from dbc.codec import Codec, GatewayCorrection, GatewayStatus, SimSync
+from gateway.inputs import INPUT_TYPES
+from rda.logs import read_log
+from rda.open_loop import LogJob, ReplayOptions, compare, open_loop, replay_many
+from tests.cli_util import assert_usage_error, rda
+
+PERIOD_S = 0.01
+
+
+def _write_log(frames: list[can.Message], path: Path) -> Path:
+    writer = can.Logger(str(path), channel="test")
+    try:
+        for m in frames:
+            writer.on_message_received(m)
+    finally:
+        writer.stop()
+    return path
+
+
+@pytest.fixture(scope="module")
+def wall_log(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """A real-time run of both nodes in one process (python-can's virtual bus)."""
+    log = tmp_path_factory.mktemp("wall") / "fig2-wall.log"
+    out = rda(
+        "run", "--clock", "wall", "--transport", "virtual", "--scenario", "fig2",
+        "--duration", "4", "--log", str(log), "--quiet",
+    )  # fmt: skip
+    assert out.returncode == 0, out.stderr
+    return log
+
+
+@pytest.fixture(scope="module")
+def sync_log(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    log = tmp_path_factory.mktemp("sync") / "fig2-sync.log"
+    out = rda(
+        "run", "--transport", "virtual", "--scenario", "fig2", "--log", str(log), "--quiet"
+    )
+    assert out.returncode == 0, out.stderr
+    return log
+
+
+def retimed_as_wall_clock(frames: list[can.Message], codec: Codec) -> list[can.Message]:
+    """A lock-step log as a perfectly regular wall-clock one: cycle k's inputs 1 ms before
+    ``k * period``, its correction (and status) 0.2 ms after; SimSync and the hellos dropped."""
+    sync_id = codec.frame_id(SimSync)
+    out_ids = {codec.frame_id(GatewayCorrection), codec.frame_id(GatewayStatus)}
+    k = -1
+    offset_us = 0
+    retimed = []
+    for m in frames:
+        fid = m.arbitration_id
+        if fid == sync_id:
+            k += 1
+            offset_us = 0
+            continue
+        offset_us += 1
+        if fid in out_ids:
+            if k < 0:
+                continue  # a hello before the first sync
+            t = k * PERIOD_S + 2e-4 + offset_us * 1e-6
+        else:
+            t = (k + 1) * PERIOD_S - 1e-3 + offset_us * 1e-6
+        retimed.append(
+            can.Message(timestamp=100.0 + t, arbitration_id=fid, data=m.data, is_extended_id=False)
+        )
+    return retimed
+
+
+def test_a_regular_wall_clock_log_replays_identically(sync_log: Path) -> None:
+    """The same inputs at every cycle: every correction identical, open loop."""
+    codec = Codec.default()
+    frames = retimed_as_wall_clock(read_log(sync_log), codec)
+    result = open_loop(frames, codec)
+    cmp = compare(frames, result, codec)
+    assert cmp.paired == 600  # fig2: 6 s
+    assert cmp.same_inputs == cmp.same_history == cmp.identical == cmp.paired
+    assert cmp.mismatched_in_history == 0 and cmp.max_abs_diff_rad == 0.0
+    assert cmp.logged_active == cmp.replayed_active > 400
+
+
+def test_a_wrong_method_is_seen(sync_log: Path) -> None:
+    codec = Codec.default()
+    frames = retimed_as_wall_clock(read_log(sync_log), codec)
+    cmp = compare(frames, open_loop(frames, codec, ReplayOptions(method="direct")), codec)
+    assert cmp.mismatched_in_history > 0 and cmp.identical < cmp.paired
+
+
+def test_a_late_cycle_breaks_the_history_only_from_there(sync_log: Path) -> None:
+    """Cycle 300's inputs arrive 1 ms after its grid point and the live cycle ran 3 ms late
+    and saw them; the replay on the grid did not. The pairs before it stay in step."""
+    codec = Codec.default()
+    frames = retimed_as_wall_clock(read_log(sync_log), codec)
+    input_ids = {codec.frame_id(t) for t in INPUT_TYPES}
+    t_cut = 100.0 + 300 * PERIOD_S
+    for m in frames:
+        if m.arbitration_id in input_ids and t_cut - 2e-3 < m.timestamp < t_cut:
+            m.timestamp += 2e-3  # 1 ms after the grid point
+        elif m.arbitration_id not in input_ids and t_cut < m.timestamp < t_cut + 1e-3:
+            m.timestamp += 3e-3  # the live cycle, late
+    frames.sort(key=lambda m: m.timestamp)
+    cmp = compare(frames, open_loop(frames, codec), codec)
+    assert cmp.same_history == 300
+    assert cmp.mismatched_in_history == 0
+    assert cmp.same_inputs == cmp.paired - 1  # only cycle 300 latched other frames
+
+
+def test_a_wall_clock_run_replays_in_step_with_its_recording(
+    wall_log: Path, tmp_path: Path
+) -> None:
+    out = rda("replay", str(wall_log), "--compare", "--out", str(tmp_path))
+    assert out.returncode == 0, out.stderr
+    assert "open loop" in out.stdout and "compared" in out.stdout
+    codec = Codec.default()
+    frames = read_log(wall_log)
+    result = open_loop(frames, codec)
+    cmp = compare(frames, result, codec)
+    assert cmp.paired >= 350  # ~4 s at 100 Hz
+    assert cmp.same_history >= 1
+    assert cmp.mismatched_in_history == 0  # in step: bit-identical
+    # beyond the first jitter: counts agree within tolerance (not timings)
+    assert abs(cmp.logged_active - cmp.replayed_active) <= max(10, 0.1 * cmp.logged_active)
+    assert cmp.logged_active > 100
+    # the outputs: a candump log that `rda report` reads, and its CSV
+    replay_log = tmp_path / "fig2-wall.replay.log"
+    csv = tmp_path / "fig2-wall.replay.csv"
+    assert replay_log.is_file() and csv.is_file()
+    report = rda("report", str(replay_log), "--csv", str(tmp_path / "again.csv"))
+    assert report.returncode == 0, report.stderr
+    assert (tmp_path / "again.csv").read_text() == csv.read_text()
+    n_corrections = sum(
+        1 for m in read_log(replay_log) if m.arbitration_id == codec.frame_id(GatewayCorrection)
+    )
+    assert n_corrections == len(result.cycles) + 1  # + the last zero correction
+
+
+def test_lock_step_and_wall_logs_together(sync_log: Path, wall_log: Path) -> None:
+    out = rda("replay", str(sync_log), str(wall_log), "--workers", "2")
+    assert out.returncode == 0, out.stdout + out.stderr
+    assert "lock step" in out.stdout and "bit-exact" in out.stdout and "open loop" in out.stdout
+
+
+def test_several_logs_locally_and_on_dask_give_identical_results(
+    sync_log: Path, wall_log: Path, tmp_path: Path
+) -> None:
+    distributed = pytest.importorskip("distributed")
+    codec = Codec.default()
+    other = tmp_path / "copy.log"
+    other.write_bytes(wall_log.read_bytes())
+    jobs = [LogJob.from_path(p) for p in (wall_log, sync_log, other)]
+    options = ReplayOptions()
+    serial = replay_many(jobs, options, with_compare=True, workers=1)
+    local = replay_many(jobs, options, with_compare=True, workers=2)
+    with distributed.LocalCluster(
+        n_workers=2, threads_per_worker=1, host="127.0.0.1", dashboard_address=None,
+        protocol="tcp", processes=True,
+    ) as cluster:  # fmt: skip
+        on_dask = replay_many(jobs, options, with_compare=True, scheduler=cluster.scheduler_address)
+    for a, b, c in zip(serial, local, on_dask, strict=True):
+        assert a == b == c
+    assert serial[1].kind == "sync" and serial[1].bit_exact
+    # the same log under another name replays the same
+    assert serial[0].cycles == serial[2].cycles and serial[0].sent == serial[2].sent
+    assert codec.frame_id(GatewayCorrection) in {f[1] for f in serial[0].sent}
+
+
+def test_bad_input_is_one_line(tmp_path: Path, wall_log: Path) -> None:
+    assert_usage_error(rda("replay", str(wall_log), "--out", str(tmp_path / "no")), "--out")
+    assert_usage_error(rda("replay", str(wall_log), "--workers", "0"), "--workers")
+    empty = _write_log(
+        [can.Message(timestamp=1.0, arbitration_id=0x510, data=bytes(8))], tmp_path / "e.log"
+    )
+    assert_usage_error(rda("replay", str(empty), "--compare"), "input frames")
+
+
+def _active_cycles(stats_path: Path) -> int:
+    import json
+
+    return int(json.loads(stats_path.read_text())["mode_cycles"]["ACTIVE"])
+
+
+@pytest.mark.slow
+def test_a_drive_played_with_can_player_into_a_wall_clock_gateway(
+    wall_log: Path, tmp_path: Path
+) -> None:
+    """python-can's own player puts the recorded car's frames on a hub, in real time; a
+    wall-clock ``rda gateway`` drives on them. Its ACTIVE cycles match the recording's, and
+    the offline replay of the same log agrees with both (counts, with a tolerance: real time)."""
+    from rda.remote_hub import RemoteHub
+
+    codec = Codec.default()
+    frames = read_log(wall_log)
+    input_ids = {codec.frame_id(t) for t in INPUT_TYPES}
+    car_only = _write_log([m for m in frames if m.arbitration_id in input_ids], tmp_path / "c.log")
+    offline = compare(frames, open_loop(frames, codec), codec)
+    stats = tmp_path / "gw.json"
+    recorded = tmp_path / "played.log"
+    seen = threading.Event()
+
+    class Seen(can.Listener):
+        def on_message_received(self, msg: can.Message) -> None:
+            seen.set()
+
+    with RemoteHub() as hub:
+        bus = can.Bus(**hub.bus_kwargs)
+        writer = can.Logger(str(recorded), channel="hub")
+        notifier = can.Notifier(bus, [writer, Seen()])
+        gateway = subprocess.Popen(
+            [sys.executable, "-m", "rda.cli", "gateway", "--clock", "wall", "--interface",
+             "remote", "--channel", hub.url, "--stats-json", str(stats)],
+            stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True,
+        )  # fmt: skip
+        try:
+            # the gateway is on the bus once its first frame arrives
+            assert seen.wait(60), "the gateway never came onto the bus"
+            player = subprocess.run(
+                [sys.executable, "-m", "can.player", "-i", "remote", "-c", hub.url,
+                 str(car_only)],
+                capture_output=True, text=True, timeout=120,
+            )  # fmt: skip
+            assert player.returncode == 0, player.stderr
+            time.sleep(0.1)
+        finally:
+            gateway.send_signal(signal.SIGINT)
+            _, err = gateway.communicate(timeout=30)
+            notifier.stop()
+            writer.stop()
+            bus.shutdown()
+    assert gateway.returncode == 0, err
+    live = _active_cycles(stats)
+    tolerance = max(10, 0.1 * offline.logged_active)
+    assert abs(live - offline.logged_active) <= tolerance, (live, offline.logged_active)
+    assert abs(live - offline.replayed_active) <= tolerance, (live, offline.replayed_active)
+    # and the live gateway's own recording replays in step with it
+    played = read_log(recorded)
+    cmp = compare(played, open_loop(played, codec), codec)
+    assert cmp.mismatched_in_history == 0
+    assert abs(cmp.replayed_active - live) <= tolerance
+    assert os.path.getsize(recorded) > 0
