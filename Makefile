@@ -37,7 +37,7 @@ hil: $(STAMP)
 	$(BIN)/python -m tools.hil --out $(OUT)/hil
 
 bench: $(STAMP)
-	$(BIN)/python benchmarks/bench_gateway.py
+	$(BIN)/rda bench
 
 clean:
 	rm -rf $(VENV) $(OUT)

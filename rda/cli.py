@@ -14,7 +14,9 @@ from collections.abc import Sequence
 from busnode.cli import ArgumentParser, dispatch
 
 #: subcommand modules, in the order ``rda --help`` lists them
-COMMANDS = ("simulate", "design", "vehicle", "gateway", "run", "replay", "report", "hil")
+COMMANDS = (
+    "simulate", "design", "vehicle", "gateway", "run", "replay", "report", "bench", "hil",
+)
 
 
 def build_parser() -> argparse.ArgumentParser:

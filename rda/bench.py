@@ -1,0 +1,441 @@
+"""``rda bench``: the project's performance figures, measured in one run, as one table.
+
+Each ``measure_*`` function measures one group of figures and returns plain numbers; the
+command (:mod:`rda.commands.bench`) runs them in turn and prints the table or JSON. Nothing
+here judges: the targets of issue 10 are printed next to the figures, and tests check only
+that the figures are there and consistent, never how fast this machine is.
+
+Figures (all from this process unless said):
+
+``cycle_us_p50``, ``cycle_us_p99``
+    The gateway's whole cycle, as :meth:`gateway.node.GatewayNode.run_wall` runs it: hand the
+    four latest inputs to ``on_frame`` (decode + E2E + latch), ``cycle`` (freshness, the law,
+    encode + E2E) and ``send`` to a bus (an in-memory :class:`can.BusABC` that keeps nothing).
+    Timed one cycle at a time.
+``codec_floor_us_p50``
+    That cycle's cantools calls alone: four ``Message.decode_simple`` and the correction's
+    ``Message.encode`` (plus the status every 10th cycle), on the same payloads.
+``lateness_us_p99``, ``bare_loop_lateness_us_p99``
+    How late each cycle of a 100 Hz loop on absolute deadlines (:class:`RateKeeper`) wakes:
+    the real gateway loop (:meth:`GatewayNode.run_wall`: drain, cycle, send) on a bus whose
+    inputs fall due every period (:class:`FeedBus`), and a bare loop that only sleeps to the
+    same deadlines, one after the other in the same run.
+``cycles_in_60_s``
+    Cycles the wall-clock gateway ran in 60 s of its clock (6000 when it never drifts nor
+    skips); ``cycles_seconds`` says how long it ran, if not 60 (then the key is null).
+``sync_speedup_inprocess``, ``sync_speedup_two_process``
+    Simulated over wall time of a lock-step run (:func:`rda.orchestrate.run`): both nodes in
+    this process on ``virtual``, and as two processes over the remote hub.
+``node_start_s``
+    From spawning ``rda gateway --clock sync`` on a hub until its first GatewayStatus hello
+    arrives: the whole start-up (interpreter, imports, DBC, controller bank, bus).
+"""
+
+from __future__ import annotations
+
+import math
+import statistics
+import sys
+import tempfile
+import threading
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import can
+
+from timing import GATEWAY_PERIOD_S
+
+__all__ = [
+    "CAMPAIGN_NOTE",
+    "KEYS",
+    "TARGETS",
+    "BenchConfig",
+    "FeedBus",
+    "NullBus",
+    "measure_cycle",
+    "measure_lateness",
+    "measure_law",
+    "measure_node_start",
+    "measure_sync_speedup",
+    "percentile",
+    "run_bench",
+]
+
+CAMPAIGN_NOTE = "not measured: rda campaign not built yet"
+
+#: every key of the table, in its order
+KEYS = (
+    "cycle_us_p50",
+    "cycle_us_p99",
+    "codec_floor_us_p50",
+    "cycle_over_codec_floor",
+    "lateness_us_p99",
+    "bare_loop_lateness_us_p99",
+    "lateness_ratio_p99",
+    "cycles_in_60_s",
+    "sync_speedup_inprocess",
+    "sync_speedup_two_process",
+    "campaign_vehicle_seconds_per_s",
+    "campaign_speedup_vs_python_control",
+    "node_start_s",
+)
+
+#: issue 10's targets on the project's 2-core machine: (comparison, value)
+TARGETS: dict[str, tuple[str, float]] = {
+    "cycle_us_p50": ("<=", 30.0),
+    "cycle_over_codec_floor": ("<=", 1.5),
+    "lateness_ratio_p99": ("<=", 1.5),
+    "cycles_in_60_s": ("6000 +-", 1.0),
+    "sync_speedup_inprocess": (">=", 100.0),
+    "sync_speedup_two_process": (">=", 10.0),
+    "campaign_speedup_vs_python_control": (">=", 500.0),
+    "node_start_s": ("<=", 1.0),
+}
+
+
+@dataclass(frozen=True)
+class BenchConfig:
+    """How much of each figure to measure (the defaults give the README's table)."""
+
+    cycles: int = 20_000  #: in-process gateway cycles timed
+    cycles_seconds: float = 60.0  #: wall-clock gateway run [s]
+    bare_seconds: float = 20.0  #: bare sleep loop on the same deadlines [s]
+    sync_runs: int = 3  #: lock-step runs per transport (median)
+    sync_scenario: str = "fig10"
+    sync_duration_s: float | None = None  #: simulated time of each (None: the scenario's)
+    start_runs: int = 3  #: node start-ups timed (median)
+
+
+def percentile(values: Sequence[float], q: float) -> float:
+    """The ``q``-th percentile (0..100) by linear interpolation, as numpy's default."""
+    if not values:
+        return math.nan
+    ordered = sorted(values)
+    pos = (len(ordered) - 1) * q / 100.0
+    lo = math.floor(pos)
+    hi = min(lo + 1, len(ordered) - 1)
+    return ordered[lo] + (ordered[hi] - ordered[lo]) * (pos - lo)
+
+
+class NullBus(can.BusABC):
+    """A bus that accepts every frame and keeps none: the cost of handing frames over."""
+
+    def __init__(self, channel: Any = None, **kwargs: Any) -> None:
+        super().__init__(channel=channel, **kwargs)
+        self.channel_info = "null"
+        self.sent = 0
+
+    def send(self, msg: can.Message, timeout: float | None = None) -> None:
+        self.sent += 1
+
+    def _recv_internal(self, timeout: float | None) -> tuple[can.Message | None, bool]:
+        return None, False
+
+
+def _input_frames(codec: Any, n: int) -> list[list[can.Message]]:
+    """``n`` cycles of the gateway's four inputs, encoded with running counters: the car
+    outside the safe limit, so the controller works every cycle."""
+    from dbc.codec import ActuatorState, ActuatorStatus, CameraLane, SteeringAngle, VehicleSpeed
+    from dbc.e2e import Counter
+
+    counters = [Counter() for _ in range(4)]
+    out = []
+    for i in range(n):
+        y = 4.0 + 0.5 * math.sin(0.01 * i)
+        frames = (
+            SteeringAngle(0.001),
+            CameraLane(y, 45.0),
+            VehicleSpeed(25.0),
+            ActuatorStatus(-0.002, ActuatorState.ACTIVE),
+        )
+        out.append([codec.encode(f, c.next()) for f, c in zip(frames, counters, strict=True)])
+    return out
+
+
+def measure_cycle(cycles: int) -> dict[str, float]:
+    """``cycle_us_p50/p99`` and ``codec_floor_us_p50`` (see the module docstring)."""
+    from dbc.codec import Codec, GatewayMode
+    from gateway.node import build_gateway
+    from timing.clock import FakeClock
+
+    codec = Codec.default()
+    bus = NullBus()
+    try:
+        node = build_gateway(bus, codec, clock=FakeClock())
+        per_cycle = _time_cycles(node, _input_frames(codec, 1024), cycles)
+    finally:
+        bus.shutdown()
+    assert node.mode_cycles[GatewayMode.ACTIVE] > 0, "the bench must exercise the law"
+    floor = _time_codec_floor(codec, _input_frames(codec, 1024), cycles, node.status_every)
+    return {
+        "cycle_us_p50": percentile(per_cycle, 50),
+        "cycle_us_p99": percentile(per_cycle, 99),
+        "codec_floor_us_p50": percentile(floor, 50),
+    }
+
+
+def _time_cycles(node: Any, pre: list[list[can.Message]], cycles: int) -> list[float]:
+    period = node.period_s
+    perf = time.perf_counter_ns
+    per_cycle: list[float] = []
+    warmup = min(200, cycles)
+    for i in range(cycles + warmup):
+        frames = pre[i % 1024]
+        t = i * period
+        t0 = perf()
+        for msg in frames:
+            node.on_frame(msg, t)
+        node.send(node.cycle(t))
+        dt = perf() - t0
+        if i >= warmup:
+            per_cycle.append(dt / 1000.0)
+    return per_cycle
+
+
+def _time_codec_floor(
+    codec: Any, pre: list[list[can.Message]], cycles: int, status_every: int
+) -> list[float]:
+    """The cantools floor: the cycle's decodes and encodes on the same payloads, alone."""
+    from dbc.codec import GatewayCorrection, GatewayStatus
+
+    perf = time.perf_counter_ns
+    warmup = min(200, cycles)
+    db = codec.database
+    decoders = [db.get_message_by_frame_id(m.arbitration_id).decode_simple for m in pre[0]]
+    corr = db.get_message_by_name("GatewayCorrection")
+    status = db.get_message_by_name("GatewayStatus")
+    corr_signals = {s.name: 0 for s in corr.signals}
+    status_signals = {s.name: 0 for s in status.signals}
+    floor: list[float] = []
+    assert codec.frame_id(GatewayCorrection) == corr.frame_id
+    assert codec.frame_id(GatewayStatus) == status.frame_id
+    for i in range(cycles + warmup):
+        payloads = [bytes(m.data) for m in pre[i % 1024]]
+        t0 = perf()
+        for decode, payload in zip(decoders, payloads, strict=True):
+            decode(payload, decode_choices=False)
+        corr.encode(corr_signals, scaling=True, strict=False)
+        if i % status_every == 0:
+            status.encode(status_signals, scaling=True, strict=False)
+        dt = perf() - t0
+        if i >= warmup:
+            floor.append(dt / 1000.0)
+    return floor
+
+
+class _RecordingClock:
+    """The monotonic clock, recording how late each ``sleep_until`` returned."""
+
+    def __init__(self) -> None:
+        from timing.clock import MonotonicClock
+
+        self._clock = MonotonicClock()
+        self.lateness_s: list[float] = []
+
+    def monotonic(self) -> float:
+        return time.monotonic()
+
+    def sleep_until(self, deadline_s: float) -> None:
+        self._clock.sleep_until(deadline_s)
+        self.lateness_s.append(time.monotonic() - deadline_s)
+
+
+class FeedBus(NullBus):
+    """The car's side without a second thread or process: the four inputs fall due every
+    period, half a period off the gateway's grid, and ``recv`` hands out those that are due.
+    (A car thread in the same process costs both loops milliseconds of GIL hand-over.)"""
+
+    def __init__(self, codec: Any, period_s: float, phase_s: float) -> None:
+        super().__init__()
+        self._frames = _input_frames(codec, 1024)
+        self._period_s = period_s
+        self._t0_s = time.monotonic() + phase_s
+        self._cycle = 0
+        self._queue: list[can.Message] = []
+
+    def _recv_internal(self, timeout: float | None) -> tuple[can.Message | None, bool]:
+        if not self._queue and time.monotonic() >= self._t0_s + self._cycle * self._period_s:
+            self._queue = list(self._frames[self._cycle % 1024])
+            self._cycle += 1
+        if self._queue:
+            return self._queue.pop(0), False
+        return None, False
+
+
+def measure_lateness(
+    cycles_seconds: float, bare_seconds: float, progress: Callable[[str], None] | None = None
+) -> dict[str, Any]:
+    """The wall-clock gateway loop for ``cycles_seconds``, then a bare loop on a 10 ms grid
+    for ``bare_seconds``: lateness p99 of each, and the gateway's cycle count."""
+    from dbc.codec import Codec, GatewayMode
+    from gateway.node import build_gateway
+    from timing.ratekeeper import RateKeeper
+
+    codec = Codec.default()
+    clock = _RecordingClock()
+    bare = _RecordingClock()
+    bus = FeedBus(codec, GATEWAY_PERIOD_S, GATEWAY_PERIOD_S / 2)
+    try:
+        node = build_gateway(bus, codec, clock=clock, duration_s=cycles_seconds)
+        if progress:
+            progress(f"wall-clock gateway loop, {cycles_seconds:g} s")
+        node.run_wall(threading.Event())
+    finally:
+        bus.shutdown()
+    if progress:
+        progress(f"bare sleep loop on the same 10 ms deadlines, {bare_seconds:g} s")
+    keeper = RateKeeper(node.period_s, bare)
+    end = keeper.t0_s + bare_seconds
+    while time.monotonic() < end - 1e-9:
+        keeper.wait()
+    gateway_lateness = clock.lateness_s
+    p99 = percentile(gateway_lateness, 99) * 1e6
+    bare_p99 = percentile(bare.lateness_s, 99) * 1e6
+    return {
+        "lateness_us_p99": p99,
+        "bare_loop_lateness_us_p99": bare_p99,
+        "cycles": node.cycles,
+        "overruns": node.overruns,
+        "active_cycles": node.mode_cycles[GatewayMode.ACTIVE],
+    }
+
+
+def measure_sync_speedup(
+    transport: str, runs: int, scenario: str, duration_s: float | None
+) -> float:
+    """Simulated seconds per wall second of a lock-step run (the median of ``runs``)."""
+    from rda.orchestrate import RunConfig, run
+    from rda.wiring import NodePlan
+    from vehicle_sim.scenarios import get_scenario
+
+    simulated_s = duration_s if duration_s is not None else get_scenario(scenario).duration_s
+    walls = []
+    with tempfile.TemporaryDirectory() as tmp:
+        for i in range(runs):
+            cfg = RunConfig(
+                NodePlan(scenario=scenario, duration_s=duration_s),
+                transport,  # type: ignore[arg-type]  # "virtual" or "remote"
+                log_path=Path(tmp) / f"{i}.log",
+            )
+            walls.append(run(cfg).wall_time_s)
+    return simulated_s / statistics.median(walls)
+
+
+def measure_node_start(runs: int) -> float:
+    """Median seconds from spawning ``rda gateway --clock sync`` on a hub to its hello."""
+    from busnode.bus import shutdown_bus
+    from dbc.codec import Codec, GatewayStatus
+    from rda.child import spawn, terminate
+    from rda.remote_hub import RemoteHub
+
+    status_id = Codec.default().frame_id(GatewayStatus)
+    times = []
+    with RemoteHub() as hub:
+        bus = can.Bus(**hub.bus_kwargs, can_filters=[{"can_id": status_id, "can_mask": 0x7FF}])
+        try:
+            for _ in range(runs):
+                t0 = time.monotonic()
+                proc = spawn(
+                    [sys.executable, "-m", "rda.cli", "gateway", "--clock", "sync",
+                     "--interface", "remote", "--channel", hub.url]
+                )  # fmt: skip
+                try:
+                    while True:
+                        msg = bus.recv(timeout=60.0)
+                        if msg is None:
+                            raise RuntimeError("the gateway sent no hello within 60 s")
+                        if msg.arbitration_id == status_id:
+                            times.append(time.monotonic() - t0)
+                            break
+                finally:
+                    terminate(proc, 5.0)
+                    while bus.recv(timeout=0.05) is not None:
+                        pass  # its last words
+        finally:
+            shutdown_bus(bus)
+    return statistics.median(times)
+
+
+def measure_law(steps: int, vehicles: int = 10_000) -> dict[str, float]:
+    """The control law alone: one scalar step, and one batched step of ``vehicles`` (the same
+    object, arrays), per vehicle."""
+    import numpy as np
+
+    from gateway.control_law import ControlLaw, LawConfig, Method
+    from gateway.controller import load_bank
+
+    bank = load_bank()
+    law = ControlLaw(bank, LawConfig(method=Method.PROPOSED))
+    perf = time.perf_counter_ns
+    law.step(4.2, 0.001, 0.0, 25.0)
+    t0 = perf()
+    for _ in range(steps):
+        law.step(4.2, 0.001, 0.0, 25.0)
+    scalar_us = (perf() - t0) / steps / 1000.0
+    batch = ControlLaw(bank, LawConfig(method=Method.PROPOSED), n=vehicles)
+    y = np.linspace(-6.0, 6.0, vehicles)
+    z = np.zeros(vehicles)
+    u = np.linspace(15.0, 35.0, vehicles)
+    batch.step(y, z, z, u)
+    batch_steps = max(1, steps // 100)
+    t0 = perf()
+    for _ in range(batch_steps):
+        batch.step(y, z, z, u)
+    per_vehicle_ns = (perf() - t0) / batch_steps / vehicles
+    return {"law_step_us": scalar_us, "law_batch_ns_per_vehicle": per_vehicle_ns}
+
+
+def run_bench(
+    config: BenchConfig, progress: Callable[[str], None] | None = None
+) -> dict[str, Any]:
+    """Every figure of :data:`KEYS` (the campaign's are None), plus how they were measured."""
+
+    def say(text: str) -> None:
+        if progress:
+            progress(text)
+
+    out: dict[str, Any] = dict.fromkeys(KEYS)
+    say(f"gateway cycle in process, {config.cycles} cycles")
+    out.update(measure_cycle(config.cycles))
+    out["cycle_over_codec_floor"] = out["cycle_us_p50"] / out["codec_floor_us_p50"]
+    say("control law alone, scalar and 10 000 vehicles batched")
+    also = measure_law(config.cycles)
+    late = measure_lateness(config.cycles_seconds, config.bare_seconds, say)
+    out["lateness_us_p99"] = late["lateness_us_p99"]
+    out["bare_loop_lateness_us_p99"] = late["bare_loop_lateness_us_p99"]
+    out["lateness_ratio_p99"] = late["lateness_us_p99"] / late["bare_loop_lateness_us_p99"]
+    out["cycles_in_60_s"] = late["cycles"] if config.cycles_seconds == 60.0 else None
+    for key, transport in (
+        ("sync_speedup_inprocess", "virtual"),
+        ("sync_speedup_two_process", "remote"),
+    ):
+        say(f"lock-step {config.sync_scenario} over {transport}, {config.sync_runs} runs")
+        out[key] = measure_sync_speedup(
+            transport, config.sync_runs, config.sync_scenario, config.sync_duration_s
+        )
+    say(f"gateway start-up on a hub, {config.start_runs} runs")
+    out["node_start_s"] = measure_node_start(config.start_runs)
+    out["also"] = also
+    out["notes"] = {
+        "campaign_vehicle_seconds_per_s": CAMPAIGN_NOTE,
+        "campaign_speedup_vs_python_control": CAMPAIGN_NOTE,
+    }
+    out["measured"] = {
+        "cycles": config.cycles,
+        "cycles_seconds": config.cycles_seconds,
+        "cycles_run": late["cycles"],
+        "cycles_expected": round(config.cycles_seconds / GATEWAY_PERIOD_S),
+        "overruns": late["overruns"],
+        "active_cycles": late["active_cycles"],
+        "bare_seconds": config.bare_seconds,
+        "sync_scenario": config.sync_scenario,
+        "sync_duration_s": config.sync_duration_s,
+        "sync_runs": config.sync_runs,
+        "start_runs": config.start_runs,
+        "date_utc": time.strftime("%Y-%m-%d %H:%M", time.gmtime()),
+        "python": sys.version.split()[0],
+    }
+    return out

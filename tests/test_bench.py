@@ -1,0 +1,95 @@
+"""``rda bench``: every figure is there and consistent. Correctness only: tiny sizes, and no
+figure is compared with a target (CI must not fail because the machine was slow)."""
+
+from __future__ import annotations
+
+import json
+import math
+
+import numpy as np
+import pytest
+
+from rda.bench import CAMPAIGN_NOTE, KEYS, NullBus, measure_cycle, percentile
+from tests.cli_util import assert_usage_error, rda
+
+QUICK = ("bench", "--quick", "--cycles", "300")
+
+
+@pytest.fixture(scope="module")
+def figures() -> dict:
+    out = rda(*QUICK, "--json", timeout=300)
+    assert out.returncode == 0, out.stderr
+    assert "rda bench:" in out.stderr  # progress goes to stderr, not into the JSON
+    return json.loads(out.stdout)
+
+
+def test_the_json_has_every_key(figures: dict) -> None:
+    assert set(KEYS) <= set(figures)
+    for key in KEYS:
+        if key.startswith("campaign_"):
+            assert figures[key] is None
+            assert figures["notes"][key] == CAMPAIGN_NOTE
+        elif key == "cycles_in_60_s":
+            assert figures[key] is None  # the quick run is not 60 s long
+        else:
+            assert isinstance(figures[key], float) and figures[key] > 0, key
+
+
+def test_the_ratios_are_the_ratios_of_the_figures(figures: dict) -> None:
+    assert figures["cycle_over_codec_floor"] == pytest.approx(
+        figures["cycle_us_p50"] / figures["codec_floor_us_p50"]
+    )
+    assert figures["lateness_ratio_p99"] == pytest.approx(
+        figures["lateness_us_p99"] / figures["bare_loop_lateness_us_p99"]
+    )
+    assert figures["cycle_us_p99"] >= figures["cycle_us_p50"]
+
+
+def test_the_wall_clock_loop_ran_the_law(figures: dict) -> None:
+    m = figures["measured"]
+    assert m["cycles"] == 300 and m["cycles_expected"] == 100
+    assert 0 < m["cycles_run"] <= m["cycles_expected"]
+    # every deadline is run or counted as skipped (the ends may differ by one each)
+    assert abs(m["cycles_run"] + m["overruns"] - m["cycles_expected"]) <= 2
+    assert m["active_cycles"] > 0
+
+
+def test_the_table_names_every_key() -> None:
+    out = rda(*QUICK, "--sync-runs", "1", timeout=300)
+    assert out.returncode == 0, out.stderr
+    for key in KEYS:
+        assert key in out.stdout, key
+    assert CAMPAIGN_NOTE in out.stdout and "UTC" in out.stdout
+
+
+def test_the_cycle_exercises_the_law_and_hands_frames_to_a_bus() -> None:
+    figures = measure_cycle(50)
+    assert figures["cycle_us_p50"] > figures["codec_floor_us_p50"] > 0
+    bus = NullBus()
+    try:
+        import can
+
+        bus.send(can.Message(arbitration_id=0x100, data=bytes(8)))
+        assert bus.sent == 1 and bus.recv(timeout=0) is None
+    finally:
+        bus.shutdown()
+
+
+def test_percentile_is_numpys_linear_percentile() -> None:
+    rng = np.random.default_rng(1)
+    values = list(rng.exponential(size=101))
+    for q in (0, 1, 50, 99, 100):
+        assert percentile(values, q) == pytest.approx(float(np.percentile(values, q)))
+    assert math.isnan(percentile([], 50))
+
+
+@pytest.mark.parametrize(
+    ("args", "needle"),
+    [
+        (["--cycles", "0"], "--cycles"),
+        (["--cycles-seconds", "-1"], "--cycles-seconds"),
+        (["--sync-scenario", "nope"], "nope"),
+    ],
+)
+def test_bad_options_are_one_line(args: list[str], needle: str) -> None:
+    assert_usage_error(rda("bench", *args, timeout=60), needle)
