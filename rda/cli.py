@@ -19,7 +19,10 @@ COMMANDS = (
 )
 
 
-def build_parser() -> argparse.ArgumentParser:
+def build_parser(only: str | None = None) -> argparse.ArgumentParser:
+    """The ``rda`` parser. ``only``: build that subcommand's parser in full and the others as
+    one-line entries (their modules' ``HELP``), so ``rda gateway`` does not pay for the other
+    subcommands' imports; None: build every one (what the tests inspect)."""
     parser = ArgumentParser(
         prog="rda",
         description=(
@@ -37,8 +40,19 @@ def build_parser() -> argparse.ArgumentParser:
             p = sub.add_parser(name, help=f"(unavailable: {exc})")
             p.set_defaults(func=_unavailable(name, exc), accepts_any_arguments=True)
             continue
-        module.add_subparser(sub)
+        if only is None or name == only:
+            module.add_subparser(sub)
+        else:
+            sub.add_parser(name, help=module.HELP)
     return parser
+
+
+def _command_of(argv: Sequence[str]) -> str:
+    """The subcommand ``argv`` names ("" for none: ``rda --help``)."""
+    for arg in argv:
+        if not arg.startswith("-"):
+            return arg
+    return ""
 
 
 def _unavailable(name: str, exc: Exception):  # type: ignore[no-untyped-def]
@@ -50,7 +64,8 @@ def _unavailable(name: str, exc: Exception):  # type: ignore[no-untyped-def]
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    return dispatch(build_parser(), argv, "rda")
+    args = list(sys.argv[1:] if argv is None else argv)
+    return dispatch(build_parser(only=_command_of(args)), args, "rda")
 
 
 if __name__ == "__main__":

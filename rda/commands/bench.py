@@ -47,9 +47,7 @@ def add_subparser(sub: Any) -> None:
     p.add_argument(
         "--sync-runs", type=int, metavar="N", help="lock-step runs per transport (default 3)"
     )
-    p.add_argument(
-        "--sync-scenario", metavar="NAME", help="lock-step scenario (default fig10)"
-    )
+    p.add_argument("--sync-scenario", metavar="NAME", help="lock-step scenario (default fig10)")
     p.add_argument(
         "--start-runs", type=int, metavar="N", help="gateway start-ups timed (default 3)"
     )

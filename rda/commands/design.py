@@ -11,11 +11,13 @@ from typing import Any
 
 from rda_base.errors import UsageError
 
+HELP = "design and certify the H-infinity controller (needs slycot)"
+
 
 def add_subparser(sub: Any) -> None:
     p = sub.add_parser(
         "design",
-        help="design and certify the H-infinity controller (needs slycot)",
+        help=HELP,
         description=(
             "Run the controller design of Section 4: reduced model (eqs. 20-21), a check of the "
             "uncertainty weight W_m against the true error over Table 1 (Fig. 7), H-infinity "

@@ -17,11 +17,13 @@ from rda_base.errors import UsageError
 DEG_PER_RAD = 57.29577951308232
 
 
+HELP = "feed logged runs through the gateway: lock-step logs bit-exactly, wall-clock ones open loop"
+
+
 def add_subparser(sub: Any) -> None:
     p = sub.add_parser(
         "replay",
-        help="feed logged runs through the gateway: lock-step logs bit-exactly, wall-clock "
-        "logs open loop",
+        help=HELP,
         description=(
             "Feed the input frames of logged runs through the gateway's own code.\n\n"
             "A lock-step log (rda run --clock sync, or candump -L of one) is checked byte for "

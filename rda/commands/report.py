@@ -7,11 +7,13 @@ import json
 from pathlib import Path
 from typing import Any
 
+HELP = "decode a CAN log (candump .log, .asc, .blf, ...) into CSV, summary and plot"
+
 
 def add_subparser(sub: Any) -> None:
     p = sub.add_parser(
         "report",
-        help="decode a CAN log (candump .log, .asc, .blf, ...) into CSV, summary and plot",
+        help=HELP,
         description=(
             "Decode a log written by 'rda run' (or candump -L) with the project's DBC: one row "
             "per gateway correction frame, in the same CSV columns as 'rda simulate', the same "

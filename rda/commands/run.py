@@ -11,11 +11,13 @@ from typing import Any
 
 from rda.choices import method_names
 
+HELP = "run the vehicle simulator and the gateway on one CAN bus, log and summarise"
+
 
 def add_subparser(sub: Any) -> None:
     p = sub.add_parser(
         "run",
-        help="run the vehicle simulator and the gateway on one CAN bus, log and summarise",
+        help=HELP,
         description=textwrap.fill(
             "Start the vehicle simulator and the gateway as separate nodes on one bus (vcan0 "
             "if it exists and is up, else a python-can-remote hub on 127.0.0.1 that is started "

@@ -10,6 +10,8 @@ from typing import Any
 
 from rda.choices import method_names
 
+HELP = "offline closed-loop simulation of a scenario (no bus)"
+
 
 def parse_params(items: list[str] | None) -> Any:
     from vehicle_model.params import params_with_overrides
@@ -20,7 +22,7 @@ def parse_params(items: list[str] | None) -> Any:
 def add_subparser(sub: Any) -> None:
     p = sub.add_parser(
         "simulate",
-        help="offline closed-loop simulation of a scenario (no bus)",
+        help=HELP,
         description=textwrap.fill(
             "Simulate a scenario in closed loop: the truth plant at 1 kHz, the control law at "
             "the gateway rate with zero-order hold, a 25 Hz camera, the steering actuator, and "
