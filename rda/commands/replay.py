@@ -119,7 +119,9 @@ def format_result(result: Any) -> str:
     modes = ", ".join(f"{k} {v}" for k, v in result.mode_cycles.items())
     line = f"{result.name}: open loop, {len(result.cycles)} cycles ({modes})"
     c = result.comparison
-    if c is not None:
+    if c is not None and c.paired == 0:
+        line += "\n  nothing to compare: no logged GatewayCorrection falls on the replayed grid"
+    elif c is not None:
         line += (
             f"\n  compared {c.paired} logged corrections: {c.identical} identical; "
             f"{c.same_inputs} with the same inputs, {c.identical_same_inputs} of them identical; "
@@ -173,6 +175,8 @@ def run(args: argparse.Namespace) -> int:
         print(format_result(result))
         if result.kind == "sync":
             status = status if result.bit_exact else 1
+            if wall_options:
+                print("  (a lock-step log: --out and --compare are for wall-clock logs)")
         elif args.out is not None:
             log_path, csv_path = write_outputs(result, args.out, codec)
             print(f"  wrote {log_path} and {csv_path}")
