@@ -34,12 +34,12 @@ def imported_modules(*argv: str) -> set[str]:
     )
     assert out.returncode == 0, out.stderr[-2000:]
     names: set[str] = set()
+    assert "import time:" in out.stderr, "expected -X importtime output on stderr"
     for line in out.stderr.splitlines():
         if not line.startswith("import time:") or line.rstrip().endswith("| package"):
             continue
         name = line.rsplit("|", 1)[-1].strip()
         names.add(name.split(".", 1)[0])
-    assert "can" in names, "expected -X importtime output on stderr"
     return names
 
 
@@ -59,7 +59,16 @@ def imported_modules(*argv: str) -> set[str]:
 )
 def test_a_node_imports_no_scipy_control_or_matplotlib(argv: tuple[str, ...]) -> None:
     names = imported_modules(*argv)
+    assert "can" in names and "numpy" in names  # it did get as far as the node
     assert not names & FORBIDDEN, f"the node path imports {sorted(names & FORBIDDEN)}"
+
+
+@pytest.mark.parametrize("argv", [("--help",), ("report", "--help"), ("bench", "--help")])
+def test_rda_builds_only_the_named_subcommands_parser(argv: tuple[str, ...]) -> None:
+    """The other subcommands' options (the nodes' bus options, the method enum) are not built,
+    so their imports are not paid."""
+    names = imported_modules("-m", "rda.cli", *argv)
+    assert not names & {"numpy", "can", "cantools", *FORBIDDEN}, sorted(names)
 
 
 def test_the_check_can_fail() -> None:
