@@ -12,19 +12,22 @@ from rda_base.errors import UsageError
 HELP = "measure the gateway cycle, loop lateness, lock-step speed-ups and node start-up"
 
 
+DESCRIPTION = """\
+Measure the project's performance figures in one run and print them as one table (or
+JSON with --json), with issue 10's targets next to them: the gateway's whole cycle in
+process and its cantools floor, the lateness of the 100 Hz wall-clock loop against a
+bare sleep loop on the same deadlines, the cycles in 60 s, the speed-up of lock-step
+runs in one process and over the remote hub, and the gateway's start-up time. Progress
+goes to stderr. The defaults take two to three minutes; --quick gives every figure from
+tiny sizes (seconds, noisy).
+"""
+
+
 def add_subparser(sub: Any) -> None:
     p = sub.add_parser(
         "bench",
         help=HELP,
-        description=(
-            "Measure the project's performance figures in one run and print them as one table "
-            "(or JSON with --json), with issue 10's targets next to them: the gateway's whole "
-            "cycle in process and its cantools floor, the lateness of the 100 Hz wall-clock "
-            "loop against a bare sleep loop on the same deadlines, the cycles in 60 s, the "
-            "speed-up of lock-step runs in one process and over the remote hub, and the "
-            "gateway's start-up time. Progress goes to stderr. The defaults take about two "
-            "minutes; --quick gives every figure from tiny sizes (seconds, noisy)."
-        ),
+        description=DESCRIPTION,
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
     p.add_argument("--json", action="store_true", help="print the figures as JSON")

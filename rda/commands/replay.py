@@ -20,25 +20,30 @@ DEG_PER_RAD = 57.29577951308232
 HELP = "feed logged runs through the gateway: lock-step logs bit-exactly, wall-clock ones open loop"
 
 
+DESCRIPTION = """\
+Feed the input frames of logged runs through the gateway's own code.
+
+A lock-step log (rda run --clock sync, or candump -L of one) is checked byte for byte:
+every GatewayCorrection and GatewayStatus it produces must equal the logged one. Prints
+each mismatch; exits 1 if there is any.
+
+A wall-clock log (rda run --clock wall, or a test bench's candump; no SimSync frames) is
+replayed open loop: the gateway's cycle runs on a 100 Hz grid in the log's time, in
+phase with the logged corrections, latching each input frame at its logged time, as fast
+as it can. --out writes what it would have sent; --compare sets its corrections against
+the logged ones (a pair has 'the same inputs' when both gateways latched the same input
+frames; while every cycle so far did, the corrections must be identical).
+
+Several logs run in parallel on the local cores, or on a Dask cluster with --scheduler
+(needs the 'scale' extra).
+"""
+
+
 def add_subparser(sub: Any) -> None:
     p = sub.add_parser(
         "replay",
         help=HELP,
-        description=(
-            "Feed the input frames of logged runs through the gateway's own code.\n\n"
-            "A lock-step log (rda run --clock sync, or candump -L of one) is checked byte for "
-            "byte: every GatewayCorrection and GatewayStatus it produces must equal the logged "
-            "one. Prints each mismatch; exits 1 if there is any.\n\n"
-            "A wall-clock log (rda run --clock wall, or a test bench's candump; no SimSync "
-            "frames) is replayed open loop: the gateway's cycle runs on a 100 Hz grid in the "
-            "log's time, in phase with the logged corrections, latching each input frame at its "
-            "logged time, as fast as it can. --out writes what it would have sent; --compare "
-            "sets its corrections against the logged ones (a pair has 'the same inputs' when "
-            "both gateways latched the same input frames; while every cycle so far did, the "
-            "corrections must be identical).\n\n"
-            "Several logs run in parallel on the local cores, or on a Dask cluster with "
-            "--scheduler (needs the 'scale' extra)."
-        ),
+        description=DESCRIPTION,
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
     p.add_argument("log", type=Path, nargs="+", help="log files (candump .log, .asc, .blf, ...)")
