@@ -25,7 +25,8 @@ import pytest
 from dbc.codec import Codec, GatewayCorrection, GatewayStatus, SimSync
 from gateway.inputs import INPUT_TYPES
 from rda.logs import read_log
-from rda.open_loop import LogJob, ReplayOptions, compare, open_loop, replay_many
+from rda.open_loop import ReplayOptions, compare, open_loop
+from rda.replay_jobs import LogJob, replay_many
 from tests.cli_util import assert_usage_error, rda
 
 PERIOD_S = 0.01

@@ -156,7 +156,8 @@ def run(args: argparse.Namespace) -> int:
         sync_id = codec.frame_id(SimSync)
         if any(m.arbitration_id == sync_id for m in frames):
             return _bit_exact_single(args, codec, frames)
-    from rda.open_loop import LogJob, ReplayOptions, replay_many, write_outputs
+    from rda.open_loop import ReplayOptions
+    from rda.replay_jobs import LogJob, replay_many, write_outputs
 
     jobs = [LogJob.from_path(p) for p in args.log]
     options = ReplayOptions(

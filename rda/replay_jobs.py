@@ -1,0 +1,177 @@
+"""Replaying many logs at once: on local cores (``ProcessPoolExecutor``) or on a Dask cluster
+(the ``distributed`` package, the ``scale`` extra), and the files ``rda replay --out`` writes.
+
+A task is one :class:`LogJob` and :func:`replay_job`: it carries the log's bytes, not its
+path, so a worker needs no shared file system, and returns plain data
+(:class:`rda.open_loop.OpenLoopResult`). Every worker runs the same function, so local and
+Dask results are equal (tested on a ``LocalCluster`` on 127.0.0.1).
+"""
+
+from __future__ import annotations
+
+import os
+import tempfile
+from collections.abc import Callable, Sequence
+from concurrent.futures import ProcessPoolExecutor
+from dataclasses import dataclass
+from pathlib import Path
+
+import can
+
+from dbc.codec import Codec, SimSync
+from rda.open_loop import OpenLoopResult, ReplayOptions, compare, open_loop, to_message
+from rda_base.errors import LogError, UsageError
+
+__all__ = ["LogJob", "replay_job", "replay_many", "write_outputs"]
+
+
+@dataclass(frozen=True)
+class LogJob:
+    """One log to replay, as data: its name, file suffix and bytes (a worker needs no
+    shared file system)."""
+
+    name: str
+    suffix: str
+    content: bytes
+
+    @classmethod
+    def from_path(cls, path: Path) -> LogJob:
+        if not path.is_file():
+            raise LogError(f"log file {path} does not exist")
+        return cls(str(path), path.suffix, path.read_bytes())
+
+
+def _read_job(job: LogJob) -> list[can.Message]:
+    from rda.logs import read_log
+
+    fd, tmp = tempfile.mkstemp(suffix=job.suffix or ".log")
+    try:
+        with os.fdopen(fd, "wb") as fh:
+            fh.write(job.content)
+        try:
+            return read_log(tmp)
+        except LogError as exc:
+            raise LogError(str(exc).replace(tmp, job.name)) from None
+    finally:
+        os.unlink(tmp)
+
+
+def replay_job(job: LogJob, options: ReplayOptions, with_compare: bool) -> OpenLoopResult:
+    """Replay one log, whatever its clock: a wall-clock log open loop (and compared with
+    its corrections if ``with_compare``), a lock-step log bit-exactly (:mod:`rda.replay`).
+    The task a local process or a Dask worker runs."""
+    from dbc.codec import load_database
+
+    codec = Codec(load_database(options.dbc)) if options.dbc else Codec.default()
+    frames = _read_job(job)
+    sync_id = codec.frame_id(SimSync)
+    if any(m.arbitration_id == sync_id for m in frames):
+        from gateway.control_law import Method
+        from gateway.controller import load_bank
+        from rda.replay import replay
+
+        exact = replay(frames, codec, load_bank(options.controller), Method(options.method))
+        return OpenLoopResult(
+            name=job.name,
+            kind="sync",
+            bit_exact=exact.ok,
+            compared_frames=exact.compared,
+            mismatches=len(exact.mismatches),
+            mode_cycles={"cycles": exact.cycles},
+        )
+    result = open_loop(frames, codec, options, job.name)
+    if with_compare:
+        result.comparison = compare(frames, result, codec)
+    return result
+
+
+def replay_many(
+    jobs: Sequence[LogJob],
+    options: ReplayOptions,
+    *,
+    with_compare: bool = False,
+    workers: int | None = None,
+    scheduler: str | None = None,
+    progress: Callable[[OpenLoopResult], None] | None = None,
+) -> list[OpenLoopResult]:
+    """Replay ``jobs`` in parallel; the results in the order of ``jobs``.
+
+    ``scheduler``: a Dask scheduler address (``tcp://127.0.0.1:8786``) to run on; else local
+    processes, ``workers`` of them (default: one per core, at most one per log; one log runs
+    in this process).
+
+    Raises
+    ------
+    UsageError
+        ``scheduler`` is given but the ``distributed`` package is not installed, or cannot
+        be reached.
+    """
+    if scheduler is not None:
+        return _on_dask(jobs, options, with_compare, scheduler, progress)
+    n = min(len(jobs), workers or os.cpu_count() or 1)
+    if n <= 1:
+        results = []
+        for job in jobs:
+            results.append(replay_job(job, options, with_compare))
+            if progress:
+                progress(results[-1])
+        return results
+    with ProcessPoolExecutor(max_workers=n) as pool:
+        futures = [pool.submit(replay_job, job, options, with_compare) for job in jobs]
+        out = []
+        for fut in futures:
+            out.append(fut.result())
+            if progress:
+                progress(out[-1])
+        return out
+
+
+def _on_dask(
+    jobs: Sequence[LogJob],
+    options: ReplayOptions,
+    with_compare: bool,
+    scheduler: str,
+    progress: Callable[[OpenLoopResult], None] | None,
+) -> list[OpenLoopResult]:
+    try:
+        from distributed import Client
+    except ImportError:
+        raise UsageError(
+            "--scheduler needs the 'distributed' package: pip install 'rda-gateway[scale]'"
+        ) from None
+    try:
+        client = Client(scheduler, timeout=10)  # type: ignore[no-untyped-call]
+    except (OSError, TimeoutError) as exc:
+        raise UsageError(f"cannot reach the Dask scheduler at {scheduler}: {exc}") from None
+    try:
+        futures = [
+            client.submit(replay_job, job, options, with_compare, pure=False) for job in jobs
+        ]
+        out = []
+        for fut in futures:
+            out.append(fut.result())
+            if progress:
+                progress(out[-1])
+        return out
+    finally:
+        client.close()  # type: ignore[no-untyped-call]
+
+
+def write_outputs(result: OpenLoopResult, out_dir: Path, codec: Codec) -> tuple[Path, Path]:
+    """``OUT/STEM.replay.log`` (the log, the gateway's frames replaced by the replayed ones)
+    and ``OUT/STEM.replay.csv`` (what ``rda report`` makes of it)."""
+    from rda.logs import decode_log
+
+    stem = Path(result.name).stem
+    log_path = out_dir / f"{stem}.replay.log"
+    csv_path = out_dir / f"{stem}.replay.csv"
+    messages = [to_message(f) for f in result.merged]
+    writer = can.Logger(str(log_path), channel="replay")
+    try:
+        for msg in messages:
+            writer.on_message_received(msg)
+    finally:
+        writer.stop()
+    trace, _ = decode_log(messages, codec)
+    trace.write_csv(csv_path)
+    return log_path, csv_path
