@@ -19,6 +19,9 @@ Comparing (:func:`compare`)
     runs at its deadline or later, so a late one keeps its own period). Its inputs are
     "the same" when the latest frame of each input stamped before the logged correction is
     the latest one stamped before the replayed cycle: the two gateways latched the same frames.
+    A pair with an input stamped just before the logged correction (within a guard, 1 ms by
+    default) is *uncertain*, since that frame may have reached the live gateway after it read
+    its bus; it counts as not the same.
     The live gateway's cycle instants jitter (wake-up latency, load), so a frame that arrived
     close to a deadline can fall on either side: then, and from then on while the law's
     states remember it, the two differ. While every cycle so far latched the same frames
@@ -56,6 +59,8 @@ __all__ = [
 #: pairing a logged correction with its cycle: one stamped up to this fraction of a period
 #: before the grid point still belongs to it (the grid is at the *median* live phase)
 _EARLY_FRACTION = 0.1
+#: see :func:`compare`: longer than a cycle's own work (~0.1 ms) plus a bus's usual latency
+DEFAULT_GUARD_S = 1e-3
 #: a frame as plain data (picklable, small): (timestamp, arbitration_id, data)
 RawFrame = tuple[float, int, bytes]
 
@@ -90,6 +95,7 @@ class Comparison:
 
     paired: int = 0  #: logged corrections paired with a replayed cycle
     same_inputs: int = 0  #: ... of which latched the same input frames
+    uncertain: int = 0  #: ... of which an input arrived within the guard (see :func:`compare`)
     same_history: int = 0  #: leading pairs whose every cycle so far latched the same frames
     identical: int = 0  #: pairs with bit-identical corrections
     identical_same_inputs: int = 0  #: ... among those with the same inputs
@@ -241,9 +247,18 @@ def _last_words(ordered: Sequence[can.Message], codec: Codec) -> can.Message | N
 
 
 def compare(
-    frames: Sequence[can.Message], result: OpenLoopResult, codec: Codec
+    frames: Sequence[can.Message],
+    result: OpenLoopResult,
+    codec: Codec,
+    guard_s: float = DEFAULT_GUARD_S,
 ) -> Comparison:
-    """The replayed corrections against the logged ones (see the module docstring)."""
+    """The replayed corrections against the logged ones (see the module docstring).
+
+    ``guard_s``: an input stamped less than this before a logged correction may or may not
+    have reached the live gateway before it drained its bus (the cycle's own time, and the
+    transport's latency: a hub stamps frames before it forwards them); such a pair is
+    *uncertain* and counts as not having the same inputs.
+    """
     corr_id = codec.frame_id(GatewayCorrection)
     input_ids = [codec.frame_id(t) for t in INPUT_TYPES]
     ordered = sorted(frames, key=lambda m: m.timestamp)
@@ -260,6 +275,13 @@ def compare(
             n = bisect.bisect_left(stamps[fid], t_s)
             out.append(indexes[fid][n - 1] if n else -1)
         return tuple(out)
+
+    def arrived_within_guard(t_s: float) -> bool:
+        for fid in input_ids:
+            n = bisect.bisect_left(stamps[fid], t_s)
+            if n and stamps[fid][n - 1] >= t_s - guard_s:
+                return True
+        return False
 
     cmp = Comparison()
     cycles = result.cycles
@@ -288,7 +310,9 @@ def compare(
             continue
         cycle = cycles[k]
         cmp.paired += 1
-        same = latched_before(m.timestamp) == cycle.latched
+        uncertain = arrived_within_guard(m.timestamp)
+        cmp.uncertain += uncertain
+        same = not uncertain and latched_before(m.timestamp) == cycle.latched
         # a skipped live cycle (an overrun) or a repeated pairing breaks the history too
         in_history = in_history and same and k == previous_k + 1
         previous_k = k

@@ -3,10 +3,12 @@
 What "agrees with the run that recorded it" means here, precisely (see :mod:`rda.open_loop`):
 each logged correction is paired with the replayed cycle of its grid period. The pair has the
 *same inputs* when the latest frame of each input stamped before the logged correction is the
-latest one the replayed cycle latched. While every pair so far had the same inputs and the live
-gateway skipped no cycle (``same_history``), the corrections must be bit-identical: that is the
-deterministic claim, asserted exactly. How long that lasts depends on the live run's jitter, so
-beyond it only counts are compared, with tolerances, never timings.
+latest one the replayed cycle latched, and none was stamped within a guard (1 ms) before the
+correction (it might have reached the live gateway after it read its bus). While every pair so
+far had the same inputs and the live gateway skipped no cycle (``same_history``), the
+corrections must be bit-identical: that is the deterministic claim, asserted exactly. How long
+that lasts depends on the live run's jitter, so beyond it only counts are compared, with
+tolerances, never timings.
 """
 
 from __future__ import annotations
@@ -99,6 +101,7 @@ def test_a_regular_wall_clock_log_replays_identically(sync_log: Path) -> None:
     cmp = compare(frames, result, codec)
     assert cmp.paired == 600  # fig2: 6 s
     assert cmp.same_inputs == cmp.same_history == cmp.identical == cmp.paired
+    assert cmp.uncertain == 0
     assert cmp.mismatched_in_history == 0 and cmp.max_abs_diff_rad == 0.0
     assert cmp.logged_active == cmp.replayed_active > 400
 
@@ -127,6 +130,22 @@ def test_a_late_cycle_breaks_the_history_only_from_there(sync_log: Path) -> None
     assert cmp.same_history == 300
     assert cmp.mismatched_in_history == 0
     assert cmp.same_inputs == cmp.paired - 1  # only cycle 300 latched other frames
+
+
+def test_an_input_just_before_a_logged_correction_is_uncertain(sync_log: Path) -> None:
+    """The live gateway may not have had a frame stamped 0.1 ms before its correction: that
+    pair is uncertain, and ends the stretch in step."""
+    codec = Codec.default()
+    frames = retimed_as_wall_clock(read_log(sync_log), codec)
+    steering = codec.frame_id(INPUT_TYPES[0])
+    t_cut = 100.0 + 200 * PERIOD_S
+    for m in frames:
+        if m.arbitration_id == steering and t_cut - 2e-3 < m.timestamp < t_cut:
+            m.timestamp = t_cut + 1e-4  # 0.1 ms before cycle 200's logged correction
+    frames.sort(key=lambda m: m.timestamp)
+    cmp = compare(frames, open_loop(frames, codec), codec)
+    assert cmp.uncertain == 1 and cmp.same_history == 200
+    assert compare(frames, open_loop(frames, codec), codec, guard_s=0.0).uncertain == 0
 
 
 def test_a_wall_clock_run_replays_in_step_with_its_recording(
@@ -255,9 +274,10 @@ def test_a_drive_played_with_can_player_into_a_wall_clock_gateway(
     tolerance = max(10, 0.1 * offline.logged_active)
     assert abs(live - offline.logged_active) <= tolerance, (live, offline.logged_active)
     assert abs(live - offline.replayed_active) <= tolerance, (live, offline.replayed_active)
-    # and the live gateway's own recording replays in step with it
+    # and the offline replay of what the hub carried agrees with the live gateway (counts:
+    # over the hub a frame is stamped before it is forwarded, so which frames the live
+    # gateway had latched cannot be told from the log to the cycle)
     played = read_log(recorded)
     cmp = compare(played, open_loop(played, codec), codec)
-    assert cmp.mismatched_in_history == 0
     assert abs(cmp.replayed_active - live) <= tolerance
     assert os.path.getsize(recorded) > 0

@@ -129,7 +129,8 @@ def format_result(result: Any) -> str:
     elif c is not None:
         line += (
             f"\n  compared {c.paired} logged corrections: {c.identical} identical; "
-            f"{c.same_inputs} with the same inputs, {c.identical_same_inputs} of them identical; "
+            f"{c.same_inputs} with the same inputs ({c.uncertain} uncertain), "
+            f"{c.identical_same_inputs} of them identical; "
             f"the first {c.same_history} in step ({c.mismatched_in_history} differ); max diff "
             f"{c.max_abs_diff_rad * DEG_PER_RAD:.4f} deg, with the same inputs "
             f"{c.max_abs_diff_same_inputs_rad * DEG_PER_RAD:.4f} deg (peak "
