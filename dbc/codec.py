@@ -121,6 +121,7 @@ def _camera_to(f: CameraLane) -> Signals:
         "CAM_Quality": f.quality,
         "CAM_LaneOffsetLA": f.y_la_m,
         "CAM_LookAheadDist": f.look_ahead_m,
+        "CAM_MeasurementAge": f.age_s,
     }
 
 
@@ -130,6 +131,7 @@ def _camera_from(s: Mapping[str, float]) -> CameraLane:
         s["CAM_LookAheadDist"],
         int(s["CAM_Quality"]),
         s["CAM_LaneValid"] == 1,
+        s["CAM_MeasurementAge"],
     )
 
 

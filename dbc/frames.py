@@ -58,6 +58,8 @@ class CameraLane:
     look_ahead_m: float
     quality: int = 3  # 0 none .. 3 high
     valid: bool = True
+    #: exposure to transmission [s] (the camera's latency; 1 ms resolution, at most 0.255 s)
+    age_s: float = 0.0
 
 
 @dataclass(frozen=True, slots=True)

@@ -174,7 +174,8 @@ class VehicleNode:
         if k % every[SteeringAngle] == 0:
             frames.append(SteeringAngle(m.delta_driver_rad, True))
         if m.camera_new:
-            frames.append(CameraLane(m.y_la_m, self.sim.params.x_la, 3, True))
+            # its age at publication: the camera's latency (the first frame: plus its time held)
+            frames.append(CameraLane(m.y_la_m, self.sim.params.x_la, 3, True, m.camera_age_s))
         if k % every[VehicleSpeed] == 0:
             frames.append(VehicleSpeed(m.speed_mps, True))
         if k % every[ActuatorStatus] == 0:

@@ -8,6 +8,7 @@ and an offline run of the same scenario differ only by what crosses the wire.
 from __future__ import annotations
 
 import math
+from collections import deque
 from dataclasses import dataclass
 
 import numpy as np
@@ -17,14 +18,10 @@ from vehicle_sim.actuator import Actuator, ActuatorConfig, ActuatorOutput
 from vehicle_sim.params import VehicleParams
 from vehicle_sim.plant import make_plant
 from vehicle_sim.scenarios import Scenario
+from vehicle_sim.sensors import DEFAULT_CHAIN, SensorChain, periods
 
 FloatArray = NDArray[np.float64]
 PLANT_DT_S = 1e-3  #: plant integration step [s] (1 kHz)
-
-
-@dataclass(frozen=True)
-class SensorConfig:
-    camera_period_s: float = 0.04  #: the camera frame rate (25 Hz); its value is held between
 
 
 @dataclass
@@ -33,8 +30,9 @@ class Measurements:
 
     t_s: float
     delta_driver_rad: float
-    y_la_m: float  #: the camera's latest (held) value
-    camera_new: bool  #: did the camera take a new frame at this instant?
+    y_la_m: float  #: the camera's latest published (held) value, noise included
+    camera_new: bool  #: did the camera publish a new frame at this instant?
+    camera_age_s: float  #: age of ``y_la_m`` now: exposure to bus, plus the time held since
     speed_mps: float
     delta_applied_rad: float  #: the actuator's correction over the last period
     actuator: ActuatorOutput
@@ -49,7 +47,7 @@ class VehicleSimulator:
         plant: str = "linear",
         plant_dt_s: float = PLANT_DT_S,
         actuator: ActuatorConfig | None = None,
-        sensors: SensorConfig | None = None,
+        sensors: SensorChain | None = None,
     ) -> None:
         from rda.errors import UsageError
 
@@ -61,11 +59,19 @@ class VehicleSimulator:
         self.dt_s = dt_s
         self.sub = sub
         self.plant_dt_s = plant_dt_s
-        self.sensors = sensors or SensorConfig()
-        self.camera_every = max(1, round(self.sensors.camera_period_s / dt_s))
+        chain = DEFAULT_CHAIN if sensors is None else sensors
+        self.sensors = chain
+        self.camera_every = periods(chain.camera_period_s, dt_s, "camera_rate_hz (its period)")
+        self.camera_delay = periods(chain.camera_latency_s, dt_s, "camera_latency_s")
+        if actuator is None:
+            actuator = ActuatorConfig(
+                max_angle_rad=chain.actuator_max_angle_rad,
+                max_rate_rad_s=chain.actuator_max_rate_rad_s,
+                latency_periods=periods(chain.actuator_latency_s, dt_s, "actuator_latency_s"),
+            )
         self.car = make_plant(plant, params, plant_dt_s)
         self.shadow = make_plant(plant, params, plant_dt_s)
-        self.actuator = Actuator(actuator or ActuatorConfig(), dt_s)
+        self.actuator = Actuator(actuator, dt_s)
         self.reset()
 
     def reset(self) -> None:
@@ -73,7 +79,16 @@ class VehicleSimulator:
         self.car.reset(self.scenario.y0_m)
         self.shadow.reset(self.scenario.y0_m)
         self.actuator.reset()
-        self._camera_y = self.car.y_la_m
+        # The camera ran before t = 0 with the car at rest at y0: its exposures are at the
+        # periods k = 0 mod camera_every, each published camera_delay periods later.
+        self._exposures: deque[float] = deque(
+            [self.car.y_la_m] * (self.camera_delay + 1), maxlen=self.camera_delay + 1
+        )
+        self._rng = np.random.default_rng(int(self.sensors.camera_seed))
+        self._camera_y = self._camera_sample(self.car.y_la_m)
+        # The frame published last before t = 0, at k0 = -((-delay) mod every) <= 0.
+        self._published_k = -((-self.camera_delay) % self.camera_every)
+        self._measured: Measurements | None = None
         self.max_abs_y_cg_m = abs(self.car.y_cg_m)
         self._t_sub: FloatArray = np.arange(self.sub, dtype=float) * self.plant_dt_s
 
@@ -81,20 +96,36 @@ class VehicleSimulator:
     def t_s(self) -> float:
         return self.k * self.dt_s
 
+    def _camera_sample(self, y_la_m: float) -> float:
+        noise = self.sensors.camera_noise_m
+        return y_la_m + noise * float(self._rng.standard_normal()) if noise > 0 else y_la_m
+
     def measure(self) -> Measurements:
-        camera_new = self.k % self.camera_every == 0
+        """The sensors at the start of this period. The camera publishes a frame whenever an
+        exposure ``camera_delay`` periods ago was on its frame grid; the very first period also
+        publishes (the frame the camera last sent before the run, so both nodes start with it)."""
+        k = self.k
+        if self._measured is not None and self._measured.t_s == self.t_s:
+            return self._measured  # measured already in this period: the same frame
+        self._exposures.append(self.car.y_la_m)  # [0] is the one camera_delay periods ago
+        camera_new = (k - self.camera_delay) % self.camera_every == 0
         if camera_new:
-            self._camera_y = self.car.y_la_m
+            self._camera_y = self._camera_sample(self._exposures[0])
+            self._published_k = k
+        camera_new = camera_new or k == 0
+        age_s = (self.camera_delay + k - self._published_k) * self.dt_s
         out = self.actuator.output
-        return Measurements(
+        self._measured = Measurements(
             t_s=self.t_s,
             delta_driver_rad=float(self.scenario.driver(np.array([self.t_s]))[0]),
             y_la_m=self._camera_y,
             camera_new=camera_new,
+            camera_age_s=age_s,
             speed_mps=self.params.u,
             delta_applied_rad=out.delta_applied_rad,
             actuator=out,
         )
+        return self._measured
 
     def advance(self, command_rad: float | None) -> ActuatorOutput:
         """Apply this period's correction command (None: none arrived) and integrate one
