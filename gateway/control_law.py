@@ -19,6 +19,14 @@ Per step, with the sample time ``dt`` of the controller bank:
 and then ``delta_C = G_C (y_d - y_la)`` (13). ``G_hat`` is the nominal reduced model of
 eq. (20) at the measured speed, discretised with a zero-order hold (exact for the
 piecewise-constant ``delta_C``). ``G_C`` is the band controller for the measured speed.
+
+Time alignment with the camera. The camera's ``y_la`` is ``camera_age_s`` old when the law gets
+it (exposure to bus, plus the time it has been held; the gateway reads the first part from the
+CameraLane frame). Eq. (15) compares it with ``G_hat delta_C`` *at the exposure instant*, taken
+from a short history of the estimator's output, ``d = round(camera_age_s / dt)`` samples back;
+so does ``direct`` with ``G_hat delta_d``. Without this, a delayed camera would be compared with
+a correction it cannot show yet, and the DDE would report a phantom "unsafe" driver path. Ages
+beyond ``LawConfig.max_camera_age_s`` use the oldest sample kept.
 """
 
 from __future__ import annotations
@@ -51,10 +59,14 @@ class LawConfig:
     calibration: VehicleParams = NOMINAL  #: the ECU's nominal car, for G_hat
     #: keep ``m_r u / Cr`` in f1 (eq. 20)? The paper drops it, eq. (21), and so do we by default
     estimator_mass_term: bool = False
+    #: how far back the estimator's history reaches, to align it with the camera sample [s]
+    max_camera_age_s: float = 0.5
 
     def __post_init__(self) -> None:
         if not self.y_L_m > 0:
             raise UsageError(f"safe limit y_L must be > 0 m, got {self.y_L_m}")
+        if not 0 <= self.max_camera_age_s <= 5.0:
+            raise UsageError(f"max_camera_age_s must be in [0, 5] s, got {self.max_camera_age_s}")
 
 
 class ControlLaw:
@@ -105,6 +117,18 @@ class ControlLaw:
         self._g1 = np.empty(N)
         self._g2 = np.empty(N)
         self._tmp = np.empty(N)
+        # History of the estimator output G_hat*delta (xg[:, 0]), a ring over the last H samples
+        # (the same write position for every vehicle), to align it with the camera's sample.
+        H = round(config.max_camera_age_s / self.dt_s) + 1
+        self._H = H
+        self._hist = np.zeros((N, H))
+        self._hist_flat = self._hist.reshape(-1)  # a view: np.take reads it in place
+        self._row0 = np.arange(N, dtype=np.intp) * H
+        self._pos = 0
+        self._lag = np.empty(N)
+        self._idx = np.empty(N, dtype=np.intp)
+        self._aligned = np.empty(N)
+        self._age = np.empty(N)
         # Inputs and outputs.
         self._y_la = np.empty(N)
         self._dd = np.empty(N)
@@ -128,6 +152,8 @@ class ControlLaw:
         """Return every vehicle to rest: zero controller and estimator states."""
         self.x.fill(0.0)
         self.xg.fill(0.0)
+        self._hist.fill(0.0)
+        self._pos = 0
         self.delta_C_rad.fill(0.0)
         self.y_la_desired_est_m.fill(0.0)
         self._last_speed.fill(np.nan)
@@ -199,6 +225,23 @@ class ControlLaw:
         np.multiply(bd2, u, out=self._tmp)
         self.xg[:, 1] += self._tmp
 
+    def _record_and_align(self, age: FloatArray) -> FloatArray:
+        """Store this sample's ``xg[:, 0]`` and return its value ``round(age/dt)`` samples ago."""
+        H = self._H
+        self._pos = (self._pos + 1) % H
+        pos = self._pos
+        self._hist[:, pos] = self.xg[:, 0]
+        lag = self._lag
+        np.multiply(age, 1.0 / self.dt_s, out=lag)
+        np.rint(lag, out=lag)
+        np.clip(lag, 0.0, H - 1.0, out=lag)
+        np.subtract(pos + H, lag, out=lag)  # >= 1: no negative modulo
+        np.fmod(lag, H, out=lag)
+        np.copyto(self._idx, lag, casting="unsafe")
+        self._idx += self._row0
+        np.take(self._hist_flat, self._idx, out=self._aligned, mode="clip")  # no buffer
+        return self._aligned
+
     # --------------------------------------------------------------------- step
     def step(
         self,
@@ -206,6 +249,7 @@ class ControlLaw:
         delta_driver_rad: float | FloatArray,
         delta_applied_rad: float | FloatArray,
         speed_mps: float | FloatArray,
+        camera_age_s: float | FloatArray = 0.0,
     ) -> float | FloatArray:
         """Advance one sample and return the correction ``delta_C`` [rad] to apply now.
 
@@ -220,12 +264,16 @@ class ControlLaw:
             period [rad]; the DDE's ``G_hat delta_C`` (eq. 15) integrates this.
         speed_mps
             Measured speed [m/s]; schedules ``G_hat`` and ``G_C``.
+        camera_age_s
+            Age of ``y_la_m`` [s]: the camera's exposure-to-bus latency plus the time it has been
+            held. The estimate of eq. (15) (and ``direct``'s) is taken at the exposure instant.
         """
         y, dd, dap, u = self._y_la, self._dd, self._dap, self._u
         y[...] = y_la_m
         dd[...] = delta_driver_rad
         dap[...] = delta_applied_rad
         u[...] = speed_mps
+        self._age[...] = camera_age_s
         method = self.config.method
         out = self.delta_C_rad
         if method is Method.NONE:
@@ -236,12 +284,15 @@ class ControlLaw:
         est = self.y_la_desired_est_m
         if method is Method.PROPOSED:
             self._ghat_advance(u, dap)  # G_hat delta_C up to this sample
-            np.subtract(y, self.xg[:, 0], out=est)  # (15)
+            # (15), with G_hat delta_C at the camera's exposure instant
+            np.subtract(y, self._record_and_align(self._age), out=est)
         elif method is Method.DIRECT:
             if not self._direct_initialised:  # open loop from the first camera sample
                 self.xg[:, 0] = y
+                self._hist[...] = y[:, None]
                 self._direct_initialised = True
-            est[...] = self.xg[:, 0]  # y_la_d_hat = G_hat delta_d (Fig. 4)
+            # y_la_d_hat = G_hat delta_d (Fig. 4), at the camera's exposure instant
+            est[...] = self._record_and_align(self._age)
             self._ghat_advance(u, dd)  # D = 0: this sample's delta_d acts from now on
         else:  # INDIRECT (Fig. 3)
             est[...] = y

@@ -210,6 +210,14 @@ class GatewayInputs:
         value = self._actuator.value
         return value if isinstance(value, ActuatorStatus) else None
 
+    def camera_age_s(self, now_s: float) -> float:
+        """Age of the latched camera sample at ``now_s``: its exposure-to-bus latency (the
+        frame's ``CAM_MeasurementAge``) plus how long it has been latched [s]; inf if none."""
+        value = self._camera.value
+        if not isinstance(value, CameraLane):
+            return math.inf
+        return value.age_s + self._camera.age_s(now_s)
+
     def ages(self, now_s: float) -> dict[type[Frame], float]:
         """Age of each input's latched value at ``now_s`` [s]; inf if none yet."""
         return {t: s.age_s(now_s) for t, s in self.states.items()}

@@ -7,12 +7,13 @@ The split follows openpilot's: :mod:`gateway.inputs` turns received frames into 
 
 Per cycle, with every required input fresh (SteeringAngle, CameraLane, VehicleSpeed,
 ActuatorStatus; see :mod:`gateway.inputs`), the control law runs on exactly the latched values:
-``law.step(y_la, delta_driver, delta_applied, speed)``, the same call the offline loop
-(:func:`rda.simulation.simulate`) makes, so a lock-step bus run reproduces it up to the CAN
-quantisation. The mode is ACTIVE when the correction is non-zero, STANDBY when it is zero. When
-any input is stale or invalid the mode is DEGRADED: the correction is 0 with ``active=False``
-and the law is reset, so its states cannot wind up on stale data. A non-finite correction (a
-programming or design error) gives FAULT, handled the same way.
+``law.step(y_la, delta_driver, delta_applied, speed, camera_age)``, the same call the offline
+loop (:func:`rda.simulation.simulate`) makes, so a lock-step bus run reproduces it up to the CAN
+quantisation. ``camera_age`` is the camera's own measurement age (``CAM_MeasurementAge``) plus
+the time the gateway has held the frame. The mode is ACTIVE when the correction is non-zero,
+STANDBY when it is zero. When any input is stale or invalid the mode is DEGRADED: the correction
+is 0 with ``active=False`` and the law is reset, so its states cannot wind up on stale data. A
+non-finite correction (a programming or design error) gives FAULT, handled the same way.
 
 Clocks (``clock_mode``):
 
@@ -226,6 +227,7 @@ class GatewayNode:
                 steering.delta_driver_rad,
                 actuator.delta_applied_rad,
                 speed.speed_mps,
+                inputs.camera_age_s(now_s),
             )
             correction = float(step)  # the law is scalar (n=None): a float
             if math.isfinite(correction):

@@ -7,6 +7,7 @@ driver alone gives the driver's true desired path ``y_la_d`` (eq. 11).
 
 from __future__ import annotations
 
+import dataclasses
 import time
 from dataclasses import dataclass
 from typing import Any
@@ -21,7 +22,8 @@ from vehicle_sim.actuator import ActuatorConfig
 from vehicle_sim.params import NOMINAL, VehicleParams
 from vehicle_sim.road import HIGHWAY
 from vehicle_sim.scenarios import Scenario
-from vehicle_sim.simulator import PLANT_DT_S, SensorConfig, VehicleSimulator
+from vehicle_sim.sensors import SensorChain
+from vehicle_sim.simulator import PLANT_DT_S, VehicleSimulator
 
 
 @dataclass
@@ -69,13 +71,15 @@ def simulate(
     plant_dt_s: float = PLANT_DT_S,
     duration_s: float | None = None,
     actuator: ActuatorConfig | None = None,
-    sensors: SensorConfig | None = None,
+    sensors: SensorChain | None = None,
     y_L_m: float = HIGHWAY.safe_limit_m,
     road_border_m: float = HIGHWAY.road_border_m,
 ) -> SimResult:
     """Simulate ``scenario`` in closed loop.
 
     ``params`` are the *true* plant's; the law's estimator keeps the nominal reduced model.
+    ``sensors`` is the camera and actuator chain (:mod:`vehicle_sim.sensors`; its default when
+    None); ``actuator``, if given, replaces the chain's actuator settings.
     """
     wall0 = time.perf_counter()
     bank = bank or load_bank()
@@ -89,7 +93,9 @@ def simulate(
     rec = TraceRecorder(steps)
     for _ in range(steps):
         m = sim.measure()
-        delta_c = law.step(m.y_la_m, m.delta_driver_rad, m.delta_applied_rad, m.speed_mps)
+        delta_c = law.step(
+            m.y_la_m, m.delta_driver_rad, m.delta_applied_rad, m.speed_mps, m.camera_age_s
+        )
         assert isinstance(delta_c, float)
         rec.add(
             t=m.t_s,
@@ -111,6 +117,7 @@ def simulate(
         plant=plant,
         params=params_json(params),
         controller=bank.variant,
+        sensors=dataclasses.asdict(sim.sensors),
         wall_time_s=time.perf_counter() - wall0,
     )
     return SimResult(scenario, method, params, trace, summary)
