@@ -21,6 +21,11 @@ FloatArray = NDArray[np.float64]
 
 #: the packaged default controller bank
 DEFAULT_BANK = "controller_bank.json"
+#: packaged banks by name (``--controller NAME``): the default, and the one it replaced
+PACKAGED_BANKS = {
+    "leadlag": DEFAULT_BANK,
+    "hinf-2026": "controller_bank_hinf2026.json",
+}
 
 
 @dataclass(frozen=True)
@@ -98,15 +103,17 @@ def band_from_export(obj: dict[str, Any]) -> BandController:
 
 
 def load_bank(path: str | Path | None = None) -> ControllerBank:
-    """Load a controller bank (the packaged default when ``path`` is None).
+    """Load a controller bank (the packaged default when ``path`` is None, a packaged bank when
+    ``path`` is one of :data:`PACKAGED_BANKS`' names).
 
     The file holds ``{"variant", "sample_time_s", "bands": [<export objects>], ...}``. A single
     ``rda design --export`` file is also accepted, as a bank of one band.
     """
     try:
-        if path is None:
-            text = resources.files("gateway").joinpath("data", DEFAULT_BANK).read_text()
-            where = f"packaged {DEFAULT_BANK}"
+        if path is None or str(path) in PACKAGED_BANKS:
+            name = PACKAGED_BANKS[str(path)] if path is not None else DEFAULT_BANK
+            text = resources.files("gateway").joinpath("data", name).read_text()
+            where = f"packaged {name}"
         else:
             text = Path(path).read_text()
             where = str(path)

@@ -1,19 +1,27 @@
-"""The whole controller design: model, uncertainty check, H-infinity synthesis, reduction,
+"""The whole controller design: model, uncertainty check, synthesis, reduction,
 discretisation and certification. Needs slycot (``pip install .[design]``).
 
-Two variants:
+Three variants:
 
+``leadlag`` (the default)
+    One lead-lag per 5 m/s speed band, designed for the loop as it runs: a 25 Hz camera with
+    latency, and the actuator's latency (see :mod:`gateway.leadlag` for why).
 ``paper``
     Faithful to the paper: one controller for the whole speed range, designed on the nominal
     reduced model at 25 m/s with the paper's weights and ``W_m`` of eq. (23).
-``scheduled`` (the default)
-    One controller per 5 m/s speed band, scheduled on the measured speed. In each band the
-    design model is the reduced model at the band centre with its gain centred in the band's
-    spread of DC gains, ``W_m`` is fitted to the true envelope of ``|G/G_hat - 1|`` over the
+``hinf-2026`` (the default until issue 8; it was called ``scheduled``)
+    One H-infinity controller per 5 m/s speed band, scheduled on the measured speed. In each
+    band the design model is the reduced model at the band centre with its gain centred in the
+    band's spread of DC gains, ``W_m`` is fitted to the true envelope of ``|G/G_hat - 1|`` over the
     band x Table 1, and ``W_u`` is re-shaped (see :func:`scheduled_weights`). Why: the paper's
     ``W_m`` does not bound the true error (measured: ~3.9x at 35 m/s), its DC error over the
     whole speed range exceeds 100 % (so no controller with ``T(0) = 1`` can satisfy
     ``|W_m T| < 1``), and the faithful controller destabilises some corners of Table 1.
+    It assumed a camera sample every 10 ms; with the real camera its margins are too small.
+
+Every variant is certified twice: the continuous and 100 Hz loops at Table 1's corners x
+{15, 25, 35} m/s (the keys since the first design), and the sampled-data loop as it runs
+(:mod:`gateway.sampled_loop`) at every corner x 15..35 m/s in 1 m/s steps.
 """
 
 from __future__ import annotations
@@ -28,9 +36,11 @@ import control as ct
 import numpy as np
 
 from gateway.controller import StateSpaceMatrices
+from gateway.leadlag import LEAD_RATIO, LEADLAG_BANDS, leadlag
 from gateway.reduced import reduced_model
 from gateway.reduction import discretise, residualise_fast_modes
-from gateway.synthesis import sensitivity_peaks, synthesize
+from gateway.sampled_loop import CornerMargins, LoopTiming, certify_plant, worst
+from gateway.synthesis import generalized_plant, sensitivity_peaks, synthesize
 from gateway.uncertainty import (
     OMEGA,
     BoundCheck,
@@ -42,9 +52,16 @@ from gateway.uncertainty import (
 from gateway.weights import Weights, paper_weights
 from vehicle_sim.params import CHECK_SPEEDS_MPS, NOMINAL, VehicleParams, table1_corners, table1_grid
 
-VARIANTS = ("scheduled", "paper")
+VARIANTS = ("leadlag", "hinf-2026", "paper")
+DEFAULT_VARIANT = "leadlag"
 DEFAULT_DT_S = 0.01  #: gateway period, 100 Hz
 SCHEDULED_EDGES_MPS = (15.0, 20.0, 25.0, 30.0, 35.0)
+#: the sampled-data certification's speed grid: 15..35 m/s in 1 m/s steps [m/s]
+CERTIFY_SPEEDS_MPS: tuple[float, ...] = tuple(float(u) for u in range(15, 36))
+#: camera latencies the loop must be stable for: [0, CAMERA_LATENCY_MAX_S] [s]
+CAMERA_LATENCY_MAX_S = 0.1
+#: how far the latency sweep looks, to report the real limit (CAM_MeasurementAge's range) [s]
+CAMERA_LATENCY_SWEEP_S = 0.25
 
 
 def scheduled_weights() -> Weights:
@@ -93,6 +110,9 @@ class DesignReport:
     bands: list[BandDesign]
     corners: list[CornerResult] = field(default_factory=list)
     paper_bound: BoundCheck | None = None
+    timing: LoopTiming = field(default_factory=LoopTiming)
+    camera_latency_max_s: float = CAMERA_LATENCY_MAX_S
+    sampled: list[CornerMargins] = field(default_factory=list)
 
     @property
     def gamma(self) -> float:
@@ -129,6 +149,7 @@ class DesignReport:
             "corners_checked": len(self.corners),
             "uncertainty_bound_holds": self.uncertainty_bound_holds,
             "paper_W_m_bound": None if self.paper_bound is None else _bound_json(self.paper_bound),
+            **self.sampled_json(),
             "bands": [
                 {
                     "speed_band_mps": [b.u_lo_mps, b.u_hi_mps],
@@ -145,13 +166,54 @@ class DesignReport:
             ],
         }
 
+    def sampled_json(self) -> dict[str, Any]:
+        """The sampled-data loop's certification (:mod:`gateway.sampled_loop`)."""
+        if not self.sampled:
+            return {}
+        res = self.sampled
+        certified = min(r.max_stable_camera_latency_s for r in res)
+
+        def at(key: str) -> dict[str, Any]:
+            w = worst(res, key)
+            return {**_params_json(w.params), "value": float(getattr(w, key))}
+
+        return {
+            "loop_timing": _timing_json(self.timing),
+            "camera_latency_max_s": self.camera_latency_max_s,
+            "certified_camera_latency_s": certified,
+            "stable_to_camera_latency_max": certified >= self.camera_latency_max_s - 1e-9,
+            "stable_sampled_default_chain": all(r.spectral_radius < 1.0 for r in res),
+            "max_spectral_radius": max(r.spectral_radius for r in res),
+            "min_delay_margin_s": min(r.delay_margin_s for r in res),
+            "min_phase_margin_deg": min(r.phase_margin_deg for r in res),
+            "min_gain_margin_db": min(r.gain_margin_db for r in res),
+            "min_damping_ratio": min(r.min_damping for r in res),
+            "min_damping_ratio_lane_keeping": min(r.min_damping_lane_keeping for r in res),
+            "max_crossover_rad_s": max(r.crossover_rad_s for r in res),
+            "worst": {
+                "certified_camera_latency_s": at("max_stable_camera_latency_s"),
+                "delay_margin_s": at("delay_margin_s"),
+                "phase_margin_deg": at("phase_margin_deg"),
+                "gain_margin_db": at("gain_margin_db"),
+                "damping_ratio": at("min_damping"),
+                "damping_ratio_lane_keeping": at("min_damping_lane_keeping"),
+            },
+            "sampled_plants_checked": len(res),
+            "sampled_speeds_mps": sorted({r.params.u for r in res}),
+        }
+
     def band_for_speed(self, speed_mps: float) -> BandDesign:
         edges = [b.u_hi_mps for b in self.bands][:-1]
         return self.bands[int(np.searchsorted(edges, speed_mps, side="right"))]
 
     def export(self, speed_mps: float) -> dict[str, Any]:
         """The ``rda design --export`` object for the controller used at ``speed_mps``."""
-        return export_band(self.band_for_speed(speed_mps), self.variant, self.dt_s)
+        out = export_band(self.band_for_speed(speed_mps), self.variant, self.dt_s)
+        out["designed_for"] = {
+            **_timing_json(self.timing),
+            "certified_camera_latency_s": self.sampled_json().get("certified_camera_latency_s"),
+        }
+        return out
 
     def bank(self) -> dict[str, Any]:
         """All bands, in the format :func:`gateway.controller.load_bank` reads."""
@@ -159,12 +221,22 @@ class DesignReport:
             "variant": self.variant,
             "sample_time_s": self.dt_s,
             "bands": [export_band(b, self.variant, self.dt_s) for b in self.bands],
+            "designed_for": _timing_json(self.timing),
             "versions": _versions(),
         }
 
 
 def _params_json(p: VehicleParams) -> dict[str, float]:
     return {"m": p.m, "Iz": p.Iz, "Cf": p.Cf, "Cr": p.Cr, "u": p.u}
+
+
+def _timing_json(t: LoopTiming) -> dict[str, float]:
+    return {
+        "gateway_period_s": t.dt_s,
+        "camera_period_s": t.camera_period_s,
+        "camera_latency_s": t.camera_latency_s,
+        "actuator_latency_s": t.actuator_latency_s,
+    }
 
 
 def _bound_json(b: BoundCheck) -> dict[str, Any]:
@@ -268,6 +340,52 @@ def design_band(
     )
 
 
+def design_leadlag_band(
+    lo: float, hi: float, u_design: float, crossover: float, dt_s: float
+) -> BandDesign:
+    """A lead-lag band (:mod:`gateway.leadlag`), with the figures an H-infinity band reports:
+    ``gamma`` is the H-infinity norm its loop reaches on the Fig. 8 interconnection with the
+    ``hinf-2026`` weights, and ``|W_m T|`` uses ``W_m`` fitted to the band's true error."""
+    r = reduced_model(NOMINAL.replace(u=u_design))
+    G_hat = ct.ss(r.A, r.B, r.C, 0.0)  # (20)
+    plants = _band_plants(lo, hi)
+    weights = scheduled_weights()
+    weights = weights.with_(W_m=fit_weight(relative_error_envelope(G_hat, plants)))
+    bound = check_bound(weights.W_m, G_hat, plants)
+    K = leadlag(u_design, crossover, LEAD_RATIO)
+    P = generalized_plant(G_hat, weights)
+    gamma = float(ct.linfnorm(P.lft(K, 1, 1))[0])
+    rs, t_peak = sensitivity_peaks(G_hat, K, weights.W_m, OMEGA)
+    return BandDesign(
+        u_lo_mps=lo,
+        u_hi_mps=hi,
+        u_design_mps=u_design,
+        gain_centring=1.0,
+        G_hat=G_hat,
+        weights=weights,
+        K_full=K,
+        K=K,
+        K_d=discretise(K, dt_s),
+        gamma=gamma,
+        robust_stability_peak=rs,
+        T_peak=t_peak,
+        bound=bound,
+    )
+
+
+def check_sampled(
+    report: DesignReport,
+    speeds_mps: tuple[float, ...] = CERTIFY_SPEEDS_MPS,
+    latency_sweep_s: float = CAMERA_LATENCY_SWEEP_S,
+) -> list[CornerMargins]:
+    """The lifted sampled-data loop at every Table 1 corner x ``speeds_mps``, each with the
+    band controller the gateway would run at that speed."""
+    return [
+        certify_plant(p, report.band_for_speed(p.u).K_d, report.timing, latency_sweep_s)
+        for p in table1_corners(speeds_mps)
+    ]
+
+
 def check_corners(
     report: DesignReport, speeds_mps: tuple[float, ...] = CHECK_SPEEDS_MPS
 ) -> list[CornerResult]:
@@ -286,19 +404,43 @@ def check_corners(
 
 
 def design(
-    variant: str = "scheduled",
+    variant: str = DEFAULT_VARIANT,
     dt_s: float = DEFAULT_DT_S,
     progress: Callable[[str], None] | None = None,
+    timing: LoopTiming | None = None,
+    camera_latency_max_s: float = CAMERA_LATENCY_MAX_S,
+    sampled_speeds_mps: tuple[float, ...] = CERTIFY_SPEEDS_MPS,
 ) -> DesignReport:
-    """Run the whole design for ``variant`` and certify it."""
+    """Run the whole design for ``variant`` and certify it.
+
+    ``timing`` is the chain the sampled-data loop is certified for (the default chain of
+    :mod:`vehicle_sim.sensors` when None, at period ``dt_s``).
+    """
     say = progress or (lambda _msg: None)
-    if variant == "paper":
+    if timing is None:
+        timing = LoopTiming(dt_s=dt_s)
+    if variant == "leadlag":
+        bands = []
+        for b in LEADLAG_BANDS:
+            say(
+                f"lead-lag band {b.u_lo_mps:.0f}-{b.u_hi_mps:.0f} m/s, "
+                f"crossover {b.crossover_rad_s:g} rad/s"
+            )
+            bands.append(
+                design_leadlag_band(b.u_lo_mps, b.u_hi_mps, b.u_design_mps, b.crossover_rad_s, dt_s)
+            )
+        report = DesignReport(variant, dt_s, bands)
+        r = reduced_model(NOMINAL)
+        report.paper_bound = check_bound(
+            paper_weights().W_m, ct.ss(r.A, r.B, r.C, 0.0), list(table1_grid(3))
+        )
+    elif variant == "paper":
         say("synthesising the paper's controller (nominal G_hat at 25 m/s, eq. 23 W_m)")
         bands = [design_band(15.0, 35.0, NOMINAL.u, paper_weights(), dt_s, fit=False, centre=False)]
         # The paper's claim, checked as stated: one G_hat, Table 1 including speed.
         bands[0].bound = check_bound(paper_weights().W_m, bands[0].G_hat, list(table1_grid(3)))
         report = DesignReport(variant, dt_s, bands)
-    elif variant == "scheduled":
+    elif variant == "hinf-2026":
         bands = []
         edges = SCHEDULED_EDGES_MPS
         for lo, hi in itertools.pairwise(edges):
@@ -315,4 +457,11 @@ def design(
         raise ValueError(f"unknown design variant {variant!r}; expected one of {VARIANTS}")
     say("checking closed-loop stability at Table 1 corners x {15, 25, 35} m/s")
     report.corners = check_corners(report)
+    report.timing = timing
+    report.camera_latency_max_s = camera_latency_max_s
+    say(
+        f"certifying the sampled-data loop: {len(sampled_speeds_mps)} speeds x 16 corners, "
+        f"camera latency 0..{CAMERA_LATENCY_SWEEP_S:g} s"
+    )
+    report.sampled = check_sampled(report, sampled_speeds_mps)
     return report
