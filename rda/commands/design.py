@@ -18,18 +18,43 @@ def add_subparser(sub: Any) -> None:
         help="design and certify the H-infinity controller (needs slycot)",
         description=(
             "Run the controller design of Section 4: reduced model (eqs. 20-21), a check of the "
-            "uncertainty weight W_m against the true error over Table 1 (Fig. 7), H-infinity "
-            "synthesis on the Fig. 8 interconnection, removal of non-physical fast poles, "
-            "Tustin discretisation, and closed-loop stability of the full 4th-order model at "
-            "every Table 1 corner x {15, 25, 35} m/s."
+            "uncertainty weight W_m against the true error over Table 1 (Fig. 7), the "
+            "controller (a speed-scheduled lead-lag by default, H-infinity for the other "
+            "variants), Tustin discretisation, closed-loop stability of the full 4th-order model "
+            "at every Table 1 corner x {15, 25, 35} m/s, and the certification of the sampled-"
+            "data loop as it runs (25 Hz camera with latency, actuator latency, 100 Hz gateway; "
+            "lifted multirate closed loop at every corner x 15..35 m/s in 1 m/s steps): "
+            "certified camera latency, delay, phase and gain margins, damping, worst corners."
         ),
     )
     p.add_argument(
         "--variant",
-        choices=["scheduled", "paper"],
-        default="scheduled",
-        help="'paper': the paper's weights and W_m exactly, one controller; 'scheduled' "
-        "(default): speed-scheduled bands with a fitted W_m, certified over Table 1",
+        choices=["leadlag", "hinf-2026", "paper"],
+        default="leadlag",
+        help="'leadlag' (default): speed-scheduled lead-lag designed for the camera's latency; "
+        "'hinf-2026': the H-infinity bank packaged before (fitted W_m per band); 'paper': the "
+        "paper's weights and W_m exactly, one controller",
+    )
+    p.add_argument(
+        "--sensor",
+        action="append",
+        default=[],
+        metavar="NAME=VALUE",
+        help="the chain to certify for (as in 'rda simulate --sensor'): camera_rate_hz, "
+        "camera_latency_s, actuator_latency_s; repeatable",
+    )
+    p.add_argument(
+        "--latency-max",
+        type=float,
+        default=0.1,
+        metavar="S",
+        help="camera latency the loop must be stable up to [s] (default 0.1)",
+    )
+    p.add_argument(
+        "--plot",
+        type=Path,
+        metavar="DIR",
+        help="write Fig. 6, Fig. 7 and the loop margins per corner as PNGs into DIR",
     )
     p.add_argument("--dt", type=float, default=0.01, help="gateway sample time [s] (default 0.01)")
     p.add_argument(
@@ -59,10 +84,23 @@ def run(args: argparse.Namespace) -> int:
             "pip install 'rda-gateway[design]'"
         ) from exc
     from gateway.design import design
+    from gateway.sampled_loop import LoopTiming
     from vehicle_sim.params import NOMINAL, TABLE1_RANGES
+    from vehicle_sim.sensors import parse_sensor, periods
 
     if not args.dt > 0:
         raise UsageError(f"--dt must be > 0 s, got {args.dt}")
+    if not 0.0 <= args.latency_max <= 0.25:
+        raise UsageError(f"--latency-max must be in [0, 0.25] s, got {args.latency_max}")
+    periods(args.latency_max, args.dt, "--latency-max")
+    chain = parse_sensor(args.sensor)
+    timing = LoopTiming(
+        dt_s=args.dt,
+        camera_period_s=periods(chain.camera_period_s, args.dt, "camera_rate_hz") * args.dt,
+        camera_latency_s=periods(chain.camera_latency_s, args.dt, "camera_latency_s") * args.dt,
+        actuator_latency_s=periods(chain.actuator_latency_s, args.dt, "actuator_latency_s")
+        * args.dt,
+    )
     speed = NOMINAL.u if args.speed is None else args.speed
     lo, hi = TABLE1_RANGES["u"]
     if not lo <= speed <= hi:
@@ -70,8 +108,19 @@ def run(args: argparse.Namespace) -> int:
     progress = None if args.json else (lambda m: print(f"  .. {m}", file=sys.stderr))
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", FutureWarning)
-        report = design(args.variant, args.dt, progress=progress)
+        report = design(
+            args.variant,
+            args.dt,
+            progress=progress,
+            timing=timing,
+            camera_latency_max_s=args.latency_max,
+        )
     summary = report.to_json()
+    if args.plot:
+        from rda.design_plots import write_design_plots
+
+        args.plot.mkdir(parents=True, exist_ok=True)
+        written = write_design_plots(report, args.plot)
     if args.export:
         args.export.write_text(json.dumps(report.export(speed), indent=1) + "\n")
     if args.bank:
@@ -84,6 +133,8 @@ def run(args: argparse.Namespace) -> int:
             print(f"controller at {speed:g} m/s written to {args.export}")
         if args.bank:
             print(f"controller bank written to {args.bank}")
+        if args.plot:
+            print(f"plots written to {args.plot}: {', '.join(p.name for p in written)}")
     return 0
 
 
@@ -137,4 +188,53 @@ def format_report(j: dict[str, Any]) -> str:
         "  note: with the paper's weights gamma >= |W_u(0) W_d(0)| = 1, because G_hat's two "
         "integrators force T(0) = 1 (see gateway/synthesis.py)."
     )
+    if j["variant"] == "leadlag":
+        lines.append(
+            "  note: 'leadlag' is not an H-infinity design; its gamma is the norm its loop reaches "
+            "on Fig. 8 with the hinf-2026 weights (no integral action: W_s's DC weight dominates)."
+        )
+    if "certified_camera_latency_s" in j:
+        lines.extend(format_sampled(j))
     return "\n".join(lines)
+
+
+def format_sampled(j: dict[str, Any]) -> list[str]:
+    """The sampled-data loop's certification, with the worst corner of each figure."""
+    t = j["loop_timing"]
+    w = j["worst"]
+
+    def where(key: str) -> str:
+        c = dict(w[key])
+        c.pop("value")
+        return _params_text(c)
+
+    def ok(flag: object) -> str:
+        return "yes" if flag else "NO"
+
+    return [
+        "Sampled-data loop as it runs (lifted multirate closed loop, full eq. (8) plant):",
+        f"  chain: gateway {t['gateway_period_s'] * 1e3:g} ms, camera every "
+        f"{t['camera_period_s'] * 1e3:g} ms with {t['camera_latency_s'] * 1e3:g} ms latency, "
+        f"actuator latency {t['actuator_latency_s'] * 1e3:g} ms",
+        f"  plants                 {j['sampled_plants_checked']} = 16 Table 1 corners x "
+        f"{len(j['sampled_speeds_mps'])} speeds "
+        f"({j['sampled_speeds_mps'][0]:g}..{j['sampled_speeds_mps'][-1]:g} m/s)",
+        f"  stable, default chain  {ok(j['stable_sampled_default_chain'])} "
+        f"(max spectral radius {j['max_spectral_radius']:.4f})",
+        f"  certified camera latency {j['certified_camera_latency_s'] * 1e3:.0f} ms "
+        f"(stable at every plant for every latency up to it; required "
+        f"{j['camera_latency_max_s'] * 1e3:g} ms: {ok(j['stable_to_camera_latency_max'])}); "
+        f"worst at {where('certified_camera_latency_s')}",
+        f"  min delay margin       {j['min_delay_margin_s'] * 1e3:.0f} ms at "
+        f"{where('delay_margin_s')}",
+        f"  min phase margin       {j['min_phase_margin_deg']:.1f} deg at "
+        f"{where('phase_margin_deg')}",
+        f"  min gain margin        {j['min_gain_margin_db']:.2f} dB at {where('gain_margin_db')}",
+        f"  min damping ratio      {j['min_damping_ratio']:.3f} (all modes) at "
+        f"{where('damping_ratio')}",
+        f"  min damping, < 3 rad/s {j['min_damping_ratio_lane_keeping']:.3f} (lane-keeping "
+        f"modes) at {where('damping_ratio_lane_keeping')}",
+        f"  max crossover          {j['max_crossover_rad_s']:.2f} rad/s",
+        "  (delay and gain margins exact on the lifted loop; the phase margin from its frequency "
+        "response with the camera hold as its mean (1/N) sum z^-i)",
+    ]
