@@ -43,6 +43,7 @@ class RunConfig:
     channel: str = "vcan0"
     duration_s: float | None = None
     params: tuple[str, ...] = ()  #: NAME=VALUE overrides of the true plant
+    sensors: tuple[str, ...] = ()  #: NAME=VALUE overrides of the sensor chain
     plant: str = "linear"
     controller: Path | None = None
     log_path: Path = Path("out/run.log")
@@ -142,6 +143,7 @@ def _run_in_process(
     from rda.transport import open_bus
     from vehicle_sim.node import VehicleNode, vehicle_receive_ids
     from vehicle_sim.scenarios import get_scenario
+    from vehicle_sim.sensors import parse_sensor
     from vehicle_sim.simulator import VehicleSimulator
 
     scenario = get_scenario(config.scenario)
@@ -160,7 +162,9 @@ def _run_in_process(
         clock = MonotonicClock()
         law = ControlLaw(bank, LawConfig(method=Method(config.method)))
         gateway = GatewayNode(gw_bus, codec, law, clock, clock_mode=config.clock)
-        sim = VehicleSimulator(scenario, params, bank.dt_s, config.plant)
+        sim = VehicleSimulator(
+            scenario, params, bank.dt_s, config.plant, sensors=parse_sensor(list(config.sensors))
+        )
         vehicle = VehicleNode(
             veh_bus, codec, sim, clock, clock_mode=config.clock, duration_s=config.duration_s,
             sync_timeout_s=config.sync_timeout_s,
@@ -240,6 +244,8 @@ def _run_processes(
             veh_extra += ["--duration", str(config.duration_s)]
         for p in config.params:
             veh_extra += ["--param", p]
+        for s in config.sensors:
+            veh_extra += ["--sensor", s]
         children: list[_Child] = []
         try:
             gateway = _spawn(

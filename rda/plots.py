@@ -16,6 +16,21 @@ from vehicle_sim.road import HIGHWAY
 
 DEG = 180.0 / math.pi
 
+#: one colour and line style per method; no limit line uses any of them (limits are grey)
+METHOD_STYLES: dict[str, tuple[str, object]] = {
+    "proposed": ("tab:blue", "-"),
+    "direct": ("tab:purple", "--"),
+    "indirect": ("tab:green", "-."),
+    "none": ("tab:brown", (0, (1, 1))),
+}
+#: for the other lines (another controller, a bus run): colours and styles left over
+_SPARE_STYLES: tuple[tuple[str, object], ...] = (
+    ("tab:red", (0, (5, 1, 1, 1))),
+    ("tab:cyan", (0, (3, 1))),
+    ("tab:pink", "-"),
+)
+LIMIT_COLOUR = "0.55"  #: grey
+
 
 def plot_traces(
     traces: Mapping[str, Trace],
@@ -31,13 +46,22 @@ def plot_traces(
     """
     fig, axes = plt.subplots(4, 1, figsize=(9, 10), sharex=True)
     ax_dd, ax_la, ax_y, ax_dc = axes
+    seen: set[str] = set()
+    spare = 0
     for i, (label, tr) in enumerate(traces.items()):
-        color = f"C{i}"
+        method = label.split(",")[0].split(" ")[0]
+        if method in METHOD_STYLES and method not in seen:
+            seen.add(method)
+            color, ls = METHOD_STYLES[method]
+        else:
+            color, ls = _SPARE_STYLES[spare % len(_SPARE_STYLES)]
+            spare += 1
+        kw = {"color": color, "ls": ls, "lw": 1.6, "label": label}
         if i == 0:
             ax_dd.plot(tr.t_s, tr.delta_driver_rad * DEG, color="k", label="driver")
-        ax_la.plot(tr.t_s, tr.y_la_m, color=color, label=label)
-        ax_y.plot(tr.t_s, tr.y_cg_m, color=color, label=label)
-        ax_dc.plot(tr.t_s, tr.delta_correction_rad * DEG, color=color, label=label)
+        ax_la.plot(tr.t_s, tr.y_la_m, **kw)
+        ax_y.plot(tr.t_s, tr.y_cg_m, **kw)
+        ax_dc.plot(tr.t_s, tr.delta_correction_rad * DEG, **kw)
     ref = desired if desired is not None else next(iter(traces.values()))
     ax_la.plot(ref.t_s, ref.y_la_desired_true_m, "k--", lw=1, label="driver's desired path")
     if "y_cg_desired_true_m" in ref.extra:
@@ -46,8 +70,8 @@ def plot_traces(
         (ax_la, y_L_m, "safety limit y_L"),
         (ax_y, road_border_m, "road border"),
     ):
-        ax.axhline(limit, color="tab:orange", ls=":", lw=1.5, label=name)
-        ax.axhline(-limit, color="tab:orange", ls=":", lw=1.5)
+        ax.axhline(limit, color=LIMIT_COLOUR, ls=":", lw=1.5, label=name)
+        ax.axhline(-limit, color=LIMIT_COLOUR, ls=":", lw=1.5)
         ax.set_ylim(-1.6 * road_border_m, 1.6 * road_border_m)
     ax_dd.set_ylabel("driver steering\ndelta_d [deg]")
     ax_la.set_ylabel("look-ahead offset\ny_la [m]")

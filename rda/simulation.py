@@ -39,7 +39,7 @@ class TraceRecorder:
     """Collects one row per gateway period."""
 
     def __init__(self, steps: int) -> None:
-        self.names = ("t", "dd", "dc", "ycg", "yla", "est", "true", "ycg_true", "applied")
+        self.names = ("t", "dd", "dc", "ycg", "yla", "est", "true", "ycg_true", "applied", "cam")
         self.cols = {k: np.full(steps, np.nan) for k in self.names}
         self.k = 0
 
@@ -58,7 +58,11 @@ class TraceRecorder:
             y_la_m=c["yla"],
             y_la_desired_est_m=c["est"],
             y_la_desired_true_m=c["true"],
-            extra={"y_cg_desired_true_m": c["ycg_true"], "delta_applied_rad": c["applied"]},
+            extra={
+                "y_cg_desired_true_m": c["ycg_true"],
+                "delta_applied_rad": c["applied"],
+                "y_la_camera_m": c["cam"],  # what the gateway got: latency, hold, noise
+            },
         )
 
 
@@ -107,6 +111,7 @@ def simulate(
             true=sim.shadow.y_la_m,
             ycg_true=sim.shadow.y_cg_m,
             applied=m.delta_applied_rad,
+            cam=m.y_la_m,
         )
         sim.advance(delta_c)
     trace = rec.trace()

@@ -11,6 +11,8 @@ from typing import Any
 
 
 def add_subparser(sub: Any) -> None:
+    from rda.commands.simulate import add_sensor_argument
+
     p = sub.add_parser(
         "run",
         help="run the vehicle simulator and the gateway on one CAN bus, log and summarise",
@@ -33,6 +35,7 @@ def add_subparser(sub: Any) -> None:
     p.add_argument("--param", action="append", default=[], metavar="NAME=VALUE",
                    help="override a true plant parameter; repeatable")  # fmt: skip
     p.add_argument("--plant", choices=["linear", "nonlinear"], default="linear")
+    add_sensor_argument(p)
     p.add_argument(
         "--clock", choices=["sync", "wall"], default="sync",
         help="sync (default): lock-step, deterministic, faster than real time; wall: real time",
@@ -64,9 +67,11 @@ def run(args: argparse.Namespace) -> int:
     from rda.orchestrate import RunConfig
     from rda.orchestrate import run as run_nodes
     from vehicle_sim.scenarios import get_scenario
+    from vehicle_sim.sensors import parse_sensor
 
     scenario = get_scenario(args.scenario)  # fail fast, before anything starts
     parse_params(args.param)
+    parse_sensor(args.sensor)
     if args.duration is not None and not args.duration > 0:
         raise UsageError(f"--duration must be > 0 s, got {args.duration}")
     total = args.duration or scenario.duration_s
@@ -74,6 +79,7 @@ def run(args: argparse.Namespace) -> int:
         scenario=args.scenario, method=args.method, clock=args.clock, transport=args.transport,
         channel=args.channel, duration_s=args.duration, params=tuple(args.param),
         plant=args.plant, controller=args.controller, log_path=args.log,
+        sensors=tuple(args.sensor),
     )  # fmt: skip
 
     what = "simulated" if args.clock == "sync" else "elapsed (wall clock)"

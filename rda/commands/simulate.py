@@ -29,6 +29,21 @@ def parse_params(items: list[str] | None) -> Any:
     return NOMINAL.with_overrides(dict(parse_param(t) for t in items or []))
 
 
+def add_sensor_argument(p: Any) -> None:
+    """``--sensor NAME=VALUE``, shared by simulate, vehicle and run."""
+    from vehicle_sim.sensors import DEFAULT_CHAIN
+
+    names = ", ".join(f"{k}={v:g}" for k, v in vars(DEFAULT_CHAIN).items())
+    p.add_argument(
+        "--sensor",
+        action="append",
+        default=[],
+        metavar="NAME=VALUE",
+        help=f"change the camera/actuator chain (vehicle_sim/sensors.py); repeatable. "
+        f"Defaults: {names}",
+    )
+
+
 def add_subparser(sub: Any) -> None:
     p = sub.add_parser(
         "simulate",
@@ -68,8 +83,21 @@ def add_subparser(sub: Any) -> None:
         default="linear",
         help="truth plant: eq. (8) or the eq. (3) kinematics (default linear)",
     )
+    add_sensor_argument(p)
     p.add_argument("--duration", type=float, help="override the scenario duration [s]")
-    p.add_argument("--controller", type=Path, help="controller JSON (default: packaged bank)")
+    p.add_argument(
+        "--controller",
+        type=Path,
+        help="controller JSON, or a packaged bank's name: leadlag (the default), hinf-2026",
+    )
+    p.add_argument(
+        "--compare-with",
+        default="hinf-2026",
+        metavar="CONTROLLER",
+        help="--compare also runs 'proposed' with this controller (a JSON or a packaged name; "
+        "default hinf-2026, the bank packaged before the camera latency was designed for); "
+        "'none' to leave it out",
+    )
     p.add_argument("--csv", type=Path, help="write the time series (SI units) to this CSV")
     p.add_argument("--summary-json", type=Path, help="write the summary metrics as JSON")
     p.add_argument("--plot", type=Path, help="write a Fig. 10-style PNG plot")
@@ -88,7 +116,10 @@ def run(args: argparse.Namespace) -> int:
             tag = "dangerous" if sc.dangerous else "safe"
             print(f"{name:<{width}}  {sc.duration_s:4g} s  {tag:9}  {sc.summary}")
         return 0
+    from vehicle_sim.sensors import parse_sensor
+
     params = parse_params(args.param)
+    sensors = parse_sensor(args.sensor)
     bank = load_bank(args.controller)
     if args.profile:
         scenario = profile_scenario(load_profile(args.profile), args.duration)
@@ -96,9 +127,17 @@ def run(args: argparse.Namespace) -> int:
         scenario = get_scenario(args.compare or args.scenario)
     methods = ["proposed", "direct", "indirect"] if args.compare else [args.method]
     results = {
-        m: simulate(scenario, m, params, bank, plant=args.plant, duration_s=args.duration)
+        m: simulate(
+            scenario, m, params, bank, plant=args.plant, duration_s=args.duration, sensors=sensors
+        )
         for m in methods
     }
+    if args.compare and args.compare_with != "none":
+        other = load_bank(args.compare_with)
+        results[f"proposed, {other.variant}"] = simulate(
+            scenario, "proposed", params, other, args.plant, duration_s=args.duration,
+            sensors=sensors,
+        )  # fmt: skip
     for _m, res in results.items():
         print(format_summary(res.summary))
     main = results[methods[0]]
@@ -110,13 +149,23 @@ def run(args: argparse.Namespace) -> int:
     if args.plot:
         from rda.plots import plot_traces
 
+        labels = {m: (f"{m}, {bank.variant}" if m in methods else m) for m in results}
         plot_traces(
-            {m: r.trace for m, r in results.items()},
+            {labels[m]: r.trace for m, r in results.items()},
             args.plot,
-            title=f"{scenario.name}: {scenario.summary}",
+            title=f"{scenario.name}: {scenario.summary}\n{format_chain(sensors)}",
         )
         print(f"plot written to {args.plot}")
     return 0
+
+
+def format_chain(chain: Any) -> str:
+    """One line: the sensor chain of a run."""
+    noise = f", noise {chain.camera_noise_m:g} m" if chain.camera_noise_m > 0 else ""
+    return (
+        f"camera {chain.camera_rate_hz:g} Hz, latency {chain.camera_latency_s * 1e3:g} ms{noise}; "
+        f"actuator latency {chain.actuator_latency_s * 1e3:g} ms"
+    )
 
 
 def format_summary(s: dict[str, Any]) -> str:
@@ -124,7 +173,7 @@ def format_summary(s: dict[str, Any]) -> str:
     verdict = "LEFT THE ROAD" if s["departed"] else "stayed on the road"
     unsafe = s["first_unsafe_s"]
     return (
-        f"{s['scenario']} / {s['method']}: {verdict} "
+        f"{s['scenario']} / {s['method']} ({s.get('controller', '?')}): {verdict} "
         f"(max |y_cg| {s['max_abs_y_cg_m']:.2f} m, border {s['road_border_m']:.2f} m)\n"
         f"  max |y_la| {s['max_abs_y_la_m']:.2f} m (y_L {s['y_L_m']:.2f} m); "
         f"max |delta_C| {s['max_abs_correction_rad'] * deg:.3f} deg; "

@@ -48,6 +48,7 @@ def add_subparser(sub: Any) -> None:
 
 def configure(parser: argparse.ArgumentParser) -> None:
     """Add the vehicle node's options (``rda vehicle`` and ``python -m vehicle_sim``)."""
+    from rda.commands.simulate import add_sensor_argument
     from rda.transport import add_bus_arguments
     from vehicle_sim.actuator import ActuatorConfig
     from vehicle_sim.scenarios import SCENARIOS
@@ -102,12 +103,14 @@ def configure(parser: argparse.ArgumentParser) -> None:
         help="--clock sync: wall seconds to wait for the gateway before cycle 0; 0: do not "
         "wait (default: %(default)s)",
     )
+    add_sensor_argument(parser)
     parser.add_argument(
         "--actuator-latency-periods",
         type=int,
         metavar="N",
-        default=actuator.latency_periods,
-        help="command-to-wheel delay of the actuator, in 10 ms periods (default: %(default)s)",
+        default=None,
+        help="command-to-wheel delay of the actuator, in 10 ms periods (default: the chain's "
+        "actuator_latency_s, see --sensor)",
     )
     parser.add_argument(
         "--actuator-timeout",
@@ -145,6 +148,7 @@ def run(args: argparse.Namespace) -> int:
     from vehicle_sim.node import VehicleNode, vehicle_receive_ids
     from vehicle_sim.params import NOMINAL
     from vehicle_sim.scenarios import get_scenario
+    from vehicle_sim.sensors import parse_sensor, periods
     from vehicle_sim.simulator import VehicleSimulator
 
     check_duration(args.duration)
@@ -153,7 +157,7 @@ def run(args: argparse.Namespace) -> int:
         raise UsageError(f"expected --sync-timeout > 0 s, but got {args.sync_timeout:g}")
     if not args.gateway_wait >= 0:
         raise UsageError(f"expected --gateway-wait >= 0 s, but got {args.gateway_wait:g}")
-    if args.actuator_latency_periods < 0:
+    if args.actuator_latency_periods is not None and args.actuator_latency_periods < 0:
         raise UsageError(
             f"expected --actuator-latency-periods >= 0, but got {args.actuator_latency_periods}"
         )
@@ -161,16 +165,22 @@ def run(args: argparse.Namespace) -> int:
         raise UsageError(f"expected --actuator-timeout > 0 s, but got {args.actuator_timeout:g}")
     scenario = get_scenario(args.scenario)
     params = NOMINAL.with_overrides(parse_params(args.param))
-    actuator = ActuatorConfig(
-        latency_periods=args.actuator_latency_periods, timeout_s=args.actuator_timeout
-    )
+    chain = parse_sensor(args.sensor)
     codec = Codec.default()
+    dt_s = codec.cycle_time_s(GatewayCorrection)
+    latency = (
+        periods(chain.actuator_latency_s, dt_s, "actuator_latency_s")
+        if args.actuator_latency_periods is None
+        else args.actuator_latency_periods
+    )
+    actuator = ActuatorConfig(
+        max_angle_rad=chain.actuator_max_angle_rad,
+        max_rate_rad_s=chain.actuator_max_rate_rad_s,
+        latency_periods=latency,
+        timeout_s=args.actuator_timeout,
+    )
     sim = VehicleSimulator(
-        scenario,
-        params,
-        codec.cycle_time_s(GatewayCorrection),
-        plant=args.plant,
-        actuator=actuator,
+        scenario, params, dt_s, plant=args.plant, actuator=actuator, sensors=chain
     )
 
     def make_node(bus: Any) -> VehicleNode:
