@@ -239,16 +239,18 @@ def reference_with_can_quantisation(
     sim = VehicleSimulator(get_scenario(scenario), NOMINAL, bank.dt_s)
     law = ControlLaw(bank, LawConfig(method=Method(method), y_L_m=HIGHWAY.safe_limit_m))
     out = []
-    camera_y = math.nan
+    camera_y = camera_age = camera_t = math.nan
     for _ in range(sim.duration_steps(duration_s)):
         m = sim.measure()
         if m.camera_new:
-            camera_y = quantised(codec, CameraLane(m.y_la_m, NOMINAL.x_la)).y_la_m
+            frame = quantised(codec, CameraLane(m.y_la_m, NOMINAL.x_la, age_s=m.camera_age_s))
+            camera_y, camera_age, camera_t = frame.y_la_m, frame.age_s, m.t_s
+        age = camera_age + (m.t_s - camera_t)  # as the gateway: the frame's age + time held
         steering = quantised(codec, SteeringAngle(m.delta_driver_rad)).delta_driver_rad
         status = ActuatorStatus(m.delta_applied_rad, ActuatorState.IDLE)
         applied = quantised(codec, status).delta_applied_rad
         speed = quantised(codec, VehicleSpeed(m.speed_mps)).speed_mps
-        step = float(law.step(camera_y, steering, applied, speed))
+        step = float(law.step(camera_y, steering, applied, speed, age))
         command = quantised(codec, GatewayCorrection(step, True)).delta_correction_rad
         out.append(command)
         sim.advance(command)
