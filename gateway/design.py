@@ -180,6 +180,7 @@ class DesignReport:
         return {
             "loop_timing": _timing_json(self.timing),
             "camera_latency_max_s": self.camera_latency_max_s,
+            "camera_latency_sweep_s": CAMERA_LATENCY_SWEEP_S,
             "certified_camera_latency_s": certified,
             "stable_to_camera_latency_max": certified >= self.camera_latency_max_s - 1e-9,
             "stable_sampled_default_chain": all(r.spectral_radius < 1.0 for r in res),

@@ -23,7 +23,7 @@ So, per 5 m/s speed band (the gateway schedules on the measured speed, as before
 controller is ``K(s) = k (s/w_z + 1) / (s/w_p + 1)`` with ``w_z = w_c/sqrt(r)``,
 ``w_p = w_c sqrt(r)``, and ``k`` putting the nominal reduced model's crossover at the band
 centre at ``w_c``. ``w_c`` falls with speed (the spread of Table 1's gains grows with speed):
-2.5, 2.0, 1.75 and 1.5 rad/s. A probe over 1.5-3 rad/s and lead ratios 1-4 (and low-pass or lag
+2.5, 2.0, 1.65 and 1.45 rad/s. A probe over 1.5-3 rad/s and lead ratios 1-4 (and low-pass or lag
 terms, which cost the damping of the lane-keeping modes) found these the best compromise of
 the delay margin and damping at the high-gain corners against fig9's excursion at the
 low-gain ones; ``rda design`` reports every figure, at every corner and speed.
@@ -55,8 +55,8 @@ class LeadLagBand:
 LEADLAG_BANDS: tuple[LeadLagBand, ...] = (
     LeadLagBand(15.0, 20.0, 2.5),
     LeadLagBand(20.0, 25.0, 2.0),
-    LeadLagBand(25.0, 30.0, 1.75),
-    LeadLagBand(30.0, 35.0, 1.5),
+    LeadLagBand(25.0, 30.0, 1.65),
+    LeadLagBand(30.0, 35.0, 1.45),
 )
 #: lead pole / lead zero
 LEAD_RATIO = 1.5

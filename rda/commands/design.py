@@ -221,8 +221,13 @@ def format_sampled(j: dict[str, Any]) -> list[str]:
         f"({j['sampled_speeds_mps'][0]:g}..{j['sampled_speeds_mps'][-1]:g} m/s)",
         f"  stable, default chain  {ok(j['stable_sampled_default_chain'])} "
         f"(max spectral radius {j['max_spectral_radius']:.4f})",
-        f"  certified camera latency {j['certified_camera_latency_s'] * 1e3:.0f} ms "
-        f"(stable at every plant for every latency up to it; required "
+        f"  certified camera latency {j['certified_camera_latency_s'] * 1e3:.0f} ms"
+        + (
+            " (the sweep's end)"
+            if j["certified_camera_latency_s"] >= j["camera_latency_sweep_s"]
+            else ""
+        )
+        + " (stable at every plant for every latency up to it; required "
         f"{j['camera_latency_max_s'] * 1e3:g} ms: {ok(j['stable_to_camera_latency_max'])}); "
         f"worst at {where('certified_camera_latency_s')}",
         f"  min delay margin       {j['min_delay_margin_s'] * 1e3:.0f} ms at "
