@@ -62,11 +62,35 @@ def test_simulate_writes_csv_summary_and_plot(tmp_path: Path) -> None:
 
 
 def test_compare_plots_three_methods(tmp_path: Path) -> None:
+    """Three methods with the default controller, and proposed with the one it replaced."""
     png, js = tmp_path / "c.png", tmp_path / "c.json"
     out = rda("simulate", "--compare", "fig9", "--plot", str(png), "--summary-json", str(js))
     assert out.returncode == 0, out.stderr
-    assert set(json.loads(js.read_text())) == {"proposed", "direct", "indirect"}
+    runs = json.loads(js.read_text())
+    assert set(runs) == {"proposed", "direct", "indirect", "proposed, hinf-2026"}
+    assert runs["proposed"]["controller"] == "leadlag"
+    assert runs["proposed, hinf-2026"]["controller"] == "hinf-2026"
     assert png.stat().st_size > 10_000
+
+
+def test_compare_with_the_old_controller_at_100_ms(tmp_path: Path) -> None:
+    """The issue's picture: the new default beside hinf-2026 with a 100 ms camera."""
+    png, js = tmp_path / "c.png", tmp_path / "c.json"
+    out = rda(
+        "simulate", "--compare", "fig9", "--sensor", "camera_latency_s=0.1",
+        "--plot", str(png), "--summary-json", str(js),
+    )  # fmt: skip
+    assert out.returncode == 0, out.stderr
+    runs = json.loads(js.read_text())
+    assert runs["proposed"]["sensors"]["camera_latency_s"] == 0.1
+    new, old = runs["proposed"], runs["proposed, hinf-2026"]
+    assert new["max_abs_correction_rad"] < 0.1 * old["max_abs_correction_rad"]
+    out = rda("simulate", "--compare", "fig9", "--compare-with", "none", "--summary-json", str(js))
+    assert out.returncode == 0 and set(json.loads(js.read_text())) == {
+        "proposed",
+        "direct",
+        "indirect",
+    }
 
 
 @pytest.mark.parametrize(

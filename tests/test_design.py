@@ -17,26 +17,36 @@ pytest.importorskip("slycot", reason="the design tests need the design extra (sl
 import control as ct
 
 from gateway.controller import load_bank
-from gateway.design import DesignReport, design
+from gateway.design import CERTIFY_SPEEDS_MPS, DesignReport, design
 from gateway.reduction import residualise_fast_modes
 from gateway.synthesis import generalized_plant
 from gateway.weights import paper_weights
+from vehicle_sim.params import CHECK_SPEEDS_MPS
 
 pytestmark = pytest.mark.design
 
 
-@pytest.fixture(scope="module")
-def scheduled() -> DesignReport:
+def _design(variant: str, **kw: object) -> DesignReport:
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", FutureWarning)
-        return design("scheduled")
+        return design(variant, **kw)  # type: ignore[arg-type]
+
+
+@pytest.fixture(scope="module")
+def leadlag() -> DesignReport:
+    """The default, certified on the full grid (16 corners x 15..35 m/s in 1 m/s steps)."""
+    return _design("leadlag")
+
+
+@pytest.fixture(scope="module")
+def scheduled() -> DesignReport:
+    """hinf-2026, the H-infinity bank packaged before issue 8 (sampled check at 3 speeds)."""
+    return _design("hinf-2026", sampled_speeds_mps=CHECK_SPEEDS_MPS)
 
 
 @pytest.fixture(scope="module")
 def paper() -> DesignReport:
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore", FutureWarning)
-        return design("paper")
+    return _design("paper", sampled_speeds_mps=CHECK_SPEEDS_MPS)
 
 
 def freq_response(ss: dict, dt: float | None, omega: np.ndarray) -> np.ndarray:
@@ -58,6 +68,16 @@ def test_paper_variant_findings(paper: DesignReport) -> None:
     assert not j["stable_at_all_corners"]  # and some Table 1 corners go unstable
     assert j["unstable_corners"]
     assert all(c["Cr"] == 80_000 or c["u"] == 35 for c in j["unstable_corners"])
+
+
+def test_hinf_2026_is_certified_only_for_a_10_ms_camera(scheduled: DesignReport) -> None:
+    """Its continuous and 100 Hz certificates hold; the loop as it runs (25 Hz camera, 80 ms
+    latency, 20 ms actuator) is unstable: the reason for the new default."""
+    j = scheduled.to_json()
+    assert j["stable_at_all_corners"]
+    assert not j["stable_sampled_default_chain"]
+    assert not j["stable_to_camera_latency_max"]
+    assert j["certified_camera_latency_s"] < 0.05
 
 
 def test_scheduled_default_is_certified(scheduled: DesignReport) -> None:
@@ -95,11 +115,79 @@ def test_interconnection_has_the_named_channels() -> None:
     np.testing.assert_allclose(P.D[2, :3], [1.0, 0.0, -0.01])
 
 
-def test_packaged_bank_is_up_to_date(scheduled: DesignReport) -> None:
-    """Fails when the design code changes and gateway/data/controller_bank.json is not
-    regenerated (`rda design --bank gateway/data/controller_bank.json`)."""
-    packaged = load_bank()
-    fresh = json.loads(json.dumps(scheduled.bank()))
+# --------------------------------------------------------------------- the default: leadlag
+def test_leadlag_sampled_loop_targets(leadlag: DesignReport) -> None:
+    """Issue 8's targets for the loop as it runs, at every corner x 15..35 m/s (1 m/s)."""
+    j = leadlag.to_json()
+    assert j["sampled_plants_checked"] == 16 * 21
+    assert j["sampled_speeds_mps"] == list(CERTIFY_SPEEDS_MPS)
+    assert j["loop_timing"] == {
+        "gateway_period_s": 0.01,
+        "camera_period_s": 0.04,
+        "camera_latency_s": 0.08,
+        "actuator_latency_s": 0.02,
+    }
+    assert j["stable_sampled_default_chain"]
+    assert j["certified_camera_latency_s"] >= 0.1 and j["stable_to_camera_latency_max"]
+    assert j["min_delay_margin_s"] >= 0.15
+    assert j["min_damping_ratio"] >= 0.3
+    assert j["min_damping_ratio_lane_keeping"] >= 0.4
+    assert j["min_gain_margin_db"] >= 6.0
+    assert j["min_phase_margin_deg"] >= 30.0  # see the xfail below: 45 is not reached
+    for key in ("delay_margin_s", "phase_margin_deg", "gain_margin_db", "damping_ratio"):
+        assert set(j["worst"][key]) == {"m", "Iz", "Cf", "Cr", "u", "value"}
+    # the old keys stay
+    assert j["stable_at_all_corners"] and j["corners_checked"] == 48
+    for key in ("gamma", "robust_stability_peak", "controller_order", "uncertainty_bound_holds"):
+        assert key in j
+
+
+@pytest.mark.xfail(
+    strict=True,
+    reason="measured 33-35 deg at the near-neutral-steer corners (Cf 100000, Cr 80000) at "
+    "25-35 m/s: Table 1's 5x gain spread puts their crossover at ~2.5x the nominal one; "
+    "lowering it lets fig9 leave the road at the most understeering corner (README)",
+)
+def test_leadlag_phase_margin_target_45_deg(leadlag: DesignReport) -> None:
+    assert leadlag.to_json()["min_phase_margin_deg"] >= 45.0
+
+
+def test_leadlag_export_states_its_design_latency(leadlag: DesignReport) -> None:
+    e = leadlag.export(25.0)
+    assert e["input"] == "e = y_d - y_la [m]" and e["output"] == "delta_C [rad]"
+    assert e["designed_for"]["camera_latency_s"] == 0.08
+    assert e["designed_for"]["certified_camera_latency_s"] >= 0.1
+
+
+def test_lifted_loop_without_camera_hold_is_the_plain_discrete_loop() -> None:
+    """Independent check of the lifting: a 100 Hz camera without latency gives the poles of
+    python-control's feedback of the ZOH plant and the discrete controller."""
+    from gateway.leadlag import leadlag as make_leadlag
+    from gateway.sampled_loop import DiscreteController, LoopTiming, monodromy
+    from gateway.uncertainty import plant_tf
+    from vehicle_sim.params import NOMINAL
+
+    K_d = ct.sample_system(make_leadlag(25.0, 2.0), 0.01, method="tustin")
+    p = NOMINAL
+    timing = LoopTiming(camera_period_s=0.01, camera_latency_s=0.0, actuator_latency_s=0.0)
+    M = monodromy(p, DiscreteController.of(K_d), timing)
+    G_d = ct.sample_system(plant_tf(p), 0.01, method="zoh")
+    want = np.sort_complex(np.asarray(ct.feedback(G_d * K_d, 1).poles()))
+    got = np.linalg.eigvals(M)
+    got = np.sort_complex(got[np.abs(got) > 1e-12])
+    np.testing.assert_allclose(np.abs(got), np.abs(want), atol=1e-9)
+
+
+@pytest.mark.parametrize(("name", "variant"), [(None, "leadlag"), ("hinf-2026", "hinf-2026")])
+def test_packaged_banks_are_up_to_date(
+    request: pytest.FixtureRequest, name: str | None, variant: str
+) -> None:
+    """Fails when the design code changes and a packaged bank is not regenerated
+    (`rda design --bank gateway/data/controller_bank.json`, and with `--variant hinf-2026
+    --bank gateway/data/controller_bank_hinf2026.json`)."""
+    report = request.getfixturevalue("leadlag" if variant == "leadlag" else "scheduled")
+    packaged = load_bank(name)
+    fresh = json.loads(json.dumps(report.bank()))
     assert packaged.variant == fresh["variant"]
     assert len(packaged.bands) == len(fresh["bands"])
     omega = np.logspace(-3, np.log10(300), 80)
@@ -115,6 +203,7 @@ def test_packaged_bank_is_up_to_date(scheduled: DesignReport) -> None:
 
 
 def test_export_format(scheduled: DesignReport) -> None:
+    assert "designed_for" in scheduled.export(25.0)
     e = scheduled.export(25.0)
     assert set(e["continuous"]) == {"A", "B", "C", "D"}
     assert set(e["discrete"]) == {"A", "B", "C", "D", "dt"}

@@ -55,10 +55,9 @@ def test_bad_sensor_settings_are_usage_errors(items: list[str], message: str) ->
 
 
 def test_times_must_be_whole_gateway_periods() -> None:
-    with pytest.raises(UsageError, match="multiple of 0.01"):
-        VehicleSimulator(SCENARIOS["fig9"], NOMINAL, DT, sensors=SensorChain(camera_latency_s=0.015))
-    with pytest.raises(UsageError, match="multiple of 0.01"):
-        VehicleSimulator(SCENARIOS["fig9"], NOMINAL, DT, sensors=SensorChain(camera_rate_hz=30.0))
+    for chain in (SensorChain(camera_latency_s=0.015), SensorChain(camera_rate_hz=30.0)):
+        with pytest.raises(UsageError, match=r"multiple of 0\.01"):
+            VehicleSimulator(SCENARIOS["fig9"], NOMINAL, DT, sensors=chain)
 
 
 @pytest.mark.parametrize("command", ["simulate", "vehicle", "run"])
