@@ -80,6 +80,7 @@ from tests.hil.helpers import (
 from vehicle_sim.actuator import ActuatorConfig
 from vehicle_sim.node import vehicle_receive_ids
 from vehicle_sim.road import HIGHWAY
+from vehicle_sim.sensors import DEFAULT_CHAIN
 
 CODEC = Codec.default()
 DT_S = CODEC.cycle_time_s(GatewayCorrection)
@@ -736,7 +737,7 @@ def test_a_flood_of_foreign_frames_never_reaches_the_gateway(injected_run: NodeR
 # --- 5. the gateway killed and restarted -----------------------------------------------------
 
 RESTART_SYNC_TIMEOUT_S = 1.0
-ACTUATOR = ActuatorConfig()
+ACTUATOR = ActuatorConfig()  # its timeout and rate; the latency is the chain's
 #: kill the gateway once it commands this much (fig9 peaks near 1 deg), so the actuator has a
 #: real correction to drop, over a rate-limited ramp
 KILL_AT_RAD = 0.5 * DEG
@@ -843,7 +844,9 @@ def test_killed_gateway_actuator_zeroes_and_a_restarted_gateway_takes_over(
     assert (first_timeout - last_old) * DT_S <= ACTUATOR.timeout_s + 2 * DT_S + 1e-9
     ramp_s = abs(applied[last_old + 1]) / ACTUATOR.max_rate_rad_s
     first_zero = next(k for k in range(first_timeout, STEPS) if applied[k] == 0.0)
-    assert (first_zero - last_old) * DT_S <= ACTUATOR.timeout_s + ramp_s + 2 * DT_S + 1e-9
+    # + the actuator's own latency (vehicle_sim/sensors.py): the zero target leaves its pipe late
+    bound_s = ACTUATOR.timeout_s + DEFAULT_CHAIN.actuator_latency_s + ramp_s + 2 * DT_S
+    assert (first_zero - last_old) * DT_S <= bound_s + 1e-9
 
     # ActuatorStatus(k) shows the step with cycle k-1's command; the new gateway's first
     # correction may be refused (WRONG_SEQUENCE: its alive counter starts again at 0, and the
