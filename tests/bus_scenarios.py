@@ -51,6 +51,7 @@ from vehicle_sim.node import VehicleNode, vehicle_receive_ids
 from vehicle_sim.params import NOMINAL
 from vehicle_sim.road import HIGHWAY
 from vehicle_sim.scenarios import get_scenario
+from vehicle_sim.sensors import SensorChain
 from vehicle_sim.simulator import VehicleSimulator
 
 BusFactory = Callable[[Sequence[int] | None], can.BusABC]
@@ -134,8 +135,10 @@ def run_lockstep(
     scenario: str = "fig10",
     method: str = "proposed",
     duration_s: float | None = None,
+    sensors: SensorChain | None = None,
 ) -> BusRun:
-    """Run the gateway and the vehicle in lock step on ``bus_factory``'s channel."""
+    """Run the gateway and the vehicle in lock step on ``bus_factory``'s channel (the sensor
+    chain: ``sensors``, the default when None)."""
     codec = Codec.default()
     bank = load_bank()
     buses: list[can.BusABC] = []
@@ -149,7 +152,7 @@ def run_lockstep(
         frame_log = FrameLog(log_bus)
         law = ControlLaw(bank, LawConfig(method=Method(method), y_L_m=HIGHWAY.safe_limit_m))
         gateway = GatewayNode(gateway_bus, codec, law, MonotonicClock(), clock_mode="sync")
-        sim = VehicleSimulator(get_scenario(scenario), NOMINAL, bank.dt_s)
+        sim = VehicleSimulator(get_scenario(scenario), NOMINAL, bank.dt_s, sensors=sensors)
         vehicle = VehicleNode(
             vehicle_bus,
             codec,
@@ -227,7 +230,10 @@ def quantised(codec: Codec, frame: Any) -> Any:
 
 
 def reference_with_can_quantisation(
-    scenario: str, method: str, duration_s: float | None = None
+    scenario: str,
+    method: str,
+    duration_s: float | None = None,
+    sensors: SensorChain | None = None,
 ) -> FloatArray:
     """The offline loop of rda.simulation, with every value rounded as the CAN frames round it.
 
@@ -236,7 +242,7 @@ def reference_with_can_quantisation(
     """
     codec = Codec.default()
     bank = load_bank()
-    sim = VehicleSimulator(get_scenario(scenario), NOMINAL, bank.dt_s)
+    sim = VehicleSimulator(get_scenario(scenario), NOMINAL, bank.dt_s, sensors=sensors)
     law = ControlLaw(bank, LawConfig(method=Method(method), y_L_m=HIGHWAY.safe_limit_m))
     out = []
     camera_y = camera_age = camera_t = math.nan
@@ -295,6 +301,27 @@ def check_fig10_reproduces_offline(bus_factory: BusFactory) -> BusRun:
     assert t_s[first_unsafe] == offline.summary["first_unsafe_s"]
     assert np.all(run.correction_rad[:first_unsafe] == 0.0)
     assert np.any(run.correction_rad[first_unsafe:] != 0.0), "the gateway never intervened"
+    assert np.max(np.abs(run.y_cg_m)) < HIGHWAY.road_border_m
+    return run
+
+
+def check_chain_reproduces_offline(bus_factory: BusFactory, sensors: SensorChain) -> BusRun:
+    """fig9 with another camera chain (latency, noise): the bus run is still the offline run.
+
+    Both nodes get the chain through the simulator core; the gateway learns the latency from
+    CAM_MeasurementAge alone, and the camera noise is the same seeded draw on both sides.
+    """
+    scenario, method = "fig9", "proposed"
+    run = run_lockstep(bus_factory, scenario, method, sensors=sensors)
+    offline = simulate(get_scenario(scenario), Method(method), sensors=sensors)
+    check_lockstep_complete(run, offline.trace.t_s.size)
+    np.testing.assert_array_equal(
+        run.correction_rad, reference_with_can_quantisation(scenario, method, sensors=sensors)
+    )
+    np.testing.assert_allclose(
+        run.correction_rad, offline.trace.delta_correction_rad, rtol=0, atol=CORRECTION_ATOL_RAD
+    )
+    np.testing.assert_allclose(run.y_cg_m, offline.trace.y_cg_m, rtol=0, atol=Y_CG_ATOL_M)
     assert np.max(np.abs(run.y_cg_m)) < HIGHWAY.road_border_m
     return run
 

@@ -32,6 +32,7 @@ from rda.remote_hub import RemoteHub
 from rda.transport import open_bus, shutdown_bus
 from tests.bus_scenarios import (
     BusFactory,
+    check_chain_reproduces_offline,
     check_fig10_reproduces_offline,
     check_lockstep_complete,
     run_lockstep,
@@ -39,6 +40,7 @@ from tests.bus_scenarios import (
 from vehicle_sim.node import VehicleNode, vehicle_receive_ids
 from vehicle_sim.params import NOMINAL
 from vehicle_sim.scenarios import get_scenario
+from vehicle_sim.sensors import SensorChain
 from vehicle_sim.simulator import VehicleSimulator
 
 CODEC = Codec.default()
@@ -67,6 +69,13 @@ def bus_factory(request: pytest.FixtureRequest) -> BusFactory:
 
 def test_fig10_on_the_bus_reproduces_the_offline_run(bus_factory: BusFactory) -> None:
     check_fig10_reproduces_offline(bus_factory)
+
+
+def test_another_camera_chain_on_the_bus_reproduces_the_offline_run(
+    bus_factory: BusFactory,
+) -> None:
+    chain = SensorChain(camera_latency_s=0.05, camera_noise_m=0.05, camera_seed=7)
+    check_chain_reproduces_offline(bus_factory, chain)
 
 
 def test_method_none_leaves_the_road_with_zero_correction(bus_factory: BusFactory) -> None:

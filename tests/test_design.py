@@ -144,8 +144,8 @@ def test_leadlag_sampled_loop_targets(leadlag: DesignReport) -> None:
 
 @pytest.mark.xfail(
     strict=True,
-    reason="measured 33-35 deg at the near-neutral-steer corners (Cf 100000, Cr 80000) at "
-    "25-35 m/s: Table 1's 5x gain spread puts their crossover at ~2.5x the nominal one; "
+    reason="measured 33.2 deg at worst, at the near-neutral-steer corners (Cf 100000, Cr 80000), "
+    "17-35 m/s: Table 1's 5x gain spread puts their crossover at ~2.5x the nominal one; "
     "lowering it lets fig9 leave the road at the most understeering corner (README)",
 )
 def test_leadlag_phase_margin_target_45_deg(leadlag: DesignReport) -> None:
