@@ -171,7 +171,8 @@ class DesignReport:
         if not self.sampled:
             return {}
         res = self.sampled
-        certified = min(r.max_stable_camera_latency_s for r in res)
+        lowest = min(r.max_stable_camera_latency_s for r in res)
+        certified = lowest if lowest >= 0.0 else None  # None: unstable even without latency
 
         def at(key: str) -> dict[str, Any]:
             w = worst(res, key)
@@ -182,7 +183,8 @@ class DesignReport:
             "camera_latency_max_s": self.camera_latency_max_s,
             "camera_latency_sweep_s": CAMERA_LATENCY_SWEEP_S,
             "certified_camera_latency_s": certified,
-            "stable_to_camera_latency_max": certified >= self.camera_latency_max_s - 1e-9,
+            "stable_to_camera_latency_max": certified is not None
+            and certified >= self.camera_latency_max_s - 1e-9,
             "stable_sampled_default_chain": all(r.spectral_radius < 1.0 for r in res),
             "max_spectral_radius": max(r.spectral_radius for r in res),
             "min_delay_margin_s": min(r.delay_margin_s for r in res),

@@ -290,7 +290,8 @@ class CornerMargins:
     crossover_rad_s: float
     min_damping: float
     min_damping_lane_keeping: float
-    #: the largest camera latency (on the dt grid) up to which the loop stays stable [s]
+    #: the largest camera latency (on the dt grid) up to which the loop stays stable [s];
+    #: -dt if it is unstable even without latency
     max_stable_camera_latency_s: float
 
 

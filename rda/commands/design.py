@@ -198,6 +198,14 @@ def format_report(j: dict[str, Any]) -> str:
     return "\n".join(lines)
 
 
+def latency_text(j: dict[str, Any]) -> str:
+    c = j["certified_camera_latency_s"]
+    if c is None:
+        return "none: unstable even without latency"
+    end = " (the sweep's end)" if c >= j["camera_latency_sweep_s"] else ""
+    return f"{c * 1e3:.0f} ms{end}"
+
+
 def format_sampled(j: dict[str, Any]) -> list[str]:
     """The sampled-data loop's certification, with the worst corner of each figure."""
     t = j["loop_timing"]
@@ -221,13 +229,8 @@ def format_sampled(j: dict[str, Any]) -> list[str]:
         f"({j['sampled_speeds_mps'][0]:g}..{j['sampled_speeds_mps'][-1]:g} m/s)",
         f"  stable, default chain  {ok(j['stable_sampled_default_chain'])} "
         f"(max spectral radius {j['max_spectral_radius']:.4f})",
-        f"  certified camera latency {j['certified_camera_latency_s'] * 1e3:.0f} ms"
-        + (
-            " (the sweep's end)"
-            if j["certified_camera_latency_s"] >= j["camera_latency_sweep_s"]
-            else ""
-        )
-        + " (stable at every plant for every latency up to it; required "
+        f"  certified camera latency {latency_text(j)} (stable at every plant for every "
+        "latency up to it; required "
         f"{j['camera_latency_max_s'] * 1e3:g} ms: {ok(j['stable_to_camera_latency_max'])}); "
         f"worst at {where('certified_camera_latency_s')}",
         f"  min delay margin       {j['min_delay_margin_s'] * 1e3:.0f} ms at "
