@@ -6,6 +6,7 @@ from __future__ import annotations
 import json
 import os
 import warnings
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -217,3 +218,17 @@ def test_residualisation_keeps_dc_gain() -> None:
     Kr = residualise_fast_modes(K)
     assert Kr.nstates == 1
     assert complex(Kr(0)).real == pytest.approx(complex(K(0)).real)
+
+
+def test_design_plots(leadlag: DesignReport, tmp_path: Path) -> None:
+    """`rda design --plot DIR`: Fig. 6, Fig. 7 and the loop margins per corner, as PNGs."""
+    from rda.design_plots import write_design_plots
+
+    written = write_design_plots(leadlag, tmp_path)
+    assert [p.name for p in written] == [
+        "fig6-frequency-responses.png",
+        "fig7-uncertainty.png",
+        "loop-margins.png",
+    ]
+    for p in written:
+        assert p.read_bytes()[:4] == b"\x89PNG" and p.stat().st_size > 20_000
