@@ -15,18 +15,21 @@ What the loop needs is set by the delay, not by a weighted performance level:
   crossover of the stiffest-steering corner (Cf 100 000, Cr 80 000) is ~2.5x the nominal one,
   of the most understeering one (Cf 50 000, Cr 160 000, m 1500) ~0.4x. The high corner sets
   the delay margin and damping; the low one must still catch the car in fig9;
-* a mild lead (pole/zero ratio 1.5 around ``w_c``) adds ~12 deg there without raising the
-  gain near the yaw mode (5-9 rad/s) much: a loop that sees only a delayed camera can take
-  damping away from that mode, so the controller's high-frequency gain stays low.
+* so the phase is needed where the *stiffest-steering* corners cross over, not at the nominal
+  crossover: the lead (zero at ``2 w_c``, pole at ``8 w_c``, centred at ``4 w_c``) adds its
+  phase at 2.5-4 rad/s, and costs little gain at the nominal crossover (the zero is above it).
+  Its high-frequency gain (4x) near the yaw mode (5-9 rad/s) is what limits it: a loop that sees
+  only a delayed camera can take damping away from that mode (checked: >= 0.3).
 
 So, per 5 m/s speed band (the gateway schedules on the measured speed, as before), the
-controller is ``K(s) = k (s/w_z + 1) / (s/w_p + 1)`` with ``w_z = w_c/sqrt(r)``,
-``w_p = w_c sqrt(r)``, and ``k`` putting the nominal reduced model's crossover at the band
-centre at ``w_c``. ``w_c`` falls with speed (the spread of Table 1's gains grows with speed):
-2.5, 2.0, 1.65 and 1.45 rad/s. A probe over 1.5-3 rad/s and lead ratios 1-4 (and low-pass or lag
-terms, which cost the damping of the lane-keeping modes) found these the best compromise of
-the delay margin and damping at the high-gain corners against fig9's excursion at the
-low-gain ones; ``rda design`` reports every figure, at every corner and speed.
+controller is ``K(s) = k (s/w_z + 1) / (s/w_p + 1)`` with ``w_z = c w_c/sqrt(r)``,
+``w_p = c w_c sqrt(r)`` (``c = 4``, ``r = 4``), and ``k`` putting the nominal reduced model's
+crossover at the band centre at ``w_c``. ``w_c`` falls with speed (the spread of Table 1's
+gains grows with speed): 2.5, 2.0, 1.65 and 1.45 rad/s. A probe over crossovers of 1.2-3 rad/s,
+lead placements from ``w_c`` to ``5 w_c`` and ratios 1.5-6 (and low-pass or lag terms, which
+cost damping) found these the best compromise of phase margin and damping at the high-gain
+corners against fig9's excursion at the low-gain ones; ``rda design`` reports every figure, at
+every corner and speed.
 """
 
 from __future__ import annotations
@@ -59,7 +62,9 @@ LEADLAG_BANDS: tuple[LeadLagBand, ...] = (
     LeadLagBand(30.0, 35.0, 1.45),
 )
 #: lead pole / lead zero
-LEAD_RATIO = 1.5
+LEAD_RATIO = 4.0
+#: where the lead's phase peaks, in multiples of the band's nominal crossover
+LEAD_CENTRE = 4.0
 
 
 def reduced_tf(u_mps: float) -> ct.TransferFunction:
@@ -69,12 +74,17 @@ def reduced_tf(u_mps: float) -> ct.TransferFunction:
 
 
 def leadlag(
-    u_design_mps: float, crossover_rad_s: float, ratio: float = LEAD_RATIO
+    u_design_mps: float,
+    crossover_rad_s: float,
+    ratio: float = LEAD_RATIO,
+    centre: float = LEAD_CENTRE,
 ) -> ct.StateSpace:
-    """The band controller from ``e`` [m] to ``delta_C`` [rad], continuous."""
+    """The band controller from ``e`` [m] to ``delta_C`` [rad], continuous: the lead's zero at
+    ``centre w_c / sqrt(ratio)``, its pole at ``centre w_c sqrt(ratio)``, the gain putting the
+    nominal reduced model's crossover at ``u_design_mps`` at ``w_c``."""
     s = ct.tf([1.0, 0.0], [1.0])
-    w_z = crossover_rad_s / math.sqrt(ratio)
-    w_p = crossover_rad_s * math.sqrt(ratio)
+    w_z = centre * crossover_rad_s / math.sqrt(ratio)
+    w_p = centre * crossover_rad_s * math.sqrt(ratio)
     shape = (s / w_z + 1) / (s / w_p + 1)
     loop = reduced_tf(u_design_mps) * shape
     k = 1.0 / abs(complex(loop(1j * crossover_rad_s)))

@@ -134,23 +134,13 @@ def test_leadlag_sampled_loop_targets(leadlag: DesignReport) -> None:
     assert j["min_damping_ratio"] >= 0.3
     assert j["min_damping_ratio_lane_keeping"] >= 0.4
     assert j["min_gain_margin_db"] >= 6.0
-    assert j["min_phase_margin_deg"] >= 30.0  # see the xfail below: 45 is not reached
+    assert j["min_phase_margin_deg"] >= 45.0
     for key in ("delay_margin_s", "phase_margin_deg", "gain_margin_db", "damping_ratio"):
         assert set(j["worst"][key]) == {"m", "Iz", "Cf", "Cr", "u", "value"}
     # the old keys stay
     assert j["stable_at_all_corners"] and j["corners_checked"] == 48
     for key in ("gamma", "robust_stability_peak", "controller_order", "uncertainty_bound_holds"):
         assert key in j
-
-
-@pytest.mark.xfail(
-    strict=True,
-    reason="measured 33.2 deg at worst, at the near-neutral-steer corners (Cf 100000, Cr 80000), "
-    "17-35 m/s: Table 1's 5x gain spread puts their crossover at ~2.5x the nominal one; "
-    "lowering it lets fig9 leave the road at the most understeering corner (README)",
-)
-def test_leadlag_phase_margin_target_45_deg(leadlag: DesignReport) -> None:
-    assert leadlag.to_json()["min_phase_margin_deg"] >= 45.0
 
 
 def test_leadlag_export_states_its_design_latency(leadlag: DesignReport) -> None:

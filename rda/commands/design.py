@@ -150,7 +150,11 @@ def format_report(j: dict[str, Any]) -> str:
         f"Controller design, variant '{j['variant']}'",
         f"  sample time            {j['sample_time_s'] * 1e3:g} ms (Tustin)",
         f"  controller order       {j['controller_order']} "
-        f"(hinfsyn gave {j['controller_order_before_reduction']}; fast poles residualised)",
+        + (
+            "(a lead-lag: nothing to reduce)"
+            if j["variant"] == "leadlag"
+            else f"(hinfsyn gave {j['controller_order_before_reduction']}; fast poles residualised)"
+        ),
         f"  gamma (worst band)     {j['gamma']:.4f}   (paper claims < 1)",
         f"  max |W_m T|            {j['robust_stability_peak']:.4f}   (robust stability needs < 1)",
         f"  W_m bounds |G/G_hat-1| {ok(j['uncertainty_bound_holds'])}",
