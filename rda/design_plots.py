@@ -68,10 +68,10 @@ def fig7_uncertainty(report: DesignReport, path: Path) -> Path:
     r = reduced_model(NOMINAL)
     nominal = ct.ss(r.A, r.B, r.C, 0.0)
     env = relative_error_envelope(nominal, table1_grid(3))
-    ax.loglog(OMEGA, env.relative_error, color="tab:red", lw=2,
+    ax.loglog(OMEGA, env.relative_error, color="k", lw=2.5,
               label="|G/G_hat - 1| envelope, one G_hat (25 m/s), Table 1 incl. speed")  # fmt: skip
     wm = np.abs(frequency_response(paper_weights().W_m, OMEGA))
-    ax.loglog(OMEGA, wm, color="k", ls="--", lw=1.5, label="paper's W_m, eq. (23)")
+    ax.loglog(OMEGA, wm, color="tab:purple", ls="--", lw=1.5, label="paper's W_m, eq. (23)")
     for i, b in enumerate(report.bands):
         colour = f"C{i}"
         plants = table1_grid(3, speeds_mps=tuple(np.linspace(b.u_lo_mps, b.u_hi_mps, 3)))
