@@ -63,6 +63,8 @@ def test_times_must_be_whole_gateway_periods() -> None:
 @pytest.mark.parametrize("command", ["simulate", "vehicle", "run"])
 def test_cli_rejects_a_bad_sensor_in_one_line(command: str) -> None:
     assert_usage_error(rda(command, "--sensor", "camera_latency_s=0.5"), "camera_latency_s")
+    not_whole = rda(command, "--sensor", "camera_latency_s=0.015", "--duration", "0.1")
+    assert_usage_error(not_whole, "multiple of 0.01")
 
 
 @pytest.mark.parametrize("latency_s", [0.0, 0.05, 0.08, 0.1])

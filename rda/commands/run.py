@@ -67,11 +67,17 @@ def run(args: argparse.Namespace) -> int:
     from rda.orchestrate import RunConfig
     from rda.orchestrate import run as run_nodes
     from vehicle_sim.scenarios import get_scenario
-    from vehicle_sim.sensors import parse_sensor
+    from vehicle_sim.sensors import parse_sensor, periods
 
     scenario = get_scenario(args.scenario)  # fail fast, before anything starts
     parse_params(args.param)
-    parse_sensor(args.sensor)
+    chain = parse_sensor(args.sensor)
+    for what, value_s in (
+        ("camera_rate_hz (its period)", chain.camera_period_s),
+        ("camera_latency_s", chain.camera_latency_s),
+        ("actuator_latency_s", chain.actuator_latency_s),
+    ):
+        periods(value_s, 0.01, what)  # the nodes' period: fail before anything starts
     if args.duration is not None and not args.duration > 0:
         raise UsageError(f"--duration must be > 0 s, got {args.duration}")
     total = args.duration or scenario.duration_s
