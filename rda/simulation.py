@@ -7,6 +7,7 @@ driver alone gives the driver's true desired path ``y_la_d`` (eq. 11).
 
 from __future__ import annotations
 
+import dataclasses
 import time
 from dataclasses import dataclass
 from typing import Any
@@ -21,7 +22,8 @@ from vehicle_model.highway import HIGHWAY
 from vehicle_model.params import NOMINAL, VehicleParams
 from vehicle_sim.actuator import ActuatorConfig
 from vehicle_sim.scenarios import Scenario
-from vehicle_sim.simulator import PLANT_DT_S, SensorConfig, VehicleSimulator
+from vehicle_sim.sensors import SensorChain
+from vehicle_sim.simulator import PLANT_DT_S, VehicleSimulator
 
 
 @dataclass
@@ -37,7 +39,7 @@ class TraceRecorder:
     """Collects one row per gateway period."""
 
     def __init__(self, steps: int) -> None:
-        self.names = ("t", "dd", "dc", "ycg", "yla", "est", "true", "ycg_true", "applied")
+        self.names = ("t", "dd", "dc", "ycg", "yla", "est", "true", "ycg_true", "applied", "cam")
         self.cols = {k: np.full(steps, np.nan) for k in self.names}
         self.k = 0
 
@@ -56,7 +58,11 @@ class TraceRecorder:
             y_la_m=c["yla"],
             y_la_desired_est_m=c["est"],
             y_la_desired_true_m=c["true"],
-            extra={"y_cg_desired_true_m": c["ycg_true"], "delta_applied_rad": c["applied"]},
+            extra={
+                "y_cg_desired_true_m": c["ycg_true"],
+                "delta_applied_rad": c["applied"],
+                "y_la_camera_m": c["cam"],  # what the gateway got: latency, hold, noise
+            },
         )
 
 
@@ -69,13 +75,15 @@ def simulate(
     plant_dt_s: float = PLANT_DT_S,
     duration_s: float | None = None,
     actuator: ActuatorConfig | None = None,
-    sensors: SensorConfig | None = None,
+    sensors: SensorChain | None = None,
     y_L_m: float = HIGHWAY.safe_limit_m,
     road_border_m: float = HIGHWAY.road_border_m,
 ) -> SimResult:
     """Simulate ``scenario`` in closed loop.
 
     ``params`` are the *true* plant's; the law's estimator keeps the nominal reduced model.
+    ``sensors`` is the camera and actuator chain (:mod:`vehicle_sim.sensors`; its default when
+    None); ``actuator``, if given, replaces the chain's actuator settings.
     """
     wall0 = time.perf_counter()
     bank = bank or load_bank()
@@ -89,7 +97,9 @@ def simulate(
     rec = TraceRecorder(steps)
     for _ in range(steps):
         m = sim.measure()
-        delta_c = law.step(m.y_la_m, m.delta_driver_rad, m.delta_applied_rad, m.speed_mps)
+        delta_c = law.step(
+            m.y_la_m, m.delta_driver_rad, m.delta_applied_rad, m.speed_mps, m.camera_age_s
+        )
         assert isinstance(delta_c, float)
         rec.add(
             t=m.t_s,
@@ -101,6 +111,7 @@ def simulate(
             true=sim.shadow.y_la_m,
             ycg_true=sim.shadow.y_cg_m,
             applied=m.delta_applied_rad,
+            cam=m.y_la_m,
         )
         sim.advance(delta_c)
     trace = rec.trace()
@@ -111,6 +122,7 @@ def simulate(
         plant=plant,
         params=params_json(params),
         controller=bank.variant,
+        sensors=dataclasses.asdict(sim.sensors),
         wall_time_s=time.perf_counter() - wall0,
     )
     return SimResult(scenario, method, params, trace, summary)

@@ -23,6 +23,7 @@ from dbc.codec import Codec
 from gateway.node import GatewayNode, build_gateway, gateway_receive_ids
 from timing.clock import Clock
 from vehicle_sim.node import VehicleNode, build_vehicle, vehicle_receive_ids
+from vehicle_sim.sensors import parse_sensor
 
 #: opens a bus that receives only ``ids`` (None: everything)
 BusFactory = Callable[[Sequence[int] | None], can.BusABC]
@@ -38,6 +39,8 @@ class NodePlan:
     duration_s: float | None = None
     params: tuple[str, ...] = ()  #: NAME=VALUE overrides of the true plant
     plant: str = "linear"
+    #: NAME=VALUE overrides of the sensor chain (``--sensor``, vehicle_sim.sensors)
+    sensors: tuple[str, ...] = ()
     controller: Path | None = None
     sync_timeout_s: float = 1.0
     #: how long the simulator waits for the gateway's hello before cycle 0 [s, wall]
@@ -71,7 +74,8 @@ def build_nodes(
     gateway = build_plan_gateway(plan, open_bus(gateway_receive_ids(codec)), codec, clock)
     vehicle = build_vehicle(
         open_bus(vehicle_receive_ids(codec)), codec, scenario=plan.scenario,
-        params=plan.params, plant=plan.plant, clock=clock, clock_mode=plan.clock,
+        params=plan.params, plant=plan.plant, sensors=parse_sensor(plan.sensors),
+        clock=clock, clock_mode=plan.clock,
         duration_s=plan.duration_s, sync_timeout_s=plan.sync_timeout_s,
         gateway_wait_s=plan.gateway_wait_s,
         faults=[parse_sensor_fault(spec) for spec in plan.inject],
@@ -104,6 +108,8 @@ def node_argv(
             argv += ["--duration", str(plan.duration_s)]
         for p in plan.params:
             argv += ["--param", p]
+        for s in plan.sensors:
+            argv += ["--sensor", s]
         for spec in plan.inject:
             argv += ["--inject", spec]
     if stats_path is not None:

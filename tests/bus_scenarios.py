@@ -51,6 +51,7 @@ from rda_base.units import RAD_PER_DEG
 from vehicle_model.highway import HIGHWAY
 from vehicle_model.params import NOMINAL
 from vehicle_sim.scenarios import get_scenario
+from vehicle_sim.sensors import SensorChain
 from vehicle_sim.simulator import VehicleSimulator
 
 BusFactory = Callable[[Sequence[int] | None], can.BusABC]
@@ -133,8 +134,10 @@ def run_lockstep(
     scenario: str = "fig10",
     method: str = "proposed",
     duration_s: float | None = None,
+    sensors: SensorChain | None = None,
 ) -> BusRun:
-    """Run the gateway and the vehicle in lock step on ``bus_factory``'s channel."""
+    """Run the gateway and the vehicle in lock step on ``bus_factory``'s channel (the sensor
+    chain: ``sensors``, the default when None)."""
     codec = Codec.default()
     buses: list[can.BusABC] = []
 
@@ -143,9 +146,10 @@ def run_lockstep(
         buses.append(bus)
         return bus
 
+    chain = () if sensors is None else tuple(f"{k}={v!r}" for k, v in vars(sensors).items())
     plan = NodePlan(
         scenario=scenario, method=method, clock="sync", duration_s=duration_s,
-        sync_timeout_s=SYNC_TIMEOUT_S, gateway_wait_s=HANG_TIMEOUT_S,
+        sync_timeout_s=SYNC_TIMEOUT_S, gateway_wait_s=HANG_TIMEOUT_S, sensors=chain,
     )  # fmt: skip
     try:
         frame_log = FrameLog(bus_for(None))
@@ -216,7 +220,10 @@ def quantised(codec: Codec, frame: Any) -> Any:
 
 
 def reference_with_can_quantisation(
-    scenario: str, method: str, duration_s: float | None = None
+    scenario: str,
+    method: str,
+    duration_s: float | None = None,
+    sensors: SensorChain | None = None,
 ) -> FloatArray:
     """The offline loop of rda.simulation, with every value rounded as the CAN frames round it.
 
@@ -225,19 +232,21 @@ def reference_with_can_quantisation(
     """
     codec = Codec.default()
     bank = load_bank()
-    sim = VehicleSimulator(get_scenario(scenario), NOMINAL, bank.dt_s)
+    sim = VehicleSimulator(get_scenario(scenario), NOMINAL, bank.dt_s, sensors=sensors)
     law = ControlLaw(bank, LawConfig(method=Method(method), y_L_m=HIGHWAY.safe_limit_m))
     out = []
-    camera_y = math.nan
+    camera_y = camera_age = camera_t = math.nan
     for _ in range(sim.duration_steps(duration_s)):
         m = sim.measure()
         if m.camera_new:
-            camera_y = quantised(codec, CameraLane(m.y_la_m, NOMINAL.x_la)).y_la_m
+            frame = quantised(codec, CameraLane(m.y_la_m, NOMINAL.x_la, age_s=m.camera_age_s))
+            camera_y, camera_age, camera_t = frame.y_la_m, frame.age_s, m.t_s
+        age = camera_age + (m.t_s - camera_t)  # as the gateway: the frame's age + time held
         steering = quantised(codec, SteeringAngle(m.delta_driver_rad)).delta_driver_rad
         status = ActuatorStatus(m.delta_applied_rad, ActuatorState.IDLE)
         applied = quantised(codec, status).delta_applied_rad
         speed = quantised(codec, VehicleSpeed(m.speed_mps)).speed_mps
-        step = float(law.step(camera_y, steering, applied, speed))
+        step = float(law.step(camera_y, steering, applied, speed, age))
         command = quantised(codec, GatewayCorrection(step, True)).delta_correction_rad
         out.append(command)
         sim.advance(command)
@@ -282,6 +291,27 @@ def check_fig10_reproduces_offline(bus_factory: BusFactory) -> BusRun:
     assert t_s[first_unsafe] == offline.summary["first_unsafe_s"]
     assert np.all(run.correction_rad[:first_unsafe] == 0.0)
     assert np.any(run.correction_rad[first_unsafe:] != 0.0), "the gateway never intervened"
+    assert np.max(np.abs(run.y_cg_m)) < HIGHWAY.road_border_m
+    return run
+
+
+def check_chain_reproduces_offline(bus_factory: BusFactory, sensors: SensorChain) -> BusRun:
+    """fig9 with another camera chain (latency, noise): the bus run is still the offline run.
+
+    Both nodes get the chain through the simulator core; the gateway learns the latency from
+    CAM_MeasurementAge alone, and the camera noise is the same seeded draw on both sides.
+    """
+    scenario, method = "fig9", "proposed"
+    run = run_lockstep(bus_factory, scenario, method, sensors=sensors)
+    offline = simulate(get_scenario(scenario), Method(method), sensors=sensors)
+    check_lockstep_complete(run, offline.trace.t_s.size)
+    np.testing.assert_array_equal(
+        run.correction_rad, reference_with_can_quantisation(scenario, method, sensors=sensors)
+    )
+    np.testing.assert_allclose(
+        run.correction_rad, offline.trace.delta_correction_rad, rtol=0, atol=CORRECTION_ATOL_RAD
+    )
+    np.testing.assert_allclose(run.y_cg_m, offline.trace.y_cg_m, rtol=0, atol=Y_CG_ATOL_M)
     assert np.max(np.abs(run.y_cg_m)) < HIGHWAY.road_border_m
     return run
 

@@ -40,6 +40,7 @@ def configure(parser: argparse.ArgumentParser) -> None:
     from vehicle_sim.actuator import ActuatorConfig
     from vehicle_sim.faults import SENSOR_KINDS
     from vehicle_sim.scenarios import SCENARIOS
+    from vehicle_sim.sensors import add_sensor_argument
 
     actuator = ActuatorConfig()
     parser.add_argument(
@@ -91,12 +92,14 @@ def configure(parser: argparse.ArgumentParser) -> None:
         help="--clock sync: wall seconds to wait for the gateway before cycle 0; 0: do not "
         "wait (default: %(default)s)",
     )
+    add_sensor_argument(parser)
     parser.add_argument(
         "--actuator-latency-periods",
         type=int,
         metavar="N",
-        default=actuator.latency_periods,
-        help="command-to-wheel delay of the actuator, in 10 ms periods (default: %(default)s)",
+        default=None,
+        help="command-to-wheel delay of the actuator, in 10 ms periods (default: the chain's "
+        "actuator_latency_s, see --sensor)",
     )
     parser.add_argument(
         "--actuator-timeout",
@@ -136,12 +139,13 @@ def configure(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from dbc.codec import Codec
+    from dbc.codec import Codec, GatewayCorrection
     from vehicle_model.params import params_with_overrides
     from vehicle_sim.actuator import ActuatorConfig
     from vehicle_sim.faults import parse_sensor_fault
     from vehicle_sim.node import VehicleNode, build_vehicle, vehicle_receive_ids
     from vehicle_sim.scenarios import get_scenario
+    from vehicle_sim.sensors import parse_sensor, periods
 
     check_duration(args.duration)
     check_stats_path(args.stats_json)
@@ -149,16 +153,28 @@ def run(args: argparse.Namespace) -> int:
         raise ConfigError(f"expected --sync-timeout > 0 s, but got {args.sync_timeout:g}")
     if not args.gateway_wait >= 0:
         raise ConfigError(f"expected --gateway-wait >= 0 s, but got {args.gateway_wait:g}")
-    if args.actuator_latency_periods < 0:
+    if args.actuator_latency_periods is not None and args.actuator_latency_periods < 0:
         raise ConfigError(
             f"expected --actuator-latency-periods >= 0, but got {args.actuator_latency_periods}"
         )
     if not args.actuator_timeout > 0:
         raise ConfigError(f"expected --actuator-timeout > 0 s, but got {args.actuator_timeout:g}")
-    actuator = ActuatorConfig(
-        latency_periods=args.actuator_latency_periods, timeout_s=args.actuator_timeout
-    )
     codec = Codec.default()
+    chain = parse_sensor(args.sensor)
+    dt_s = codec.cycle_time_s(GatewayCorrection)
+    periods(chain.camera_period_s, dt_s, "camera_rate_hz (its period)")  # before the bus opens
+    periods(chain.camera_latency_s, dt_s, "camera_latency_s")
+    latency = (
+        periods(chain.actuator_latency_s, dt_s, "actuator_latency_s")
+        if args.actuator_latency_periods is None
+        else args.actuator_latency_periods
+    )
+    actuator = ActuatorConfig(
+        max_angle_rad=chain.actuator_max_angle_rad,
+        max_rate_rad_s=chain.actuator_max_rate_rad_s,
+        latency_periods=latency,
+        timeout_s=args.actuator_timeout,
+    )
     scenario = get_scenario(args.scenario)
     params_with_overrides(args.param)  # checked before the bus is opened
     faults = [parse_sensor_fault(spec) for spec in args.inject]
@@ -169,7 +185,7 @@ def run(args: argparse.Namespace) -> int:
             actuator=actuator, clock_mode=args.clock, duration_s=args.duration,
             sync_timeout_s=args.sync_timeout, gateway_wait_s=args.gateway_wait,
             key_file=args.secoc_key_file, secoc_state_file=args.secoc_state_file,
-            faults=faults,
+            faults=faults, sensors=chain,
         )  # fmt: skip
 
     def describe(stats: dict[str, Any]) -> str:

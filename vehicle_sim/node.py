@@ -65,6 +65,7 @@ from timing.clock import Clock
 from timing.ratekeeper import RateKeeper
 from vehicle_sim.actuator import ActuatorConfig
 from vehicle_sim.faults import SensorFault, SensorFaults
+from vehicle_sim.sensors import SensorChain
 from vehicle_sim.simulator import Measurements, VehicleSimulator
 
 __all__ = ["PERIODIC_TYPES", "VehicleNode", "build_vehicle", "vehicle_receive_ids"]
@@ -185,7 +186,8 @@ class VehicleNode(CanNode):
         if k % every[SteeringAngle] == 0:
             frames.append(SteeringAngle(m.delta_driver_rad, True))
         if m.camera_new:
-            frames.append(CameraLane(m.y_la_m, self.sim.params.x_la, 3, True))
+            # its age at publication: the camera's latency (the first frame: plus its time held)
+            frames.append(CameraLane(m.y_la_m, self.sim.params.x_la, 3, True, m.camera_age_s))
         if k % every[VehicleSpeed] == 0:
             frames.append(VehicleSpeed(m.speed_mps, True))
         if k % every[ActuatorStatus] == 0:
@@ -407,6 +409,7 @@ def build_vehicle(
     gateway_wait_s: float = 10.0,
     key_file: str | Path | None = None,
     secoc_state_file: str | Path | None = None,
+    sensors: SensorChain | None = None,
     faults: Sequence[SensorFault] = (),
 ) -> VehicleNode:
     """The vehicle node as ``rda vehicle``, ``rda run`` and the tests build it: ``scenario``
@@ -421,6 +424,7 @@ def build_vehicle(
         codec.cycle_time_s(GatewayCorrection),
         plant=plant,
         actuator=actuator,
+        sensors=sensors,
     )
     return VehicleNode(
         bus,

@@ -27,6 +27,8 @@ def fault_help() -> str:
 
 
 def add_subparser(sub: Any) -> None:
+    from vehicle_sim.sensors import add_sensor_argument
+
     p = sub.add_parser(
         "run",
         help=HELP,
@@ -51,6 +53,7 @@ def add_subparser(sub: Any) -> None:
     p.add_argument("--param", action="append", default=[], metavar="NAME=VALUE",
                    help="override a true plant parameter; repeatable")  # fmt: skip
     p.add_argument("--plant", choices=["linear", "nonlinear"], default="linear")
+    add_sensor_argument(p)
     p.add_argument(
         "--clock", choices=["sync", "wall"], default="sync",
         help="sync (default): lock-step, deterministic, faster than real time; wall: real time",
@@ -95,9 +98,17 @@ def run(args: argparse.Namespace) -> int:
     from rda.wiring import NodePlan
     from rda_base.errors import FaultSpecError, UsageError
     from vehicle_sim.scenarios import get_scenario
+    from vehicle_sim.sensors import parse_sensor, periods
 
     scenario = get_scenario(args.scenario)  # fail fast, before anything starts
     parse_params(args.param)
+    chain = parse_sensor(args.sensor)
+    for what, value_s in (
+        ("camera_rate_hz (its period)", chain.camera_period_s),
+        ("camera_latency_s", chain.camera_latency_s),
+        ("actuator_latency_s", chain.actuator_latency_s),
+    ):
+        periods(value_s, 0.01, what)  # the nodes' period: fail before anything starts
     if args.duration is not None and not args.duration > 0:
         raise UsageError(f"--duration must be > 0 s, got {args.duration}")
     faults = parse_faults(args.inject)
@@ -109,6 +120,7 @@ def run(args: argparse.Namespace) -> int:
             scenario=args.scenario, method=args.method, clock=args.clock,
             duration_s=args.duration, params=tuple(args.param), plant=args.plant,
             controller=args.controller, inject=faults.sensor_specs,
+            sensors=tuple(args.sensor),
         )  # fmt: skip
         plan = fault_plan(plan, faults, args.transport, Path(tmp))
         config = RunConfig(plan, args.transport, args.channel, args.log, faults)
