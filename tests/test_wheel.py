@@ -85,7 +85,7 @@ def test_design_json(installed: Path, tmp_path: Path) -> None:
     out = run(installed, tmp_path, "design", "--json")
     assert out.returncode == 0, out.stderr
     report = json.loads(out.stdout)
-    assert report["variant"] == "scheduled"
+    assert report["variant"] == "leadlag"
 
 
 def test_run_on_the_virtual_bus(installed: Path, tmp_path: Path) -> None:
