@@ -77,7 +77,9 @@ class Expect:
 
 
 DEGRADE = ("ACTIVE", "DEGRADED", "ACTIVE")
-ZERO = ("ACTIVE", "TIMEOUT_ZERO", "ACTIVE")
+#: the actuator zeroes by itself, is IDLE (exactly 0.0) while the returned gateway's law starts
+#: again from rest, then follows it
+ZERO = ("ACTIVE", "TIMEOUT_ZERO", "IDLE", "ACTIVE")
 STEADY = ("ACTIVE",)
 NONE: frozenset[str] = frozenset()
 W = "@1.5-2.0"  # the window of most rows
@@ -85,11 +87,9 @@ W = "@1.5-2.0"  # the window of most rows
 MATRIX: tuple[Expect, ...] = (
     Expect(f"camera-dropout{W}", DEGRADE, frozenset({"CAMERA_TIMEOUT"}),
            stale_after(CameraLane), ZERO, stale_after(CameraLane) + ACTUATOR_ZERO_S, True),
-    # HAZARD: a frozen value itself is not detected; when the camera comes back, its true
-    # y_la is a jump from the frozen one that the car cannot make (gateway.plausibility), so
-    # the gateway drops out for a few cycles then, 0.5 s after START
-    Expect(f"camera-frozen{W}", DEGRADE, frozenset({"CAMERA_TIMEOUT", "IMPLAUSIBLE"}),
-           0.5 + CODEC.cycle_time_s(CameraLane), STEADY, None, True),
+    # HAZARD: a frozen camera is not detected (its frames stay fresh and plausible; when it
+    # comes back, the true y_la is within the jump bound of gateway.plausibility)
+    Expect(f"camera-frozen{W}", STEADY, NONE, None, STEADY, None, True),
     Expect(f"camera-quality{W}:q=0", DEGRADE, frozenset({"CAMERA_TIMEOUT"}),
            CODEC.cycle_time_s(CameraLane), ZERO,
            CODEC.cycle_time_s(CameraLane) + ACTUATOR_ZERO_S, True),
