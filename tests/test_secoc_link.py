@@ -34,6 +34,23 @@ SYNC_ID = CODEC.frame_id(SimSync)
 SPOOF_RAD = 3.0 * RAD_PER_DEG
 
 
+class VirtualBuses:
+    """Buses on one fresh python-can virtual channel, all shut down by :meth:`close`."""
+
+    def __init__(self) -> None:
+        self.channel = f"secoc-{uuid.uuid4().hex[:8]}"
+        self.buses: list[can.BusABC] = []
+
+    def open(self, ids: Sequence[int] | None) -> can.BusABC:
+        bus = open_bus({"interface": "virtual", "channel": self.channel}, receive_ids=ids)
+        self.buses.append(bus)
+        return bus
+
+    def close(self) -> None:
+        for bus in self.buses:
+            shutdown_bus(bus)
+
+
 class Attacker:
     """On every SimSync, sends a forged correction before the gateway can answer, and replays
     the genuine correction it recorded for the previous cycle."""
@@ -80,13 +97,8 @@ class Attacker:
 
 
 def test_forged_and_replayed_corrections_are_never_applied() -> None:
-    channel = f"secoc-{uuid.uuid4().hex[:8]}"
-    buses: list[can.BusABC] = []
-
-    def bus_for(ids: Sequence[int] | None) -> can.BusABC:
-        bus = open_bus({"interface": "virtual", "channel": channel}, receive_ids=ids)
-        buses.append(bus)
-        return bus
+    buses = VirtualBuses()
+    bus_for = buses.open
 
     try:
         attacker = Attacker(bus_for(None))
@@ -100,8 +112,7 @@ def test_forged_and_replayed_corrections_are_never_applied() -> None:
         thread.join(timeout=30)
         attacker.stop()
     finally:
-        for bus in buses:
-            shutdown_bus(bus)
+        buses.close()
     stats = vehicle.stats()
     secoc = stats["secoc"]
     genuine = gateway.stats()["sent"]["GatewayCorrection"] - 1  # less its last words
@@ -135,13 +146,8 @@ def test_replay_recomputes_the_macs_from_any_starting_freshness(tmp_path: Path) 
     from dbc.freshness import FreshnessFile
 
     (tmp_path / "fv").write_text("70000\n")
-    channel = f"secoc-{uuid.uuid4().hex[:8]}"
-    buses: list[can.BusABC] = []
-
-    def bus_for(ids: Sequence[int] | None) -> can.BusABC:
-        bus = open_bus({"interface": "virtual", "channel": channel}, receive_ids=ids)
-        buses.append(bus)
-        return bus
+    buses = VirtualBuses()
+    bus_for = buses.open
 
     try:
         log_bus = bus_for(None)
@@ -160,8 +166,7 @@ def test_replay_recomputes_the_macs_from_any_starting_freshness(tmp_path: Path) 
         while (msg := log_bus.recv(timeout=0.2)) is not None:
             frames.append(msg)
     finally:
-        for bus in buses:
-            shutdown_bus(bus)
+        buses.close()
     assert vehicle.stats()["secoc"]["ok"] >= 200
     assert int((tmp_path / "fv").read_text()) == gateway.secoc.freshness
     first = next(m for m in frames if m.arbitration_id == CORRECTION_ID)
@@ -195,13 +200,8 @@ def _run_with_state(
     ``inject`` (recorded corrections) is sent onto the bus, a few per cycle, during the run."""
     from dbc.freshness import FreshnessFile
 
-    channel = f"secoc-{uuid.uuid4().hex[:8]}"
-    buses: list[can.BusABC] = []
-
-    def bus_for(ids: Sequence[int] | None) -> can.BusABC:
-        bus = open_bus({"interface": "virtual", "channel": channel}, receive_ids=ids)
-        buses.append(bus)
-        return bus
+    buses = VirtualBuses()
+    bus_for = buses.open
 
     pending = list(inject or [])
     frames: list[can.Message] = []
@@ -235,8 +235,7 @@ def _run_with_state(
         while (msg := log_bus.recv(timeout=0.2)) is not None:
             frames.append(msg)
     finally:
-        for bus in buses:
-            shutdown_bus(bus)
+        buses.close()
     return frames, vehicle.stats()
 
 
