@@ -320,32 +320,22 @@ def _ensure_kernel(apt: _Apt, cache: Path, progress: Progress) -> tuple[str, Pat
 
 
 def _ensure_modules(apt: _Apt, cache: Path, version: str, progress: Progress) -> None:
-    """The kernel's modules stay in the cache: the guest copies them into its own
-    ``/lib/modules`` (a copy-on-write overlay) at boot. Nothing is written to the host's
-    system folders."""
+    """The kernel's modules stay in the cache, where virtme-ng finds them next to the kernel
+    image and maps them to the guest's ``/lib/modules/<version>``; ``depmod -b`` indexes them
+    there once. Nothing is written to the host's system folders."""
     src = guest_modules_dir(cache, version)
     if not _has_vcan_module(src):
         raise VmUnavailableError(f"kernel {version} has no vcan module under {src}")
-    progress(f"modules: {src} (copied into the guest at boot)")
+    if (src / "modules.dep").is_file():
+        progress(f"modules: {src} (indexed; virtme-ng maps it into the guest)")
+        return
+    progress(f"modules: depmod -b {cache / 'kernel' / version} {version}")
+    apt.run(["depmod", "-b", str(cache / "kernel" / version), version])
 
 
 def guest_modules_dir(cache: Path, version: str) -> Path:
     """Where the cache keeps kernel ``version``'s ``lib/modules/<version>``."""
     return cache / "kernel" / version / "lib" / "modules" / version
-
-
-def guest_setup(assets: VmAssets) -> str:
-    """The guest's first commands: its modules from the cache, then ``vcan0``."""
-    version = assets.kernel_version
-    src = shlex.quote(str(guest_modules_dir(assets.cache_dir, version)))
-    ver = shlex.quote(version)
-    dest = f"/lib/modules/{ver}"
-    # virtme-ng may already map the cache's modules to /lib/modules/<version> (then the copy
-    # is skipped); Debian's package ships no modules.dep, so depmod runs in the guest.
-    cp = f"mkdir -p /lib/modules && cp -a {src} /lib/modules/"
-    copy = f"{{ [ -d {dest}/kernel ] || {{ {cp}; }}; }}"
-    modules = f"{{ [ -e {dest}/modules.dep ] || {{ {copy} && depmod -a {ver}; }}; }}"
-    return f"{{ if [ -d {src} ]; then {modules}; fi; }} && {VCAN_SETUP}"
 
 
 def _has_vcan_module(modules: Path) -> bool:
@@ -437,9 +427,8 @@ def run_in_vm(
     guest_env = {**{k: str(v) for k, v in caches.items()}, **(env or {})}
     exports = "".join(f"export {_env_name(k)}={shlex.quote(v)}; " for k, v in guest_env.items())
     quoted_status = shlex.quote(str(status))
-    setup = guest_setup(assets)
     script = (
-        f"if ! {{ {setup}; }}; then echo setup > {quoted_status}; exit {SETUP_FAILED}; fi; "
+        f"if ! {{ {VCAN_SETUP}; }}; then echo setup > {quoted_status}; exit {SETUP_FAILED}; fi; "
         f"{exports}( {command} ); rc=$?; echo $rc > {quoted_status}; exit $rc"
     )
     argv = [str(assets.vng), "--disable-kvm", "--memory", memory]
