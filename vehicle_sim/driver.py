@@ -137,6 +137,29 @@ class ProfileDriver(Driver):
         )
 
 
+@dataclass(frozen=True)
+class ScaledDriver(Driver):
+    """Another driver, ``gain`` times as strong and ``time_scale`` times as slow:
+    ``gain * base(t / time_scale)``. The Monte-Carlo campaign's driver variation."""
+
+    base: Driver
+    gain: float = 1.0
+    time_scale: float = 1.0
+
+    def __post_init__(self) -> None:
+        if not (math.isfinite(self.gain) and math.isfinite(self.time_scale)):
+            raise ScenarioError("driver gain and time scale must be finite")
+        if not self.time_scale > 0:
+            raise ScenarioError(f"driver time scale must be > 0, got {self.time_scale:g}")
+
+    @property
+    def description(self) -> str:  # type: ignore[override]
+        return f"{self.base.description}, x{self.gain:g} in angle, x{self.time_scale:g} in time"
+
+    def __call__(self, t_s: FloatArray) -> FloatArray:
+        return np.asarray(self.gain * self.base(np.asarray(t_s) / self.time_scale), dtype=float)
+
+
 #: accepted CSV columns: time, and the angle in rad or deg
 PROFILE_TIME = "t_s"
 PROFILE_ANGLES = {"delta_driver_rad": 1.0, "delta_driver_deg": RAD_PER_DEG}

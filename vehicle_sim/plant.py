@@ -35,19 +35,25 @@ class Plant(Protocol):
     def y_cg_m(self) -> float: ...
 
 
+def linear_plant_matrices(params: VehicleParams) -> tuple[FloatArray, FloatArray]:
+    """``A`` (5x5) and ``B`` (5x2, inputs ``[delta, w]``) of eq. (8) plus ``y_cg``."""
+    mdl = vehicle_road_model(params)
+    A = np.zeros((5, 5))
+    A[:4, :4] = mdl.A
+    A[4, :] = [1.0, 0.0, 0.0, params.u, 0.0]  # y_cg' = v + u psi_VR
+    B = np.zeros((5, 2))
+    B[:4, 0:1] = mdl.B
+    B[:4, 1:2] = mdl.E
+    return A, B
+
+
 class LinearPlant:
     """Eq. (8) plus ``y_cg``, stepped exactly (zero-order hold on the inputs)."""
 
     def __init__(self, params: VehicleParams, dt_s: float) -> None:
         self.params = params
         self.dt_s = dt_s
-        mdl = vehicle_road_model(params)
-        A = np.zeros((5, 5))
-        A[:4, :4] = mdl.A
-        A[4, :] = [1.0, 0.0, 0.0, params.u, 0.0]  # y_cg' = v + u psi_VR
-        B = np.zeros((5, 2))
-        B[:4, 0:1] = mdl.B
-        B[:4, 1:2] = mdl.E
+        A, B = linear_plant_matrices(params)
         # exp([[A, B], [0, 0]] dt) = [[Ad, Bd], [0, I]], on numpy alone (no scipy at start-up)
         self._Ad, self._Bd = zoh(A, B, dt_s)
         self.x = np.zeros(5)
