@@ -227,9 +227,8 @@ class BatchVehicles:
     def reset(self) -> None:
         y0 = self.scenario.y0_m
         self.k = 0
-        self.x = np.zeros((5, self.n))
-        self.x[Y_LA] = self.x[Y_CG] = y0
-        self.shadow = self.x.copy()
+        self._both = np.zeros((5, 2, self.n))
+        self._both[Y_LA] = self._both[Y_CG] = y0
         self.actuator.reset()
         self.camera.reset(self.x[Y_LA])
         self.max_abs_y_cg_m = np.abs(self.x[Y_CG])
@@ -259,7 +258,8 @@ class BatchVehicles:
     def measure(self) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray]:
         """Period k's driver angle, held camera value, camera age [s] and the actuator's
         correction over the last period, as :meth:`VehicleSimulator.measure` gives them."""
-        dd = self.driver(np.array(self.k * self.dt_s))
+        # the block's first plant instant of period k is 0.0 + k dt == k dt: the same angle
+        dd = self._ud[self.k - self._k0, 0]
         y_cam, age = self.camera.measure(self.k, self.x[Y_LA], self.dt_s)
         return dd, y_cam, age, self.actuator.applied
 
@@ -270,10 +270,22 @@ class BatchVehicles:
         self._xs[i] = self.x
         self._dc[i] = applied
         F = self._F[i]
-        self.x = np.einsum("abn,bn->an", self._Phi, self.x) + self._Gc * applied + F
-        self.shadow = np.einsum("abn,bn->an", self._Phi, self.shadow) + F
+        xs = np.einsum("abn,bcn->acn", self._Phi, self._both)  # truth and shadow at once
+        xs += F[:, None, :]
+        xs[:, 0] += self._Gc * applied
+        self._both = xs
         self.k += 1
         return applied
+
+    @property
+    def x(self) -> FloatArray:
+        """The truth plant's state, ``(5, N)``."""
+        return self._both[:, 0]
+
+    @property
+    def shadow(self) -> FloatArray:
+        """The shadow plant's state (the driver alone), ``(5, N)``."""
+        return self._both[:, 1]
 
     def end_block(self) -> None:
         """The truth's ``|y_cg|`` at every plant step of the block into the running peak."""
