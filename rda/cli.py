@@ -15,7 +15,8 @@ from busnode.cli import ArgumentParser, dispatch
 
 #: subcommand modules, in the order ``rda --help`` lists them
 COMMANDS = (
-    "simulate", "design", "vehicle", "gateway", "run", "replay", "report", "bench", "hil",
+    "simulate", "campaign", "design", "vehicle", "gateway", "run", "replay", "report", "bench",
+    "hil",
 )
 
 

@@ -63,6 +63,20 @@ def add_subparser(sub: Any) -> None:
     add_sensor_argument(p)
     p.add_argument("--duration", type=float, help="override the scenario duration [s]")
     p.add_argument(
+        "--driver-gain",
+        type=float,
+        default=1.0,
+        metavar="G",
+        help="scale the scenario's steering angle by G (rda campaign's driver variation)",
+    )
+    p.add_argument(
+        "--driver-time-scale",
+        type=float,
+        default=1.0,
+        metavar="S",
+        help="stretch the scenario's steering in time by S (S > 1: slower)",
+    )
+    p.add_argument(
         "--controller",
         type=Path,
         help="controller JSON, or a packaged bank's name: leadlag (the default), hinf-2026",
@@ -102,6 +116,13 @@ def run(args: argparse.Namespace) -> int:
         scenario = profile_scenario(load_profile(args.profile), args.duration)
     else:
         scenario = get_scenario(args.compare or args.scenario)
+    if args.driver_gain != 1.0 or args.driver_time_scale != 1.0:
+        import dataclasses
+
+        from vehicle_sim.driver import ScaledDriver
+
+        driver = ScaledDriver(scenario.driver, args.driver_gain, args.driver_time_scale)
+        scenario = dataclasses.replace(scenario, driver=driver)
     methods = ["proposed", "direct", "indirect"] if args.compare else [args.method]
     results = {
         m: simulate(

@@ -1,0 +1,289 @@
+"""``rda campaign``: the Monte-Carlo robustness campaign over Table 1 and the sensor chain.
+
+Every (scenario, method) runs the same ``n`` sampled vehicles (:func:`sample_cases`):
+
+* the true plant ``m, Iz, Cf, Cr, u`` over Table 1's ranges
+  (:data:`vehicle_model.params.TABLE1_RANGES`), a Latin hypercube of ``n`` points whose first
+  16 vehicles are moved to the 16 corners of the ``(m, Iz, Cf, Cr)`` box (their speed and
+  the rest of their row stay as sampled);
+* the camera latency, uniform over whole gateway periods in :data:`CAMPAIGN_RANGES`
+  (0..100 ms: the range the design is certified for, ``rda design --latency-max``), and the
+  camera noise over 0..0.05 m (one sigma; lane cameras are quoted at a few cm), each vehicle
+  with its own noise seed;
+* the driver's amplitude (x0.8..1.2) and timing (x0.9..1.1) of the scenario's steering
+  (:class:`vehicle_sim.driver.ScaledDriver`).
+
+The vehicles run in chunks (:func:`run_chunk`, one :func:`rda.batch.simulate_batch` call) on
+every local core (:mod:`concurrent.futures`) or, with ``scheduler``, as tasks on a Dask
+distributed cluster: the same chunks and the same function, results reduced as they arrive
+into arrays indexed by vehicle, so the order of arrival changes nothing. Ctrl-C stops
+submitting, lets the running chunks finish, and keeps what was done.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import time
+from collections.abc import Callable, Iterable, Iterator, Sequence
+from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from gateway.control_law import Method
+from rda.batch import METRICS, simulate_batch
+from rda_base.errors import TransportError, UsageError
+from vehicle_model.params import NOMINAL, TABLE1_RANGES
+from vehicle_sim.batch import VehicleCase
+from vehicle_sim.scenarios import get_scenario
+from vehicle_sim.sensors import DEFAULT_CHAIN, SensorChain
+
+FloatArray = NDArray[np.float64]
+
+#: what the campaign varies besides Table 1, (low, high)
+CAMPAIGN_RANGES: dict[str, tuple[float, float]] = {
+    "camera_latency_s": (0.0, 0.1),  #: whole 10 ms periods, uniform over the 11 values
+    "camera_noise_m": (0.0, 0.05),  #: one sigma
+    "driver_gain": (0.8, 1.2),
+    "driver_time_scale": (0.9, 1.1),
+}
+PLANT_NAMES = ("m", "Iz", "Cf", "Cr", "u")
+LATENCY_STEP_S = 0.01  #: the gateway period: the chain's times are whole periods
+
+
+@dataclass(frozen=True)
+class Task:
+    """One chunk: vehicles ``start .. start + len(cases)`` of a (scenario, method)."""
+
+    scenario: str
+    method: str
+    start: int
+    cases: tuple[VehicleCase, ...]
+
+
+@dataclass
+class ChunkResult:
+    scenario: str
+    method: str
+    start: int
+    metrics: dict[str, FloatArray]
+    vehicle_seconds: float
+
+
+@dataclass
+class CampaignResult:
+    """Metrics per (scenario, method), one row per vehicle (NaN where not run)."""
+
+    n: int
+    seed: int
+    scenarios: tuple[str, ...]
+    methods: tuple[str, ...]
+    base_chain: SensorChain
+    cases: tuple[VehicleCase, ...]
+    metrics: dict[tuple[str, str], dict[str, FloatArray]]
+    done: dict[tuple[str, str], NDArray[np.bool_]]
+    interrupted: bool = False
+    wall_s: float = 0.0
+    vehicle_seconds: float = 0.0
+    workers: str = ""
+    extra: dict[str, Any] = field(default_factory=dict)
+
+
+def sample_cases(n: int, seed: int, base: SensorChain = DEFAULT_CHAIN) -> list[VehicleCase]:
+    """``n`` vehicles: a Latin hypercube over Table 1, the camera and the driver, the first
+    ``min(n, 16)`` of them on the corners of Table 1's ``(m, Iz, Cf, Cr)`` box."""
+    from scipy.stats import qmc
+
+    names = [*PLANT_NAMES, *CAMPAIGN_RANGES]
+    unit = qmc.LatinHypercube(d=len(names), rng=np.random.default_rng(seed)).random(n)
+    for i in range(min(n, 16)):  # corner i: bit j of i picks the low/high end of name j
+        for j in range(4):
+            unit[i, j] = float((i >> j) & 1)
+    seeds = np.random.default_rng([seed, 1]).integers(0, 2**32 - 1, size=n)
+    lo_lat, hi_lat = CAMPAIGN_RANGES["camera_latency_s"]
+    levels = round((hi_lat - lo_lat) / LATENCY_STEP_S) + 1
+    cases = []
+    for i in range(n):
+        row = dict(zip(names, unit[i], strict=True))
+        plant = {k: _scale(row[k], *TABLE1_RANGES[k]) for k in PLANT_NAMES}
+        level = min(int(row["camera_latency_s"] * levels), levels - 1)
+        chain = base.with_overrides(
+            {
+                "camera_latency_s": round(lo_lat + level * LATENCY_STEP_S, 6),
+                "camera_noise_m": _scale(row["camera_noise_m"], *CAMPAIGN_RANGES["camera_noise_m"]),
+                "camera_seed": int(seeds[i]),
+            }
+        )
+        cases.append(
+            VehicleCase(
+                NOMINAL.with_overrides(plant),
+                chain,
+                _scale(row["driver_gain"], *CAMPAIGN_RANGES["driver_gain"]),
+                _scale(row["driver_time_scale"], *CAMPAIGN_RANGES["driver_time_scale"]),
+            )
+        )
+    return cases
+
+
+def _scale(x: float, lo: float, hi: float) -> float:
+    return float(lo + x * (hi - lo))
+
+
+def run_chunk(task: Task) -> ChunkResult:
+    """Simulate one chunk (the unit of work, locally and on Dask)."""
+    scenario = get_scenario(task.scenario)
+    res = simulate_batch(scenario, task.cases, task.method)
+    return ChunkResult(
+        task.scenario,
+        task.method,
+        task.start,
+        res.metrics,
+        len(task.cases) * scenario.duration_s,
+    )
+
+
+def make_tasks(
+    cases: Sequence[VehicleCase], scenarios: Sequence[str], methods: Sequence[str], chunk: int
+) -> list[Task]:
+    return [
+        Task(s, m, i, tuple(cases[i : i + chunk]))
+        for s in scenarios
+        for m in methods
+        for i in range(0, len(cases), chunk)
+    ]
+
+
+def check_names(scenarios: Sequence[str], methods: Sequence[str]) -> None:
+    """A ScenarioError / UsageError for an unknown name (before any work starts)."""
+    for s in scenarios:
+        get_scenario(s)
+    known = [m.value for m in Method]
+    for m in methods:
+        if m not in known:
+            raise UsageError(f"unknown method {m!r}; expected one of: {', '.join(known)}")
+    if not scenarios or not methods:
+        raise UsageError("expected at least one scenario and one method")
+
+
+def run_campaign(
+    n: int,
+    scenarios: Sequence[str],
+    methods: Sequence[str],
+    seed: int = 0,
+    base_chain: SensorChain = DEFAULT_CHAIN,
+    workers: int | None = None,
+    scheduler: str | None = None,
+    chunk: int | None = None,
+    progress: Callable[[int, int], None] | None = None,
+) -> CampaignResult:
+    """Run the campaign; ``progress(vehicles_done, vehicles_total)`` after each chunk.
+
+    Raises
+    ------
+    UsageError
+        ``n`` or ``workers`` below 1, or an unknown scenario or method.
+    TransportError
+        The Dask scheduler cannot be reached.
+    """
+    if n < 1:
+        raise UsageError(f"--n must be >= 1, got {n}")
+    if workers is not None and workers < 1:
+        raise UsageError(f"--workers must be >= 1, got {workers}")
+    check_names(scenarios, methods)
+    wall0 = time.perf_counter()
+    cases = sample_cases(n, seed, base_chain)
+    k = workers or os.cpu_count() or 1
+    size = chunk or max(16, min(1000, math.ceil(n / (2 * k))))
+    tasks = make_tasks(cases, scenarios, methods, size)
+    keys = [(s, m) for s in scenarios for m in methods]
+    result = CampaignResult(
+        n, seed, tuple(scenarios), tuple(methods), base_chain, tuple(cases),
+        {key: {name: np.full(n, np.nan) for name in METRICS} for key in keys},
+        {key: np.zeros(n, dtype=bool) for key in keys},
+    )  # fmt: skip
+    total = n * len(keys)
+    done = 0
+    runner = _dask_results(tasks, scheduler) if scheduler else _local_results(tasks, k)
+    result.workers = f"dask {scheduler}" if scheduler else f"{k} local processes"
+    try:
+        for chunk_result in runner:
+            _reduce(result, chunk_result)
+            done += len(next(iter(chunk_result.metrics.values())))
+            if progress is not None:
+                progress(done, total)
+    except KeyboardInterrupt:
+        result.interrupted = True
+        _close(runner)
+    result.wall_s = time.perf_counter() - wall0
+    return result
+
+
+def _close(runner: Iterator[ChunkResult]) -> None:
+    """Stop a runner after Ctrl-C, keeping the chunks that were already reduced."""
+    close = getattr(runner, "close", None)
+    if close is not None:
+        try:
+            close()
+        except KeyboardInterrupt:  # a second Ctrl-C while the running chunks finish
+            pass
+
+
+def _reduce(result: CampaignResult, r: ChunkResult) -> None:
+    key = (r.scenario, r.method)
+    rows = slice(r.start, r.start + len(r.metrics["departed"]))
+    for name, values in r.metrics.items():
+        result.metrics[key][name][rows] = values
+    result.done[key][rows] = True
+    result.vehicle_seconds += r.vehicle_seconds
+
+
+def _ignore_sigint() -> None:
+    import signal
+
+    signal.signal(signal.SIGINT, signal.SIG_IGN)  # the parent decides what Ctrl-C means
+
+
+def _local_results(tasks: Iterable[Task], workers: int) -> Iterator[ChunkResult]:
+    """Chunks on ``workers`` processes, yielded as they finish. Closing the generator (on
+    Ctrl-C) cancels what has not started and waits for the chunks that are running."""
+    tasks = list(tasks)
+    if workers == 1 or len(tasks) == 1:
+        for t in tasks:
+            yield run_chunk(t)
+        return
+    pool = ProcessPoolExecutor(max_workers=workers, initializer=_ignore_sigint)
+    pending: set[Future[ChunkResult]] = set()
+    try:
+        pending = {pool.submit(run_chunk, t) for t in tasks}
+        while pending:
+            finished, pending = wait(pending, return_when=FIRST_COMPLETED)
+            for f in finished:
+                yield f.result()
+    finally:
+        pool.shutdown(wait=True, cancel_futures=True)
+
+
+def _dask_results(tasks: Iterable[Task], address: str) -> Iterator[ChunkResult]:
+    """The same chunks as tasks on a Dask distributed cluster, yielded as they arrive."""
+    try:
+        from distributed import Client, as_completed
+    except ImportError as exc:
+        raise UsageError(
+            f"--scheduler needs Dask distributed (pip install 'rda-gateway[scale]'): {exc}"
+        ) from None
+    try:
+        client = Client(address, timeout=10)
+    except (OSError, TimeoutError) as exc:
+        raise TransportError(f"cannot reach the Dask scheduler at {address}: {exc}") from None
+    try:
+        futures = client.map(run_chunk, list(tasks), pure=False)
+        try:
+            for f in as_completed(futures):
+                yield f.result()
+        finally:
+            client.cancel(futures)
+    finally:
+        client.close()

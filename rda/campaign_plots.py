@@ -1,0 +1,99 @@
+"""``rda campaign --plot DIR``: histograms of the correction metrics and a parameter-space
+scatter of the worst metric (max ``|y_cg|``), one PNG each, matplotlib's Agg backend."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt
+import numpy as np
+
+from rda.campaign import CampaignResult
+from rda.plots import LIMIT_COLOUR, METHOD_STYLES
+from rda_base.units import DEG_PER_RAD
+from vehicle_model.highway import HIGHWAY
+
+HISTOGRAMS = (
+    ("correction_before_first_unsafe_rad", "|delta_C| before the driver's path is unsafe [deg]"),
+    ("residual_correction_rad", "residual |delta_C| at the end [deg]"),
+    ("max_abs_correction_rad", "peak command |delta_C| [deg]"),
+)
+#: (x, y) pairs of the scatter, each from the campaign's samples; units in the labels
+SCATTER = (
+    ("Cf", "Cr", "front cornering stiffness Cf [N/rad]", "rear cornering stiffness Cr [N/rad]"),
+    ("u", "camera_latency_s", "speed u [m/s]", "camera latency [ms]"),
+    ("driver_gain", "driver_time_scale", "driver gain [-]", "driver time scale [-]"),
+    ("m", "Iz", "mass m [kg]", "yaw inertia Iz [kg m^2]"),
+)
+
+
+def _colour(method: str) -> str:
+    return METHOD_STYLES.get(method, ("tab:red", "-"))[0]
+
+
+def plot_campaign(res: CampaignResult, out_dir: str | Path) -> list[Path]:
+    """Write the PNGs into ``out_dir`` (created) and return their paths."""
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    paths = []
+    authority_deg = res.base_chain.actuator_max_angle_rad * DEG_PER_RAD
+    for scenario in res.scenarios:
+        fig, axes = plt.subplots(1, 3, figsize=(15, 4.2))
+        for ax, (name, label) in zip(axes, HISTOGRAMS, strict=True):
+            for method in res.methods:
+                done = res.done[(scenario, method)]
+                v = res.metrics[(scenario, method)][name][done] * DEG_PER_RAD
+                if v.size:
+                    ax.hist(v, bins=40, histtype="step", lw=1.5, color=_colour(method), label=method)
+            if name == "max_abs_correction_rad":
+                ax.axvline(authority_deg, color=LIMIT_COLOUR, ls="--", label="authority")
+            ax.set_xlabel(label)
+            ax.set_ylabel("vehicles [-]")
+            ax.legend(fontsize=8)
+        fig.suptitle(f"{scenario}: {res.n} vehicles, seed {res.seed}")
+        fig.tight_layout()
+        path = out / f"campaign-{scenario}-histograms.png"
+        fig.savefig(path, dpi=110)
+        plt.close(fig)
+        paths.append(path)
+        for method in res.methods:
+            paths.append(_scatter(res, scenario, method, out))
+    return paths
+
+
+def _sample_values(res: CampaignResult, name: str) -> np.ndarray:
+    cases = res.cases
+    if name == "camera_latency_s":
+        return np.array([c.sensors.camera_latency_s * 1e3 for c in cases])
+    if name in ("driver_gain", "driver_time_scale"):
+        return np.array([getattr(c, name) for c in cases])
+    return np.array([getattr(c.params, name) for c in cases])
+
+
+def _scatter(res: CampaignResult, scenario: str, method: str, out: Path) -> Path:
+    done = res.done[(scenario, method)]
+    y_cg = res.metrics[(scenario, method)]["max_abs_y_cg_m"]
+    fig, axes = plt.subplots(2, 2, figsize=(11, 9))
+    vmax = max(HIGHWAY.road_border_m, float(np.nanmax(y_cg)) if done.any() else 0.0)
+    sc = None
+    for ax, (x, y, xl, yl) in zip(axes.flat, SCATTER, strict=True):
+        xs, ys = _sample_values(res, x)[done], _sample_values(res, y)[done]
+        sc = ax.scatter(xs, ys, c=y_cg[done], s=6, cmap="viridis", vmin=0.0, vmax=vmax)
+        departed = res.metrics[(scenario, method)]["departed"][done] > 0.5
+        if departed.any():
+            ax.scatter(xs[departed], ys[departed], s=18, facecolors="none", edgecolors="r",
+                       label="left the road")  # fmt: skip
+            ax.legend(fontsize=8)
+        ax.set_xlabel(xl)
+        ax.set_ylabel(yl)
+    if sc is not None:
+        fig.colorbar(sc, ax=axes, label="max |y_cg| [m] (road border "
+                     f"{HIGHWAY.road_border_m:g} m)")  # fmt: skip
+    fig.suptitle(f"{scenario} / {method}: the worst metric over the sampled space")
+    path = out / f"campaign-{scenario}-{method}-scatter.png"
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path

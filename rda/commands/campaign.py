@@ -1,0 +1,129 @@
+"""``rda campaign``: the Monte-Carlo robustness campaign (rda/campaign.py)."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import textwrap
+from pathlib import Path
+from typing import Any
+
+HELP = "Monte-Carlo robustness campaign over Table 1, the camera chain and the driver"
+
+
+def _names(text: str) -> list[str]:
+    return [s.strip() for s in text.split(",") if s.strip()]
+
+
+def add_subparser(sub: Any) -> None:
+    p = sub.add_parser(
+        "campaign",
+        help=HELP,
+        description=textwrap.fill(
+            "Simulate N vehicles per scenario and method, all at once as numpy arrays (the "
+            "gateway's own control law, the plant exact at 1 kHz): the true plant sampled over "
+            "Table 1 (a Latin hypercube of m, Iz, Cf, Cr, u, plus the 16 corners of the "
+            "(m, Iz, Cf, Cr) box), the camera latency over 0..100 ms in whole 10 ms periods and "
+            "its noise over 0..0.05 m (each vehicle its own noise seed), the driver's steering "
+            "x0.8..1.2 in angle and x0.9..1.1 in time. Reports the departure rate with an exact "
+            "(Clopper-Pearson) one-sided 95 %% upper bound, the distributions of the correction "
+            "before the driver's path is unsafe, of the residual correction and of the peak "
+            "command against the actuator's authority, and the worst case as the 'rda simulate' "
+            "command that replays it. Ctrl-C stops and reports what was done.",
+            width=88,
+        ),
+        epilog="examples:  rda campaign --n 10000 --scenario fig10 --method proposed\n"
+        "           rda campaign --n 2000 --scenario fig9,fig10 --method proposed,none "
+        "--plot out/campaign\n"
+        "           rda campaign --n 100000 --scenario fig10 --scheduler tcp://10.0.0.5:8786",
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    p.add_argument("--n", type=int, default=1000, help="vehicles per scenario and method")
+    p.add_argument(
+        "--scenario", default="fig10", metavar="NAME[,NAME...]", help="scenarios (rda simulate --list)"
+    )
+    p.add_argument(
+        "--method",
+        default="proposed",
+        metavar="M[,M...]",
+        help="methods: proposed, direct, indirect, none (default proposed)",
+    )
+    p.add_argument("--seed", type=int, default=0, help="seed of the sampling (default 0)")
+    from vehicle_sim.sensors import add_sensor_argument
+
+    add_sensor_argument(p)
+    p.add_argument("--summary-json", type=Path, help="write the report as JSON")
+    p.add_argument("--plot", type=Path, metavar="DIR", help="write histograms and scatters (PNG)")
+    p.add_argument(
+        "--scheduler",
+        metavar="ADDRESS",
+        help="run the chunks on this Dask distributed scheduler (e.g. tcp://127.0.0.1:8786)",
+    )
+    p.add_argument(
+        "--workers", type=int, help="local worker processes (default: every core)"
+    )
+    p.add_argument("--chunk", type=int, help="vehicles per task (default: n / (2 workers), <= 1000)")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    p.set_defaults(func=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    from rda.campaign import run_campaign
+    from rda.campaign_report import format_report, summarize_campaign
+    from rda_base.errors import UsageError
+    from vehicle_sim.sensors import parse_sensor
+
+    if args.chunk is not None and args.chunk < 1:
+        raise UsageError(f"--chunk must be >= 1, got {args.chunk}")
+    chain = parse_sensor(args.sensor)
+    scenarios, methods = _names(args.scenario), _names(args.method)
+    show = not args.no_progress and sys.stderr.isatty()
+    with _progress(show) as update:
+        res = run_campaign(
+            args.n, scenarios, methods, args.seed, chain, args.workers, args.scheduler,
+            args.chunk, update,
+        )  # fmt: skip
+    rep = summarize_campaign(res)
+    print(format_report(rep))
+    if args.summary_json:
+        args.summary_json.parent.mkdir(parents=True, exist_ok=True)
+        args.summary_json.write_text(json.dumps(rep, indent=1) + "\n")
+        print(f"summary written to {args.summary_json}")
+    if args.plot:
+        from rda.campaign_plots import plot_campaign
+
+        for path in plot_campaign(res, args.plot):
+            print(f"plot written to {path}")
+    return 130 if res.interrupted else 0
+
+
+class _progress:
+    """A rich progress bar on stderr (nothing when not a terminal)."""
+
+    def __init__(self, show: bool) -> None:
+        self.show = show
+        self._bar: Any = None
+        self._task: Any = None
+
+    def __enter__(self) -> Any:
+        if not self.show:
+            return None
+        from rich.console import Console
+        from rich.progress import BarColumn, MofNCompleteColumn, Progress, TimeRemainingColumn
+
+        self._bar = Progress(
+            "[progress.description]{task.description}", BarColumn(), MofNCompleteColumn(),
+            TimeRemainingColumn(), console=Console(stderr=True),
+        )  # fmt: skip
+        self._bar.start()
+        self._task = self._bar.add_task("vehicles", total=None)
+
+        def update(done: int, total: int) -> None:
+            self._bar.update(self._task, completed=done, total=total)
+
+        return update
+
+    def __exit__(self, *exc: object) -> None:
+        if self._bar is not None:
+            self._bar.stop()
