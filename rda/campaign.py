@@ -22,6 +22,7 @@ submitting, lets the running chunks finish, and keeps what was done.
 
 from __future__ import annotations
 
+import contextlib
 import math
 import os
 import time
@@ -193,10 +194,15 @@ def run_campaign(
     if workers is not None and workers < 1:
         raise UsageError(f"--workers must be >= 1, got {workers}")
     check_names(scenarios, methods)
+    _check_chain(base_chain)
+    if chunk is not None and chunk < 1:
+        raise UsageError(f"--chunk must be >= 1, got {chunk}")
     wall0 = time.perf_counter()
     cases = sample_cases(n, seed, base_chain)
     k = workers or os.cpu_count() or 1
-    size = chunk or max(16, min(1000, math.ceil(n / (2 * k))))
+    # The chunks depend on n alone, not on the workers or the executor: a batch's rounding
+    # depends on its members (one expm scaling per stack), so equal chunks give equal bits.
+    size = chunk or default_chunk(n)
     tasks = make_tasks(cases, scenarios, methods, size)
     keys = [(s, m) for s in scenarios for m in methods]
     result = CampaignResult(
@@ -221,14 +227,27 @@ def run_campaign(
     return result
 
 
+def default_chunk(n: int) -> int:
+    """Vehicles per task: a quarter of ``n`` (so two cores share the work), 16..1000."""
+    return max(16, min(1000, math.ceil(n / 4)))
+
+
+def _check_chain(chain: SensorChain) -> None:
+    """The chain's fixed times must be whole gateway periods (a ConfigError, up front)."""
+    from gateway.controller import load_bank
+    from vehicle_sim.sensors import periods
+
+    dt = load_bank().dt_s
+    periods(chain.camera_period_s, dt, "camera_rate_hz (its period)")
+    periods(chain.actuator_latency_s, dt, "actuator_latency_s")
+
+
 def _close(runner: Iterator[ChunkResult]) -> None:
     """Stop a runner after Ctrl-C, keeping the chunks that were already reduced."""
     close = getattr(runner, "close", None)
     if close is not None:
-        try:
+        with contextlib.suppress(KeyboardInterrupt):  # a second Ctrl-C while chunks finish
             close()
-        except KeyboardInterrupt:  # a second Ctrl-C while the running chunks finish
-            pass
 
 
 def _reduce(result: CampaignResult, r: ChunkResult) -> None:
@@ -275,15 +294,15 @@ def _dask_results(tasks: Iterable[Task], address: str) -> Iterator[ChunkResult]:
             f"--scheduler needs Dask distributed (pip install 'rda-gateway[scale]'): {exc}"
         ) from None
     try:
-        client = Client(address, timeout=10)
+        client = Client(address, timeout=10)  # type: ignore[no-untyped-call]
     except (OSError, TimeoutError) as exc:
         raise TransportError(f"cannot reach the Dask scheduler at {address}: {exc}") from None
     try:
         futures = client.map(run_chunk, list(tasks), pure=False)
         try:
-            for f in as_completed(futures):
+            for f in as_completed(futures):  # type: ignore[no-untyped-call]
                 yield f.result()
         finally:
-            client.cancel(futures)
+            client.cancel(futures)  # type: ignore[no-untyped-call]
     finally:
-        client.close()
+        client.close()  # type: ignore[no-untyped-call]

@@ -41,20 +41,21 @@ def plot_campaign(res: CampaignResult, out_dir: str | Path) -> list[Path]:
     paths = []
     authority_deg = res.base_chain.actuator_max_angle_rad * DEG_PER_RAD
     for scenario in res.scenarios:
-        fig, axes = plt.subplots(1, 3, figsize=(15, 4.2))
+        fig, axes = plt.subplots(1, 3, figsize=(15, 4.2), layout="constrained")
         for ax, (name, label) in zip(axes, HISTOGRAMS, strict=True):
             for method in res.methods:
                 done = res.done[(scenario, method)]
                 v = res.metrics[(scenario, method)][name][done] * DEG_PER_RAD
                 if v.size:
-                    ax.hist(v, bins=40, histtype="step", lw=1.5, color=_colour(method), label=method)
+                    ax.hist(
+                        v, bins=40, histtype="step", lw=1.5, color=_colour(method), label=method
+                    )
             if name == "max_abs_correction_rad":
                 ax.axvline(authority_deg, color=LIMIT_COLOUR, ls="--", label="authority")
             ax.set_xlabel(label)
             ax.set_ylabel("vehicles [-]")
             ax.legend(fontsize=8)
         fig.suptitle(f"{scenario}: {res.n} vehicles, seed {res.seed}")
-        fig.tight_layout()
         path = out / f"campaign-{scenario}-histograms.png"
         fig.savefig(path, dpi=110)
         plt.close(fig)
@@ -76,7 +77,7 @@ def _sample_values(res: CampaignResult, name: str) -> np.ndarray:
 def _scatter(res: CampaignResult, scenario: str, method: str, out: Path) -> Path:
     done = res.done[(scenario, method)]
     y_cg = res.metrics[(scenario, method)]["max_abs_y_cg_m"]
-    fig, axes = plt.subplots(2, 2, figsize=(11, 9))
+    fig, axes = plt.subplots(2, 2, figsize=(11, 9), layout="constrained")
     vmax = max(HIGHWAY.road_border_m, float(np.nanmax(y_cg)) if done.any() else 0.0)
     sc = None
     for ax, (x, y, xl, yl) in zip(axes.flat, SCATTER, strict=True):

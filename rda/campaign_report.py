@@ -130,9 +130,10 @@ def summarize_campaign(res: CampaignResult) -> dict[str, Any]:
         "vehicle_seconds": res.vehicle_seconds,
         "vehicle_seconds_per_s": res.vehicle_seconds / res.wall_s if res.wall_s > 0 else None,
         "workers": res.workers,
-        "ranges": {**{k: list(TABLE1_RANGES[k]) for k in PLANT_NAMES}, **{
-            k: list(v) for k, v in CAMPAIGN_RANGES.items()
-        }},  # fmt: skip
+        "ranges": {
+            **{k: list(TABLE1_RANGES[k]) for k in PLANT_NAMES},
+            **{k: list(v) for k, v in CAMPAIGN_RANGES.items()},
+        },
         "base_sensors": vars(res.base_chain),
         "confidence": CONFIDENCE,
         "runs": runs,
@@ -173,11 +174,13 @@ def format_report(rep: dict[str, Any]) -> str:
         "|delta_C| before the driver's path first became unsafe; authority "
         f"{rep['runs'][0]['authority_deg']:.1f} deg)"
     )
-    w = rep["worst"]
-    if w is not None:
+    for r in rep["runs"]:
+        w = r.get("worst")
+        if w is None:
+            continue
         verdict = "LEFT THE ROAD" if w["departed"] else "stayed on the road"
         lines.append(
-            f"worst case: {w['scenario']} / {w['method']}, vehicle {w['vehicle']}: "
+            f"worst case of {r['scenario']} / {r['method']}: vehicle {w['vehicle']}, "
             f"max |y_cg| {w[WORST_METRIC]:.3f} m ({verdict}); replay with:"
         )
         lines.append(f"  {w['replay']}")

@@ -125,7 +125,7 @@ class BatchCamera:
         frames = steps // every + 2
         # Vehicle i's draws, in the order its own generator gives them (size= fills in order).
         self._z = np.zeros((frames + 1, self.n))
-        for i in np.flatnonzero(self.noise > 0):
+        for i in map(int, np.flatnonzero(self.noise > 0)):
             self._z[:, i] = np.random.default_rng(int(seeds[i])).standard_normal(frames + 1)
 
     def reset(self, y_la_m: FloatArray) -> None:
@@ -148,7 +148,8 @@ class BatchCamera:
             exposure = self._hist[(k - self.delay) % self._H, self._cols]
             self.y_m = np.where(new, self._sample(exposure, new), self.y_m)
             self._published_k = np.where(new, k, self._published_k)
-        return self.y_m, (self.delay + k - self._published_k) * dt_s
+        age = np.asarray((self.delay + k - self._published_k) * dt_s, dtype=np.float64)
+        return self.y_m, age
 
 
 class BatchVehicles:
@@ -171,13 +172,14 @@ class BatchVehicles:
             raise ConfigError(f"plant step {plant_dt_s} s must divide the period {dt_s} s")
         if not cases:
             raise ConfigError("a batch needs at least one vehicle")
-        self.scenario, self.cases, self.dt_s, self.sub, self.n = scenario, cases, dt_s, sub, len(cases)
+        self.scenario, self.cases, self.dt_s = scenario, cases, dt_s
+        self.sub, self.n = sub, len(cases)
         rates = {c.sensors.camera_rate_hz for c in cases}
         if len(rates) != 1:
             raise ConfigError(f"a batch shares one camera rate, got {sorted(rates)}")
         chain = cases[0].sensors
         every = periods(chain.camera_period_s, dt_s, "camera_rate_hz (its period)")
-        delay = np.array([periods(c.sensors.camera_latency_s, dt_s, "camera_latency_s") for c in cases])
+        delay = self._periods(cases, "camera_latency_s")
         self.camera = BatchCamera(
             delay,
             every,
@@ -186,7 +188,7 @@ class BatchVehicles:
             steps,
         )
         self.actuator = BatchActuator(
-            np.array([periods(c.sensors.actuator_latency_s, dt_s, "actuator_latency_s") for c in cases]),
+            self._periods(cases, "actuator_latency_s"),
             np.array([c.sensors.actuator_max_angle_rad for c in cases]),
             np.array([c.sensors.actuator_max_rate_rad_s for c in cases]),
             dt_s,
@@ -197,6 +199,9 @@ class BatchVehicles:
         self._lift(plant_dt_s)
         self._t_sub: FloatArray = np.arange(sub, dtype=float) * plant_dt_s
         self.reset()
+
+    def _periods(self, cases: Sequence[VehicleCase], name: str) -> IntArray:
+        return np.array([periods(getattr(c.sensors, name), self.dt_s, name) for c in cases])
 
     # ------------------------------------------------------------------ the lifted plant
     def _lift(self, plant_dt_s: float) -> None:
@@ -243,7 +248,8 @@ class BatchVehicles:
 
     def begin_block(self, k0: int, periods_: int) -> None:
         """Form the driver's and road's input inside each of ``periods_`` periods from ``k0``."""
-        t = self._t_sub[None, :] + np.array([(k0 + i) * self.dt_s for i in range(periods_)])[:, None]
+        starts = np.array([(k0 + i) * self.dt_s for i in range(periods_)])  # as k * dt_s
+        t = self._t_sub[None, :] + starts[:, None]
         self._ud = self.driver(t)  # (K, sub, N)
         self._w = self.scenario.road.curvature_at(t)  # (K, sub), the same road for all
         self._curved = bool(np.any(self._w != 0.0))

@@ -4,8 +4,10 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import sys
 import textwrap
+import time
 from pathlib import Path
 from typing import Any
 
@@ -41,7 +43,10 @@ def add_subparser(sub: Any) -> None:
     )
     p.add_argument("--n", type=int, default=1000, help="vehicles per scenario and method")
     p.add_argument(
-        "--scenario", default="fig10", metavar="NAME[,NAME...]", help="scenarios (rda simulate --list)"
+        "--scenario",
+        default="fig10",
+        metavar="NAME[,NAME...]",
+        help="scenarios (rda simulate --list)",
     )
     p.add_argument(
         "--method",
@@ -60,10 +65,13 @@ def add_subparser(sub: Any) -> None:
         metavar="ADDRESS",
         help="run the chunks on this Dask distributed scheduler (e.g. tcp://127.0.0.1:8786)",
     )
+    p.add_argument("--workers", type=int, help="local worker processes (default: every core)")
     p.add_argument(
-        "--workers", type=int, help="local worker processes (default: every core)"
+        "--chunk",
+        type=int,
+        help="vehicles per task (default: n / 4, within 16..1000; it depends on n alone, "
+        "so local and Dask runs of one seed agree bit for bit)",
     )
-    p.add_argument("--chunk", type=int, help="vehicles per task (default: n / (2 workers), <= 1000)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.set_defaults(func=run)
 
@@ -71,15 +79,11 @@ def add_subparser(sub: Any) -> None:
 def run(args: argparse.Namespace) -> int:
     from rda.campaign import run_campaign
     from rda.campaign_report import format_report, summarize_campaign
-    from rda_base.errors import UsageError
     from vehicle_sim.sensors import parse_sensor
 
-    if args.chunk is not None and args.chunk < 1:
-        raise UsageError(f"--chunk must be >= 1, got {args.chunk}")
     chain = parse_sensor(args.sensor)
     scenarios, methods = _names(args.scenario), _names(args.method)
-    show = not args.no_progress and sys.stderr.isatty()
-    with _progress(show) as update:
+    with _Progress(not args.no_Progress) as update:
         res = run_campaign(
             args.n, scenarios, methods, args.seed, chain, args.workers, args.scheduler,
             args.chunk, update,
@@ -98,17 +102,27 @@ def run(args: argparse.Namespace) -> int:
     return 130 if res.interrupted else 0
 
 
-class _progress:
-    """A rich progress bar on stderr (nothing when not a terminal)."""
+class _Progress:
+    """A rich progress bar on stderr; when stderr is not a terminal (CI logs), a plain line
+    after the first chunk and then at most one a second."""
 
     def __init__(self, show: bool) -> None:
         self.show = show
         self._bar: Any = None
         self._task: Any = None
+        self._last = -math.inf
+
+    def _line(self, done: int, total: int) -> None:
+        now = time.monotonic()
+        if now - self._last >= 1.0 or done == total:
+            self._last = now
+            print(f"campaign: {done}/{total} vehicles", file=sys.stderr, flush=True)
 
     def __enter__(self) -> Any:
         if not self.show:
             return None
+        if not sys.stderr.isatty():
+            return self._line
         from rich.console import Console
         from rich.progress import BarColumn, MofNCompleteColumn, Progress, TimeRemainingColumn
 
