@@ -83,7 +83,7 @@ def run(args: argparse.Namespace) -> int:
 
     chain = parse_sensor(args.sensor)
     scenarios, methods = _names(args.scenario), _names(args.method)
-    with _Progress(not args.no_Progress) as update:
+    with _Progress(not args.no_progress) as update:
         res = run_campaign(
             args.n, scenarios, methods, args.seed, chain, args.workers, args.scheduler,
             args.chunk, update,

@@ -1,0 +1,155 @@
+"""``rda campaign`` (rda/campaign.py): sampling, the exact bound, the worst case's replay,
+Dask against local, Ctrl-C, and bad input."""
+
+from __future__ import annotations
+
+import json
+import shlex
+import signal
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from rda.campaign import CAMPAIGN_RANGES, run_campaign, sample_cases
+from rda.campaign_report import clopper_pearson_upper, summarize_campaign
+from tests.cli_util import assert_usage_error, rda
+from vehicle_model.params import TABLE1_RANGES, table1_corners
+
+
+def test_sampling_covers_the_corners_and_the_ranges() -> None:
+    cases = sample_cases(64, seed=4)
+    box = {(c.params.m, c.params.Iz, c.params.Cf, c.params.Cr) for c in cases[:16]}
+    corners = {(p.m, p.Iz, p.Cf, p.Cr) for p in table1_corners((25.0,))}
+    assert box == corners
+    for name, (lo, hi) in TABLE1_RANGES.items():
+        v = np.array([getattr(c.params, name) for c in cases])
+        assert lo <= v.min() and v.max() <= hi
+        if name == "u":
+            assert v.max() - v.min() > 0.8 * (hi - lo)  # a Latin hypercube spreads
+    lat = np.array([c.sensors.camera_latency_s for c in cases])
+    np.testing.assert_allclose(lat * 100, np.round(lat * 100), atol=1e-9)  # whole periods
+    assert lat.min() == 0.0 and lat.max() == CAMPAIGN_RANGES["camera_latency_s"][1]
+    for name in ("driver_gain", "driver_time_scale"):
+        lo, hi = CAMPAIGN_RANGES[name]
+        assert all(lo <= getattr(c, name) <= hi for c in cases)
+    assert len({c.sensors.camera_seed for c in cases}) == 64
+    assert sample_cases(64, seed=4) == cases  # reproducible
+    assert sample_cases(64, seed=5) != cases
+
+
+def test_clopper_pearson_against_reference_values() -> None:
+    """k = 0 has the closed form 1 - alpha^(1/n); k > 0 checked against the binomial tail."""
+    from scipy.optimize import brentq
+    from scipy.stats import binom
+
+    for n in (1, 10, 1000, 10_000):
+        np.testing.assert_allclose(clopper_pearson_upper(0, n), 1 - 0.05 ** (1 / n), rtol=1e-12)
+    for k, n in ((1, 10), (3, 100), (50, 1000)):
+        ref = brentq(lambda p, k=k, n=n: binom.cdf(k, n, p) - 0.05, 1e-12, 1 - 1e-12, xtol=1e-15)
+        np.testing.assert_allclose(clopper_pearson_upper(k, n), ref, rtol=1e-9)
+    assert clopper_pearson_upper(7, 7) == 1.0
+
+
+def _same(a: dict[str, np.ndarray], b: dict[str, np.ndarray]) -> None:
+    assert a.keys() == b.keys()
+    for name in a:
+        np.testing.assert_array_equal(a[name], b[name], err_msg=name)
+
+
+def test_dask_local_cluster_equals_the_local_run() -> None:
+    distributed = pytest.importorskip("distributed")
+    kw = {"n": 40, "scenarios": ["fig10", "fig2"], "methods": ["proposed", "none"], "seed": 11}
+    local = run_campaign(workers=1, **kw)  # type: ignore[arg-type]
+    with (
+        distributed.LocalCluster(
+            n_workers=1,
+            threads_per_worker=1,
+            processes=False,
+            protocol="tcp",
+            host="127.0.0.1",
+            dashboard_address=None,
+        ) as cluster  # fmt: skip
+    ):
+        assert cluster.scheduler_address.startswith("tcp://127.0.0.1:")
+        remote = run_campaign(scheduler=cluster.scheduler_address, **kw)  # type: ignore[arg-type]
+    assert remote.done.keys() == local.done.keys()
+    for key in local.metrics:
+        assert remote.done[key].all()
+        _same(remote.metrics[key], local.metrics[key])
+    a, b = summarize_campaign(local), summarize_campaign(remote)
+    assert a["runs"] == b["runs"]
+
+
+def test_worst_case_replays_with_rda_simulate(tmp_path: Path) -> None:
+    out = tmp_path / "c.json"
+    proc = rda(
+        "campaign", "--n", "24", "--scenario", "fig10", "--method", "proposed",
+        "--seed", "3", "--summary-json", str(out), "--workers", "1",
+    )  # fmt: skip
+    assert proc.returncode == 0, proc.stderr
+    rep = json.loads(out.read_text())
+    worst = rep["runs"][0]["worst"]
+    assert worst["replay"] in proc.stdout
+    args = shlex.split(worst["replay"])
+    assert args[:2] == ["rda", "simulate"]
+    single = tmp_path / "s.json"
+    sim = rda(*args[1:], "--summary-json", str(single))
+    assert sim.returncode == 0, sim.stderr
+    s = json.loads(single.read_text())
+    assert s["departed"] == worst["departed"]
+    for name in (
+        "max_abs_y_cg_m", "max_abs_correction_rad", "correction_before_first_unsafe_rad",
+        "residual_correction_rad",
+    ):  # fmt: skip
+        assert s[name] == pytest.approx(worst[name], rel=1e-9, abs=1e-12), name
+
+
+def test_ctrl_c_reports_what_was_done(tmp_path: Path) -> None:
+    out = tmp_path / "partial.json"
+    proc = subprocess.Popen(
+        [
+            sys.executable, "-m", "rda.cli", "campaign", "--n", "20000", "--chunk", "100",
+            "--workers", "2", "--scenario", "fig10", "--summary-json", str(out),
+        ],
+        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+    )  # fmt: skip
+    try:
+        assert proc.stderr is not None
+        for line in proc.stderr:  # the first finished chunk prints a progress line
+            if line.startswith("campaign: ") and "vehicles" in line:
+                break
+        proc.send_signal(signal.SIGINT)
+        stdout, stderr = proc.communicate(timeout=120)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+    assert proc.returncode == 130, stderr
+    assert "INTERRUPTED, partial" in stdout
+    rep = json.loads(out.read_text())
+    assert rep["interrupted"] and not rep["complete"]
+    done = rep["runs"][0]["vehicles"]
+    assert 0 < done < 20000 and done % 100 == 0
+    assert rep["runs"][0]["departure_rate_upper_95"] <= 1.0
+    assert rep["worst"]["replay"].startswith("rda simulate --scenario fig10")
+
+
+@pytest.mark.parametrize(
+    ("args", "needle"),
+    [
+        (["--n", "0"], "--n must be >= 1"),
+        (["--scenario", "nope"], "unknown scenario 'nope'"),
+        (["--method", "proposed,bogus"], "unknown method 'bogus'"),
+        (["--sensor", "actuator_latency_s=0.005"], "multiple of"),
+        (["--sensor", "camera_noise_m"], "NAME=VALUE"),
+        (["--workers", "0"], "--workers must be >= 1"),
+        (["--chunk", "0"], "--chunk must be >= 1"),
+        (["--scheduler", "tcp://127.0.0.1:9"], "cannot reach the Dask scheduler"),
+    ],
+)
+def test_bad_input_is_one_line_and_status_2(args: list[str], needle: str) -> None:
+    base = [] if args[0] == "--n" else ["--n", "4"]
+    assert_usage_error(rda("campaign", *base, *args), needle)
