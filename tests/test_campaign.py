@@ -63,16 +63,9 @@ def test_dask_local_cluster_equals_the_local_run() -> None:
     distributed = pytest.importorskip("distributed")
     kw = {"n": 40, "scenarios": ["fig10", "fig2"], "methods": ["proposed", "none"], "seed": 11}
     local = run_campaign(workers=1, **kw)  # type: ignore[arg-type]
-    with (
-        distributed.LocalCluster(
-            n_workers=1,
-            threads_per_worker=1,
-            processes=False,
-            protocol="tcp",
-            host="127.0.0.1",
-            dashboard_address=None,
-        ) as cluster  # fmt: skip
-    ):
+    cluster_kw = {"n_workers": 1, "threads_per_worker": 1, "processes": False}
+    loopback = {"protocol": "tcp", "host": "127.0.0.1", "dashboard_address": None}
+    with distributed.LocalCluster(**cluster_kw, **loopback) as cluster:
         assert cluster.scheduler_address.startswith("tcp://127.0.0.1:")
         remote = run_campaign(scheduler=cluster.scheduler_address, **kw)  # type: ignore[arg-type]
     assert remote.done.keys() == local.done.keys()
