@@ -23,6 +23,7 @@ submitting, lets the running chunks finish, and keeps what was done.
 from __future__ import annotations
 
 import contextlib
+import dataclasses
 import math
 import os
 import time
@@ -37,7 +38,7 @@ from numpy.typing import NDArray
 from gateway.control_law import Method
 from rda.batch import METRICS, simulate_batch
 from rda_base.errors import TransportError, UsageError
-from vehicle_model.params import NOMINAL, TABLE1_RANGES
+from vehicle_model.params import NOMINAL, TABLE1_RANGES, VehicleParams
 from vehicle_sim.batch import VehicleCase
 from vehicle_sim.scenarios import get_scenario
 from vehicle_sim.sensors import DEFAULT_CHAIN, SensorChain
@@ -96,37 +97,45 @@ class CampaignResult:
 def sample_cases(n: int, seed: int, base: SensorChain = DEFAULT_CHAIN) -> list[VehicleCase]:
     """``n`` vehicles: a Latin hypercube over Table 1, the camera and the driver, the first
     ``min(n, 16)`` of them on the corners of Table 1's ``(m, Iz, Cf, Cr)`` box."""
-    from scipy.stats import qmc
-
     names = [*PLANT_NAMES, *CAMPAIGN_RANGES]
-    unit = qmc.LatinHypercube(d=len(names), rng=np.random.default_rng(seed)).random(n)
+    unit = latin_hypercube(n, len(names), np.random.default_rng(seed))
     for i in range(min(n, 16)):  # corner i: bit j of i picks the low/high end of name j
         for j in range(4):
             unit[i, j] = float((i >> j) & 1)
     seeds = np.random.default_rng([seed, 1]).integers(0, 2**32 - 1, size=n)
     lo_lat, hi_lat = CAMPAIGN_RANGES["camera_latency_s"]
     levels = round((hi_lat - lo_lat) / LATENCY_STEP_S) + 1
+    chain0 = dataclasses.asdict(base)
+    params0 = dataclasses.asdict(NOMINAL)
     cases = []
     for i in range(n):
-        row = dict(zip(names, unit[i], strict=True))
+        row = dict(zip(names, unit[i].tolist(), strict=True))
         plant = {k: _scale(row[k], *TABLE1_RANGES[k]) for k in PLANT_NAMES}
         level = min(int(row["camera_latency_s"] * levels), levels - 1)
-        chain = base.with_overrides(
-            {
-                "camera_latency_s": round(lo_lat + level * LATENCY_STEP_S, 6),
-                "camera_noise_m": _scale(row["camera_noise_m"], *CAMPAIGN_RANGES["camera_noise_m"]),
-                "camera_seed": int(seeds[i]),
-            }
-        )
+        chain = {
+            "camera_latency_s": round(lo_lat + level * LATENCY_STEP_S, 6),
+            "camera_noise_m": _scale(row["camera_noise_m"], *CAMPAIGN_RANGES["camera_noise_m"]),
+            "camera_seed": int(seeds[i]),
+        }
         cases.append(
-            VehicleCase(
-                NOMINAL.with_overrides(plant),
-                chain,
+            VehicleCase(  # built directly: 10 000 validated with_overrides() cost 0.5 s
+                VehicleParams(**{**params0, **plant}),
+                SensorChain(**{**chain0, **chain}),
                 _scale(row["driver_gain"], *CAMPAIGN_RANGES["driver_gain"]),
                 _scale(row["driver_time_scale"], *CAMPAIGN_RANGES["driver_time_scale"]),
             )
         )
     return cases
+
+
+def latin_hypercube(n: int, d: int, rng: np.random.Generator) -> FloatArray:
+    """``n`` points in ``[0, 1)^d``, one in each of the ``n`` strata of every axis (McKay's
+    Latin hypercube, what ``scipy.stats.qmc.LatinHypercube`` draws; importing scipy.stats
+    would cost 0.6 s of the 10 s this campaign has for 10 000 vehicles)."""
+    out = np.empty((n, d))
+    for j in range(d):
+        out[:, j] = (rng.permutation(n) + rng.random(n)) / n
+    return out
 
 
 def _scale(x: float, lo: float, hi: float) -> float:

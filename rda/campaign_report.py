@@ -2,7 +2,7 @@
 replayable ``rda simulate`` command, and the distributions of the correction metrics.
 
 The bound is the one-sided exact (Clopper-Pearson) 95 % upper confidence bound on the
-departure probability: ``beta.ppf(0.95, k + 1, n - k)`` for ``k`` departures in ``n`` runs
+departure probability: ``beta.ppf(0.95, k + 1, n - k)`` (``scipy.special.betaincinv``) for ``k`` departures in ``n`` runs
 (1 when ``k = n``); with no departure in ``n`` runs it is about ``3 / n``.
 """
 
@@ -30,11 +30,11 @@ def clopper_pearson_upper(k: int, n: int, confidence: float = CONFIDENCE) -> flo
     >>> round(clopper_pearson_upper(0, 1000), 5)
     0.00299
     """
-    from scipy.stats import beta
+    from scipy.special import betaincinv  # beta.ppf(q, a, b); scipy.stats takes 0.6 s to import
 
     if n == 0:
         return 1.0
-    return 1.0 if k >= n else float(beta.ppf(confidence, k + 1, n - k))
+    return 1.0 if k >= n else float(betaincinv(k + 1, n - k, confidence))
 
 
 def replay_command(scenario: str, method: str, case: VehicleCase) -> str:

@@ -146,3 +146,12 @@ def test_ctrl_c_reports_what_was_done(tmp_path: Path) -> None:
 def test_bad_input_is_one_line_and_status_2(args: list[str], needle: str) -> None:
     base = [] if args[0] == "--n" else ["--n", "4"]
     assert_usage_error(rda("campaign", *base, *args), needle)
+
+
+def test_latin_hypercube_has_one_point_per_stratum() -> None:
+    from rda.campaign import latin_hypercube
+
+    u = latin_hypercube(50, 9, np.random.default_rng(2))
+    assert u.shape == (50, 9) and (u >= 0).all() and (u < 1).all()
+    for j in range(9):
+        assert sorted(np.floor(u[:, j] * 50).astype(int)) == list(range(50))
