@@ -26,6 +26,10 @@ Figures (all from this process unless said):
 ``sync_speedup_inprocess``, ``sync_speedup_two_process``
     Simulated over wall time of a lock-step run (:func:`rda.orchestrate.run`): both nodes in
     this process on ``virtual``, and as two processes over the remote hub.
+``campaign_vehicle_seconds_per_s``, ``campaign_speedup_vs_python_control``
+    :mod:`rda.bench_campaign`: a ``fig10`` / ``proposed`` campaign of ``campaign_vehicles``
+    on every core, and the same closed loop run with python-control (its docstring says
+    what that loop holds).
 ``node_start_s``
     From spawning ``rda gateway --clock sync`` on a hub until its first GatewayStatus hello
     arrives: the whole start-up (interpreter, imports, DBC, controller bank, bus).
@@ -49,7 +53,6 @@ import can
 from timing import GATEWAY_PERIOD_S
 
 __all__ = [
-    "CAMPAIGN_NOTE",
     "KEYS",
     "TARGETS",
     "BenchConfig",
@@ -64,7 +67,6 @@ __all__ = [
     "run_bench",
 ]
 
-CAMPAIGN_NOTE = "not measured: rda campaign not built yet"
 
 #: every key of the table, in its order
 KEYS = (
@@ -107,6 +109,8 @@ class BenchConfig:
     sync_scenario: str = "fig10"
     sync_duration_s: float | None = None  #: simulated time of each (None: the scenario's)
     start_runs: int = 3  #: node start-ups timed (median)
+    campaign_vehicles: int = 10_000  #: vehicles of the timed campaign
+    python_control_runs: int = 3  #: python-control runs timed (median)
 
 
 def percentile(values: Sequence[float], q: float) -> float:
@@ -391,7 +395,7 @@ def measure_law(steps: int, vehicles: int = 10_000) -> dict[str, float]:
 def run_bench(
     config: BenchConfig, progress: Callable[[str], None] | None = None
 ) -> dict[str, Any]:
-    """Every figure of :data:`KEYS` (the campaign's are None), plus how they were measured."""
+    """Every figure of :data:`KEYS`, plus how they were measured."""
 
     def say(text: str) -> None:
         if progress:
@@ -418,11 +422,20 @@ def run_bench(
         )
     say(f"gateway start-up on a hub, {config.start_runs} runs")
     out["node_start_s"] = measure_node_start(config.start_runs)
+    from rda.bench_campaign import measure_campaign, measure_speedup
+
+    say(f"campaign of {config.campaign_vehicles} vehicles (fig10, proposed)")
+    camp = measure_campaign(config.campaign_vehicles)
+    say(f"the same closed loop with python-control, {config.python_control_runs} runs")
+    speed = measure_speedup(
+        camp["campaign_wall_s"], camp["campaign_vehicles"], config.python_control_runs
+    )
+    out["campaign_vehicle_seconds_per_s"] = camp.pop("campaign_vehicle_seconds_per_s")
+    out["campaign_speedup_vs_python_control"] = speed.pop("campaign_speedup_vs_python_control")
+    also.update(camp)
+    also.update(speed)
     out["also"] = also
-    out["notes"] = {
-        "campaign_vehicle_seconds_per_s": CAMPAIGN_NOTE,
-        "campaign_speedup_vs_python_control": CAMPAIGN_NOTE,
-    }
+    out["notes"] = {}
     out["measured"] = {
         "cycles": config.cycles,
         "cycles_seconds": config.cycles_seconds,

@@ -2,8 +2,9 @@
 replayable ``rda simulate`` command, and the distributions of the correction metrics.
 
 The bound is the one-sided exact (Clopper-Pearson) 95 % upper confidence bound on the
-departure probability: ``beta.ppf(0.95, k + 1, n - k)`` (``scipy.special.betaincinv``) for ``k`` departures in ``n`` runs
-(1 when ``k = n``); with no departure in ``n`` runs it is about ``3 / n``.
+departure probability: ``beta.ppf(0.95, k + 1, n - k)`` (``scipy.special.betaincinv``) for
+``k`` departures in ``n`` runs (1 when ``k = n``); with no departure in ``n`` runs it is
+about ``3 / n``.
 """
 
 from __future__ import annotations

@@ -9,7 +9,7 @@ import math
 import numpy as np
 import pytest
 
-from rda.bench import CAMPAIGN_NOTE, KEYS, NullBus, measure_cycle, percentile
+from rda.bench import KEYS, NullBus, measure_cycle, percentile
 from tests.cli_util import assert_usage_error, rda
 
 QUICK = ("bench", "--quick", "--cycles", "300")
@@ -26,10 +26,7 @@ def figures() -> dict:
 def test_the_json_has_every_key(figures: dict) -> None:
     assert set(KEYS) <= set(figures)
     for key in KEYS:
-        if key.startswith("campaign_"):
-            assert figures[key] is None
-            assert figures["notes"][key] == CAMPAIGN_NOTE
-        elif key == "cycles_in_60_s":
+        if key == "cycles_in_60_s":
             assert figures[key] is None  # the quick run is not 60 s long
         else:
             assert isinstance(figures[key], float) and figures[key] > 0, key
@@ -43,6 +40,32 @@ def test_the_ratios_are_the_ratios_of_the_figures(figures: dict) -> None:
         figures["lateness_us_p99"] / figures["bare_loop_lateness_us_p99"]
     )
     assert figures["cycle_us_p99"] >= figures["cycle_us_p50"]
+
+
+def test_the_campaign_figures_are_consistent(figures: dict) -> None:
+    also = figures["also"]
+    assert also["campaign_vehicles"] == 64
+    assert figures["campaign_vehicle_seconds_per_s"] == pytest.approx(
+        64 * 15.0 / also["campaign_wall_s"]
+    )
+    assert figures["campaign_speedup_vs_python_control"] == pytest.approx(
+        also["python_control_run_s"] / (also["campaign_wall_s"] / 64)
+    )
+
+
+def test_the_python_control_loop_is_the_closed_loop() -> None:
+    """python-control's nlsys of the loop against rda simulate with the camera at the gateway
+    rate (what the nlsys leaves out: the 25 Hz hold; the driver at 1 kHz, a 1e-3 effect)."""
+    from rda.bench_campaign import python_control_run
+    from rda.simulation import simulate
+    from vehicle_sim.scenarios import get_scenario
+    from vehicle_sim.sensors import DEFAULT_CHAIN
+
+    _, resp = python_control_run("fig10")
+    chain = DEFAULT_CHAIN.with_overrides({"camera_rate_hz": 100.0})
+    s = simulate(get_scenario("fig10"), "proposed", sensors=chain).summary
+    assert np.max(np.abs(resp.outputs[1])) == pytest.approx(s["max_abs_y_cg_m"], rel=2e-3)
+    assert np.max(np.abs(resp.outputs[2])) == pytest.approx(s["max_abs_correction_rad"], rel=2e-3)
 
 
 def test_the_wall_clock_loop_ran_the_law(figures: dict) -> None:
@@ -59,7 +82,7 @@ def test_the_table_names_every_key() -> None:
     assert out.returncode == 0, out.stderr
     for key in KEYS:
         assert key in out.stdout, key
-    assert CAMPAIGN_NOTE in out.stdout and "UTC" in out.stdout
+    assert "UTC" in out.stdout
 
 
 def test_the_cycle_exercises_the_law_and_hands_frames_to_a_bus() -> None:

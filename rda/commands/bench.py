@@ -62,7 +62,8 @@ def config_from(args: argparse.Namespace) -> Any:
 
     quick = BenchConfig(
         cycles=500, cycles_seconds=1.0, bare_seconds=1.0, sync_runs=1,
-        sync_scenario="fig2", sync_duration_s=1.0, start_runs=1,
+        sync_scenario="fig2", sync_duration_s=1.0, start_runs=1, campaign_vehicles=64,
+        python_control_runs=1,
     )  # fmt: skip
     base = quick if args.quick else BenchConfig()
     changes: dict[str, Any] = {}
