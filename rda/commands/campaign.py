@@ -29,10 +29,12 @@ def add_subparser(sub: Any) -> None:
             "(m, Iz, Cf, Cr) box), the camera latency over 0..100 ms in whole 10 ms periods and "
             "its noise over 0..0.05 m (each vehicle its own noise seed), the driver's steering "
             "x0.8..1.2 in angle and x0.9..1.1 in time. Reports the departure rate with an exact "
-            "(Clopper-Pearson) one-sided 95 %% upper bound, the distributions of the correction "
+            "(Clopper-Pearson) one-sided 95 % upper bound, the distributions of the correction "
             "before the driver's path is unsafe, of the residual correction and of the peak "
             "command against the actuator's authority, and the worst case as the 'rda simulate' "
-            "command that replays it. Ctrl-C stops and reports what was done.",
+            "command that replays it. Ctrl-C stops and reports what was done. --sensor sets the "
+            "rest of the chain (camera rate, actuator latency and limits); the camera's "
+            "latency, noise and seed are sampled per vehicle.",
             width=88,
         ),
         epilog="examples:  rda campaign --n 10000 --scenario fig10 --method proposed\n"
@@ -41,12 +43,14 @@ def add_subparser(sub: Any) -> None:
         "           rda campaign --n 100000 --scenario fig10 --scheduler tcp://10.0.0.5:8786",
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
-    p.add_argument("--n", type=int, default=1000, help="vehicles per scenario and method")
+    p.add_argument(
+        "--n", type=int, default=1000, help="vehicles per scenario and method (default 1000)"
+    )
     p.add_argument(
         "--scenario",
         default="fig10",
         metavar="NAME[,NAME...]",
-        help="scenarios (rda simulate --list)",
+        help="scenarios, comma-separated (rda simulate --list; default fig10)",
     )
     p.add_argument(
         "--method",
