@@ -16,8 +16,9 @@ Every (scenario, method) runs the same ``n`` sampled vehicles (:func:`sample_cas
 The vehicles run in chunks (:func:`run_chunk`, one :func:`rda.batch.simulate_batch` call) on
 every local core (:mod:`concurrent.futures`) or, with ``scheduler``, as tasks on a Dask
 distributed cluster: the same chunks and the same function, results reduced as they arrive
-into arrays indexed by vehicle, so the order of arrival changes nothing. Ctrl-C stops
-submitting, lets the running chunks finish, and keeps what was done.
+into arrays indexed by vehicle, so the order of arrival changes nothing. Ctrl-C cancels
+the chunks not started, waits for the running ones to end (their results are dropped), and
+keeps every chunk already reduced; the report then covers those vehicles only.
 """
 
 from __future__ import annotations
