@@ -100,33 +100,43 @@ def simulate_batch(
         names = ("dd", "dc", "ycg", "yla", "est", "true", "ycg_true", "applied", "cam")
         rows = {k: np.full((steps, n), np.nan) for k in names}
     for k0 in range(0, steps, BLOCK_PERIODS):
-        cars.begin_block(k0, min(BLOCK_PERIODS, steps - k0))
-        for k in range(k0, min(k0 + BLOCK_PERIODS, steps)):
-            t = t_all[k]
+        K = min(BLOCK_PERIODS, steps - k0)
+        cars.begin_block(k0, K)
+        blk_dc, blk_yla, blk_true = np.empty((K, n)), np.empty((K, n)), np.empty((K, n))
+        for i in range(K):
             dd, y_cam, age, applied = cars.measure()
             applied_prev = applied.copy()
             out = law.step(y_cam, dd, applied_prev, speed, age)
             assert not isinstance(out, float)
-            dc = np.abs(out)
-            y_la, true = cars.x[Y_LA], cars.shadow[Y_LA]
-            np.maximum(max_y_la, np.abs(y_la), out=max_y_la)
-            new_unsafe = np.isnan(unsafe_at) & (np.abs(true) > y_L_m)
-            unsafe_at[new_unsafe] = t
-            safe_so_far = np.isnan(unsafe_at)
-            np.maximum(before, np.where(safe_so_far, dc, 0.0), out=before)
-            np.maximum(max_dc, dc, out=max_dc)
-            on = dc > 0.0
-            acting += on
-            first_act[on & np.isnan(first_act)] = t
+            blk_dc[i], blk_yla[i], blk_true[i] = out, cars.x[Y_LA], cars.shadow[Y_LA]
             if rows is not None:
                 for name, v in (
-                    ("dd", dd), ("dc", out), ("ycg", cars.x[Y_CG]), ("yla", y_la),
-                    ("est", law.y_la_desired_est_m), ("true", true),
+                    ("dd", dd), ("dc", out), ("ycg", cars.x[Y_CG]), ("yla", cars.x[Y_LA]),
+                    ("est", law.y_la_desired_est_m), ("true", cars.shadow[Y_LA]),
                     ("ycg_true", cars.shadow[Y_CG]), ("applied", applied_prev), ("cam", y_cam),
                 ):  # fmt: skip
-                    rows[name][k] = v
+                    rows[name][k0 + i] = v
             cars.advance(out.copy())
         cars.end_block()
+        # summarize()'s reductions over the block's rows, per vehicle
+        t = t_all[k0 : k0 + K]
+        np.abs(blk_dc, out=blk_dc)
+        np.maximum(max_y_la, np.abs(blk_yla).max(axis=0), out=max_y_la)
+        np.maximum(max_dc, blk_dc.max(axis=0), out=max_dc)
+        on = blk_dc > 0.0
+        acting += on.sum(axis=0)
+        first_on = np.argmax(on, axis=0)
+        new_act = np.isnan(first_act) & on.any(axis=0)
+        first_act[new_act] = t[first_on[new_act]]
+        # rows before the driver's path is first unsafe (t < first_unsafe_s)
+        unsafe = np.abs(blk_true) > y_L_m
+        first_bad = np.where(unsafe.any(axis=0), np.argmax(unsafe, axis=0), K)
+        first_bad[~np.isnan(unsafe_at)] = 0  # unsafe in an earlier block: no row counts
+        safe_rows = np.arange(K)[:, None] < first_bad[None, :]
+        np.maximum(before, np.where(safe_rows, blk_dc, 0.0).max(axis=0), out=before)
+        new_unsafe = np.isnan(unsafe_at) & (first_bad < K)
+        unsafe_at[new_unsafe] = t[first_bad[new_unsafe]]
+        dc = blk_dc[K - 1].copy()
     dt_med = float(np.median(np.diff(t_all))) if steps > 1 else 0.0
     metrics = {
         "departed": (cars.max_abs_y_cg_m > road_border_m).astype(float),

@@ -94,9 +94,14 @@ class BatchActuator:
     def step(self, command_rad: FloatArray, valid: NDArray[np.bool_] | None = None) -> FloatArray:
         """Advance one period; ``valid`` False (or a non-finite command): none arrived."""
         ok = np.isfinite(command_rad) if valid is None else valid & np.isfinite(command_rad)
-        self._last_cmd = np.where(ok, command_rad, self._last_cmd)
-        self._since_valid = np.where(ok, 0.0, self._since_valid + self.dt_s)
-        target = np.where(self._since_valid > self.timeout_s, 0.0, self._last_cmd)
+        if ok.all():  # the closed loop's case: every command arrived, none timed out
+            self._last_cmd = np.array(command_rad, dtype=float)
+            self._since_valid.fill(0.0)
+            target = self._last_cmd
+        else:
+            self._last_cmd = np.where(ok, command_rad, self._last_cmd)
+            self._since_valid = np.where(ok, 0.0, self._since_valid + self.dt_s)
+            target = np.where(self._since_valid > self.timeout_s, 0.0, self._last_cmd)
         self._pipe[self._k % self._H] = target
         target = self._pipe[(self._k - self.latency) % self._H, self._cols]
         self._k += 1
