@@ -76,13 +76,36 @@ def test_dask_local_cluster_equals_the_local_run() -> None:
     assert a["runs"] == b["runs"]
 
 
+def test_the_cli_on_dask_equals_the_cli_locally(tmp_path: Path) -> None:
+    """``rda campaign --scheduler`` (a subprocess) against a LocalCluster on 127.0.0.1."""
+    distributed = pytest.importorskip("distributed")
+    common = ["campaign", "--n", "20", "--scenario", "fig9", "--method", "proposed,none"]
+    local = rda(*common, "--summary-json", str(tmp_path / "local.json"))
+    assert local.returncode == 0, local.stderr
+    cluster_kw = {"n_workers": 1, "threads_per_worker": 1, "processes": False}
+    loopback = {"protocol": "tcp", "host": "127.0.0.1", "dashboard_address": None}
+    with distributed.LocalCluster(**cluster_kw, **loopback) as cluster:
+        remote = rda(
+            *common, "--scheduler", cluster.scheduler_address,
+            "--summary-json", str(tmp_path / "dask.json"),
+        )  # fmt: skip
+    assert remote.returncode == 0, remote.stderr
+    a = json.loads((tmp_path / "local.json").read_text())
+    b = json.loads((tmp_path / "dask.json").read_text())
+    assert a["runs"] == b["runs"] and b["workers"].startswith("dask tcp://127.0.0.1:")
+
+
 def test_worst_case_replays_with_rda_simulate(tmp_path: Path) -> None:
     out = tmp_path / "c.json"
     proc = rda(
         "campaign", "--n", "24", "--scenario", "fig10", "--method", "proposed",
         "--seed", "3", "--summary-json", str(out), "--workers", "1",
+        "--plot", str(tmp_path / "plots"),
     )  # fmt: skip
     assert proc.returncode == 0, proc.stderr
+    pngs = sorted(p.name for p in (tmp_path / "plots").glob("*.png"))
+    assert pngs == ["campaign-fig10-histograms.png", "campaign-fig10-proposed-scatter.png"]
+    assert all((tmp_path / "plots" / p).read_bytes()[:4] == b"\x89PNG" for p in pngs)
     rep = json.loads(out.read_text())
     worst = rep["runs"][0]["worst"]
     assert worst["replay"] in proc.stdout
