@@ -43,12 +43,18 @@ def plot_campaign(res: CampaignResult, out_dir: str | Path) -> list[Path]:
     for scenario in res.scenarios:
         fig, axes = plt.subplots(1, 3, figsize=(15, 4.2), layout="constrained")
         for ax, (name, label) in zip(axes, HISTOGRAMS, strict=True):
-            for method in res.methods:
-                done = res.done[(scenario, method)]
-                v = res.metrics[(scenario, method)][name][done] * DEG_PER_RAD
+            values = {
+                m: res.metrics[(scenario, m)][name][res.done[(scenario, m)]] * DEG_PER_RAD
+                for m in res.methods
+            }
+            top = max([float(v.max()) for v in values.values() if v.size] + [1e-3])
+            if name == "max_abs_correction_rad":
+                top = max(top, authority_deg)
+            bins = np.linspace(0.0, 1.02 * top, 52)  # one set of bins, from 0: angles are >= 0
+            for method, v in values.items():
                 if v.size:
                     ax.hist(
-                        v, bins=40, histtype="step", lw=1.5, color=_colour(method), label=method
+                        v, bins=bins, histtype="step", lw=1.5, color=_colour(method), label=method
                     )
             if name == "max_abs_correction_rad":
                 ax.axvline(authority_deg, color=LIMIT_COLOUR, ls="--", label="authority")
