@@ -17,7 +17,7 @@ from busnode.cli import ArgumentParser, dispatch
 COMMANDS = (
     "simulate", "campaign", "design", "vehicle", "gateway", "run", "replay", "report", "bench",
     "hil",
-)
+)  # fmt: skip
 
 
 def build_parser(only: str | None = None) -> argparse.ArgumentParser:
