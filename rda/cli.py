@@ -15,8 +15,9 @@ from busnode.cli import ArgumentParser, dispatch
 
 #: subcommand modules, in the order ``rda --help`` lists them
 COMMANDS = (
-    "simulate", "design", "vehicle", "gateway", "run", "replay", "report", "bench", "hil",
-)
+    "simulate", "campaign", "design", "vehicle", "gateway", "run", "replay", "report", "bench",
+    "hil",
+)  # fmt: skip
 
 
 def build_parser(only: str | None = None) -> argparse.ArgumentParser:
