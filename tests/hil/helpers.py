@@ -30,12 +30,13 @@ import time
 from collections.abc import Callable, Sequence
 from pathlib import Path
 from types import TracebackType
-from typing import Any
+from typing import Any, Literal
 
 import can
 
 from busnode.bus import open_bus, shutdown_bus
 from rda.child import parent_death_signal
+from rda.wiring import NodePlan, node_argv
 
 #: bounds how long a broken run may hang; never a pass/fail threshold
 HANG_S = 900.0
@@ -192,6 +193,17 @@ class Nodes:
         node = Node(name, argv, self.folder / f"{name}.out", stats)
         self.started.append(node)
         return node
+
+    def start_planned(self, name: str, node: Literal["gateway", "vehicle"], plan: NodePlan,
+                      *extra: str) -> Node:  # fmt: skip
+        """Start ``node`` of ``plan`` with the command line ``rda run`` would give it
+        (:func:`rda.wiring.node_argv`), on the run's bus, plus ``extra`` options."""
+        stats = self.folder / f"{name}.json"
+        stats.unlink(missing_ok=True)
+        argv = [*node_argv(node, plan, self.bus_args, stats), *extra]
+        started = Node(name, argv, self.folder / f"{name}.out", stats)
+        self.started.append(started)
+        return started
 
     def __enter__(self) -> Nodes:
         return self

@@ -58,6 +58,7 @@ from dbc.codec import (
 )
 from dbc.e2e import COUNTER_MODULO
 from gateway.node import gateway_receive_ids
+from rda.wiring import NodePlan
 from rda_base.units import RAD_PER_DEG
 from tests.bus_scenarios import (
     BusRun,
@@ -220,14 +221,15 @@ def run_nodes(
         ):
             filters_before = kernel_filters(channel)
             all_before = receive_all_sockets(channel)
-            gateway = nodes.start(
-                "gateway", "gateway", "--clock", "sync", "--freshness-file", str(folder / FRESHNESS)
-            )
-            vehicle = nodes.start(
-                "vehicle", "vehicle", "--clock", "sync", "--scenario", scenario,
-                "--gateway-wait", str(HANG_S), "--sync-timeout", str(SYNC_TIMEOUT_S),
-                *vehicle_args,
+            # the one wiring of the two nodes (rda.wiring), as `rda run` starts them
+            plan = NodePlan(
+                scenario=scenario, clock="sync", gateway_wait_s=HANG_S,
+                sync_timeout_s=SYNC_TIMEOUT_S,
             )  # fmt: skip
+            gateway = nodes.start_planned(
+                "gateway", "gateway", plan, "--freshness-file", str(folder / FRESHNESS)
+            )
+            vehicle = nodes.start_planned("vehicle", "vehicle", plan, *vehicle_args)
             monitor.wait_until(
                 lambda m: monitor_cycle(m) >= 0 or not vehicle.alive() or not gateway.alive(),
                 "cycle 0",
@@ -712,9 +714,12 @@ def test_spoofed_corrections_are_never_applied(injected_run: NodeRun) -> None:
     applied = np.array([a.delta_applied_rad for a in got.actuator])
     assert np.max(np.abs(applied)) < SPOOF_RAD / 2
     commanded = got.correction_rad
-    follows = applied[2:] == commanded[1:-1]
-    lags = applied[2:] == commanded[:-2]
-    holds = applied[2:] == applied[1:-1]
+    # ActuatorStatus(k) shows the step with cycle k-1's command, which reached the wheel after
+    # the actuator's own latency (vehicle_sim/sensors.py): applied[k] = commanded[k-1-L]
+    L = round(DEFAULT_CHAIN.actuator_latency_s / DT_S)
+    follows = applied[2 + L :] == commanded[1 : -1 - L]
+    lags = applied[2 + L :] == commanded[: -2 - L]
+    holds = applied[2 + L :] == applied[1 + L : -1]
     real = follows | lags | holds
     assert np.all(real), 2 + np.flatnonzero(~real)
     print(f"commands missing {missing}; cycles applied late or held: {np.count_nonzero(~follows)}")
@@ -842,8 +847,8 @@ def kill_and_restart_gateway(r: Running) -> None:
     started = time.monotonic()
     # the same freshness file: the new gateway resumes above every SecOC freshness value the
     # old one sent, so the actuator accepts it (a gateway starting at 0 would be refused)
-    gateway = r.nodes.start(
-        "gateway-restarted", "gateway", "--clock", "sync",
+    gateway = r.nodes.start_planned(
+        "gateway-restarted", "gateway", NodePlan(clock="sync"),
         "--freshness-file", str(r.nodes.folder / FRESHNESS),
     )  # fmt: skip
     r.monitor.wait_until(
