@@ -805,8 +805,11 @@ def test_a_recorded_drive_replayed_with_canplayer_is_refused(
     assert secoc["ok"] in (genuine - 1, genuine)  # the last words may come after the car stops
     replayed = sum(1 for m in run.frames if m.arbitration_id == ID[GatewayCorrection]) - genuine
     assert replayed >= len(recorded) - 1, (replayed, len(recorded))
+    # every correction the actuator read that was not this drive's was refused (the actuator
+    # reads only while it runs: frames played while it waits for an answer can queue past its
+    # socket buffer, and those after its last cycle are never read)
     rejected = sum(n for k, n in secoc.items() if k != "ok")
-    assert rejected >= 0.9 * replayed and rejected > 1000, secoc  # the rest came after the end
+    assert rejected == vehicle["received"]["GatewayCorrection"] - secoc["ok"] > 100, secoc
     cycles = vehicle["steps_planned"]
     assert vehicle["cycles"] == cycles and vehicle["sync_timeouts"] == 0
     applied = [a.delta_applied_rad for a in of_type(run.frames, ActuatorStatus)]
@@ -819,18 +822,18 @@ RESTART_SYNC_TIMEOUT_S = 1.0
 ACTUATOR = ActuatorConfig()  # its timeout and rate; the latency is the chain's
 #: kill the gateway once it commands this much (fig9 peaks near 1 deg), so the actuator has a
 #: real correction to drop, over a rate-limited ramp
-KILL_AT_RAD = 0.5 * RAD_PER_DEG
+KILL_AT_RAD = 0.25 * RAD_PER_DEG  # fig9's correction peaks at ~0.43 deg with the lead-lag
 
 
 def kill_and_restart_gateway(r: Running) -> None:
-    """SIGKILL the gateway while it corrects (>= 0.5 deg); let the actuator time out by itself;
+    """SIGKILL the gateway while it corrects (>= 0.25 deg); let the actuator time out by itself;
     freeze the vehicle while a new gateway starts (a minute of imports in the guest); go on.
 
     Freezing makes the number of cycles without a gateway independent of how long the new
     one takes to start: without it, every second of imports would be another second of
     simulated driving without a correction (one cycle per --sync-timeout).
     """
-    r.monitor.wait_until(lambda m: correcting(m, KILL_AT_RAD) or not r.vehicle.alive(), "0.5 deg")
+    r.monitor.wait_until(lambda m: correcting(m, KILL_AT_RAD) or not r.vehicle.alive(), "0.25 deg")
     r.notes["kill_exit_status"] = r.gateway.kill()
     r.barrier("killed")
     r.notes["killed_after_cycle"] = r.cycle()
