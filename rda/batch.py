@@ -17,6 +17,7 @@ from numpy.typing import NDArray
 
 from gateway.control_law import ControlLaw, LawConfig, Method
 from gateway.controller import ControllerBank, load_bank
+from rda.simulation import trace_from_columns
 from rda.trace import Trace
 from vehicle_model.highway import HIGHWAY
 from vehicle_sim.batch import Y_CG, Y_LA, BatchVehicles, VehicleCase
@@ -155,17 +156,4 @@ def simulate_batch(
 
 def _trace(rows: dict[str, FloatArray], t: FloatArray, i: int) -> Trace:
     c = {k: v[:, i].copy() for k, v in rows.items()}
-    return Trace(
-        t_s=t.copy(),
-        delta_driver_rad=c["dd"],
-        delta_correction_rad=c["dc"],
-        y_cg_m=c["ycg"],
-        y_la_m=c["yla"],
-        y_la_desired_est_m=c["est"],
-        y_la_desired_true_m=c["true"],
-        extra={
-            "y_cg_desired_true_m": c["ycg_true"],
-            "delta_applied_rad": c["applied"],
-            "y_la_camera_m": c["cam"],
-        },
-    )
+    return trace_from_columns(t.copy(), c)

@@ -50,20 +50,25 @@ class TraceRecorder:
 
     def trace(self) -> Trace:
         c = {k: v[: self.k] for k, v in self.cols.items()}
-        return Trace(
-            t_s=c["t"],
-            delta_driver_rad=c["dd"],
-            delta_correction_rad=c["dc"],
-            y_cg_m=c["ycg"],
-            y_la_m=c["yla"],
-            y_la_desired_est_m=c["est"],
-            y_la_desired_true_m=c["true"],
-            extra={
-                "y_cg_desired_true_m": c["ycg_true"],
-                "delta_applied_rad": c["applied"],
-                "y_la_camera_m": c["cam"],  # what the gateway got: latency, hold, noise
-            },
-        )
+        return trace_from_columns(c["t"], c)
+
+
+def trace_from_columns(t_s: Any, c: dict[str, Any]) -> Trace:
+    """A :class:`Trace` from the recorder's short column names (the offline and batch loops)."""
+    return Trace(
+        t_s=t_s,
+        delta_driver_rad=c["dd"],
+        delta_correction_rad=c["dc"],
+        y_cg_m=c["ycg"],
+        y_la_m=c["yla"],
+        y_la_desired_est_m=c["est"],
+        y_la_desired_true_m=c["true"],
+        extra={
+            "y_cg_desired_true_m": c["ycg_true"],
+            "delta_applied_rad": c["applied"],
+            "y_la_camera_m": c["cam"],  # what the gateway got: latency, hold, noise
+        },
+    )
 
 
 def simulate(
