@@ -34,6 +34,7 @@ from dbc.frames import (
     GatewayCorrection,
     GatewayMode,
     GatewayStatus,
+    ModeReason,
     SimSync,
     SimTruth,
     SteeringAngle,
@@ -53,6 +54,7 @@ __all__ = [
     "GatewayCorrection",
     "GatewayMode",
     "GatewayStatus",
+    "ModeReason",
     "SimSync",
     "SimTruth",
     "SteeringAngle",
@@ -183,6 +185,7 @@ def _status_to(f: GatewayStatus) -> Signals:
     signals["GWS_Mode"] = f.mode
     signals["GWS_OverrunCount"] = f.overrun_count  # saturates at 65535 (DBC range)
     signals["GWS_LaneOffsetDesEst"] = f.y_la_desired_est_m
+    signals["GWS_ModeReason"] = f.reason
     return signals
 
 
@@ -193,6 +196,7 @@ def _status_from(s: Mapping[str, float]) -> GatewayStatus:
         Faults(faults),
         int(s["GWS_OverrunCount"]),
         s["GWS_LaneOffsetDesEst"],
+        ModeReason(int(s["GWS_ModeReason"])),
     )
 
 
@@ -249,7 +253,7 @@ _BINDINGS: Final[Mapping[type[Frame], _Binding]] = {
         _status_to,
         _status_from,
         GatewayStatus(GatewayMode.OFF, Faults.NONE, 0, 0.0),
-        (("GWS_Mode", GatewayMode),),
+        (("GWS_Mode", GatewayMode), ("GWS_ModeReason", ModeReason)),
     ),
     SimSync: _Binding("SimSync", "SYNC", _sync_to, _sync_from, SimSync(0)),
     SimTruth: _Binding("SimTruth", "TRU", _truth_to, _truth_from, SimTruth(0.0, 0.0)),

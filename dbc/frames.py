@@ -21,13 +21,36 @@ class ActuatorState(IntEnum):
 
 
 class GatewayMode(IntEnum):
-    """``GWS_Mode`` (VAL_ table in the DBC)."""
+    """``GWS_Mode`` (3 bits, VAL_ table in the DBC); :mod:`gateway.modes` has the transitions."""
 
-    OFF = 0
-    STANDBY = 1
-    ACTIVE = 2
-    DEGRADED = 3
-    FAULT = 4
+    OFF = 0  #: switched off by the driver or the ignition
+    STANDBY = 1  #: available, arming: no correction
+    ACTIVE = 2  #: the law's limited correction goes out
+    DEGRADED = 3  #: was ACTIVE, an input lost or implausible: fading out, may recover
+    FAULT = 4  #: internal fault: faded out, latched until switched off
+    INIT = 5  #: started, waiting for every input to become VALID
+    PASSIVE = 6  #: outside the certified conditions (speed): no correction
+
+
+class ModeReason(IntEnum):
+    """``GWS_ModeReason`` (4 bits, VAL_ table in the DBC): why the gateway is in its mode."""
+
+    NONE = 0  #: ACTIVE, everything in order
+    DISABLED = 1
+    STARTING = 2  #: INIT: waiting for the inputs' E2E state machines and first frames
+    ARMING = 3  #: STANDBY: counting consecutive valid cycles, or waiting for the fade
+    CAMERA_MISSING = 4
+    CAMERA_IMPLAUSIBLE = 5
+    SPEED_MISSING = 6
+    SPEED_IMPLAUSIBLE = 7
+    STEERING_MISSING = 8
+    STEERING_IMPLAUSIBLE = 9
+    ACTUATOR_MISSING = 10
+    ACTUATOR_IMPLAUSIBLE = 11
+    SPEED_NOT_CERTIFIED = 12  #: outside 15..35 m/s
+    INIT_TIMEOUT = 13  #: an input never became VALID after start
+    LAW_NOT_FINITE = 14  #: the law asked for NaN or infinity
+    INTERNAL_FAULT = 15  #: reported by the node (overrun burst, bad bank, ...)
 
 
 class Faults(IntFlag):
@@ -101,6 +124,7 @@ class GatewayStatus:
     faults: Faults
     overrun_count: int
     y_la_desired_est_m: float
+    reason: ModeReason = ModeReason.NONE
 
 
 @dataclass(frozen=True, slots=True)

@@ -32,6 +32,7 @@ The bus comes from --interface/--channel/--bitrate, else python-can's configurat
 (CAN_INTERFACE, CAN_CHANNEL, ~/.canrc, ...).
 """
 
+
 def configure(parser: argparse.ArgumentParser) -> None:
     """Add the gateway's options to ``parser`` (``rda gateway`` and ``python -m gateway``)."""
     from gateway.control_law import Method

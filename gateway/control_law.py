@@ -313,5 +313,28 @@ class ControlLaw:
         np.add(self._ax, self._cx, out=self.x)
         return self._result(out)
 
+    def limit_to(self, output_rad: float | FloatArray) -> None:
+        """Anti-windup: make the last step's controller state consistent with the output that
+        was actually sent, when a limiter changed the request (the limits of
+        :mod:`gateway.limits`, or the fade of the mode machine).
+
+        The conditioning technique of Hanus et al. (1987): the state moves as if the error had
+        been the *realisable* one that gives exactly the limited output,
+        ``e_r = e + (delta_out - delta_C) / D``, i.e. ``x <- x + B (delta_out - delta_C) / D``
+        after the step of (13). The controller then never stores an output it could not give,
+        so leaving saturation causes no kick. Every band controller has a direct feedthrough
+        ``D != 0`` (a band with ``D == 0`` keeps its state: it cannot be conditioned this way).
+        Call it after :meth:`step`, before the next one; a vehicle whose output equals its
+        request is left unchanged (bit for bit).
+        """
+        self._tmp[...] = output_rad
+        self._tmp -= self.delta_C_rad  # delta_out - delta_C
+        if not self._tmp.any():
+            return
+        np.divide(self._tmp, self._D, out=self._tmp, where=self._D != 0.0)
+        self._tmp[self._D == 0.0] = 0.0
+        self.x += self._B * self._tmp[:, None]
+        self.delta_C_rad[...] = output_rad
+
     def _result(self, out: FloatArray) -> float | FloatArray:
         return float(out[0]) if self.scalar else out

@@ -85,7 +85,6 @@ class ControllerBank:
         return np.searchsorted(self.edges_mps[:-1], speed_mps, side="right")
 
 
-
 def band_from_export(obj: dict[str, Any]) -> BandController:
     """One band from the ``rda design --export`` JSON format."""
     disc = obj["discrete"]

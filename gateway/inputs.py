@@ -45,9 +45,11 @@ from dbc.codec import (
     VehicleSpeed,
 )
 from dbc.e2e import E2EReceiver, E2EStatus
+from dbc.e2e_state import DEFAULT_SM_CONFIG, E2EStateMachine, E2EStateMachineConfig, ProfileStatus
 from gateway.plausibility import (
     DEFAULT_PLAUSIBILITY,
     Failures,
+    InputStatus,
     PlausibilityConfig,
     check_actuator,
     check_camera,
@@ -96,6 +98,7 @@ class InputState:
 
     __slots__ = (
         "counts",
+        "cycle_s",
         "frame_type",
         "implausible",
         "invalid_data",
@@ -103,15 +106,29 @@ class InputState:
         "last_failures",
         "received_s",
         "receiver",
+        "sm",
+        "sm_due_s",
         "timeout_s",
         "usable",
         "value",
     )
 
-    def __init__(self, frame_type: type[Frame], timeout_s: float, max_delta: int) -> None:
+    def __init__(
+        self,
+        frame_type: type[Frame],
+        timeout_s: float,
+        max_delta: int,
+        cycle_s: float = math.inf,
+        sm_config: E2EStateMachineConfig = DEFAULT_SM_CONFIG,
+    ) -> None:
         self.frame_type = frame_type
         self.timeout_s = timeout_s
+        self.cycle_s = cycle_s  #: the message's DBC cycle time: one E2E state machine check each
         self.receiver = E2EReceiver(max_delta)
+        #: the AUTOSAR E2E state machine over this message's receptions (:mod:`dbc.e2e_state`)
+        self.sm = E2EStateMachine(sm_config)
+        #: when the next reception is due; a cycle that passes without one is NONEWDATA
+        self.sm_due_s = math.inf
         self.counts: dict[E2EStatus, int] = dict.fromkeys(E2EStatus, 0)
         #: E2E-good frames whose sender flagged the data invalid
         self.invalid_data = 0
@@ -126,6 +143,8 @@ class InputState:
 
     def reset(self) -> None:
         self.receiver.reset()
+        self.sm.reset()
+        self.sm_due_s = math.inf
         self.value = None
         self.received_s = -math.inf
         self.usable = False
@@ -138,6 +157,30 @@ class InputState:
 
     def fresh(self, now_s: float) -> bool:
         return self.usable and self.value is not None and now_s - self.received_s <= self.timeout_s
+
+    def received(self, status: E2EStatus, t_s: float) -> None:
+        """One reception's E2E status into the state machine; the next one is due a cycle on."""
+        self.sm.check_e2e(status)
+        self.sm_due_s = t_s + self.cycle_s
+
+    def tick(self, now_s: float) -> None:
+        """NONEWDATA for each of this message's cycles that ended without a reception.
+
+        A cycle counts as missed once its frame is half a cycle late (jitter is not a loss).
+        """
+        while now_s > self.sm_due_s + 0.5 * self.cycle_s:
+            self.sm.check(ProfileStatus.NONEWDATA)
+            self.sm_due_s += self.cycle_s
+
+    def status(self, now_s: float) -> InputStatus:
+        """The summary for the mode machine (:mod:`gateway.modes`): the E2E state machine
+        VALID, the last frame plausible and the value fresh. An implausible frame makes the input
+        IMPLAUSIBLE until a plausible one comes; anything else unusable is MISSING."""
+        if not self.sm.valid:
+            return InputStatus.MISSING
+        if not self.last_failures.usable():
+            return InputStatus.IMPLAUSIBLE
+        return InputStatus.VALID if self.fresh(now_s) else InputStatus.MISSING
 
 
 class GatewayInputs:
@@ -173,7 +216,10 @@ class GatewayInputs:
             codec.cycle_time_s(GatewayStatus) if e2e_fault_hold_s is None else e2e_fault_hold_s
         )
         self.states: dict[type[Frame], InputState] = {
-            t: InputState(t, timeout_cycles * codec.cycle_time_s(t), max_delta) for t in INPUT_TYPES
+            t: InputState(
+                t, timeout_cycles * codec.cycle_time_s(t), max_delta, codec.cycle_time_s(t)
+            )
+            for t in INPUT_TYPES
         }
         self._steering = self.states[SteeringAngle]
         self._camera = self.states[CameraLane]
@@ -196,6 +242,7 @@ class GatewayInputs:
         if status is E2EStatus.OK and frame is None:  # CRC good, but an undefined enum code
             status = E2EStatus.LENGTH_ERROR  # AUTOSAR has no closer status: "cannot interpret"
         state.counts[status] += 1
+        state.received(status, t_s)
         if status is not E2EStatus.OK or frame is None:
             state.last_error_s = t_s
             self.e2e_errors += 1
@@ -209,7 +256,9 @@ class GatewayInputs:
         if failures.usable():
             state.value = frame
             state.received_s = t_s
-            state.usable = failures.certified()  # an uncertified speed is a speed, not usable
+            # a speed outside the certified range is still a true speed: the mode machine
+            # goes PASSIVE on it, the limits and the fade use it
+            state.usable = True
         else:
             state.implausible += 1
             state.usable = False
@@ -231,6 +280,21 @@ class GatewayInputs:
         if isinstance(frame, ActuatorStatus):
             return check_actuator(frame, self.plausibility)
         return Failures.NONE
+
+    def tick(self, now_s: float) -> None:
+        """Once per gateway cycle, before :meth:`statuses`: feed NONEWDATA to the E2E state
+        machine of each input whose frame is overdue."""
+        for state in self.states.values():
+            state.tick(now_s)
+
+    def statuses(self, now_s: float) -> tuple[InputStatus, InputStatus, InputStatus, InputStatus]:
+        """(camera, speed, steering, actuator) for the mode machine, at ``now_s``."""
+        return (
+            self._camera.status(now_s),
+            self._speed.status(now_s),
+            self._steering.status(now_s),
+            self._actuator.status(now_s),
+        )
 
     def reset(self) -> None:
         """Forget every latched value and E2E reference (counts are kept)."""

@@ -47,9 +47,12 @@ from __future__ import annotations
 import math
 from collections.abc import Callable
 from dataclasses import dataclass
-from enum import Enum, IntEnum
+from enum import Enum
 from typing import Final
 
+# GWS_Mode and GWS_ModeReason: the codes live with the wire contract (dbc.frames)
+from dbc.frames import GatewayMode as Mode
+from dbc.frames import ModeReason as Reason
 from gateway.limits import DEFAULT_LIMITS, SteeringLimits, clamp, ramp_to_zero
 from gateway.plausibility import CERTIFIED_SPEED_MPS, InputStatus
 from timing import GATEWAY_PERIOD_S
@@ -75,39 +78,6 @@ __all__ = [
 
 class ModeError(ValueError):
     """A mode machine configuration that makes no sense (a programming error)."""
-
-
-class Mode(IntEnum):
-    """``GWS_Mode`` (3 bits). 0..4 keep the codes of today's DBC VAL_ table."""
-
-    OFF = 0  #: switched off by the driver or the ignition
-    STANDBY = 1  #: available, arming: no correction
-    ACTIVE = 2  #: the law's limited correction goes out
-    DEGRADED = 3  #: was ACTIVE, an input lost or implausible: fading out, may recover
-    FAULT = 4  #: internal fault: faded out, latched until switched off
-    INIT = 5  #: started, waiting for every input to become VALID
-    PASSIVE = 6  #: outside the certified conditions (speed): no correction
-
-
-class Reason(IntEnum):
-    """``GWS_ModeReason`` (4 bits): why the gateway is in its mode this cycle."""
-
-    NONE = 0  #: ACTIVE, everything in order
-    DISABLED = 1
-    STARTING = 2  #: INIT: waiting for the inputs' E2E state machines and first frames
-    ARMING = 3  #: STANDBY: counting consecutive valid cycles, or waiting for the fade
-    CAMERA_MISSING = 4
-    CAMERA_IMPLAUSIBLE = 5
-    SPEED_MISSING = 6
-    SPEED_IMPLAUSIBLE = 7
-    STEERING_MISSING = 8
-    STEERING_IMPLAUSIBLE = 9
-    ACTUATOR_MISSING = 10
-    ACTUATOR_IMPLAUSIBLE = 11
-    SPEED_NOT_CERTIFIED = 12  #: outside 15..35 m/s
-    INIT_TIMEOUT = 13  #: an input never became VALID after start
-    LAW_NOT_FINITE = 14  #: the law asked for NaN or infinity
-    INTERNAL_FAULT = 15  #: reported by the node (overrun burst, bad bank, ...)
 
 
 @dataclass(frozen=True, slots=True)

@@ -5,15 +5,13 @@ The split follows openpilot's: :mod:`gateway.inputs` turns received frames into 
 ("command -> frames out") and sends nothing itself, and the ``run_*`` loops do the bus I/O.
 ``cycle`` is what a replay calls, frame by frame, with the logged times.
 
-Per cycle, with every required input fresh (SteeringAngle, CameraLane, VehicleSpeed,
-ActuatorStatus; see :mod:`gateway.inputs`), the control law runs on exactly the latched values:
-``law.step(y_la, delta_driver, delta_applied, speed, camera_age)``, the same call the offline
-loop (:func:`rda.simulation.simulate`) makes, so a lock-step bus run reproduces it up to the CAN
+Per cycle, :meth:`GatewayNode.cycle` runs :class:`gateway.ecu.GatewayEcu`: the inputs' E2E
+state machines and plausibility, the control law on exactly the latched values
+(``law.step(y_la, delta_driver, delta_applied, speed, camera_age)``), the mode machine of
+:mod:`gateway.modes` and the limits of :mod:`gateway.limits`: the same object the offline loop
+(:func:`rda.simulation.simulate`) steps, so a lock-step bus run reproduces it up to the CAN
 quantisation. ``camera_age`` is the camera's own measurement age (``CAM_MeasurementAge``) plus
-the time the gateway has held the frame. The mode is ACTIVE when the correction is non-zero,
-STANDBY when it is zero. When any input is stale or invalid the mode is DEGRADED: the correction
-is 0 with ``active=False`` and the law is reset, so its states cannot wind up on stale data. A
-non-finite correction (a programming or design error) gives FAULT, handled the same way.
+the time the gateway has held the frame. GatewayStatus carries the mode and its reason code.
 
 Clocks (``clock_mode``):
 
@@ -52,6 +50,7 @@ from dbc.codec import (
     GatewayCorrection,
     GatewayMode,
     GatewayStatus,
+    ModeReason,
     SimSync,
 )
 from dbc.e2e import Counter, E2EReceiver, E2EStatus
@@ -60,7 +59,9 @@ from dbc.lockstep import wire_cycle
 from dbc.secoc import AUTHENTIC_LENGTH, Authenticator, SecOCSender, load_key
 from gateway.control_law import ControlLaw
 from gateway.controller import ControllerBank
+from gateway.ecu import GatewayEcu
 from gateway.inputs import INPUT_TYPES, GatewayInputs
+from gateway.modes import DEFAULT_MODE_CONFIG, ModeConfig
 from rda_base.errors import ConfigError
 from timing.clock import Clock
 from timing.ratekeeper import RateKeeper
@@ -126,6 +127,7 @@ class GatewayNode(CanNode):
         inputs: GatewayInputs | None = None,
         secoc: SecOCSender | None = None,
         freshness_file: FreshnessFile | None = None,
+        mode_config: ModeConfig = DEFAULT_MODE_CONFIG,
     ) -> None:
         period = law.dt_s if period_s is None else period_s
         if not (math.isfinite(period) and period > 0):
@@ -147,6 +149,8 @@ class GatewayNode(CanNode):
         self.duration_s = duration_s
         self.recv_timeout_s = recv_timeout_s
         self.inputs = inputs or GatewayInputs(codec)
+        #: inputs -> law -> mode machine -> limits: what the offline loop runs too
+        self.ecu = GatewayEcu(law, self.inputs, mode_config)
         #: signs every GatewayCorrection (SecOC); the key comes from the environment if None
         self.secoc = secoc or SecOCSender(Authenticator(load_key()))
         self._freshness_file = freshness_file
@@ -158,6 +162,9 @@ class GatewayNode(CanNode):
         self._counters = {GatewayCorrection: Counter(), GatewayStatus: Counter()}
         #: state, all of it data: read it, or take :meth:`stats`
         self.mode = GatewayMode.OFF
+        self.reason = ModeReason.DISABLED
+        self.limited_cycles = 0  #: cycles whose output differs from the law's request
+        self.max_abs_correction_rad = 0.0
         self.cycles = 0
         self.overruns = 0
         self.last_correction_rad = 0.0
@@ -192,37 +199,15 @@ class GatewayNode(CanNode):
         Always a GatewayCorrection; a GatewayStatus too on every ``status_every``-th cycle
         (the first cycle included). Sends nothing: the caller does.
         """
-        inputs = self.inputs
-        camera, steering = inputs.camera, inputs.steering
-        speed, actuator = inputs.speed, inputs.actuator
-        if (
-            inputs.all_fresh(now_s)
-            and camera is not None
-            and steering is not None
-            and speed is not None
-            and actuator is not None
-        ):
-            step = self.law.step(
-                camera.y_la_m,
-                steering.delta_driver_rad,
-                actuator.delta_applied_rad,
-                speed.speed_mps,
-                inputs.camera_age_s(now_s),
-            )
-            correction = float(step)  # the law is scalar (n=None): a float
-            if math.isfinite(correction):
-                mode = GatewayMode.ACTIVE if correction != 0.0 else GatewayMode.STANDBY
-            else:
-                mode = GatewayMode.FAULT
-        else:
-            mode = GatewayMode.DEGRADED
-        if mode is GatewayMode.DEGRADED or mode is GatewayMode.FAULT:
-            self.law.reset()
-            correction = 0.0
+        out = self.ecu.cycle(now_s)
+        mode, correction = out.mode, out.correction_rad
         self.mode = mode
+        self.reason = out.reason
         self.mode_cycles[mode] += 1
+        self.limited_cycles += out.limited
+        self.max_abs_correction_rad = max(self.max_abs_correction_rad, abs(correction))
         self.last_correction_rad = correction
-        active = mode is GatewayMode.ACTIVE or mode is GatewayMode.STANDBY
+        active = out.active
         frames = [self._encode(GatewayCorrection(correction, active, self._answering))]
         if self.cycles % self.status_every == 0:
             frames.append(self.status_frame(now_s))
@@ -248,13 +233,15 @@ class GatewayNode(CanNode):
             Faults(bits),
             min(self.overruns, _MAX_OVERRUN_COUNT),
             estimate if math.isfinite(estimate) else 0.0,
+            ModeReason.DISABLED if mode is GatewayMode.OFF else self.reason,
         )
         return self._encode(status)
 
     def shutdown_frames(self, now_s: float) -> list[can.Message]:
         """The last words: a zero correction with ``active=False`` and a status with mode OFF."""
-        self.law.reset()
+        self.ecu.switch_off()
         self.mode = GatewayMode.OFF
+        self.reason = ModeReason.DISABLED
         self.last_correction_rad = 0.0
         return [
             self._encode(GatewayCorrection(0.0, False, self._answering)),
@@ -381,9 +368,8 @@ class GatewayNode(CanNode):
         if status not in (E2EStatus.OK, E2EStatus.WRONG_SEQUENCE) or not isinstance(frame, SimSync):
             return None
         if self.last_sync_cycle is not None and frame.cycle <= self.last_sync_cycle:
-            # The simulator started over: forget the old run's inputs and the law's state.
-            self.inputs.reset()
-            self.law.reset()
+            # The simulator started over: forget the old run's inputs, modes and law state.
+            self.ecu.reset()
         self.last_sync_cycle = frame.cycle
         return frame.cycle
 
@@ -408,6 +394,8 @@ class GatewayNode(CanNode):
             "period_s": self.period_s,
             "cycles": self.cycles,
             "mode_cycles": {m.name: n for m, n in self.mode_cycles.items()},
+            "limited_cycles": self.limited_cycles,
+            "max_abs_correction_rad": self.max_abs_correction_rad,
             "overruns": self.overruns,
             **self.bus_stats(),
             "unknown_received": self.unknown_received,

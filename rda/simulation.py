@@ -1,5 +1,11 @@
-"""The offline closed loop, ``rda simulate``: the vehicle simulator's core and the control law
-in one process, exchanging plain numbers once per gateway period (zero-order hold).
+"""The offline closed loop, ``rda simulate``: the vehicle simulator's core and the gateway's
+application in one process, exchanging frames once per gateway period (zero-order hold).
+
+Each period the car's frames (:class:`vehicle_sim.publisher.FramePublisher`, at their DBC cycle
+times) go straight into the gateway's input latches, with their E2E checks passed and no wire
+quantisation, and :class:`gateway.ecu.GatewayEcu` runs the cycle: E2E state machines,
+plausibility, the control law, the mode machine and the limits, the same object the CAN gateway
+runs. The actuator takes the correction when it says ``active``, as on the bus.
 
 The truth plant runs at ``plant_dt_s`` (1 kHz by default); a shadow plant driven by the
 driver alone gives the driver's true desired path ``y_la_d`` (eq. 11).
@@ -8,22 +14,35 @@ driver alone gives the driver's true desired path ``y_la_d`` (eq. 11).
 from __future__ import annotations
 
 import dataclasses
+import functools
 import time
 from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
 
+from dbc.codec import Codec, Decoded
+from dbc.e2e import Counter
 from gateway.control_law import ControlLaw, LawConfig, Method
 from gateway.controller import ControllerBank, load_bank
+from gateway.ecu import GatewayEcu
+from gateway.inputs import INPUT_TYPES, GatewayInputs
+from gateway.modes import DEFAULT_MODE_CONFIG, ModeConfig
 from rda.trace import Trace, summarize
 from rda_base.errors import UsageError
 from vehicle_model.highway import HIGHWAY
 from vehicle_model.params import NOMINAL, VehicleParams
 from vehicle_sim.actuator import ActuatorConfig
+from vehicle_sim.publisher import FramePublisher
 from vehicle_sim.scenarios import Scenario
 from vehicle_sim.sensors import SensorChain
 from vehicle_sim.simulator import PLANT_DT_S, VehicleSimulator
+
+
+@functools.cache
+def packaged_codec() -> Codec:
+    """The codec of the packaged DBC, loaded once per process (its cycle times)."""
+    return Codec.default()
 
 
 @dataclass
@@ -39,7 +58,10 @@ class TraceRecorder:
     """Collects one row per gateway period."""
 
     def __init__(self, steps: int) -> None:
-        self.names = ("t", "dd", "dc", "ycg", "yla", "est", "true", "ycg_true", "applied", "cam")
+        self.names = (
+            "t", "dd", "dc", "ycg", "yla", "est", "true", "ycg_true", "applied", "cam", "mode",
+            "request",
+        )  # fmt: skip
         self.cols = {k: np.full(steps, np.nan) for k in self.names}
         self.k = 0
 
@@ -67,6 +89,8 @@ def trace_from_columns(t_s: Any, c: dict[str, Any]) -> Trace:
             "y_cg_desired_true_m": c["ycg_true"],
             "delta_applied_rad": c["applied"],
             "y_la_camera_m": c["cam"],  # what the gateway got: latency, hold, noise
+            **({"gateway_mode": c["mode"]} if "mode" in c else {}),
+            **({"delta_request_rad": c["request"]} if "request" in c else {}),
         },
     )
 
@@ -83,6 +107,7 @@ def simulate(
     sensors: SensorChain | None = None,
     y_L_m: float = HIGHWAY.safe_limit_m,
     road_border_m: float = HIGHWAY.road_border_m,
+    mode_config: ModeConfig = DEFAULT_MODE_CONFIG,
 ) -> SimResult:
     """Simulate ``scenario`` in closed loop.
 
@@ -98,14 +123,22 @@ def simulate(
         raise UsageError(f"duration must be > 0 s, got {duration}")
     sim = VehicleSimulator(scenario, params, bank.dt_s, plant, plant_dt_s, actuator, sensors)
     law = ControlLaw(bank, LawConfig(method=method, y_L_m=y_L_m))
+    codec = packaged_codec()
+    inputs = GatewayInputs(codec)
+    ecu = GatewayEcu(law, inputs, mode_config)
+    publisher = FramePublisher(codec, sim)
+    counters = {t: Counter() for t in INPUT_TYPES}
     steps = sim.duration_steps(duration)
     rec = TraceRecorder(steps)
-    for _ in range(steps):
+    for k in range(steps):
         m = sim.measure()
-        delta_c = law.step(
-            m.y_la_m, m.delta_driver_rad, m.delta_applied_rad, m.speed_mps, m.camera_age_s
-        )
-        assert isinstance(delta_c, float)
+        for frame in publisher.frames(m, k, truth=False):
+            frame_type = type(frame)
+            inputs.update(
+                Decoded(frame_type, frame, counters[frame_type].next(), True, True), m.t_s
+            )
+        out = ecu.cycle(m.t_s)
+        delta_c = out.correction_rad
         rec.add(
             t=m.t_s,
             dd=m.delta_driver_rad,
@@ -117,8 +150,10 @@ def simulate(
             ycg_true=sim.shadow.y_cg_m,
             applied=m.delta_applied_rad,
             cam=m.y_la_m,
+            mode=float(out.mode),
+            request=out.request_rad,
         )
-        sim.advance(delta_c)
+        sim.advance(delta_c if out.active else None)
     trace = rec.trace()
     summary = summarize(trace, y_L_m, road_border_m, max_abs_y_cg_m=sim.max_abs_y_cg_m)
     summary.update(

@@ -13,9 +13,10 @@ import numpy as np
 import pytest
 
 from gateway.controller import load_bank
+from gateway.limits import max_angle_rad
 from rda.simulation import SimResult, simulate
 from tests.test_paper_claims import corner_id
-from vehicle_model.params import NOMINAL, VehicleParams, table1_corners
+from vehicle_model.params import NOMINAL, TABLE1_RANGES, VehicleParams, table1_corners
 from vehicle_sim.scenarios import SCENARIOS
 from vehicle_sim.sensors import DEFAULT_CHAIN, SensorChain
 
@@ -36,18 +37,45 @@ def test_fig9_with_latency(p: VehicleParams, latency_s: float) -> None:
     s = run("fig9", "proposed", p, latency_s).summary
     assert not s["departed"], s["max_abs_y_cg_m"]
     assert s["correction_before_first_unsafe_rad"] == 0.0
-    assert s["max_abs_correction_rad"] < AUTHORITY_RAD  # never leans on saturation
+    assert s["max_abs_correction_rad"] <= max_angle_rad(p.u) + 1e-12  # the gateway's limit
 
 
 @pytest.mark.parametrize("latency_s", LATENCIES_S)
 @pytest.mark.parametrize("p", CORNERS, ids=corner_id)
 def test_fig10_with_latency(p: VehicleParams, latency_s: float) -> None:
     for method in ("proposed", "direct", "indirect"):
-        s = run("fig10", method, p, latency_s).summary
+        res = run("fig10", method, p, latency_s)
+        s = res.summary
+        speed_mps = p.u
+        # every command inside the gateway's speed-scheduled authority (gateway/limits.py)
+        assert s["max_abs_correction_rad"] <= max_angle_rad(speed_mps) + 1e-12, method
+        if method == "indirect" and _indirect_needs_more_than_the_authority(p):
+            continue  # test_indirect_leaves_the_road_where_it_needs_more_than_the_authority
         assert not s["departed"], (method, s["max_abs_y_cg_m"])
-        assert s["max_abs_correction_rad"] < AUTHORITY_RAD, method
+        # the law's own request stays inside the actuator's 5 deg: no leaning on saturation
+        assert np.abs(res.trace.extra["delta_request_rad"]).max() < AUTHORITY_RAD, method
         if method == "proposed":
             assert s["correction_before_first_unsafe_rad"] == 0.0
+
+
+def _indirect_needs_more_than_the_authority(p: VehicleParams) -> bool:
+    """Table 1's most responsive cars (Cf, Cr at their top) at 35 m/s."""
+    return p.u == 35.0 and p.Cf == TABLE1_RANGES["Cf"][1] and p.Cr == TABLE1_RANGES["Cr"][1]
+
+
+@pytest.mark.parametrize("latency_s", LATENCIES_S)
+@pytest.mark.parametrize(
+    "p", [p for p in CORNERS if _indirect_needs_more_than_the_authority(p)], ids=corner_id
+)
+def test_indirect_leaves_the_road_where_it_needs_more_than_the_authority(
+    p: VehicleParams, latency_s: float
+) -> None:
+    """A finding, kept as a test so it cannot change unseen: the indirect baseline (Fig. 3)
+    asks for 4-6 deg at these corners, the ISO 11270 budget allows 1.13 deg at 35 m/s, and the
+    car leaves the road. The paper's estimators (proposed, direct) ask for under 0.9 deg there."""
+    res = run("fig10", "indirect", p, latency_s)
+    assert np.abs(res.trace.extra["delta_request_rad"]).max() > 3 * max_angle_rad(p.u)
+    assert res.summary["departed"]
 
 
 @pytest.mark.parametrize("latency_s", LATENCIES_S)
@@ -59,12 +87,14 @@ def test_safe_driver_gets_exactly_zero_with_latency(p: VehicleParams, latency_s:
 
 
 def test_old_controller_leans_on_saturation_with_a_real_camera() -> None:
-    """Why the design changed: hinf-2026 with a 60 ms camera commands far beyond +-5 deg."""
+    """Why the design changed: hinf-2026 with a 60 ms camera asks for far beyond +-5 deg (the
+    gateway's limits keep what goes out within 1.47 deg at 25 m/s)."""
     old = load_bank("hinf-2026")
-    s = simulate(
+    res = simulate(
         SCENARIOS["fig9"], "proposed", bank=old, sensors=SensorChain(camera_latency_s=0.06)
-    ).summary
-    assert s["max_abs_correction_rad"] > 2 * AUTHORITY_RAD
+    )
+    assert np.abs(res.trace.extra["delta_request_rad"]).max() > 2 * AUTHORITY_RAD
+    assert res.summary["max_abs_correction_rad"] <= max_angle_rad(NOMINAL.u) + 1e-12
 
 
 # ------------------------------------------------------------------------------- camera noise

@@ -316,7 +316,7 @@ def test_unknown_ids_return_none(codec: Codec) -> None:
 def test_undefined_enum_code_is_flagged(codec: Codec, db: cantools.database.can.Database) -> None:
     message = db.get_message_by_name("GatewayStatus")
     signals = {signal.name: 0 for signal in message.signals}
-    signals["GWS_Mode"] = 6  # 3-bit field, only 0..4 defined
+    signals["GWS_Mode"] = 7  # 3-bit field, only 0..6 defined
     payload = apply_profile2_crc(
         message.encode(signals, strict=False), codec.data_ids(GatewayStatus)[0]
     )

@@ -5,6 +5,7 @@ Time is a FakeClock or explicit node times; no test depends on how fast the mach
 
 from __future__ import annotations
 
+import itertools
 import json
 import math
 import threading
@@ -27,6 +28,7 @@ from dbc.codec import (
     GatewayCorrection,
     GatewayMode,
     GatewayStatus,
+    ModeReason,
     SimSync,
     SimTruth,
     SteeringAngle,
@@ -36,6 +38,8 @@ from dbc.e2e import Counter, E2EStatus
 from gateway.control_law import ControlLaw, LawConfig, Method
 from gateway.controller import load_bank
 from gateway.inputs import TIMEOUT_CYCLES, GatewayInputs
+from gateway.limits import clamp, max_rate_rad_s
+from gateway.modes import DEFAULT_MODE_CONFIG
 from gateway.node import GatewayNode, gateway_receive_ids
 from rda import cli
 from rda_base.units import RAD_PER_DEG
@@ -206,15 +210,33 @@ def test_unknown_and_foreign_frames_are_ignored() -> None:
 # --- GatewayNode.cycle: state -> frames out ---------------------------------------------------
 
 
-def test_cycle_feeds_the_law_exactly_the_latched_values() -> None:
+def arm(node: GatewayNode, send: Sender, frames: list[Frame], t0_s: float = 0.0) -> float:
+    """Feed ``frames`` every cycle until the node is ACTIVE; the time of its next cycle."""
+    t_s = t0_s
+    for _ in range(DEFAULT_MODE_CONFIG.arm_cycles + 10):
+        feed(node, send, t_s, frames)
+        node.cycle(t_s)
+        t_s += PERIOD_S
+        if node.mode is GatewayMode.ACTIVE:
+            return t_s
+    raise AssertionError(f"never armed: {node.mode.name} ({node.reason.name})")
+
+
+def test_cycle_feeds_the_law_exactly_the_latched_values_and_limits_its_request() -> None:
     node = GatewayNode(None, CODEC, law(), FakeClock())
     reference = law()
     send = Sender()
     frames = inputs_at(y_la_m=3.9, dd_rad=0.2 * RAD_PER_DEG)  # beyond y_L: the law acts
     frames[3] = ActuatorStatus(0.05 * RAD_PER_DEG, ActuatorState.ACTIVE)
-    for k in range(5):
-        feed(node, send, k * PERIOD_S, frames)
-        out = node.cycle(k * PERIOD_S)
+    t0_s = arm(node, send, frames)
+    assert node.last_correction_rad == 0.0  # the entering cycle sends no request of its own
+    assert not node.law.x.any() and not node.law.xg.any()  # and resets the law
+    previous = 0.0
+    limited = 0
+    for k in range(30):
+        t_s = t0_s + k * PERIOD_S
+        feed(node, send, t_s, frames)
+        out = node.cycle(t_s)
         latched = [decode(CODEC.encode(f, 0)) for f in frames]
         steering, camera, speed, actuator = latched
         assert isinstance(camera, CameraLane) and isinstance(steering, SteeringAngle)
@@ -222,61 +244,127 @@ def test_cycle_feeds_the_law_exactly_the_latched_values() -> None:
         want = reference.step(
             camera.y_la_m, steering.delta_driver_rad, actuator.delta_applied_rad, speed.speed_mps
         )
-        assert node.last_correction_rad == want
+        assert isinstance(want, float)
+        assert node.ecu.last is not None and node.ecu.last.request_rad == want
+        sent = clamp(want, previous, speed.speed_mps, PERIOD_S).command_rad
+        assert node.last_correction_rad == sent
+        if sent != want:
+            reference.limit_to(sent)  # the same anti-windup as the gateway's law
+            limited += 1
+        previous = sent
         correction = decode(out[0])
         assert isinstance(correction, GatewayCorrection) and correction.active
-        assert correction.delta_correction_rad == pytest.approx(want, abs=CORRECTION_HALF_LSB_RAD)
+        assert correction.delta_correction_rad == pytest.approx(sent, abs=CORRECTION_HALF_LSB_RAD)
     assert node.mode is GatewayMode.ACTIVE
+    assert limited > 0  # the rate limit held the onset back: the test saw the limiter work
 
 
-def test_a_safe_driver_gets_exactly_zero_and_standby() -> None:
+def test_start_up_goes_init_standby_active_with_exactly_zero() -> None:
     node = GatewayNode(None, CODEC, law(), FakeClock())
     send = Sender()
-    feed(node, send, 0.0)
-    out = node.cycle(0.0)
-    assert decode(out[0]) == GatewayCorrection(0.0, True)
-    assert node.mode is GatewayMode.STANDBY
-    status = decode(out[1])
-    assert isinstance(status, GatewayStatus)
-    assert status.mode is GatewayMode.STANDBY and status.faults == Faults.NONE
+    modes: list[GatewayMode] = []
+    reasons: list[ModeReason] = []
+    for k in range(40):
+        feed(node, send, k * PERIOD_S)
+        out = node.cycle(k * PERIOD_S)
+        correction = decode(out[0])
+        assert isinstance(correction, GatewayCorrection)
+        assert correction.delta_correction_rad == 0.0  # a safe driver: exactly zero
+        assert correction.active is (node.mode is GatewayMode.ACTIVE)
+        modes.append(node.mode)
+        reasons.append(node.reason)
+        if k == 0:
+            status = decode(out[1])
+            assert isinstance(status, GatewayStatus)
+            assert status.mode is GatewayMode.INIT and status.reason is ModeReason.STARTING
+    # the E2E state machines need four receptions each (NODATA, then 3 OK in INIT)
+    first_standby = modes.index(GatewayMode.STANDBY)
+    assert modes[:first_standby] == [GatewayMode.INIT] * 3
+    first_active = modes.index(GatewayMode.ACTIVE)
+    assert first_active == first_standby + DEFAULT_MODE_CONFIG.arm_cycles - 1
+    assert set(modes[first_standby:first_active]) == {GatewayMode.STANDBY}
+    assert set(reasons[first_standby:first_active]) == {ModeReason.ARMING}
+    assert set(modes[first_active:]) == {GatewayMode.ACTIVE}
+    assert set(reasons[first_active:]) == {ModeReason.NONE}
 
 
-def test_stale_camera_degrades_to_zero_inactive_and_resets_the_law() -> None:
+def test_lost_camera_fades_out_at_the_rate_limit_and_re_entry_resets_the_law() -> None:
     node = GatewayNode(None, CODEC, law(), FakeClock())
     send = Sender()
     active = inputs_at(y_la_m=3.9)
-    for k in range(3):
-        feed(node, send, k * PERIOD_S, active)
-        node.cycle(k * PERIOD_S)
+    t_s = arm(node, send, active)
+    for _ in range(40):  # ACTIVE, correcting
+        feed(node, send, t_s, active)
+        node.cycle(t_s)
+        t_s += PERIOD_S
     assert node.mode is GatewayMode.ACTIVE and node.law.x.any()
+    before = node.last_correction_rad
+    assert abs(before) > 0.0
     # The camera stops; everything else keeps coming.
-    t_s = 3 * PERIOD_S
-    for k in range(3, 20):
-        t_s = k * PERIOD_S
+    step_max = max_rate_rad_s(25.0) * PERIOD_S
+    outputs = [before]
+    seen: list[tuple[GatewayMode, ModeReason]] = []
+    for _ in range(60):
         feed(node, send, t_s, [f for f in active if not isinstance(f, CameraLane)])
-        out = node.cycle(t_s)
-        if t_s - 2 * PERIOD_S > TIMEOUT_CYCLES * CODEC.cycle_time_s(CameraLane) + 1e-9:
-            assert node.mode is GatewayMode.DEGRADED
-            assert decode(out[0]) == GatewayCorrection(0.0, False)
-            assert not node.law.x.any() and not node.law.xg.any()  # reset: no wind-up
-    assert node.mode_cycles[GatewayMode.DEGRADED] > 0
+        correction = decode(node.cycle(t_s)[0])
+        assert isinstance(correction, GatewayCorrection)
+        outputs.append(node.last_correction_rad)
+        seen.append((node.mode, node.reason))
+        if node.mode is GatewayMode.DEGRADED:
+            assert node.reason is ModeReason.CAMERA_MISSING
+            assert correction.active is (node.last_correction_rad != 0.0)  # active while fading
+        t_s += PERIOD_S
+    assert (GatewayMode.DEGRADED, ModeReason.CAMERA_MISSING) in seen
+    steps = [abs(b - a) for a, b in itertools.pairwise(outputs)]
+    assert max(steps) <= step_max + 1e-15  # faded, never a jump
+    assert outputs[-1] == 0.0
     status = decode(node.status_frame(t_s))
     assert isinstance(status, GatewayStatus)
     assert status.mode is GatewayMode.DEGRADED and status.faults == Faults.CAMERA_TIMEOUT
+    assert status.reason is ModeReason.CAMERA_MISSING
+    # The camera returns: STANDBY, then ACTIVE after arm_cycles, with the law reset on entry.
+    arm(node, send, active, t_s)
+    assert not node.law.x.any() and not node.law.xg.any()
+    assert node.last_correction_rad == 0.0
 
 
-def test_no_inputs_at_all_is_degraded_with_every_timeout() -> None:
+def test_no_inputs_at_all_is_init_with_every_timeout() -> None:
     node = GatewayNode(None, CODEC, law(), FakeClock())
     out = node.cycle(0.0)
     assert decode(out[0]) == GatewayCorrection(0.0, False)
     status = decode(out[1])
-    assert isinstance(status, GatewayStatus) and status.mode is GatewayMode.DEGRADED
+    assert isinstance(status, GatewayStatus) and status.mode is GatewayMode.INIT
+    assert status.reason is ModeReason.STARTING
     assert status.faults == (
         Faults.CAMERA_TIMEOUT
         | Faults.STEERING_TIMEOUT
         | Faults.SPEED_TIMEOUT
         | Faults.ACTUATOR_TIMEOUT
     )
+
+
+def test_inputs_that_never_come_latch_fault_after_the_init_timeout() -> None:
+    node = GatewayNode(None, CODEC, law(), FakeClock())
+    send = Sender()
+    no_camera = [f for f in inputs_at() if not isinstance(f, CameraLane)]
+    for k in range(DEFAULT_MODE_CONFIG.init_timeout_cycles + 5):
+        feed(node, send, k * PERIOD_S, no_camera)
+        node.cycle(k * PERIOD_S)
+    assert node.mode is GatewayMode.FAULT and node.reason is ModeReason.INIT_TIMEOUT
+    feed(node, send, 10.0)  # the camera now comes: FAULT stays latched
+    node.cycle(10.0)
+    assert node.mode is GatewayMode.FAULT
+
+
+def test_a_speed_outside_the_certified_range_is_passive() -> None:
+    node = GatewayNode(None, CODEC, law(), FakeClock())
+    send = Sender()
+    t_s = arm(node, send, inputs_at())
+    fast = [VehicleSpeed(40.0) if isinstance(f, VehicleSpeed) else f for f in inputs_at()]
+    feed(node, send, t_s, fast)
+    out = node.cycle(t_s)
+    assert node.mode is GatewayMode.PASSIVE and node.reason is ModeReason.SPEED_NOT_CERTIFIED
+    assert decode(out[0]) == GatewayCorrection(0.0, False)
 
 
 def test_correction_every_cycle_status_every_tenth() -> None:
@@ -311,10 +399,11 @@ def test_status_reports_e2e_errors_and_overruns_since_the_last_status() -> None:
 def test_method_none_never_corrects() -> None:
     node = GatewayNode(None, CODEC, law(Method.NONE), FakeClock())
     send = Sender()
+    t_s = arm(node, send, inputs_at(y_la_m=10.0))
     for k in range(5):
-        feed(node, send, k * PERIOD_S, inputs_at(y_la_m=10.0))
-        assert decode(node.cycle(k * PERIOD_S)[0]) == GatewayCorrection(0.0, True)
-    assert node.mode is GatewayMode.STANDBY
+        feed(node, send, t_s + k * PERIOD_S, inputs_at(y_la_m=10.0))
+        assert decode(node.cycle(t_s + k * PERIOD_S)[0]) == GatewayCorrection(0.0, True)
+    assert node.mode is GatewayMode.ACTIVE
 
 
 def test_receive_ids_are_the_inputs_and_simsync() -> None:
@@ -377,7 +466,7 @@ def test_wall_mode_runs_on_deadlines_and_shuts_down_with_zero_and_off(
     assert len(corrections) == 10 + 1 and node.cycles == 10
     assert corrections[-1] == GatewayCorrection(0.0, False)
     assert statuses[-1].mode is GatewayMode.OFF
-    assert [s.mode for s in statuses[:-1]] == [GatewayMode.DEGRADED]  # no inputs: cycle 0
+    assert [s.mode for s in statuses[:-1]] == [GatewayMode.INIT]  # no inputs: cycle 0
     assert node.stats()["sent"] == {"GatewayCorrection": 11, "GatewayStatus": 2}
 
 
@@ -409,7 +498,7 @@ def test_wall_mode_drains_the_bus_and_latches_at_the_clock_time(
     clock = FakeClock(start_s=7.0)
     node = GatewayNode(gateway_bus, CODEC, law(), clock, duration_s=0.02)
     node.run(threading.Event())
-    assert node.mode_cycles[GatewayMode.STANDBY] == 2  # fresh at 7.00 and 7.01
+    assert node.mode_cycles[GatewayMode.INIT] == 2  # one frame each: E2E state machines INIT
     assert node.inputs.states[CameraLane].received_s == 7.0
 
 
@@ -439,8 +528,9 @@ def test_sync_mode_one_cycle_per_simsync_at_simulation_time(
                 break
     thread.join(timeout=30.0)
     assert not thread.is_alive()  # duration 0.05 s = 5 cycles of simulation time
-    assert answers == [GatewayCorrection(0.0, True)] * 5
-    assert node.mode_cycles[GatewayMode.STANDBY] == 5
+    assert answers == [GatewayCorrection(0.0, False)] * 5  # arming: no command yet
+    assert node.mode_cycles[GatewayMode.INIT] == 3  # four receptions make an input VALID
+    assert node.mode_cycles[GatewayMode.STANDBY] == 2
     assert node.inputs.states[SteeringAngle].received_s == pytest.approx(4 * PERIOD_S)
     assert node.stats()["e2e"]["SimSync"]["crc_error"] == 1
     last = drain(test_bus)
@@ -459,7 +549,13 @@ def test_stop_event_ends_sync_mode_with_zero_and_off(
     frames = drain(test_bus)
     assert frames == [
         GatewayCorrection(0.0, False),
-        GatewayStatus(GatewayMode.OFF, frames[-1].faults, 0, 0.0),  # type: ignore[union-attr]
+        GatewayStatus(
+            GatewayMode.OFF,
+            frames[-1].faults,
+            0,
+            0.0,
+            ModeReason.DISABLED,  # type: ignore[union-attr]
+        ),
     ]
 
 

@@ -6,6 +6,7 @@ import pytest
 
 from gateway.controller import load_bank
 from rda.simulation import simulate
+from rda_base.units import RAD_PER_DEG
 from vehicle_model.params import NOMINAL, VehicleParams, table1_corners
 from vehicle_sim.scenarios import SCENARIOS
 
@@ -53,8 +54,21 @@ def test_fig10_direct_acts_during_the_safe_phase(fig10: dict[str, dict]) -> None
     assert fig10["direct"]["correction_before_first_unsafe_rad"] > 1e-4
 
 
-def test_fig10_proposed_leaves_less_residual_than_direct(fig10: dict[str, dict]) -> None:
-    assert fig10["proposed"]["residual_correction_rad"] < fig10["direct"]["residual_correction_rad"]
+def test_fig10_proposed_leaves_less_residual_than_direct() -> None:
+    """Once the manoeuvre is over (the driver's last input ends at 13 s; 25 s gives the loop
+    time to settle), the proposed correction has returned to zero and the direct one has not:
+    its open-loop estimate G_hat delta_d carries the model error (eq. 19). At the plot's 15 s
+    both are still settling (0.07 deg against 0.06 deg with the limits), which says nothing."""
+    residual = {
+        m: abs(
+            simulate(SCENARIOS["fig10"], m, bank=BANK, duration_s=25.0).summary[
+                "residual_correction_rad"
+            ]
+        )
+        for m in ("proposed", "direct")
+    }
+    assert residual["proposed"] < 1e-3 * RAD_PER_DEG
+    assert residual["direct"] > 10 * residual["proposed"]
 
 
 @pytest.mark.parametrize("p", CORNERS, ids=corner_id)

@@ -44,18 +44,12 @@ import can
 
 from busnode.base import RECV_LOST_ERRORS, CanNode, ClockMode
 from dbc.codec import (
-    ActuatorState,
-    ActuatorStatus,
     CameraLane,
     Codec,
-    Frame,
     GatewayCorrection,
     GatewayMode,
     GatewayStatus,
     SimSync,
-    SimTruth,
-    SteeringAngle,
-    VehicleSpeed,
 )
 from dbc.e2e import Counter, E2EReceiver, E2EStatus
 from dbc.freshness import FreshnessFile
@@ -65,18 +59,12 @@ from timing.clock import Clock
 from timing.ratekeeper import RateKeeper
 from vehicle_sim.actuator import ActuatorConfig
 from vehicle_sim.faults import SensorFault, SensorFaults
+from vehicle_sim.publisher import PERIODIC_TYPES, FramePublisher
 from vehicle_sim.sensors import SensorChain
 from vehicle_sim.simulator import Measurements, VehicleSimulator
 
 __all__ = ["PERIODIC_TYPES", "VehicleNode", "build_vehicle", "vehicle_receive_ids"]
 
-#: frames sent every n-th period, n = DBC cycle time / period (CameraLane follows the camera)
-PERIODIC_TYPES: Final[tuple[type[Frame], ...]] = (
-    SteeringAngle,
-    ActuatorStatus,
-    VehicleSpeed,
-    SimTruth,
-)
 _SENT_TYPES: Final = (*PERIODIC_TYPES, CameraLane, SimSync)
 
 
@@ -142,7 +130,8 @@ class VehicleNode(CanNode):
         self.steps = sim.duration_steps(duration_s)
         self.sync_timeout_s = sync_timeout_s
         self.gateway_wait_s = gateway_wait_s
-        self.every = {t: self._periods(t) for t in PERIODIC_TYPES}
+        self.publisher = FramePublisher(codec, sim)
+        self.every = self.publisher.every
         self._counters = {t: Counter() for t in _SENT_TYPES}
         self._correction_id = codec.frame_id(GatewayCorrection)
         self._correction_rx = E2EReceiver()
@@ -167,37 +156,10 @@ class VehicleNode(CanNode):
         #: why the run could not go on, other than a lost bus (e.g. no gateway answered)
         self.failure: str | None = None
 
-    def _periods(self, frame_type: type[Frame]) -> int:
-        ratio = self.codec.cycle_time_s(frame_type) / self.sim.dt_s
-        n = round(ratio)
-        if n < 1 or abs(n - ratio) > 1e-9:
-            raise ValueError(
-                f"expected {frame_type.__name__}'s cycle time "
-                f"{self.codec.cycle_time_s(frame_type)} s to be a multiple of the period "
-                f"{self.sim.dt_s} s"
-            )
-        return n
-
     # -------------------------------------------------------------- frames out
     def frames_for(self, m: Measurements, k: int) -> list[can.Message]:
         """The frames of period ``k`` from its measurements, SimSync last in sync mode."""
-        every = self.every
-        frames: list[Frame] = []
-        if k % every[SteeringAngle] == 0:
-            frames.append(SteeringAngle(m.delta_driver_rad, True))
-        if m.camera_new:
-            # its age at publication: the camera's latency (the first frame: plus its time held)
-            frames.append(CameraLane(m.y_la_m, self.sim.params.x_la, 3, True, m.camera_age_s))
-        if k % every[VehicleSpeed] == 0:
-            frames.append(VehicleSpeed(m.speed_mps, True))
-        if k % every[ActuatorStatus] == 0:
-            out = m.actuator
-            state = ActuatorState(int(out.mode))
-            frames.append(
-                ActuatorStatus(out.delta_applied_rad, state, out.saturated, out.rate_limited)
-            )
-        if k % every[SimTruth] == 0:
-            frames.append(SimTruth(self.sim.car.y_cg_m, self.sim.shadow.y_la_m))
+        frames = self.publisher.frames(m, k)
         t_s = k * self.sim.dt_s
         if self.faults:  # the fault-injection hook: sensor values, then the wire
             frames = self.faults.on_frames(frames, t_s)
