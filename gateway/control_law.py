@@ -142,24 +142,37 @@ class ControlLaw:
         self._last_speed = np.full(N, np.nan)
         self._speed_changed = np.empty(N, dtype=bool)
         self._band_initialised = False
-        self._direct_initialised = False
+        self._direct_pending = np.ones(N, dtype=bool)  #: direct: start from the next camera
         p = config.calibration
         self._kus = understeer_gradient(p)
         self._l = p.l
         self._lead_num = p.x_la + p.b
         self._mr_over_cr = p.m * p.a / p.l / p.Cr if config.estimator_mass_term else 0.0
 
-    def reset(self) -> None:
-        """Return every vehicle to rest: zero controller and estimator states."""
-        self.x.fill(0.0)
-        self.xg.fill(0.0)
-        self._hist.fill(0.0)
-        self._pos = 0
-        self.delta_C_rad.fill(0.0)
-        self.y_la_desired_est_m.fill(0.0)
-        self._last_speed.fill(np.nan)
-        self._band_initialised = False
-        self._direct_initialised = False
+    def reset(self, which: NDArray[np.bool_] | None = None) -> None:
+        """Return vehicles to rest: zero controller and estimator states (every vehicle, or
+        those where ``which`` is True). A vehicle's history of ``G_hat delta`` is zeroed too, so
+        it is at rest whatever the ring's write position."""
+        if which is None:
+            self.x.fill(0.0)
+            self.xg.fill(0.0)
+            self._hist.fill(0.0)
+            self._pos = 0
+            self.delta_C_rad.fill(0.0)
+            self.y_la_desired_est_m.fill(0.0)
+            self._last_speed.fill(np.nan)
+            self._band_initialised = False
+            self._direct_pending.fill(True)
+            return
+        if not which.any():
+            return
+        self.x[which] = 0.0
+        self.xg[which] = 0.0
+        self._hist[which] = 0.0
+        self.delta_C_rad[which] = 0.0
+        self.y_la_desired_est_m[which] = 0.0
+        self._last_speed[which] = np.nan  # re-derive G_hat and re-check the band there
+        self._direct_pending[which] = True
 
     # ------------------------------------------------------------------ helpers
     def _on_speed(self, speed: FloatArray) -> None:
@@ -288,10 +301,11 @@ class ControlLaw:
             # (15), with G_hat delta_C at the camera's exposure instant
             np.subtract(y, self._record_and_align(self._age), out=est)
         elif method is Method.DIRECT:
-            if not self._direct_initialised:  # open loop from the first camera sample
-                self.xg[:, 0] = y
-                self._hist[...] = y[:, None]
-                self._direct_initialised = True
+            pending = self._direct_pending
+            if pending.any():  # open loop from the first camera sample
+                self.xg[pending, 0] = y[pending]
+                self._hist[pending] = y[pending, None]
+                pending.fill(False)
             # y_la_d_hat = G_hat delta_d (Fig. 4), at the camera's exposure instant
             est[...] = self._record_and_align(self._age)
             self._ghat_advance(u, dd)  # D = 0: this sample's delta_d acts from now on

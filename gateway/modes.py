@@ -50,16 +50,21 @@ from dataclasses import dataclass
 from enum import Enum
 from typing import Final
 
+import numpy as np
+from numpy.typing import NDArray
+
 # GWS_Mode and GWS_ModeReason: the codes live with the wire contract (dbc.frames)
 from dbc.frames import GatewayMode as Mode
 from dbc.frames import ModeReason as Reason
-from gateway.limits import DEFAULT_LIMITS, SteeringLimits, clamp, ramp_to_zero
+from gateway.limits import DEFAULT_LIMITS, BatchLimiter, SteeringLimits, clamp, ramp_to_zero
 from gateway.plausibility import CERTIFIED_SPEED_MPS, InputStatus
 from timing import GATEWAY_PERIOD_S
 
 __all__ = [
     "DEFAULT_MODE_CONFIG",
     "TRANSITIONS",
+    "BatchModeInputs",
+    "BatchModeMachine",
     "Guard",
     "Mode",
     "ModeConfig",
@@ -419,3 +424,154 @@ class ModeMachine:
     def reset(self) -> None:
         """Back to OFF with a zero output (a restarted gateway)."""
         self.state = ModeState()
+
+
+# --- the same table for N vehicles at once --------------------------------------------------
+
+IntArray = NDArray[np.int64]
+BoolArray = NDArray[np.bool_]
+FloatArray = NDArray[np.float64]
+
+#: the reason code of each input status, in :data:`_INPUT_ORDER` (0: the input is VALID)
+_REASON_CODES: Final = {
+    name: np.array(
+        [0, int(_INPUT_REASON[(name, InputStatus.MISSING)]),
+         int(_INPUT_REASON[(name, InputStatus.IMPLAUSIBLE)])],
+        dtype=np.int64,
+    )
+    for name in _INPUT_ORDER
+}  # fmt: skip
+
+
+@dataclass(slots=True)
+class BatchModeInputs:
+    """:class:`ModeInputs` for ``n`` vehicles: one array per field (statuses as InputStatus
+    codes)."""
+
+    enabled: BoolArray
+    camera: IntArray
+    speed: IntArray
+    steering: IntArray
+    actuator: IntArray
+    speed_mps: FloatArray
+    command_rad: FloatArray
+    internal_fault: BoolArray
+
+
+@dataclass(frozen=True, slots=True)
+class _BatchCycle:
+    """:class:`_Cycle` for ``n`` vehicles (``input_reason`` 0 where every input is VALID)."""
+
+    mode: IntArray
+    inputs: BatchModeInputs
+    config: ModeConfig
+    input_reason: IntArray
+    certified: BoolArray
+    valid_cycles: IntArray
+    cycles_in_mode: IntArray
+    output_rad: FloatArray
+
+
+#: :data:`_GUARDS` on arrays: the same conditions, element by element (a test holds them equal)
+_BATCH_GUARDS: Final[dict[Guard, Callable[[_BatchCycle], BoolArray]]] = {
+    Guard.DISABLED: lambda c: ~c.inputs.enabled,
+    Guard.ENABLED: lambda c: c.inputs.enabled,
+    Guard.INTERNAL_FAULT: lambda c: c.inputs.internal_fault,
+    Guard.LAW_NOT_FINITE: lambda c: ~np.isfinite(c.inputs.command_rad),
+    Guard.INPUT_NOT_VALID: lambda c: c.input_reason != 0,
+    Guard.INPUTS_VALID: lambda c: c.input_reason == 0,
+    Guard.NOT_CERTIFIED: lambda c: ~c.certified,
+    Guard.CERTIFIED: lambda c: c.certified,
+    Guard.ARMED: lambda c: (c.valid_cycles >= c.config.arm_cycles) & (c.output_rad == 0.0),
+    Guard.INIT_TIMED_OUT: lambda c: c.cycles_in_mode + 1 >= c.config.init_timeout_cycles,
+    Guard.DEGRADED_TIMED_OUT: lambda c: c.cycles_in_mode + 1 >= c.config.degraded_timeout_cycles,
+    Guard.ALWAYS: lambda c: np.ones(c.mode.shape, dtype=np.bool_),
+}
+_NO_TARGET: Final = -1
+_TARGETS: Final = np.array(
+    [_NO_TARGET if t.target is None else int(t.target) for t in TRANSITIONS], dtype=np.int64
+)
+_REASONS: Final = np.array(
+    [_NO_TARGET if t.reason is None else int(t.reason) for t in TRANSITIONS], dtype=np.int64
+)
+_SOURCES: Final = np.array(
+    [[m in t.sources for m in sorted(Mode)] for t in TRANSITIONS], dtype=np.bool_
+)  # [transition, mode code]
+
+
+class BatchModeMachine:
+    """:class:`ModeMachine` for ``n`` vehicles: :data:`TRANSITIONS` evaluated on arrays, the
+    output through :class:`gateway.limits.BatchLimiter`. Vehicle ``i`` follows exactly what a
+    :class:`ModeMachine` would with vehicle ``i``'s inputs (tests/test_modes.py)."""
+
+    __slots__ = (
+        "_limiter", "config", "cycles_in_mode", "mode", "n", "output_rad", "reason",
+        "valid_cycles",
+    )  # fmt: skip
+
+    def __init__(self, n: int, config: ModeConfig = DEFAULT_MODE_CONFIG) -> None:
+        self.n = n
+        self.config = config
+        self._limiter = BatchLimiter(n, config.limits)
+        self.mode = np.full(n, int(Mode.OFF), dtype=np.int64)
+        self.reason = np.full(n, int(Reason.DISABLED), dtype=np.int64)
+        self.cycles_in_mode = np.zeros(n, dtype=np.int64)
+        self.valid_cycles = np.zeros(n, dtype=np.int64)
+        self.output_rad = np.zeros(n)
+
+    def _input_reason(self, inputs: BatchModeInputs) -> IntArray:
+        reason = np.zeros(self.n, dtype=np.int64)
+        for name in reversed(_INPUT_ORDER):  # the first input not VALID wins: write it last
+            code = _REASON_CODES[name][getattr(inputs, name)]
+            np.copyto(reason, code, where=code != 0)
+        return reason
+
+    def _certified(self, inputs: BatchModeInputs) -> BoolArray:
+        lo, hi = self.config.certified_speed_mps
+        h = np.where(self.mode == int(Mode.PASSIVE), self.config.speed_hysteresis_mps, 0.0)
+        u = inputs.speed_mps
+        with np.errstate(invalid="ignore"):
+            inside: BoolArray = (lo + h <= u) & (u <= hi - h)
+        inside &= inputs.speed == int(InputStatus.VALID)
+        return inside
+
+    def step(self, inputs: BatchModeInputs) -> tuple[FloatArray, BoolArray, BoolArray, BoolArray]:
+        """One cycle for every vehicle: ``(correction_rad, active, reset_law, limited)``; the
+        modes and reasons are in :attr:`mode` and :attr:`reason` (arrays are the machine's own,
+        overwritten by the next call)."""
+        cfg = self.config
+        input_reason = self._input_reason(inputs)
+        certified = self._certified(inputs)
+        all_good = (input_reason == 0) & certified & inputs.enabled & ~inputs.internal_fault
+        valid_cycles = np.where(all_good, self.valid_cycles + 1, 0)
+        cycle = _BatchCycle(
+            self.mode, inputs, cfg, input_reason, certified, valid_cycles, self.cycles_in_mode,
+            self.output_rad,
+        )  # fmt: skip
+        chosen = np.full(self.n, -1, dtype=np.int64)
+        for index, transition in enumerate(TRANSITIONS):
+            open_ = (chosen < 0) & _SOURCES[index][self.mode]
+            if not open_.any():
+                continue
+            take = open_ & _BATCH_GUARDS[transition.guard](cycle)
+            chosen[take] = index
+        target = _TARGETS[chosen]
+        target = np.where(target == _NO_TARGET, self.mode, target)
+        reason = _REASONS[chosen]
+        fallback = np.where(input_reason != 0, input_reason, int(Reason.ARMING))
+        fallback = np.where(target == int(Mode.FAULT), self.reason, fallback)
+        reason = np.where(reason == _NO_TARGET, fallback, reason)
+        entering = target != self.mode
+        to_active = target == int(Mode.ACTIVE)
+        reset_law = entering & to_active
+        use_request = to_active & ~entering
+        speed = np.where(inputs.speed == int(InputStatus.VALID), inputs.speed_mps, np.nan)
+        command = np.where(use_request, inputs.command_rad, 0.0)
+        correction, _ = self._limiter.clamp(command, self.output_rad, speed, cfg.dt_s)
+        limited = np.where(use_request, correction != inputs.command_rad, correction != 0.0)
+        self.cycles_in_mode = np.where(entering, 0, self.cycles_in_mode + 1)
+        self.valid_cycles = valid_cycles
+        self.mode = target
+        self.reason = reason
+        self.output_rad = correction.copy()
+        return self.output_rad, to_active | (self.output_rad != 0.0), reset_law, limited

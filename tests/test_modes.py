@@ -5,9 +5,11 @@ from __future__ import annotations
 
 import math
 from dataclasses import replace
+from typing import Final
 
+import numpy as np
 import pytest
-from hypothesis import given, settings
+from hypothesis import example, given, settings
 from hypothesis import strategies as st
 
 import gateway.modes as modes
@@ -448,3 +450,80 @@ def test_sweep_every_mode_speed_previous_output_and_request() -> None:
                 assert abs(out.correction_rad) <= abs(previous)
             checked += 1
     assert checked == len(Mode) * len(speeds) * len(situations) * 5 * len(requests)
+
+
+# --- the batch machine: the same table on arrays ------------------------------------------
+
+_STATUS = st.sampled_from(list(InputStatus))
+_CYCLE_INPUTS = st.builds(
+    ModeInputs,
+    enabled=st.booleans(),
+    camera=_STATUS,
+    speed=_STATUS,
+    steering=_STATUS,
+    actuator=_STATUS,
+    speed_mps=st.sampled_from([10.0, 14.9, 15.0, 15.3, 20.0, 25.0, 34.7, 35.0, 40.0, math.nan]),
+    command_rad=st.one_of(st.floats(-0.2, 0.2), st.sampled_from([0.0, 0.0, math.nan, math.inf])),
+    internal_fault=st.just(False),
+)
+
+
+def _weighted_inputs() -> st.SearchStrategy[ModeInputs]:
+    """Mostly good cycles (so ACTIVE is reached and left), some random ones."""
+    good = st.builds(
+        lambda c, u: replace(GOOD, command_rad=c, speed_mps=u),
+        st.floats(-0.1, 0.1),
+        st.sampled_from([15.2, 25.0, 34.9]),
+    )
+    return st.one_of(good, good, good, good, _CYCLE_INPUTS, st.builds(
+        lambda i: replace(i, internal_fault=True), _CYCLE_INPUTS
+    ))  # fmt: skip
+
+
+def _segments() -> st.SearchStrategy[list[ModeInputs]]:
+    """150 cycles made of runs of 1..40 equal cycles: long enough to arm, correct, lose an
+    input while the output is large, and come back while it is still fading."""
+    runs = st.lists(st.tuples(_weighted_inputs(), st.integers(1, 40)), min_size=1, max_size=30)
+    return runs.map(lambda rs: ([i for i, count in rs for _ in range(count)] + [GOOD] * 150)[:150])
+
+
+#: arm, correct until the output is large, lose the camera briefly, come back while fading
+_FADE_THEN_RETURN: Final = (
+    [GOOD] * 20
+    + [replace(GOOD, command_rad=0.1)] * 60
+    + [replace(GOOD, camera=MISSING)] * 5
+    + [replace(GOOD, command_rad=0.1)] * 65
+)
+
+
+@settings(max_examples=60, deadline=None)
+@given(st.lists(_segments(), min_size=3, max_size=3))
+@example([_FADE_THEN_RETURN, [GOOD] * 150, _FADE_THEN_RETURN[::-1]])
+def test_the_batch_machine_follows_the_scalar_machine_vehicle_by_vehicle(
+    sequences: list[list[ModeInputs]],
+) -> None:
+    n = len(sequences)
+    batch = modes.BatchModeMachine(n)
+    machines = [ModeMachine() for _ in range(n)]
+    for k in range(len(sequences[0])):
+        cycle = [seq[k] for seq in sequences]
+        want = [m.step(i) for m, i in zip(machines, cycle, strict=True)]
+
+        def column(name: str, dtype: object, rows: list[ModeInputs] = cycle) -> object:
+            return np.array([getattr(i, name) for i in rows], dtype=dtype)
+
+        inputs = modes.BatchModeInputs(
+            enabled=column("enabled", bool),
+            camera=column("camera", np.int64),
+            speed=column("speed", np.int64),
+            steering=column("steering", np.int64),
+            actuator=column("actuator", np.int64),
+            speed_mps=column("speed_mps", float),
+            command_rad=column("command_rad", float),
+            internal_fault=column("internal_fault", bool),
+        )  # type: ignore[arg-type]
+        correction, active, reset_law, limited = batch.step(inputs)
+        for i, w in enumerate(want):
+            assert (Mode(int(batch.mode[i])), Reason(int(batch.reason[i]))) == (w.mode, w.reason)
+            assert correction[i] == w.correction_rad
+            assert (active[i], reset_law[i], limited[i]) == (w.active, w.reset_law, w.limited)

@@ -149,6 +149,8 @@ class BatchCamera:
         ``y_la_m`` (the truth now) joins the history."""
         self._hist[k % self._H] = y_la_m
         new = (k - self.delay) % self.every == 0
+        #: did the camera publish a frame this period (the first period always does)
+        self.new = new | (k == 0)
         if new.any():
             exposure = self._hist[(k - self.delay) % self._H, self._cols]
             self.y_m = np.where(new, self._sample(exposure, new), self.y_m)
@@ -274,9 +276,12 @@ class BatchVehicles:
         y_cam, age = self.camera.measure(self.k, self.x[Y_LA], self.dt_s)
         return dd, y_cam, age, self.actuator.applied
 
-    def advance(self, command_rad: FloatArray) -> FloatArray:
-        """Apply this period's commands and advance both plants one gateway period."""
-        applied = self.actuator.step(command_rad)
+    def advance(
+        self, command_rad: FloatArray, valid: NDArray[np.bool_] | None = None
+    ) -> FloatArray:
+        """Apply this period's commands (``valid`` False: none arrived for that vehicle) and
+        advance both plants one gateway period."""
+        applied = self.actuator.step(command_rad, valid)
         i = self.k - self._k0
         self._xs[i] = self.x
         self._dc[i] = applied

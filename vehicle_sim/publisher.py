@@ -23,7 +23,7 @@ from dbc.frames import (
 )
 from vehicle_sim.simulator import Measurements, VehicleSimulator
 
-__all__ = ["PERIODIC_TYPES", "FramePublisher"]
+__all__ = ["CAMERA_QUALITY", "PERIODIC_TYPES", "FramePublisher", "publish_periods"]
 
 #: frames sent every n-th period, n = DBC cycle time / period (CameraLane follows the camera)
 PERIODIC_TYPES: Final[tuple[type[Frame], ...]] = (
@@ -35,6 +35,28 @@ PERIODIC_TYPES: Final[tuple[type[Frame], ...]] = (
 
 #: the camera's quality flag in every frame: HIGH (the sensor model has no degraded image)
 CAMERA_QUALITY: Final = 3
+
+
+def publish_periods(codec: Codec, dt_s: float) -> dict[type[Frame], int]:
+    """Every how many periods of ``dt_s`` each periodic frame goes out (its DBC cycle time).
+
+    Raises
+    ------
+    ValueError
+        A cycle time is not a whole number of periods.
+    """
+    every: dict[type[Frame], int] = {}
+    for frame_type in PERIODIC_TYPES:
+        cycle_s = codec.cycle_time_s(frame_type)
+        ratio = cycle_s / dt_s
+        n = round(ratio)
+        if n < 1 or abs(n - ratio) > 1e-9:
+            raise ValueError(
+                f"expected {frame_type.__name__}'s cycle time {cycle_s} s to be a multiple of "
+                f"the period {dt_s} s"
+            )
+        every[frame_type] = n
+    return every
 
 
 class FramePublisher:
@@ -50,18 +72,7 @@ class FramePublisher:
 
     def __init__(self, codec: Codec, sim: VehicleSimulator) -> None:
         self.sim = sim
-        self.every = {t: self._periods(codec, t) for t in PERIODIC_TYPES}
-
-    def _periods(self, codec: Codec, frame_type: type[Frame]) -> int:
-        cycle_s = codec.cycle_time_s(frame_type)
-        ratio = cycle_s / self.sim.dt_s
-        n = round(ratio)
-        if n < 1 or abs(n - ratio) > 1e-9:
-            raise ValueError(
-                f"expected {frame_type.__name__}'s cycle time {cycle_s} s to be a multiple of "
-                f"the period {self.sim.dt_s} s"
-            )
-        return n
+        self.every = publish_periods(codec, sim.dt_s)
 
     def frames(self, m: Measurements, k: int, *, truth: bool = True) -> list[Frame]:
         """The frames of period ``k`` from its measurements (SimTruth only if ``truth``)."""
