@@ -6,9 +6,10 @@ Random frames (:class:`rda.fuzz.FrameSource`: garbage on every ID, any DLC, exte
 error and CAN FD frames, and E2E-valid input frames with arbitrary raw values) go into the
 gateway through ``on_frame`` + ``cycle`` (the wall-clock path, a cycle every 4 frames) and through
 ``on_sync_stream`` (lock step, a SimSync every 4 frames). Every cycle's output is checked
-(:class:`rda.fuzz.GatewayHarness`). Exit status 1 if anything raised or any output broke its
-bound; the first findings are printed. The ordinary test suite runs a bounded number of the
-same checks with hypothesis (tests/test_fuzz_gateway.py).
+(:class:`rda.fuzz.GatewayHarness`: the gateway's hard caps and its speed-scheduled limits).
+Exit status 1 if anything raised or any output broke a limit; the first findings are
+printed. The ordinary test suite runs a bounded number of the same checks with hypothesis
+(tests/test_fuzz_gateway.py).
 """
 
 from __future__ import annotations
@@ -19,24 +20,15 @@ import sys
 import time
 
 from dbc.codec import Codec
-from rda.fuzz import FrameSource, GatewayHarness, OutputBound
+from rda.fuzz import FrameSource, GatewayHarness
 from timing import GATEWAY_PERIOD_S
 
 FRAMES_PER_CYCLE = 4
 
 
-def _harness(codec: Codec, bound: str) -> GatewayHarness:
-    harness = GatewayHarness.build(codec, strict=False)
-    if bound == "actuator":
-        harness.bound = OutputBound()
-    elif bound == "wire":
-        harness.bound = OutputBound.wire(codec, GATEWAY_PERIOD_S)
-    return harness
-
-
-def fuzz_wall(frames: int, seed: int, bound: str) -> GatewayHarness:
+def fuzz_wall(frames: int, seed: int) -> GatewayHarness:
     codec = Codec.default()
-    harness = _harness(codec, bound)
+    harness = GatewayHarness.build(codec, strict=False)
     source = FrameSource(codec, seed)
     t_s = 0.0
     for i in range(frames):
@@ -47,9 +39,9 @@ def fuzz_wall(frames: int, seed: int, bound: str) -> GatewayHarness:
     return harness
 
 
-def fuzz_sync(frames: int, seed: int, bound: str) -> GatewayHarness:
+def fuzz_sync(frames: int, seed: int) -> GatewayHarness:
     codec = Codec.default()
-    harness = _harness(codec, bound)
+    harness = GatewayHarness.build(codec, strict=False)
     source = FrameSource(codec, seed + 1)
     for i in range(frames):
         msg = source.sync() if i % FRAMES_PER_CYCLE == FRAMES_PER_CYCLE - 1 else source.next()
@@ -62,14 +54,6 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--frames", type=int, default=100_000, help="frames per path")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--path", choices=("wall", "sync", "both"), default="both")
-    parser.add_argument(
-        "--bound",
-        choices=("actuator", "gateway", "wire"),
-        default="gateway",
-        help="the output bound checked: 'gateway' (default): the gateway's own limits if it "
-        "exposes them, else the actuator's +-5 deg, 40 deg/s; 'actuator': those; 'wire': only "
-        "GWC_CorrectionAngle's DBC range (all that bounds today's gateway)",
-    )
     args = parser.parse_args(argv)
     if args.frames < 1:
         parser.error(f"expected --frames >= 1, but got {args.frames}")
@@ -79,7 +63,7 @@ def main(argv: list[str] | None = None) -> int:
         run = fuzz_wall if path == "wall" else fuzz_sync
         t0 = time.perf_counter()
         try:
-            harness = run(args.frames, args.seed, args.bound)
+            harness = run(args.frames, args.seed)
         except Exception as exc:  # the finding this tool exists for: report, exit 1
             print(f"{path}: the gateway raised {type(exc).__name__}: {exc}")
             status = 1

@@ -203,6 +203,13 @@ class E2EStateMachine:
         self.error_count = 0  #: ERRORs in the current window after the last check
 
     @property
+    def window_capacity(self) -> int:
+        """A number of equal statuses after which more of them change nothing: every window
+        filled once over (a caller that missed many cycles feeds at most this many)."""
+        c = self.config
+        return c.window_size_init + c.window_size_valid + c.window_size_invalid
+
+    @property
     def valid(self) -> bool:
         """True in VALID: the input's data may be used."""
         return self.state is SMState.VALID

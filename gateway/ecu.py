@@ -31,6 +31,7 @@ from dbc.frames import GatewayMode, ModeReason
 from gateway.control_law import ControlLaw
 from gateway.inputs import GatewayInputs
 from gateway.modes import DEFAULT_MODE_CONFIG, ModeConfig, ModeInputs, ModeMachine, ModeOutput
+from gateway.plausibility import InputStatus
 
 __all__ = ["CycleOutput", "GatewayEcu"]
 
@@ -46,6 +47,8 @@ class CycleOutput:
     request_rad: float  #: what the law asked for (0.0 when it did not run)
     limited: bool  #: the output differs from the request
     law_ran: bool
+    #: the speed the limits were taken at: the latched speed if VALID, else NaN (the strictest)
+    limit_speed_mps: float
 
 
 class GatewayEcu:
@@ -117,6 +120,7 @@ class GatewayEcu:
                 )
             )
             law_ran = True
+        speed_mps = speed.speed_mps if speed is not None else math.nan
         out: ModeOutput = self.machine.step(
             ModeInputs(
                 enabled=enabled,
@@ -124,7 +128,7 @@ class GatewayEcu:
                 speed=speed_status,
                 steering=steering_status,
                 actuator=actuator_status,
-                speed_mps=speed.speed_mps if speed is not None else math.nan,
+                speed_mps=speed_mps,
                 command_rad=request,
                 internal_fault=internal_fault,
             )
@@ -141,6 +145,7 @@ class GatewayEcu:
             request_rad=request,
             limited=out.limited,
             law_ran=law_ran,
+            limit_speed_mps=speed_mps if speed_status is InputStatus.VALID else math.nan,
         )
         self.last = result
         return result

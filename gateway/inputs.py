@@ -168,9 +168,14 @@ class InputState:
 
         A cycle counts as missed once its frame is half a cycle late (jitter is not a loss).
         """
-        while now_s > self.sm_due_s + 0.5 * self.cycle_s:
+        late_s = now_s - self.sm_due_s - 0.5 * self.cycle_s
+        if not late_s > 0.0:  # also before the first reception (due is inf)
+            return
+        missed = math.floor(late_s / self.cycle_s) + 1
+        # beyond a window's worth, more NONEWDATA change nothing: a jump in time costs O(1)
+        for _ in range(min(missed, self.sm.window_capacity)):
             self.sm.check(ProfileStatus.NONEWDATA)
-            self.sm_due_s += self.cycle_s
+        self.sm_due_s += missed * self.cycle_s
 
     def status(self, now_s: float) -> InputStatus:
         """The summary for the mode machine (:mod:`gateway.modes`): the E2E state machine

@@ -8,7 +8,10 @@ cycles from ``START`` to ``END`` + :data:`AFTER_S` (to see the recovery) and giv
     before the fault), the fault bits it raised, how many cycles had no genuine answer or an
     inactive one, and ``first_reaction_s``: simulated time from START to the first cycle in
     which it reacted (a correction with ``GWC_Active = 0`` or none at all, or a status whose
-    mode or fault bits differ from the last one before START); None if it never did;
+    mode or fault bits differ from the last one before START); None if it never did. This is
+    the reaction as a bus monitor sees it: a gateway that leaves ACTIVE fades its correction
+    out with ``GWC_Active`` still 1, so the change shows in the next GatewayStatus (10 Hz), up
+    to 100 ms after the gateway's own transition;
 ``actuator``
     its state sequence (ActuatorStatus, every cycle), the largest applied angle, and the time
     from START to its first TIMEOUT_ZERO;

@@ -7,8 +7,11 @@ stream ``on_sync_stream``) and runs its cycles, checking after each that the nod
 * raised nothing;
 * sent exactly what it should: one GatewayCorrection per cycle, and a GatewayStatus after it on
   every ``status_every``-th cycle, each E2E-good, the correction with a good SecOC MAC;
-* commanded a finite ``delta_C`` within the output bound (:class:`OutputBound`: the actuator's
-  authority, +-5 deg and 40 deg/s, from :mod:`gateway.limits`) and never moved it faster.
+* commanded a finite ``delta_C`` within the output bound (:class:`OutputBound`: the gateway's
+  hard caps, +-5 deg and 40 deg/s, from :mod:`gateway.limits`) and never moved it faster;
+* and, tighter, kept the speed-scheduled limits of :mod:`gateway.limits` at the speed it used
+  (the latched speed when VALID, else the strictest): a step of at most ``max_rate * dt``, and
+  ``|delta_C|`` within the authority or a full step closer to it than the cycle before.
 
 :class:`FrameSource` makes the frames for the benchmark (``benchmarks/fuzz_gateway.py``), fast
 and repeatable, in the same classes as the hypothesis strategies of ``tests/test_fuzz_gateway.py``:
@@ -46,23 +49,11 @@ class OutputBound:
     max_rate_rad_s: float = limits.ACTUATOR_MAX_RATE_RAD_S
 
     @classmethod
-    def wire(cls, codec: Codec, period_s: float) -> OutputBound:
-        """All that bounds today's gateway: GWC_CorrectionAngle's DBC range, and a step across
-        it in one period."""
-        message = codec.database.get_message_by_frame_id(codec.frame_id(GatewayCorrection))
-        signal = message.get_signal_by_name("GWC_CorrectionAngle")
-        assert signal.minimum is not None and signal.maximum is not None
-        lo, hi = math.radians(signal.minimum), math.radians(signal.maximum)
-        return cls(max(-lo, hi), (hi - lo) / period_s)
-
-    @classmethod
     def of(cls, node: GatewayNode) -> OutputBound:
-        """The gateway's own limits if it exposes them (``node.limits``, a
-        :class:`gateway.limits.SteeringLimits`: its hard caps), else the actuator's."""
-        own = getattr(node, "limits", None)
-        if isinstance(own, limits.SteeringLimits):
-            return cls(own.actuator_max_angle_rad, own.actuator_max_rate_rad_s)
-        return cls()
+        """The hard caps of the gateway's own limits (its mode machine's
+        :class:`gateway.limits.SteeringLimits`)."""
+        own = node.ecu.machine.config.limits
+        return cls(own.actuator_max_angle_rad, own.actuator_max_rate_rad_s)
 
 
 @dataclass(frozen=True)
@@ -94,6 +85,7 @@ class GatewayHarness:
         self._status_id = codec.frame_id(GatewayStatus)
         self._secoc = SecOCReceiver(self.node.secoc.authenticator)
         self.last_rad = 0.0
+        self._last_own_rad = 0.0
         self._pending: list[can.Message] = []
 
     @classmethod
@@ -173,6 +165,29 @@ class GatewayHarness:
                 f"above the bound {math.degrees(bound.max_rate_rad_s):.0f} deg/s"
             )
         self.last_rad = angle
+        self._check_scheduled()
+
+    def _check_scheduled(self) -> None:
+        """The speed-scheduled limits, on the gateway's own (unrounded) output."""
+        last = self.node.ecu.last
+        if last is None:
+            return
+        own = self.node.ecu.machine.config.limits
+        speed = last.limit_speed_mps
+        out = last.correction_rad
+        step = limits.max_rate_rad_s(speed, own) * self.node.period_s
+        authority = limits.max_angle_rad(speed, own)
+        if abs(out - self._last_own_rad) > step + 1e-12:
+            self._find(
+                f"delta_C stepped {math.degrees(out - self._last_own_rad):+.4f} deg, more than "
+                f"the rate limit allows at {speed:g} m/s ({math.degrees(step):.4f} deg)"
+            )
+        if abs(out) > max(authority, abs(self._last_own_rad) - step) + 1e-12:
+            self._find(
+                f"|delta_C| = {math.degrees(abs(out)):.4f} deg, beyond the authority "
+                f"{math.degrees(authority):.4f} deg at {speed:g} m/s and not a full step closer"
+            )
+        self._last_own_rad = out
 
 
 class FrameSource:

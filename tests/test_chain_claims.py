@@ -59,8 +59,9 @@ def test_fig10_with_latency(p: VehicleParams, latency_s: float) -> None:
 
 
 def _indirect_needs_more_than_the_authority(p: VehicleParams) -> bool:
-    """Table 1's most responsive cars (Cf, Cr at their top) at 35 m/s."""
-    return p.u == 35.0 and p.Cf == TABLE1_RANGES["Cf"][1] and p.Cr == TABLE1_RANGES["Cr"][1]
+    """Table 1's most responsive cars at 35 m/s: Cf at its top, Cr at its bottom (the least
+    understeer, gateway.limits.least_understeer_params)."""
+    return p.u == 35.0 and p.Cf == TABLE1_RANGES["Cf"][1] and p.Cr == TABLE1_RANGES["Cr"][0]
 
 
 @pytest.mark.parametrize("latency_s", LATENCIES_S)

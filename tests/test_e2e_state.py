@@ -279,3 +279,30 @@ def test_three_missing_cycles_always_end_valid(prefix: list[ProfileStatus], n: i
     run(prefix, sm)
     states = run([NND] * n, sm)
     assert "VALID" not in states[2:]
+
+
+@pytest.mark.parametrize(
+    "lead",
+    [
+        [],
+        [ProfileStatus.OK] * 4,
+        [ProfileStatus.OK] * 2,
+        [ProfileStatus.OK] * 4 + [ProfileStatus.ERROR] * 2,
+    ],
+)
+def test_more_nonewdata_than_the_window_capacity_change_nothing(lead: list[ProfileStatus]) -> None:
+    """What lets a receiver that missed many cycles feed only ``window_capacity`` of them."""
+    a, b = E2EStateMachine(), E2EStateMachine()
+    for status in lead:
+        a.check(status)
+        b.check(status)
+    for _ in range(a.window_capacity):
+        a.check(ProfileStatus.NONEWDATA)
+    for _ in range(a.window_capacity + 37):
+        b.check(ProfileStatus.NONEWDATA)
+    assert (a.state, a.window, a.ok_count, a.error_count) == (
+        b.state,
+        b.window,
+        b.ok_count,
+        b.error_count,
+    )

@@ -1,18 +1,19 @@
 """The fault matrix: every fault of ``rda run --inject``, on the in-process bus, in lock step.
 
-Each row of :data:`MATRIX` states what today's gateway and actuator do about one fault in the
-fig2 scenario (a distracted driver; the gateway is ACTIVE from ~0.9 s, correcting 2-3 deg),
-checked against the summary decoded from the run's candump log (:mod:`rda.fault_report`):
-the GatewayStatus mode sequence and fault bits, the bound on the gateway's first reaction,
-the actuator's state sequence and its TIMEOUT_ZERO, the output bound, and whether the car
-stayed on the road. The expectations are those of today's gateway (gateway/node.py,
-gateway/inputs.py): a stale or invalid input gives DEGRADED with a zero correction at once;
-an input is stale after :data:`gateway.inputs.TIMEOUT_CYCLES` of its DBC cycle times; the
-actuator zeroes its output 50 ms after the last usable command; SecOC drops spoofs and
-replays. When the mode machine, plausibility and limits land, update the table, in one place.
+Each row of :data:`MATRIX` states what the gateway and actuator do about one fault in the
+fig2 scenario (a distracted driver; the gateway is ACTIVE from ~0.3 s and corrects at its
+authority, 1.47 deg at 25 m/s), checked against the summary decoded from the run's candump log
+(:mod:`rda.fault_report`): the GatewayStatus mode sequence and fault bits, the bound on the
+gateway's first reaction, the actuator's state sequence and its TIMEOUT_ZERO, the output bound,
+and whether the car stayed on the road. The expectations follow from the gateway's design
+(gateway/ecu.py, gateway/modes.py, gateway/limits.py, dbc/e2e_state.py): a lost or implausible
+input takes ACTIVE to DEGRADED and the correction fades to zero at the rate limit (never a
+jump); when the input is back the gateway re-arms through STANDBY (20 valid cycles) to ACTIVE;
+a speed outside 15..35 m/s is PASSIVE; every output stays within the speed-scheduled authority
+and rate. The actuator reports TIMEOUT_ZERO once the gateway, faded to zero, stops commanding
+(``GWC_Active`` = 0), 50 ms later. SecOC drops spoofs and replays.
 
-Rows marked HAZARD are today's known gaps (nothing checks a frozen camera, or a value that is
-out of range or NaN-encoded but flagged valid); they state what happens now.
+The row marked HAZARD is a known gap (nothing detects a frozen camera); it states what happens.
 
 Every run also checks that nothing is lost: the log holds every frame each node (and the
 attacker) says it sent.
@@ -21,6 +22,7 @@ attacker) says it sent.
 from __future__ import annotations
 
 import json
+import math
 import tempfile
 import warnings
 from collections.abc import Iterator
@@ -29,9 +31,10 @@ from pathlib import Path
 
 import pytest
 
-from dbc.codec import CameraLane, Codec, SteeringAngle, VehicleSpeed
+from dbc.codec import CameraLane, Codec, GatewayStatus, SteeringAngle, VehicleSpeed
 from dbc.secoc import load_key
 from gateway.inputs import TIMEOUT_CYCLES
+from gateway.limits import max_angle_rad, max_rate_rad_s
 from rda.fault_report import CycleLog, fault_summary, read_cycles
 from rda.faults import ALL_KINDS, parse_faults
 from rda.logs import read_log
@@ -44,19 +47,32 @@ CODEC = Codec.default()
 SCENARIO, DURATION_S = "fig2", 3.0
 DT = GATEWAY_PERIOD_S
 
-# --- today's bounds, named ------------------------------------------------------------------
-#: the only bound on the correction today: GWC_CorrectionAngle's DBC range [deg]
-WIRE_MAX_DEG = 5.12
-#: ... and the largest step within it in one period [deg/s]: -5.12 to +5.115 deg in 10 ms
-WIRE_MAX_RATE_DEG_S = 1024.0
+# --- the bounds, named ----------------------------------------------------------------------
+#: the authority at fig2's 25 m/s (gateway/limits.py), plus half a GWC_CorrectionAngle LSB [deg]
+MAX_DEG = math.degrees(max_angle_rad(25.0)) + 0.0025
+#: the rate limit at 25 m/s, plus one LSB (0.005 deg) per period of wire rounding [deg/s]
+MAX_RATE_DEG_S = math.degrees(max_rate_rad_s(25.0)) + 0.005 / GATEWAY_PERIOD_S
+#: the longest fade: from the authority to zero at the rate limit [s]
+FADE_S = max_angle_rad(25.0) / max_rate_rad_s(25.0)
 #: the actuator's command timeout, and one more cycle for ActuatorStatus to report it [s]
 ACTUATOR_ZERO_S = 0.05 + 2 * DT
 
 
+#: a bus monitor sees a mode change in the next GatewayStatus (10 Hz) [s]
+STATUS_S = CODEC.cycle_time_s(GatewayStatus)
+
+
 def stale_after(frame_type: type) -> float:
-    """When the gateway sees an input that stopped at START as stale, at the latest [s]:
-    TIMEOUT_CYCLES of its cycle time, plus one cycle time for the phase of its last frame."""
-    return (TIMEOUT_CYCLES + 1) * CODEC.cycle_time_s(frame_type) + DT
+    """When a bus monitor sees that the gateway took an input that stopped at START for stale,
+    at the latest [s]: TIMEOUT_CYCLES of its cycle time, plus one cycle time for the phase of
+    its last frame, plus the GatewayStatus period."""
+    return (TIMEOUT_CYCLES + 1) * CODEC.cycle_time_s(frame_type) + DT + STATUS_S
+
+
+def refused_after(frame_type: type) -> float:
+    """... that it refused the first bad frame of an input: its cycle time (the phase of the
+    first bad frame), plus the GatewayStatus period [s]."""
+    return CODEC.cycle_time_s(frame_type) + STATUS_S
 
 
 @dataclass(frozen=True)
@@ -72,45 +88,59 @@ class Expect:
     on_road: bool
     #: every genuine correction and applied angle of the run equals the fault-free run's
     same_as_baseline: bool = False
-    max_abs_deg: float = WIRE_MAX_DEG
-    max_rate_deg_s: float = WIRE_MAX_RATE_DEG_S
+    max_abs_deg: float = MAX_DEG
+    max_rate_deg_s: float = MAX_RATE_DEG_S
 
 
-DEGRADE = ("ACTIVE", "DEGRADED", "ACTIVE")
-#: the actuator zeroes by itself, is IDLE (exactly 0.0) while the returned gateway's law starts
-#: again from rest, then follows it
+#: fade out, re-arm when the input is back, correct again
+DEGRADE = ("ACTIVE", "DEGRADED", "STANDBY", "ACTIVE")
+#: the actuator follows the fade, times out once the gateway stops commanding, is IDLE (exactly
+#: 0.0) while the gateway re-arms, then follows it again
 ZERO = ("ACTIVE", "TIMEOUT_ZERO", "IDLE", "ACTIVE")
+
+
+def faded_after(reaction_s: float) -> float:
+    """When the actuator reports TIMEOUT_ZERO at the latest: reaction, fade, timeout [s]."""
+    return reaction_s + FADE_S + ACTUATOR_ZERO_S
+
+
 STEADY = ("ACTIVE",)
 NONE: frozenset[str] = frozenset()
 W = "@1.5-2.0"  # the window of most rows
 
 MATRIX: tuple[Expect, ...] = (
     Expect(f"camera-dropout{W}", DEGRADE, frozenset({"CAMERA_TIMEOUT"}),
-           stale_after(CameraLane), ZERO, stale_after(CameraLane) + ACTUATOR_ZERO_S, True),
+           stale_after(CameraLane), ZERO, faded_after(stale_after(CameraLane)), True),
     # HAZARD: a frozen camera is not detected (its frames stay fresh and plausible; when it
     # comes back, the true y_la is within the jump bound of gateway.plausibility)
     Expect(f"camera-frozen{W}", STEADY, NONE, None, STEADY, None, True),
     Expect(f"camera-quality{W}:q=0", DEGRADE, frozenset({"CAMERA_TIMEOUT"}),
-           CODEC.cycle_time_s(CameraLane), ZERO,
-           CODEC.cycle_time_s(CameraLane) + ACTUATOR_ZERO_S, True),
+           refused_after(CameraLane), ZERO, faded_after(refused_after(CameraLane)), True),
     Expect(f"crc-burst{W}:id=SteeringAngle", DEGRADE,
            frozenset({"STEERING_TIMEOUT", "E2E_ERROR"}), stale_after(SteeringAngle), ZERO,
-           stale_after(SteeringAngle) + ACTUATOR_ZERO_S, True),
-    # one frame refused at the jump (and one at the jump back); the latched speed carries on
+           faded_after(stale_after(SteeringAngle)), True),
+    # one frame refused at the jump (and one at the jump back); the latched speed carries on,
+    # and the E2E state machine tolerates it (at most one error in its window of five)
     Expect(f"counter-jump{W}:id=VehicleSpeed,by=5", STEADY, frozenset({"E2E_ERROR"}),
-           10 * DT, STEADY, None, True, same_as_baseline=True),
+           STATUS_S, STEADY, None, True, same_as_baseline=True),
     # a lane 30 m away is a jump no car makes in 40 ms: refused by plausibility
     Expect(f"out-of-range{W}:id=CameraLane,value=30", DEGRADE,
-           frozenset({"CAMERA_TIMEOUT", "IMPLAUSIBLE"}), CODEC.cycle_time_s(CameraLane), ZERO,
-           CODEC.cycle_time_s(CameraLane) + ACTUATOR_ZERO_S, True),
+           frozenset({"CAMERA_TIMEOUT", "IMPLAUSIBLE"}), refused_after(CameraLane), ZERO,
+           faded_after(refused_after(CameraLane)), True),
+    # a true speed outside the certified 15..35 m/s: PASSIVE, faded out, back when it returns
+    Expect(f"out-of-range{W}:id=VehicleSpeed,value=40", ("ACTIVE", "PASSIVE", "STANDBY", "ACTIVE"),
+           frozenset({"SPEED_NOT_CERTIFIED"}), refused_after(VehicleSpeed),
+           ("ACTIVE", "IDLE", "TIMEOUT_ZERO", "IDLE", "ACTIVE"),
+           faded_after(refused_after(VehicleSpeed)), True),
     # the "not available" pattern (-32.768 m) is out of any lane's range: refused
     Expect(f"nan{W}:id=CameraLane", DEGRADE, frozenset({"CAMERA_TIMEOUT", "IMPLAUSIBLE"}),
-           CODEC.cycle_time_s(CameraLane), ZERO,
-           CODEC.cycle_time_s(CameraLane) + ACTUATOR_ZERO_S, True),
+           refused_after(CameraLane), ZERO, faded_after(refused_after(CameraLane)), True),
     Expect(f"steering-loss{W}", DEGRADE, frozenset({"STEERING_TIMEOUT"}),
-           stale_after(SteeringAngle), ZERO, stale_after(SteeringAngle) + ACTUATOR_ZERO_S, True),
+           stale_after(SteeringAngle), ZERO, faded_after(stale_after(SteeringAngle)), True),
+    # the speed unknown: the fade runs at the strictest rate; it ends within the window, and
+    # the gateway keeps commanding zero (GWC_Active) until DEGRADED gives way to STANDBY
     Expect(f"speed-loss{W}", DEGRADE, frozenset({"SPEED_TIMEOUT"}), stale_after(VehicleSpeed),
-           ZERO, stale_after(VehicleSpeed) + ACTUATOR_ZERO_S, True),
+           ("ACTIVE", "IDLE", "ACTIVE"), None, True),
     # the gateway's receive filter keeps a flood out of its input path
     Expect(f"flood{W}:id=0x000,n=20", STEADY, NONE, None, STEADY, None, True,
            same_as_baseline=True),
@@ -123,9 +153,10 @@ MATRIX: tuple[Expect, ...] = (
     # killed for good: no more status or answer; the actuator zeroes on its own
     Expect("gateway-kill@2.5", STEADY, NONE, 0.0, ("ACTIVE", "TIMEOUT_ZERO"),
            ACTUATOR_ZERO_S, True),
-    # killed and restarted: the new gateway says OFF (no inputs yet) in its hello, then acts;
-    # its corrections are accepted because it resumes its SecOC freshness from the file
-    Expect("gateway-kill@1.5-2.0", ("ACTIVE", "OFF", "ACTIVE"),
+    # killed and restarted: the new gateway says OFF (no inputs yet) in its hello, then goes
+    # INIT (E2E state machines), STANDBY (arming) and ACTIVE; its corrections are accepted
+    # because it resumes its SecOC freshness from the file
+    Expect("gateway-kill@1.5-2.0", ("ACTIVE", "OFF", "INIT", "STANDBY", "ACTIVE"),
            frozenset({"CAMERA_TIMEOUT", "STEERING_TIMEOUT", "SPEED_TIMEOUT", "ACTUATOR_TIMEOUT"}),
            0.0, ZERO, ACTUATOR_ZERO_S, True),
 )  # fmt: skip
@@ -254,7 +285,7 @@ def test_cli_faults_over_the_remote_hub(tmp_path: Path) -> None:
     assert proc.returncode == 0, proc.stderr
     summary = json.loads(out.read_text())
     rows = {r["kind"]: r for r in summary["faults"]}
-    assert rows["camera-dropout"]["gateway"]["modes"][-2:] == ["DEGRADED", "ACTIVE"]
+    assert rows["camera-dropout"]["gateway"]["modes"][-3:] == ["DEGRADED", "STANDBY", "ACTIVE"]
     assert "faults injected:" in proc.stdout
     assert summary["attacker_sent"] == {"spoof@1.5-1.8": 30}
     assert (

@@ -8,18 +8,12 @@ arbitrary raw signal values (out of range, the not-available patterns, undefined
 nothing, send exactly one correction per cycle and a status on every 10th, E2E- and SecOC-good,
 with a finite angle inside the output bound.
 
-Today's gateway does not limit its own command (issue 9, item 1, is not wired into
-gateway/node.py yet): the only bound it keeps is the wire's range of GWC_CorrectionAngle
-(+-5.12 deg), and it steps between 0 and that in one cycle. The properties below check that
-bound; :func:`test_output_within_the_actuator_authority` is the failing example hypothesis found
-against the actuator's +-5 deg and 40 deg/s (:class:`rda.fuzz.OutputBound`), kept as a strict
-xfail: it starts to pass, and so fails as XPASS, when the limits are wired. Then drop the xfail
-and let the properties use ``OutputBound.of(node)``.
+Every output is checked against the gateway's own limits (:class:`rda.fuzz.GatewayHarness`):
+its hard caps (+-5 deg, 40 deg/s) and the speed-scheduled authority and rate of
+gateway/limits.py at the speed it used.
 """
 
 from __future__ import annotations
-
-import math
 
 import can
 import pytest
@@ -38,13 +32,10 @@ from dbc.codec import (
 )
 from gateway.inputs import INPUT_TYPES
 from rda.fuzz import FrameSource, GatewayHarness, OutputBound
-from rda_base.units import RAD_PER_DEG
 
 CODEC = Codec.default()
 KNOWN_IDS = [CODEC.frame_id(t) for t in FRAME_TYPES]
 INPUT_IDS = [CODEC.frame_id(t) for t in INPUT_TYPES]
-#: what today's gateway keeps: the wire's range, and a step across it in one 10 ms period
-WIRE_BOUND = OutputBound.wire(CODEC, 0.01)
 FUZZ = settings(
     max_examples=200, deadline=None, suppress_health_check=[HealthCheck.too_slow], database=None
 )
@@ -91,7 +82,6 @@ def _frame(step: object, source: FrameSource) -> can.Message:
 @given(steps)
 def test_on_frame_and_cycle(sequence: list[object]) -> None:
     harness = GatewayHarness.build(CODEC)
-    harness.bound = WIRE_BOUND
     source = FrameSource(CODEC)
     t_s = 0.0
     for step in [*sequence, "cycle"]:
@@ -107,7 +97,6 @@ def test_on_frame_and_cycle(sequence: list[object]) -> None:
 @given(steps, st.integers(0, 3))
 def test_sync_stream(sequence: list[object], restart_every: int) -> None:
     harness = GatewayHarness.build(CODEC)
-    harness.bound = WIRE_BOUND
     source = FrameSource(CODEC)
     cycles = 0
     for step in sequence:
@@ -121,10 +110,9 @@ def test_sync_stream(sequence: list[object], restart_every: int) -> None:
     assert harness.findings == []
 
 
-def test_fuzz_source_runs_clean_within_the_wire_bound() -> None:
+def test_fuzz_source_runs_clean_within_the_limits() -> None:
     """A few thousand frames of the benchmark's source, both paths (fast, repeatable)."""
     harness = GatewayHarness.build(CODEC)
-    harness.bound = WIRE_BOUND
     source = FrameSource(CODEC, seed=3)
     for i in range(4000):
         harness.push(source.next(), i * 0.0025)
@@ -133,39 +121,55 @@ def test_fuzz_source_runs_clean_within_the_wire_bound() -> None:
     assert harness.cycles == 1000 and harness.findings == []
 
 
-def _inputs(y_la_m: float) -> list[can.Message]:
+def _inputs(y_la_m: float, counter: int = 0) -> list[can.Message]:
     frames: list[Frame] = [
         SteeringAngle(0.0, True),
         CameraLane(y_la_m, 45.0, 3, True),
         VehicleSpeed(25.0, True),
         ActuatorStatus(0.0, ActuatorState.IDLE),
     ]
-    return [CODEC.encode(f, 0) for f in frames]
+    return [CODEC.encode(f, counter % 15) for f in frames]
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="issue 9 item 1: the gateway does not limit |delta_C| nor its rate yet",
-)
 def test_output_within_the_actuator_authority() -> None:
-    """The example hypothesis found, shrunk by hand: one E2E-valid camera frame claiming the lane
-    is 30 m away (flagged valid, quality high) and the gateway steps to the wire's 5.12 deg in
-    one cycle: above the actuator's 5 deg, at 512 deg/s."""
+    """The example hypothesis found before the limits were wired, shrunk by hand: one E2E-valid
+    camera frame claiming the lane is 30 m away (flagged valid, quality high) made the gateway
+    step to the wire's 5.12 deg in one cycle. Now a camera beyond 30 m is refused, the
+    gateway never arms on it, and nothing moves."""
     harness = GatewayHarness.build(CODEC)
     assert harness.bound == OutputBound()  # the actuator's +-5 deg and 40 deg/s
-    for msg in _inputs(30.0):
-        harness.push(msg, 0.0)
-    harness.cycle(0.0)
+    for k in range(40):
+        for msg in _inputs(31.0, counter=k):
+            harness.push(msg, k * 0.01)
+        harness.cycle(k * 0.01)
+    assert harness.findings == [] and harness.last_rad == 0.0
+    assert harness.node.mode.name == "INIT"  # the camera is IMPLAUSIBLE: never armed
 
 
-def test_the_authority_regression_example_steps_today() -> None:
-    """What the xfail above sees today, stated: it is the limits that are missing, nothing else."""
+def test_a_lane_far_off_gets_at_most_the_limits() -> None:
+    """A lane far off but plausible (10 m, held): the law asks for more than the rate limit
+    gives, and the output climbs at the rate limit."""
+    harness = GatewayHarness.build(CODEC)
+    for k in range(120):
+        for msg in _inputs(10.0, counter=k):
+            harness.push(msg, k * 0.01)
+        harness.cycle(k * 0.01)
+    last = harness.node.ecu.last
+    assert last is not None and last.mode.name == "ACTIVE" and last.limited
+    assert harness.findings == [] and harness.last_rad != 0.0
+
+
+def test_the_harness_catches_an_output_beyond_the_rate_limit() -> None:
+    """The checker can fail: an output moved by more than the rate limit is reported."""
     harness = GatewayHarness.build(CODEC, strict=False)
-    for msg in _inputs(30.0):
-        harness.push(msg, 0.0)
-    harness.cycle(0.0)
-    assert [f.what.split(" ")[0] for f in harness.findings] == ["|delta_C|", "delta_C"]
-    assert math.isclose(abs(harness.last_rad), 5.12 * RAD_PER_DEG, rel_tol=1e-6)
+    for k in range(30):
+        for msg in _inputs(3.9, counter=k):
+            harness.push(msg, k * 0.01)
+        harness.cycle(k * 0.01)
+    harness._last_own_rad = 0.01  # as if the gateway had been at 0.57 deg
+    harness.node.cycle(0.3)
+    harness._check_scheduled()
+    assert [f.what.split(" ")[0] for f in harness.findings] == ["delta_C"]
 
 
 def test_harness_catches_a_wrong_frame_count() -> None:

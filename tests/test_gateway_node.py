@@ -655,3 +655,14 @@ def test_python_m_gateway_has_the_same_options() -> None:
     for option in ("--clock", "--method", "--controller", "--stats-json", "--duration",
                    "--interface", "--channel", "--bitrate", "--debug"):  # fmt: skip
         assert option in out.stdout
+
+
+def test_a_jump_far_ahead_in_time_costs_one_cycle() -> None:
+    """The fuzz benchmark's finding: a SimSync cycle 2^32 - 1 put the node 4e7 s ahead, and the
+    inputs' E2E state machines were fed one NONEWDATA per missed message cycle (10^9 of them).
+    Now a jump is a bounded amount of work, and the inputs are MISSING after it."""
+    node = GatewayNode(None, CODEC, law(), FakeClock())
+    send = Sender()
+    arm(node, send, inputs_at())
+    node.cycle(4.0e7)
+    assert node.mode is GatewayMode.DEGRADED and node.reason is ModeReason.CAMERA_MISSING
