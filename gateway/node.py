@@ -164,6 +164,7 @@ class GatewayNode(CanNode):
         self.mode = GatewayMode.OFF
         self.reason = ModeReason.DISABLED
         self.limited_cycles = 0  #: cycles whose output differs from the law's request
+        self.correcting_cycles = 0  #: cycles that sent a non-zero correction, active
         self.max_abs_correction_rad = 0.0
         self.cycles = 0
         self.overruns = 0
@@ -205,6 +206,7 @@ class GatewayNode(CanNode):
         self.reason = out.reason
         self.mode_cycles[mode] += 1
         self.limited_cycles += out.limited
+        self.correcting_cycles += out.active and correction != 0.0
         self.max_abs_correction_rad = max(self.max_abs_correction_rad, abs(correction))
         self.last_correction_rad = correction
         active = out.active
@@ -395,6 +397,7 @@ class GatewayNode(CanNode):
             "cycles": self.cycles,
             "mode_cycles": {m.name: n for m, n in self.mode_cycles.items()},
             "limited_cycles": self.limited_cycles,
+            "correcting_cycles": self.correcting_cycles,
             "max_abs_correction_rad": self.max_abs_correction_rad,
             "overruns": self.overruns,
             **self.bus_stats(),

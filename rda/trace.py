@@ -77,6 +77,12 @@ def summarize(
     before = dc if unsafe_at is None else dc[t < unsafe_at]
     acting = dc > 0.0
     dt = float(np.median(np.diff(t))) if t.size > 1 else 0.0
+    request = trace.extra.get("delta_request_rad")
+    extra: dict[str, Any] = {}
+    if request is not None and np.size(request):
+        # what the law asked for, before the gateway's limits and fades (gateway/ecu.py)
+        extra["max_abs_request_rad"] = float(np.nanmax(np.abs(request)))
+        extra["limited_s"] = float(np.count_nonzero(trace.delta_correction_rad != request) * dt)
     return {
         "departed": bool(y_cg_max > road_border_m),
         "max_abs_y_cg_m": y_cg_max,
@@ -89,4 +95,5 @@ def summarize(
         "first_intervention_s": first_time(acting, t),
         "y_L_m": y_L_m,
         "road_border_m": road_border_m,
+        **extra,
     }

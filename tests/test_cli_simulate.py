@@ -8,6 +8,7 @@ from pathlib import Path
 
 import pytest
 
+from gateway.limits import max_angle_rad
 from rda.trace import CSV_COLUMNS
 from tests.cli_util import assert_usage_error, rda
 
@@ -84,7 +85,10 @@ def test_compare_with_the_old_controller_at_100_ms(tmp_path: Path) -> None:
     runs = json.loads(js.read_text())
     assert runs["proposed"]["sensors"]["camera_latency_s"] == 0.1
     new, old = runs["proposed"], runs["proposed, hinf-2026"]
-    assert new["max_abs_correction_rad"] < 0.1 * old["max_abs_correction_rad"]
+    # what the laws ask for; the gateway's limits keep both outputs within the authority
+    assert new["max_abs_request_rad"] < 0.1 * old["max_abs_request_rad"]
+    authority = max_angle_rad(25.0)
+    assert old["max_abs_correction_rad"] <= authority + 1e-12 < old["max_abs_request_rad"]
     out = rda("simulate", "--compare", "fig9", "--compare-with", "none", "--summary-json", str(js))
     assert out.returncode == 0 and set(json.loads(js.read_text())) == {
         "proposed",

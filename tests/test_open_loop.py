@@ -219,7 +219,8 @@ def test_bad_input_is_one_line(tmp_path: Path, wall_log: Path) -> None:
 def _active_cycles(stats_path: Path) -> int:
     import json
 
-    return int(json.loads(stats_path.read_text())["mode_cycles"]["ACTIVE"])
+    # the cycles with a non-zero, active correction: what the log comparison counts
+    return int(json.loads(stats_path.read_text())["correcting_cycles"])
 
 
 @pytest.mark.slow
