@@ -180,7 +180,7 @@ def simulate_batch(
     if keep_traces:
         names = (
             "dd", "dc", "ycg", "yla", "est", "true", "ycg_true", "applied", "cam", "mode",
-            "request",
+            "request", "active",
         )  # fmt: skip
         rows = {k: np.full((steps, n), np.nan) for k in names}
     for k0 in range(0, steps, BLOCK_PERIODS):
@@ -225,7 +225,7 @@ def simulate_batch(
                     ("dd", dd), ("dc", out), ("ycg", cars.x[Y_CG]), ("yla", cars.x[Y_LA]),
                     ("est", law.y_la_desired_est_m), ("true", cars.shadow[Y_LA]),
                     ("ycg_true", cars.shadow[Y_CG]), ("applied", applied_prev), ("cam", y_cam),
-                    ("mode", machine.mode), ("request", request),
+                    ("mode", machine.mode), ("request", request), ("active", active),
                 ):  # fmt: skip
                     rows[name][k] = v
             cars.advance(out.copy(), active)

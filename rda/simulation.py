@@ -21,7 +21,7 @@ from typing import Any
 
 import numpy as np
 
-from dbc.codec import Codec, Decoded
+from dbc.codec import Codec, Decoded, GatewayCorrection
 from dbc.e2e import Counter
 from gateway.control_law import ControlLaw, LawConfig, Method
 from gateway.controller import ControllerBank, load_bank
@@ -60,7 +60,7 @@ class TraceRecorder:
     def __init__(self, steps: int) -> None:
         self.names = (
             "t", "dd", "dc", "ycg", "yla", "est", "true", "ycg_true", "applied", "cam", "mode",
-            "request",
+            "request", "active",
         )  # fmt: skip
         self.cols = {k: np.full(steps, np.nan) for k in self.names}
         self.k = 0
@@ -91,6 +91,7 @@ def trace_from_columns(t_s: Any, c: dict[str, Any]) -> Trace:
             "y_la_camera_m": c["cam"],  # what the gateway got: latency, hold, noise
             **({"gateway_mode": c["mode"]} if "mode" in c else {}),
             **({"delta_request_rad": c["request"]} if "request" in c else {}),
+            **({"correction_active": c["active"]} if "active" in c else {}),
         },
     )
 
@@ -108,12 +109,15 @@ def simulate(
     y_L_m: float = HIGHWAY.safe_limit_m,
     road_border_m: float = HIGHWAY.road_border_m,
     mode_config: ModeConfig = DEFAULT_MODE_CONFIG,
+    quantise: bool = False,
 ) -> SimResult:
     """Simulate ``scenario`` in closed loop.
 
     ``params`` are the *true* plant's; the law's estimator keeps the nominal reduced model.
     ``sensors`` is the camera and actuator chain (:mod:`vehicle_sim.sensors`; its default when
-    None); ``actuator``, if given, replaces the chain's actuator settings.
+    None); ``actuator``, if given, replaces the chain's actuator settings. With ``quantise``
+    every frame goes through the codec both ways (encoded with its E2E counter and CRC, then
+    decoded), the car's and the gateway's alike: the run a lock-step bus run gives bit for bit.
     """
     wall0 = time.perf_counter()
     bank = bank or load_bank()
@@ -134,11 +138,17 @@ def simulate(
         m = sim.measure()
         for frame in publisher.frames(m, k, truth=False):
             frame_type = type(frame)
-            inputs.update(
-                Decoded(frame_type, frame, counters[frame_type].next(), True, True), m.t_s
-            )
+            counter = counters[frame_type].next()
+            if quantise:
+                decoded = codec.decode(codec.encode(frame, counter))
+                assert decoded is not None
+            else:
+                decoded = Decoded(frame_type, frame, counter, True, True)
+            inputs.update(decoded, m.t_s)
         out = ecu.cycle(m.t_s)
         delta_c = out.correction_rad
+        if quantise:
+            delta_c = _on_the_wire(codec, delta_c, out.active)
         rec.add(
             t=m.t_s,
             dd=m.delta_driver_rad,
@@ -152,6 +162,7 @@ def simulate(
             cam=m.y_la_m,
             mode=float(out.mode),
             request=out.request_rad,
+            active=float(out.active),
         )
         sim.advance(delta_c if out.active else None)
     trace = rec.trace()
@@ -166,6 +177,13 @@ def simulate(
         wall_time_s=time.perf_counter() - wall0,
     )
     return SimResult(scenario, method, params, trace, summary)
+
+
+def _on_the_wire(codec: Codec, correction_rad: float, active: bool) -> float:
+    """The correction as the actuator decodes it from GatewayCorrection."""
+    decoded = codec.decode(codec.encode(GatewayCorrection(correction_rad, active), 0))
+    assert decoded is not None and isinstance(decoded.frame, GatewayCorrection)
+    return decoded.frame.delta_correction_rad
 
 
 def params_json(p: VehicleParams) -> dict[str, float]:

@@ -19,7 +19,6 @@ the timeouts only bound how long a broken run hangs.
 
 from __future__ import annotations
 
-import math
 import threading
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
@@ -31,28 +30,20 @@ from numpy.typing import NDArray
 
 from busnode.bus import shutdown_bus
 from dbc.codec import (
-    ActuatorState,
-    ActuatorStatus,
-    CameraLane,
     Codec,
     GatewayCorrection,
     GatewayStatus,
     SimSync,
     SimTruth,
-    SteeringAngle,
-    VehicleSpeed,
 )
 from dbc.lockstep import AnswerPairing
-from gateway.control_law import ControlLaw, LawConfig, Method
-from gateway.controller import load_bank
-from rda.simulation import simulate
+from gateway.control_law import Method
+from rda.simulation import SimResult, simulate
 from rda.wiring import NodePlan, build_nodes
 from rda_base.units import RAD_PER_DEG
 from vehicle_model.highway import HIGHWAY
-from vehicle_model.params import NOMINAL
 from vehicle_sim.scenarios import get_scenario
 from vehicle_sim.sensors import SensorChain
-from vehicle_sim.simulator import VehicleSimulator
 
 BusFactory = Callable[[Sequence[int] | None], can.BusABC]
 FloatArray = NDArray[np.float64]
@@ -224,33 +215,14 @@ def reference_with_can_quantisation(
     method: str,
     duration_s: float | None = None,
     sensors: SensorChain | None = None,
-) -> FloatArray:
-    """The offline loop of rda.simulation, with every value rounded as the CAN frames round it.
-
-    This is what a lock-step bus run must give bit for bit: the same simulator, the same law,
-    fed the values exactly as the gateway latches them from the bus.
-    """
-    codec = Codec.default()
-    bank = load_bank()
-    sim = VehicleSimulator(get_scenario(scenario), NOMINAL, bank.dt_s, sensors=sensors)
-    law = ControlLaw(bank, LawConfig(method=Method(method), y_L_m=HIGHWAY.safe_limit_m))
-    out = []
-    camera_y = camera_age = camera_t = math.nan
-    for _ in range(sim.duration_steps(duration_s)):
-        m = sim.measure()
-        if m.camera_new:
-            frame = quantised(codec, CameraLane(m.y_la_m, NOMINAL.x_la, age_s=m.camera_age_s))
-            camera_y, camera_age, camera_t = frame.y_la_m, frame.age_s, m.t_s
-        age = camera_age + (m.t_s - camera_t)  # as the gateway: the frame's age + time held
-        steering = quantised(codec, SteeringAngle(m.delta_driver_rad)).delta_driver_rad
-        status = ActuatorStatus(m.delta_applied_rad, ActuatorState.IDLE)
-        applied = quantised(codec, status).delta_applied_rad
-        speed = quantised(codec, VehicleSpeed(m.speed_mps)).speed_mps
-        step = float(law.step(camera_y, steering, applied, speed, age))
-        command = quantised(codec, GatewayCorrection(step, True)).delta_correction_rad
-        out.append(command)
-        sim.advance(command)
-    return np.array(out)
+) -> SimResult:
+    """The offline loop of rda.simulation with every frame through the codec both ways
+    (``quantise=True``): what a lock-step bus run must give bit for bit, the same simulator and
+    the same gateway application fed the values exactly as they come off the wire."""
+    return simulate(
+        get_scenario(scenario), Method(method), duration_s=duration_s, sensors=sensors,
+        quantise=True,
+    )  # fmt: skip
 
 
 def check_fig10_reproduces_offline(bus_factory: BusFactory) -> BusRun:
@@ -271,11 +243,15 @@ def check_fig10_reproduces_offline(bus_factory: BusFactory) -> BusRun:
     steps = offline.trace.t_s.size
     check_lockstep_complete(run, steps)
     assert run.gateway["mode_cycles"]["DEGRADED"] == 0
-    assert run.correction_active.all()
-
+    reference = reference_with_can_quantisation(scenario, method).trace
+    # inactive while the gateway arms (INIT, STANDBY), then active for good
     np.testing.assert_array_equal(
-        run.correction_rad, reference_with_can_quantisation(scenario, method)
+        run.correction_active, reference.extra["correction_active"] == 1.0
     )
+    first_active = int(np.argmax(run.correction_active))
+    assert 0 < first_active < 50 and run.correction_active[first_active:].all()
+
+    np.testing.assert_array_equal(run.correction_rad, reference.delta_correction_rad)
     np.testing.assert_allclose(
         run.correction_rad, offline.trace.delta_correction_rad, rtol=0, atol=CORRECTION_ATOL_RAD
     )
@@ -306,7 +282,10 @@ def check_chain_reproduces_offline(bus_factory: BusFactory, sensors: SensorChain
     offline = simulate(get_scenario(scenario), Method(method), sensors=sensors)
     check_lockstep_complete(run, offline.trace.t_s.size)
     np.testing.assert_array_equal(
-        run.correction_rad, reference_with_can_quantisation(scenario, method, sensors=sensors)
+        run.correction_rad,
+        reference_with_can_quantisation(
+            scenario, method, sensors=sensors
+        ).trace.delta_correction_rad,
     )
     np.testing.assert_allclose(
         run.correction_rad, offline.trace.delta_correction_rad, rtol=0, atol=CORRECTION_ATOL_RAD
@@ -324,7 +303,8 @@ def check_lockstep_complete(run: BusRun, steps: int) -> None:
     assert run.gateway["cycles"] == steps
     assert run.gateway["sent"]["GatewayCorrection"] == steps + 1  # + the zero on shutdown
     assert run.correction_rad.size == steps and run.y_cg_m.size == steps
-    assert run.vehicle["commands_applied"] == steps
+    # each cycle a command, or (GWC_Active 0, while the gateway arms) an answer without one
+    assert run.vehicle["commands_applied"] + run.vehicle["inactive_corrections"] == steps
     last = [Codec.default().decode(msg) for msg in run.tail]
     frames = [d.frame for d in last if d is not None]
     assert GatewayCorrection(0.0, False) in frames

@@ -82,7 +82,9 @@ def test_method_none_leaves_the_road_with_zero_correction(bus_factory: BusFactor
     run = run_lockstep(bus_factory, "fig9", "none", duration_s=4.0)
     check_lockstep_complete(run, 400)
     assert (run.correction_rad == 0.0).all()
-    assert run.gateway["mode_cycles"]["STANDBY"] == 400
+    modes = run.gateway["mode_cycles"]
+    assert modes["INIT"] + modes["STANDBY"] + modes["ACTIVE"] == 400  # never a fault
+    assert modes["ACTIVE"] > 300  # armed within the first 0.5 s, and exactly zero throughout
 
 
 def test_wall_clock_nodes_run_side_by_side() -> None:
@@ -157,7 +159,12 @@ def test_two_processes_in_lock_step_through_the_hub(tmp_path: Path) -> None:
     assert v["sent"]["SimSync"] == 300 and v["cycles"] == 300
     assert g["cycles"] == v["sent"]["SimSync"]  # one cycle, one correction per sync ...
     assert g["sent"]["GatewayCorrection"] == v["sent"]["SimSync"] + 1  # ... + the last zero
-    assert v["sync_timeouts"] == 0 and v["commands_applied"] == 300
+    assert v["sync_timeouts"] == 0
+    # each cycle a command, or an answer without one (GWC_Active 0) while the gateway arms
+    assert v["commands_applied"] + v["commands_missing"] == 300
+    assert v["commands_missing"] == v["inactive_corrections"] == g["mode_cycles"]["INIT"] + g[
+        "mode_cycles"
+    ]["STANDBY"]
     assert g["received"]["SimSync"] == 300 and g["mode_cycles"]["DEGRADED"] == 0
     assert g["e2e"]["SteeringAngle"]["ok"] == 300
 

@@ -135,9 +135,9 @@ def test_an_implausible_input_is_not_used(
 
 
 def test_a_plausible_frame_brings_the_input_back() -> None:
-    """One jumped camera frame (the first from K0 on); the frames after it are plausible again (measured
-    against the last *used* frame), so the input is VALID at the next camera frame and the
-    gateway re-arms: DEGRADED for that camera period, STANDBY for arm_cycles, ACTIVE."""
+    """One jumped camera frame (the first from K0 on); the frames after it are plausible again
+    (measured against the last *used* frame), so the input is VALID at the next camera frame
+    and the gateway re-arms: DEGRADED for that camera period, STANDBY for arm_cycles, ACTIVE."""
     kj = 4 * -(-K0 // 4)  # the first camera frame from K0 on
     node = run(replace_camera(K0, lambda k: CameraLane(3.8 if k == kj else 0.3, 45.0)), 110)
     modes = [m for m, _ in node.modes]  # type: ignore[attr-defined]

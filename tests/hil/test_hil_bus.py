@@ -45,8 +45,11 @@ def test_fig10_on_vcan0_reproduces_the_offline_run(vcan_factory: BusFactory) -> 
 
 def test_method_none_on_vcan0_never_corrects(vcan_factory: BusFactory) -> None:
     """fig9 for 4 s with ``--method none``: the lock step completes (400 cycles, no timeout)
-    and every correction is exactly 0.0 with the gateway in STANDBY, as on the virtual bus."""
+    and every correction is exactly 0.0, the gateway arming (INIT, STANDBY) and then ACTIVE, as
+    on the virtual bus."""
     run = run_lockstep(vcan_factory, "fig9", "none", duration_s=4.0)
     check_lockstep_complete(run, 400)
     assert (run.correction_rad == 0.0).all()
-    assert run.gateway["mode_cycles"]["STANDBY"] == 400
+    modes = run.gateway["mode_cycles"]
+    assert modes["INIT"] + modes["STANDBY"] + modes["ACTIVE"] == 400  # never a fault
+    assert modes["ACTIVE"] > 300

@@ -396,7 +396,10 @@ def check_on_road_and_zero_while_safe(
 @pytest.fixture(scope="module")
 def reference(vcan_required: str) -> dict[str, NDArray[np.float64]]:
     """The offline loop with the CAN quantisation (what a lock-step run must give bit for bit)."""
-    return {s: reference_with_can_quantisation(s, "proposed") for s in ("fig10", "fig9")}
+    return {
+        s: reference_with_can_quantisation(s, "proposed").trace.delta_correction_rad
+        for s in ("fig10", "fig9")
+    }
 
 
 @pytest.fixture(scope="module")
@@ -705,7 +708,9 @@ def test_spoofed_corrections_are_never_applied(injected_run: NodeRun) -> None:
     assert secoc["ok"] == e2e["ok"]  # every genuine correction was accepted
     assert vehicle["cycles"] == STEPS and vehicle["sync_timeouts"] == 0
     missing = vehicle["commands_missing"]
-    assert missing == 0 and vehicle["commands_applied"] == STEPS
+    # none missing: the only cycles without a command are the arming ones (GWC_Active 0)
+    assert missing == vehicle["inactive_corrections"] < 50
+    assert vehicle["commands_applied"] + missing == STEPS
     assert vehicle["stale_corrections"] == 0
 
     got = series(run.node_frames(), STEPS)
