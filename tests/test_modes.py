@@ -416,7 +416,7 @@ def test_a_long_random_walk_visits_every_mode_within_the_limits() -> None:
 def test_the_safety_note_carries_the_generated_table() -> None:
     from pathlib import Path
 
-    note = Path(__file__).parent.parent / "docs" / "issue9" / "modes.md"
+    note = Path(__file__).parent.parent / "docs" / "safety.md"
     assert transition_table_markdown() in note.read_text()
 
 
