@@ -183,7 +183,7 @@ class InputState:
         IMPLAUSIBLE until a plausible one comes; anything else unusable is MISSING."""
         if not self.sm.valid:
             return InputStatus.MISSING
-        if not self.last_failures.usable():
+        if self.last_failures and not self.last_failures.usable():  # IntFlag ops cost ~1 us
             return InputStatus.IMPLAUSIBLE
         return InputStatus.VALID if self.fresh(now_s) else InputStatus.MISSING
 
@@ -275,7 +275,7 @@ class GatewayInputs:
             speed = self.speed
             previous = self.camera  # the last frame used: a rejected one never becomes it
             return check_camera(
-                frame, previous, t_s - state.received_s if previous else 0.0,
+                frame, previous, max(0.0, t_s - state.received_s) if previous else 0.0,
                 speed.speed_mps if speed is not None else math.nan, self.plausibility,
             )  # fmt: skip
         if isinstance(frame, VehicleSpeed):

@@ -666,3 +666,14 @@ def test_a_jump_far_ahead_in_time_costs_one_cycle() -> None:
     arm(node, send, inputs_at())
     node.cycle(4.0e7)
     assert node.mode is GatewayMode.DEGRADED and node.reason is ModeReason.CAMERA_MISSING
+
+
+def test_a_frame_stamped_before_the_latched_one_is_state_not_an_exception() -> None:
+    """A log whose timestamps go backwards (a merged candump, a replay) must not make the
+    plausibility check raise: the jump bound then allows no time at all."""
+    node = GatewayNode(None, CODEC, law(), FakeClock())
+    send = Sender()
+    feed(node, send, 1.0)
+    node.on_frame(send(CameraLane(0.5, 45.0)), 0.5)  # the same value: plausible
+    node.on_frame(send(CameraLane(2.5, 45.0)), 0.4)  # 2 m in no time: a jump
+    assert node.inputs.states[CameraLane].implausible == 1
