@@ -23,15 +23,17 @@ from __future__ import annotations
 
 import json
 import math
+import re
 import tempfile
 import warnings
 from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import pytest
 
-from dbc.codec import CameraLane, Codec, GatewayStatus, SteeringAngle, VehicleSpeed
+from dbc.codec import FRAME_TYPES, CameraLane, Codec, GatewayStatus, SteeringAngle, VehicleSpeed
 from dbc.secoc import load_key
 from gateway.inputs import TIMEOUT_CYCLES
 from gateway.limits import max_angle_rad, max_rate_rad_s
@@ -297,3 +299,53 @@ def test_cli_faults_over_the_remote_hub(tmp_path: Path) -> None:
     assert kill["end_s"] == 2.3 and kill["actuator"]["first_timeout_zero_s"] <= ACTUATOR_ZERO_S
     # the restarted process answers once its Python is up; its frames are accepted (SecOC)
     assert rows["gateway-restart"]["actuator"]["states"][-1] == "ACTIVE"
+
+
+# --- several faults in one run, the same expectations ----------------------------------------
+
+#: fig9 (the gateway corrects from ~4 s) with three faults in turn, each followed by recovery;
+#: tests/hil/test_hil_faults.py runs the same on vcan0 with the two nodes as processes
+SEQUENCE_FAULTS = (
+    "camera-dropout@5.0-5.3",
+    "out-of-range@7.0-7.3:id=VehicleSpeed,value=40",
+    "crc-burst@9.0-9.3:id=SteeringAngle",
+)
+SEQUENCE_ARGS = (
+    "--scenario", "fig9", "--duration", "10.5", "--quiet",
+    *(arg for spec in SEQUENCE_FAULTS for arg in ("--inject", spec)),
+)  # fmt: skip
+
+
+def _row_for(spec: str) -> Expect:
+    """The matrix's row for the same fault, whatever its window."""
+    rows = {re.sub(r"@[0-9.\-]+", "", r.spec): r for r in MATRIX}
+    return rows[re.sub(r"@[0-9.\-]+", "", spec)]
+
+
+def check_sequence_run(summary: dict[str, Any]) -> None:
+    """Each fault as its matrix row (modes, bits, reaction, output bound, road), and the log
+    holding every frame each node says it sent."""
+    for spec in SEQUENCE_FAULTS:
+        row = _row_for(spec)
+        [got] = [r for r in summary["faults"] if r["fault"] == spec]
+        gateway, output = got["gateway"], got["output"]
+        assert tuple(gateway["modes"]) == row.modes, spec
+        assert frozenset(gateway["fault_bits"]) == row.fault_bits, spec
+        assert row.reaction_s is not None and gateway["first_reaction_s"] is not None
+        assert gateway["first_reaction_s"] <= row.reaction_s + 1e-9, spec
+        assert output["max_abs_correction_deg"] <= MAX_DEG + 1e-9, spec
+        assert output["max_rate_deg_s"] <= MAX_RATE_DEG_S + 1e-6, spec
+        assert got["road"]["on_road"] is row.on_road, spec
+    counts = summary["frames_per_id"]
+    sent = {**summary["gateway_sent"], **summary["vehicle_sent"]}
+    for name, n in sent.items():
+        frame_type = next(t for t in FRAME_TYPES if t.__name__ == name)
+        assert counts[f"0x{CODEC.frame_id(frame_type):03X} {name}"] == n, name
+    assert summary["departed"] is False
+
+
+def test_three_faults_in_one_run_in_process(tmp_path: Path) -> None:
+    out = tmp_path / "s.json"
+    proc = rda("run", *SEQUENCE_ARGS, "--transport", "virtual", "--summary-json", str(out))
+    assert proc.returncode == 0, proc.stderr
+    check_sequence_run(json.loads(out.read_text()))
