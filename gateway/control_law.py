@@ -62,6 +62,8 @@ class LawConfig:
     estimator_mass_term: bool = False
     #: how far back the estimator's history reaches, to align it with the camera sample [s]
     max_camera_age_s: float = 0.5
+    #: condition the controller's state on the limited output (:meth:`ControlLaw.limit_to`)
+    anti_windup: bool = True
 
     def __post_init__(self) -> None:
         if not self.y_L_m > 0:
@@ -344,6 +346,9 @@ class ControlLaw:
         self._tmp[...] = output_rad
         self._tmp -= self.delta_C_rad  # delta_out - delta_C
         if not self._tmp.any():
+            return
+        if not self.config.anti_windup:  # for comparisons only: the state keeps the request
+            self.delta_C_rad[...] = output_rad
             return
         np.divide(self._tmp, self._D, out=self._tmp, where=self._D != 0.0)
         self._tmp[self._D == 0.0] = 0.0

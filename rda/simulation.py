@@ -110,6 +110,7 @@ def simulate(
     road_border_m: float = HIGHWAY.road_border_m,
     mode_config: ModeConfig = DEFAULT_MODE_CONFIG,
     quantise: bool = False,
+    anti_windup: bool = True,
 ) -> SimResult:
     """Simulate ``scenario`` in closed loop.
 
@@ -118,6 +119,7 @@ def simulate(
     None); ``actuator``, if given, replaces the chain's actuator settings. With ``quantise``
     every frame goes through the codec both ways (encoded with its E2E counter and CRC, then
     decoded), the car's and the gateway's alike: the run a lock-step bus run gives bit for bit.
+    ``anti_windup=False`` runs the law without it (:attr:`LawConfig.anti_windup`), to compare.
     """
     wall0 = time.perf_counter()
     bank = bank or load_bank()
@@ -126,7 +128,7 @@ def simulate(
     if not duration > 0:
         raise UsageError(f"duration must be > 0 s, got {duration}")
     sim = VehicleSimulator(scenario, params, bank.dt_s, plant, plant_dt_s, actuator, sensors)
-    law = ControlLaw(bank, LawConfig(method=method, y_L_m=y_L_m))
+    law = ControlLaw(bank, LawConfig(method=method, y_L_m=y_L_m, anti_windup=anti_windup))
     codec = packaged_codec()
     inputs = GatewayInputs(codec)
     ecu = GatewayEcu(law, inputs, mode_config)

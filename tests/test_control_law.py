@@ -115,3 +115,66 @@ def test_estimator_model_is_the_zoh_of_eq20(speed: float) -> None:
     d = ct.sample_system(ct.ss(r.A, r.B, r.C, 0.0), BANK.dt_s, method="zoh")
     np.testing.assert_allclose(np.asarray(d.A), [[1.0, speed * BANK.dt_s], [0.0, 1.0]])
     np.testing.assert_allclose([law._g2[0], law._g1[0]], np.asarray(d.B).ravel(), rtol=1e-12)
+
+
+# --- anti-windup (limit_to) ---------------------------------------------------------------
+
+
+def test_limit_to_moves_the_state_as_if_the_error_had_been_the_realisable_one() -> None:
+    """Hanus's conditioning, checked against the law itself: after a step with error e1 whose
+    request u1 was limited to u, the state equals that of a law that saw the error
+    e_r = e1 + (u - u1) / D instead, and that law's output was exactly u."""
+    y_L = LawConfig().y_L_m
+    limited, reference = (ControlLaw(BANK, LawConfig(method=Method.INDIRECT)) for _ in range(2))
+    for law in (limited, reference):  # the same history: a few steps outside the safe region
+        for y in (3.9, 4.0, 4.1):
+            law.step(y, 0.0, 0.0, 25.0)
+    y1 = 4.3  # INDIRECT: e = sat(y) - y = y_L - y outside
+    u1 = limited.step(y1, 0.0, 0.0, 25.0)
+    assert isinstance(u1, float)
+    u = 0.5 * u1  # what the limiter let out
+    limited.limit_to(u)
+    d = float(limited._D[0])
+    e_r = (y_L - y1) + (u - u1) / d
+    assert reference.step(y_L - e_r, 0.0, 0.0, 25.0) == pytest.approx(u, rel=1e-12)
+    np.testing.assert_allclose(limited.x, reference.x, rtol=1e-12, atol=1e-15)
+    assert float(limited.delta_C_rad[0]) == u
+
+
+def test_limit_to_leaves_an_unlimited_vehicle_bit_for_bit() -> None:
+    law = ControlLaw(BANK, LawConfig(method=Method.INDIRECT), n=3)
+    y = np.array([3.9, 4.5, 0.0])
+    out = law.step(y, np.zeros(3), np.zeros(3), np.full(3, 25.0))
+    assert not isinstance(out, float)
+    before = law.x.copy()
+    sent = out.copy()
+    sent[1] *= 0.5  # only vehicle 1 was limited
+    law.limit_to(sent)
+    np.testing.assert_array_equal(law.x[[0, 2]], before[[0, 2]])
+    assert not np.array_equal(law.x[1], before[1])
+
+
+def test_anti_windup_is_what_keeps_a_law_that_leans_on_the_limits_from_winding_up() -> None:
+    """The paper-variant controller (hinf-2026) asks for up to 20 deg; the gateway lets out
+    1.47 deg at 25 m/s. Without anti-windup its states integrate what the car never got and the
+    car swings far off (fig9, Table 1's most responsive car: 21 m); conditioned on the limited
+    output it stays within 8 m. (It still leaves the road: why the design changed. The default
+    lead-lag rarely reaches the limits, and is the same with and without: 4.26 m.)"""
+    from rda.simulation import simulate
+    from vehicle_model.params import NOMINAL
+    from vehicle_sim.scenarios import SCENARIOS
+
+    car = NOMINAL.replace(m=1100.0, Iz=2550.0, Cf=100000.0, Cr=80000.0)
+    old = load_bank("hinf-2026")
+    peak = {
+        aw: simulate(SCENARIOS["fig9"], "proposed", car, old, anti_windup=aw).summary[
+            "max_abs_y_cg_m"
+        ]
+        for aw in (True, False)
+    }
+    assert peak[True] < 0.5 * peak[False]
+    lead = {
+        aw: simulate(SCENARIOS["fig9"], "proposed", car, anti_windup=aw).summary["max_abs_y_cg_m"]
+        for aw in (True, False)
+    }
+    assert not any(v > 5.35 for v in lead.values())  # the default stays on the road either way
