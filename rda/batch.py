@@ -58,6 +58,7 @@ METRICS = (
     "max_abs_y_cg_m",
     "max_abs_y_la_m",
     "max_abs_correction_rad",
+    "max_abs_request_rad",
     "correction_before_first_unsafe_rad",
     "first_unsafe_s",
     "residual_correction_rad",
@@ -174,6 +175,7 @@ def simulate_batch(
     t_all = np.array([k * dt for k in range(steps)])
     nan = np.full(n, np.nan)
     max_y_la, max_dc, before = np.zeros(n), np.zeros(n), np.zeros(n)
+    max_request = np.zeros(n)  #: what the law asked for, before the limits
     unsafe_at, first_act, acting = nan.copy(), nan.copy(), np.zeros(n)
     dc = np.zeros(n)
     rows: dict[str, FloatArray] | None = None
@@ -202,6 +204,7 @@ def simulate_batch(
             request = law.step(y_cam, dd, applied_prev, speed, age)
             assert not isinstance(request, float)
             request = np.where(ran, request, 0.0)
+            np.fmax(max_request, np.abs(request), out=max_request)
             out, active, reset_law, _ = machine.step(
                 BatchModeInputs(
                     enabled=enabled,
@@ -255,6 +258,7 @@ def simulate_batch(
         "max_abs_y_cg_m": cars.max_abs_y_cg_m.copy(),
         "max_abs_y_la_m": max_y_la,
         "max_abs_correction_rad": max_dc,
+        "max_abs_request_rad": max_request,
         "correction_before_first_unsafe_rad": before,
         "first_unsafe_s": unsafe_at,
         "residual_correction_rad": dc,

@@ -10,16 +10,20 @@ import matplotlib
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt
 import numpy as np
+from numpy.typing import NDArray
 
+from gateway.limits import max_angle_rad
 from rda.campaign import CampaignResult
 from rda.plots import LIMIT_COLOUR, METHOD_STYLES
 from rda_base.units import DEG_PER_RAD
 from vehicle_model.highway import HIGHWAY
 
+FloatArray = NDArray[np.float64]
+
 HISTOGRAMS = (
     ("correction_before_first_unsafe_rad", "|delta_C| before the driver's path is unsafe [deg]"),
     ("residual_correction_rad", "residual |delta_C| at the end [deg]"),
-    ("max_abs_correction_rad", "peak command |delta_C| [deg]"),
+    ("request_over_authority", "peak request / authority at the vehicle's speed [-]"),
 )
 #: (x, y) pairs of the scatter, each from the campaign's samples; units in the labels
 SCATTER = (
@@ -34,30 +38,39 @@ def _colour(method: str) -> str:
     return METHOD_STYLES.get(method, ("tab:red", "-"))[0]
 
 
+def _histogram_values(
+    res: CampaignResult, scenario: str, method: str, name: str, authority: FloatArray
+) -> FloatArray:
+    done = res.done[(scenario, method)]
+    metrics = res.metrics[(scenario, method)]
+    if name == "request_over_authority":
+        ratio: FloatArray = metrics["max_abs_request_rad"][done] / authority[done]
+        return ratio
+    degrees: FloatArray = metrics[name][done] * DEG_PER_RAD
+    return degrees
+
+
 def plot_campaign(res: CampaignResult, out_dir: str | Path) -> list[Path]:
     """Write the PNGs into ``out_dir`` (created) and return their paths."""
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     paths = []
-    authority_deg = res.base_chain.actuator_max_angle_rad * DEG_PER_RAD
+    authority = np.array([max_angle_rad(c.params.u) for c in res.cases])
     for scenario in res.scenarios:
         fig, axes = plt.subplots(1, 3, figsize=(15, 4.2), layout="constrained")
         for ax, (name, label) in zip(axes, HISTOGRAMS, strict=True):
-            values = {
-                m: res.metrics[(scenario, m)][name][res.done[(scenario, m)]] * DEG_PER_RAD
-                for m in res.methods
-            }
+            values = {m: _histogram_values(res, scenario, m, name, authority) for m in res.methods}
             top = max([float(v.max()) for v in values.values() if v.size] + [1e-3])
-            if name == "max_abs_correction_rad":
-                top = max(top, authority_deg)
+            if name == "request_over_authority":
+                top = max(top, 1.0)
             bins = np.linspace(0.0, 1.02 * top, 52)  # one set of bins, from 0: angles are >= 0
             for method, v in values.items():
                 if v.size:
                     ax.hist(
                         v, bins=bins, histtype="step", lw=1.5, color=_colour(method), label=method
                     )
-            if name == "max_abs_correction_rad":
-                ax.axvline(authority_deg, color=LIMIT_COLOUR, ls="--", label="authority")
+            if name == "request_over_authority":
+                ax.axvline(1.0, color=LIMIT_COLOUR, ls="--", label="authority")
             ax.set_xlabel(label)
             ax.set_ylabel("vehicles [-]")
             ax.legend(fontsize=8)

@@ -14,6 +14,7 @@ from typing import Any
 
 import numpy as np
 
+from gateway.limits import max_angle_rad
 from rda.campaign import CAMPAIGN_RANGES, PLANT_NAMES, CampaignResult
 from rda_base.units import DEG_PER_RAD
 from vehicle_model.params import TABLE1_RANGES
@@ -76,7 +77,8 @@ def case_json(case: VehicleCase) -> dict[str, float]:
 
 def summarize_campaign(res: CampaignResult) -> dict[str, Any]:
     """The campaign's report as a JSON-ready dict."""
-    authority_deg = res.base_chain.actuator_max_angle_rad * DEG_PER_RAD
+    # the gateway's speed-scheduled authority of each vehicle (gateway/limits.py)
+    authority = np.array([max_angle_rad(c.params.u) for c in res.cases])
     runs: list[dict[str, Any]] = []
     worst: dict[str, Any] | None = None
     for (scenario, method), m in res.metrics.items():
@@ -84,7 +86,8 @@ def summarize_campaign(res: CampaignResult) -> dict[str, Any]:
         n = int(done.sum())
         departed = m["departed"][done] > 0.5
         k = int(departed.sum())
-        peak_deg = m["max_abs_correction_rad"][done] * DEG_PER_RAD
+        peak = m["max_abs_correction_rad"][done]
+        request = m["max_abs_request_rad"][done]
         entry: dict[str, Any] = {
             "scenario": scenario,
             "method": method,
@@ -96,9 +99,13 @@ def summarize_campaign(res: CampaignResult) -> dict[str, Any]:
                 m["correction_before_first_unsafe_rad"][done], DEG_PER_RAD
             ),
             "residual_correction_deg": _dist(m["residual_correction_rad"][done], DEG_PER_RAD),
-            "peak_command_deg": _dist(peak_deg / 1.0),
-            "authority_deg": authority_deg,
-            "peak_command_over_authority": int(np.count_nonzero(peak_deg > authority_deg)),
+            "peak_command_deg": _dist(peak, DEG_PER_RAD),
+            "peak_request_deg": _dist(request, DEG_PER_RAD),
+            "authority_deg": _dist(authority[done], DEG_PER_RAD),
+            # what went out beyond the vehicle's authority: must be none (a check)
+            "peak_command_over_authority": int(np.count_nonzero(peak > authority[done] + 1e-12)),
+            # vehicles whose law asked for more than the authority: the limits acted
+            "peak_request_over_authority": int(np.count_nonzero(request > authority[done])),
             "max_abs_y_cg_m": _dist(m["max_abs_y_cg_m"][done]),
         }
         if n:
@@ -155,7 +162,7 @@ def format_report(rep: dict[str, Any]) -> str:
     lines.append(
         f"{'scenario':<12} {'method':<9} {'runs':>6} {'departed':>8} {'rate':>8} "
         f"{'95% upper':>9}  {'cbfu p99 deg':>12} {'resid p99 deg':>13} "
-        f"{'peak cmd max deg':>16} {'> authority':>11}"
+        f"{'peak cmd max deg':>16} {'asked > authority':>17}"
     )
     for r in rep["runs"]:
         n = r["vehicles"]
@@ -168,12 +175,13 @@ def format_report(rep: dict[str, Any]) -> str:
             f"{r['correction_before_first_unsafe_deg']['p99']:>12.4f} "
             f"{r['residual_correction_deg']['p99']:>13.4f} "
             f"{r['peak_command_deg']['p100']:>16.3f} "
-            f"{r['peak_command_over_authority']:>5} of {n:<5}"
+            f"{r['peak_request_over_authority']:>11} of {n:<5}"
         )
     lines.append(
         "(rate: departures / runs; 95% upper: one-sided exact Clopper-Pearson bound; cbfu: "
-        "|delta_C| before the driver's path first became unsafe; authority "
-        f"{rep['runs'][0]['authority_deg']:.1f} deg)"
+        "|delta_C| before the driver's path first became unsafe; asked > authority: vehicles "
+        "whose law asked for more than its speed's authority, 1.13-2.69 deg, which the gateway "
+        "let out limited)"
     )
     for r in rep["runs"]:
         w = r.get("worst")
