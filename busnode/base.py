@@ -9,6 +9,7 @@ handling and its loops, and calls :meth:`CanNode.send` and :meth:`CanNode.drain`
 
 from __future__ import annotations
 
+import sys
 from collections.abc import Callable, Iterable, Mapping
 from typing import Any, Final, Literal
 
@@ -20,6 +21,7 @@ __all__ = [
     "RECV_LOST_ERRORS",
     "CanNode",
     "ClockMode",
+    "bus_lost_errors",
     "describe_bus_error",
 ]
 
@@ -30,21 +32,22 @@ ClockMode = Literal["wall", "sync"]
 MAX_DRAIN: Final = 1000
 
 
-def _bus_lost_errors() -> tuple[type[BaseException], ...]:
-    """What a bus raises when it is gone: OSError (BrokenPipeError from a remote bus whose hub
-    died, ENETDOWN on SocketCAN) and python-can-remote's WebsocketClosed, a plain Exception."""
+def bus_lost_errors() -> tuple[type[BaseException], ...]:
+    """What ``bus.send`` raises when the bus is gone: OSError (BrokenPipeError from a remote bus
+    whose hub died, ENETDOWN on SocketCAN), and python-can-remote's WebsocketClosed, a plain
+    Exception, once python-can-remote is loaded. It is not imported here: it costs ~45 ms of
+    start-up (much more under the HIL tier's emulation), and a remote bus, the only kind that
+    raises it, has loaded it by the time it is open."""
     errors: list[type[BaseException]] = [OSError]
-    try:
-        from can_remote.websocket import WebsocketClosed
-    except ImportError:  # pragma: no cover - python-can-remote is a dependency
-        pass
-    else:
-        errors.append(WebsocketClosed)
+    websocket = sys.modules.get("can_remote.websocket")
+    closed = getattr(websocket, "WebsocketClosed", None)
+    if isinstance(closed, type) and issubclass(closed, BaseException):
+        errors.append(closed)
     return tuple(errors)
 
 
-#: exceptions that mean "the bus is gone" from ``send``
-BUS_LOST_ERRORS: Final[tuple[type[BaseException], ...]] = _bus_lost_errors()
+#: what a bus raises when it is gone, from ``send`` (as known at import: see the nodes' own)
+BUS_LOST_ERRORS: Final[tuple[type[BaseException], ...]] = bus_lost_errors()
 #: ... and from ``recv``, which also raises :class:`can.CanError` when the bus goes away
 RECV_LOST_ERRORS: Final[tuple[type[BaseException], ...]] = (*BUS_LOST_ERRORS, can.CanError)
 
@@ -77,6 +80,13 @@ class CanNode:
         self.send_errors = 0
         #: why the bus was lost (one line), or None while it works
         self.bus_lost: str | None = None
+        #: what this bus raises when it is gone, from ``send``, and from ``recv`` (the bus is
+        #: open now: python-can-remote is loaded if it is a remote bus)
+        self.send_lost_errors: tuple[type[BaseException], ...] = bus_lost_errors()
+        self.recv_lost_errors: tuple[type[BaseException], ...] = (
+            *self.send_lost_errors,
+            can.CanError,
+        )
 
     def need_bus(self) -> can.BusABC:
         """The bus; a node without one can only be fed frames."""
@@ -93,7 +103,7 @@ class CanNode:
         for msg in frames:
             try:
                 bus.send(msg)
-            except BUS_LOST_ERRORS as exc:
+            except self.send_lost_errors as exc:
                 self.bus_lost = describe_bus_error(exc)
                 return
             except can.CanError:
@@ -105,7 +115,7 @@ class CanNode:
     def drain(self, handle: Callable[[can.Message], Any], limit: int = MAX_DRAIN) -> int:
         """Hand every queued frame (at most ``limit``) to ``handle``; return how many.
 
-        A lost bus raises one of :data:`RECV_LOST_ERRORS`; the node's loop catches it with
+        A lost bus raises one of :attr:`recv_lost_errors`; the node's loop catches it with
         :meth:`lost`.
         """
         bus = self.need_bus()

@@ -42,7 +42,7 @@ from typing import Any, Final
 
 import can
 
-from busnode.base import RECV_LOST_ERRORS, CanNode, ClockMode
+from busnode.base import CanNode, ClockMode
 from dbc.codec import (
     Codec,
     Decoded,
@@ -293,7 +293,7 @@ class GatewayNode(CanNode):
                     return
                 keeper.wait()
                 self.overruns = keeper.overruns
-        except RECV_LOST_ERRORS as exc:
+        except self.recv_lost_errors as exc:
             self.lost(exc)
         finally:
             self._finish(now_s)
@@ -328,7 +328,7 @@ class GatewayNode(CanNode):
                 end_s = (k + 1) * self.period_s
                 if self.duration_s is not None and end_s >= self.duration_s - _TIME_EPS_S:
                     break
-        except RECV_LOST_ERRORS as exc:
+        except self.recv_lost_errors as exc:
             self.lost(exc)
         finally:
             self._finish(now_s)

@@ -61,6 +61,8 @@ def test_a_node_imports_no_scipy_control_or_matplotlib(argv: tuple[str, ...]) ->
     names = imported_modules(*argv)
     assert "can" in names and "numpy" in names  # it did get as far as the node
     assert not names & FORBIDDEN, f"the node path imports {sorted(names & FORBIDDEN)}"
+    # python-can-remote is for remote buses only (~45 ms of start-up, far more in the HIL VM)
+    assert "can_remote" not in names
 
 
 @pytest.mark.parametrize("argv", [("--help",), ("report", "--help"), ("bench", "--help")])

@@ -42,7 +42,7 @@ from typing import Any, Final
 
 import can
 
-from busnode.base import RECV_LOST_ERRORS, CanNode, ClockMode
+from busnode.base import CanNode, ClockMode
 from dbc.codec import (
     CameraLane,
     Codec,
@@ -228,7 +228,7 @@ class VehicleNode(CanNode):
                 self.run_sync(stop)
             else:
                 self.run_wall(stop)
-        except RECV_LOST_ERRORS as exc:
+        except self.recv_lost_errors as exc:
             self.lost(exc)
 
     def run_sync(self, stop: threading.Event) -> None:
