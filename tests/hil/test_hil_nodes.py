@@ -210,8 +210,11 @@ def run_nodes(
     """
     started = time.monotonic()
     folder = hil_out / "runs" / name
+    folder.mkdir(parents=True, exist_ok=True)
+    # a fresh car meets a fresh gateway: a freshness file left by an earlier tier run in the
+    # same out/ would make this gateway resume far ahead of what the new car accepts
+    (folder / FRESHNESS).unlink(missing_ok=True)
     if freshness_seed is not None:  # as if the gateway had run before: resume from there
-        folder.mkdir(parents=True, exist_ok=True)
         (folder / FRESHNESS).write_text(f"{freshness_seed}\n")
     dump = Candump(channel, hil_out / "candump" / f"{name}.log", ("-r", str(CANDUMP_RCVBUF)))
     try:
