@@ -13,11 +13,18 @@ real time). Every reception goes through that message's :class:`dbc.e2e.E2ERecei
   value out of its physical range, a y_la jump the car cannot make, a camera quality below
   what the DDE needs, a camera look-ahead other than the designed ``x_la``) is not latched
   either, and makes the input unusable until a plausible frame comes; GatewayStatus shows it
-  (``GWS_FltImplausible``). A speed outside the certified 15..35 m/s is latched (it is a true
-  speed) but makes the input unusable for the law (``GWS_FltSpeedNotCertified``).
+  (``GWS_FltImplausible``). A speed outside the certified 15..35 m/s is latched and usable (it
+  is a true speed: the limits and the fade need it); the mode machine goes PASSIVE on it, and
+  GatewayStatus shows ``GWS_FltSpeedNotCertified``.
 
-Missing or bad data is *state*, never an exception: :meth:`GatewayInputs.fresh` and
-:meth:`GatewayInputs.faults` say what is usable now. An input is fresh while the age of its
+Every reception's E2E status also feeds that message's AUTOSAR E2E state machine
+(:class:`dbc.e2e_state.E2EStateMachine`), once per reception, and :meth:`GatewayInputs.tick`
+adds a NONEWDATA for each of its cycles in which nothing came (a frame half a cycle late).
+:meth:`GatewayInputs.statuses` sums each input up for the mode machine (:mod:`gateway.modes`):
+VALID (state machine VALID, plausible, fresh), IMPLAUSIBLE, or MISSING.
+
+Missing or bad data is *state*, never an exception: :meth:`GatewayInputs.statuses`,
+:meth:`GatewayInputs.fresh` and :meth:`GatewayInputs.faults` say what is usable now. An input is fresh while the age of its
 latched value is at most ``timeout_cycles`` of its DBC cycle times (:data:`TIMEOUT_CYCLES` = 3
 by default: 30 ms for SteeringAngle, VehicleSpeed 60 ms, CameraLane 120 ms, ActuatorStatus
 30 ms). Three cycles tolerate two lost or late frames in a row (a common choice for AUTOSAR
