@@ -61,6 +61,8 @@ class LogStats:
     e2e_errors: Counter[int] = field(default_factory=Counter)
     unknown_ids: Counter[int] = field(default_factory=Counter)
     max_overrun_count: int = 0
+    #: the gateway's mode changes as GatewayStatus showed them: (time [s], mode, reason)
+    modes: list[tuple[float, str, str]] = field(default_factory=list)
 
     def by_name(self, codec: Codec) -> dict[str, int]:
         out: dict[str, int] = {}
@@ -92,9 +94,7 @@ def decode_log(
 
     receiver = SecOCReceiver(Authenticator(key)) if key is not None else None
     stats = LogStats()
-    latest: dict[str, float] = {
-        k: math.nan for k in ("dd", "yla", "est", "ycg", "true", "speed")
-    }
+    latest: dict[str, float] = {k: math.nan for k in ("dd", "yla", "est", "ycg", "true", "speed")}
     rows: list[tuple[float, ...]] = []
     t0 = frames[0].timestamp if frames else 0.0
     pairing = AnswerPairing()  # lock step: which correction answers which SimSync
@@ -120,6 +120,9 @@ def decode_log(
         elif isinstance(f, GatewayStatus):
             latest["est"] = f.y_la_desired_est_m
             last_mode_off = f.mode == GatewayMode.OFF
+            if not stats.modes or stats.modes[-1][1:] != (f.mode.name, f.reason.name):
+                at = (pairing.cycle or 0) * dt_s if pairing.synced else msg.timestamp - t0
+                stats.modes.append((at, f.mode.name, f.reason.name))
             stats.max_overrun_count = max(stats.max_overrun_count, f.overrun_count)
         elif isinstance(f, SimTruth):
             truth_span[0] = min(truth_span[0], msg.timestamp)
@@ -185,6 +188,7 @@ def log_summary(
         e2e_errors={f"0x{k:03X}": v for k, v in stats.e2e_errors.items()},
         unknown_ids={f"0x{k:03X}": v for k, v in stats.unknown_ids.items()},
         overruns=stats.max_overrun_count,
+        gateway_modes=[{"t_s": t, "mode": m, "reason": r} for t, m, r in stats.modes],
         duration_s=float(trace.t_s[-1] - trace.t_s[0]) if trace.t_s.size else 0.0,
     )
     return trace, summary

@@ -74,3 +74,29 @@ def test_bad_crc_frames_are_counted_not_used() -> None:
 def test_a_log_without_corrections_is_a_usage_error() -> None:
     with pytest.raises(LogError, match="no GatewayCorrection"):
         decode_log([frame(SimSync(0), Counter(), 0.0)], CODEC)
+
+
+def test_the_gateway_modes_are_read_from_its_status_frames() -> None:
+    """Each change of (mode, reason) once, at the time of the cycle it came with."""
+    from dbc.codec import ModeReason
+
+    cs, cc, cg = Counter(), Counter(), Counter()
+    seen = [
+        (GatewayMode.INIT, ModeReason.STARTING),
+        (GatewayMode.INIT, ModeReason.STARTING),
+        (GatewayMode.STANDBY, ModeReason.ARMING),
+        (GatewayMode.ACTIVE, ModeReason.NONE),
+        (GatewayMode.DEGRADED, ModeReason.CAMERA_MISSING),
+    ]
+    frames = []
+    for k, (mode, reason) in enumerate(seen):
+        frames.append(frame(SimSync(10 * k), cs, k))
+        frames.append(frame(GatewayCorrection(0.0, False), cc, k + 0.1))
+        frames.append(frame(GatewayStatus(mode, Faults.NONE, 0, 0.0, reason), cg, k + 0.2))
+    _, stats = decode_log(frames, CODEC)
+    assert stats.modes == [
+        (0.0, "INIT", "STARTING"),
+        (0.2, "STANDBY", "ARMING"),
+        (0.3, "ACTIVE", "NONE"),
+        (0.4, "DEGRADED", "CAMERA_MISSING"),
+    ]

@@ -40,6 +40,15 @@ def format_log_summary(s: dict[str, Any]) -> str:
         f"{s['frames']} frames over {s['duration_s']:.2f} s; E2E errors: "
         f"{sum(s['e2e_errors'].values())}; gateway overruns: {s['overruns']}",
     ]
+    modes = s.get("gateway_modes") or []
+    if modes:
+        quiet = ("NONE", "DISABLED")
+        shown = " > ".join(
+            m["mode"] + ("" if m["reason"] in quiet else f" ({m['reason']})") + f" {m['t_s']:.2f} s"
+            for m in modes[:12]
+        )
+        more = f" ... ({len(modes) - 12} more)" if len(modes) > 12 else ""
+        lines.append(f"gateway modes (GatewayStatus, 10 Hz): {shown}{more}")
     lines += [f"  {name:<24} {n:>7}" for name, n in s["frames_per_id"].items()]
     return "\n".join(lines)
 
