@@ -8,8 +8,9 @@ their tests all run the same code:
    :meth:`GatewayInputs.statuses` summarises each input for the mode machine (VALID, MISSING,
    IMPLAUSIBLE);
 2. the control law (:class:`gateway.control_law.ControlLaw`) runs on the latched values, but
-   only while the mode machine is ACTIVE: its request is used nowhere else, and the law is
-   reset on every entry into ACTIVE, so running it in other modes would only spend time;
+   only while the mode machine is ACTIVE and every input is VALID: its request is used nowhere
+   else, and the law is reset on every entry into ACTIVE, so running it in other modes would
+   only spend time;
 3. the mode machine (:mod:`gateway.modes`) decides the mode, the reason and the output: the
    request through the authority and rate limits of :mod:`gateway.limits` in ACTIVE, a fade to
    zero at the rate limit everywhere else;
@@ -102,13 +103,17 @@ class GatewayEcu:
         speed, actuator = inputs.speed, inputs.actuator
         request = 0.0
         law_ran = False
+        valid = InputStatus.VALID
         if (
             self.machine.state.mode is GatewayMode.ACTIVE
+            and camera_status is valid
+            and speed_status is valid
+            and steering_status is valid
+            and actuator_status is valid
             and camera is not None
             and steering is not None
             and speed is not None
             and actuator is not None
-            and inputs.all_fresh(now_s)
         ):
             request = float(
                 self.law.step(

@@ -115,7 +115,7 @@ class ModeConfig:
 DEFAULT_MODE_CONFIG: Final = ModeConfig()
 
 
-@dataclass(frozen=True, slots=True)
+@dataclass(slots=True)  # made every cycle: not frozen (frozen costs ~1 us per object here)
 class ModeInputs:
     """What the mode machine is told each cycle."""
 
@@ -140,7 +140,7 @@ class ModeState:
     output_rad: float = 0.0  #: the correction sent last cycle
 
 
-@dataclass(frozen=True, slots=True)
+@dataclass(slots=True)  # made every cycle: not frozen, as ModeInputs
 class ModeOutput:
     """What one cycle decides."""
 
@@ -167,7 +167,7 @@ _INPUT_REASON: Final[dict[tuple[str, InputStatus], Reason]] = {
 }
 
 
-@dataclass(frozen=True, slots=True)
+@dataclass(slots=True)  # internal, made every cycle: not frozen (that costs ~1 us)
 class _Cycle:
     """The facts of one cycle the guards look at."""
 
@@ -302,6 +302,14 @@ if __doc__ is not None:
 
 
 def _first_input_reason(inputs: ModeInputs) -> Reason | None:
+    valid = InputStatus.VALID
+    if (
+        inputs.camera is valid
+        and inputs.speed is valid
+        and inputs.steering is valid
+        and inputs.actuator is valid
+    ):
+        return None  # the common case, without the loop
     for name in _INPUT_ORDER:
         status: InputStatus = getattr(inputs, name)
         if status is not InputStatus.VALID:
@@ -333,10 +341,14 @@ def _cycle(state: ModeState, inputs: ModeInputs, config: ModeConfig) -> _Cycle:
     )
 
 
+#: :data:`TRANSITIONS` as (sources, guard function), for the per-cycle search
+_COMPILED: Final = tuple((t.sources, _GUARDS[t.guard]) for t in TRANSITIONS)
+
+
 def _select(cycle: _Cycle) -> int:
     mode = cycle.state.mode
-    for index, transition in enumerate(TRANSITIONS):
-        if mode in transition.sources and transition.guard.holds(cycle):
+    for index, (sources, holds) in enumerate(_COMPILED):
+        if mode in sources and holds(cycle):
             return index
     raise AssertionError(f"no transition for {mode.name}")  # pragma: no cover
 
