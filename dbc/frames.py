@@ -37,7 +37,7 @@ class ModeReason(IntEnum):
 
     NONE = 0  #: ACTIVE, everything in order
     DISABLED = 1
-    STARTING = 2  #: INIT: waiting for the inputs' E2E state machines and first frames
+    STARTING = 2  #: the cycle that enters INIT (then INIT names the input it still waits for)
     ARMING = 3  #: STANDBY: counting consecutive valid cycles, or waiting for the fade
     CAMERA_MISSING = 4
     CAMERA_IMPLAUSIBLE = 5

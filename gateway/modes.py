@@ -252,7 +252,7 @@ TRANSITIONS: Final[tuple[Transition, ...]] = (
     _row("ACTIVE", G.LAW_NOT_FINITE, M.FAULT, R.LAW_NOT_FINITE),
     _row("INIT", G.INPUTS_VALID, M.STANDBY, R.ARMING),
     _row("INIT", G.INIT_TIMED_OUT, M.FAULT, R.INIT_TIMEOUT),
-    _row("INIT", G.ALWAYS, None, R.STARTING),
+    _row("INIT", G.ALWAYS, None, INPUT_REASON),  # which input it still waits for
     _row("ACTIVE", G.INPUT_NOT_VALID, M.DEGRADED, INPUT_REASON),
     _row("ACTIVE", G.NOT_CERTIFIED, M.PASSIVE, R.SPEED_NOT_CERTIFIED),
     _row("ACTIVE", G.ALWAYS, None, R.NONE),

@@ -110,7 +110,7 @@ ROW_CASES: list[tuple[int, ModeState, ModeInputs, Mode, Reason]] = [
         Mode.FAULT,
         Reason.INIT_TIMEOUT,
     ),
-    (9, state(Mode.INIT), replace(GOOD, camera=MISSING), Mode.INIT, Reason.STARTING),
+    (9, state(Mode.INIT), replace(GOOD, camera=MISSING), Mode.INIT, Reason.CAMERA_MISSING),
     (10, state(Mode.ACTIVE), replace(GOOD, camera=MISSING), Mode.DEGRADED, Reason.CAMERA_MISSING),
     (
         10,
