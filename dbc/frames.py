@@ -8,7 +8,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 from enum import IntEnum, IntFlag
-from typing import TypeAlias
+from typing import Final, TypeAlias
 
 
 class ActuatorState(IntEnum):
@@ -114,6 +114,11 @@ class GatewayCorrection:
     #: lock step: the SimSync cycle (mod 256) this answers, so a late answer is never taken
     #: for the next cycle's. Protocol bookkeeping, not part of the command: not compared.
     sync_cycle: int = field(default=0, compare=False)
+
+
+#: what an authentic correction with ``GWC_Active = 0`` asks of the actuator: no correction, to
+#: be reached at the actuator's own rate (the gateway releases the wheel; not a timeout)
+RELEASE_RAD: Final = 0.0
 
 
 @dataclass(frozen=True, slots=True)

@@ -30,7 +30,14 @@ import numpy as np
 from numpy.typing import NDArray
 
 from dbc.e2e_state import DEFAULT_SM_CONFIG
-from dbc.frames import ActuatorStatus, CameraLane, Frame, SteeringAngle, VehicleSpeed
+from dbc.frames import (
+    RELEASE_RAD,
+    ActuatorStatus,
+    CameraLane,
+    Frame,
+    SteeringAngle,
+    VehicleSpeed,
+)
 from gateway.control_law import ControlLaw, LawConfig, Method
 from gateway.controller import ControllerBank, load_bank
 from gateway.modes import (
@@ -231,7 +238,8 @@ def simulate_batch(
                     ("mode", machine.mode), ("request", request), ("active", active),
                 ):  # fmt: skip
                     rows[name][k] = v
-            cars.advance(out.copy(), active)
+            # GWC_Active = 0 releases the wheel: a command of zero (vehicle_sim.node)
+            cars.advance(np.where(active, out, RELEASE_RAD))
         cars.end_block()
         # summarize()'s reductions over the block's rows, per vehicle
         t = t_all[k0 : k0 + K]

@@ -23,6 +23,7 @@ import numpy as np
 
 from dbc.codec import Codec, Decoded, GatewayCorrection
 from dbc.e2e import Counter
+from dbc.frames import RELEASE_RAD
 from gateway.control_law import ControlLaw, LawConfig, Method
 from gateway.controller import ControllerBank, load_bank
 from gateway.ecu import GatewayEcu
@@ -166,7 +167,8 @@ def simulate(
             request=out.request_rad,
             active=float(out.active),
         )
-        sim.advance(delta_c if out.active else None)
+        # the actuator as the vehicle node drives it: GWC_Active = 0 releases (commands zero)
+        sim.advance(delta_c if out.active else RELEASE_RAD)
     trace = rec.trace()
     summary = summarize(trace, y_L_m, road_border_m, max_abs_y_cg_m=sim.max_abs_y_cg_m)
     summary.update(

@@ -303,8 +303,10 @@ def check_lockstep_complete(run: BusRun, steps: int) -> None:
     assert run.gateway["cycles"] == steps
     assert run.gateway["sent"]["GatewayCorrection"] == steps + 1  # + the zero on shutdown
     assert run.correction_rad.size == steps and run.y_cg_m.size == steps
-    # each cycle a command, or (GWC_Active 0, while the gateway arms) an answer without one
-    assert run.vehicle["commands_applied"] + run.vehicle["inactive_corrections"] == steps
+    # each cycle a command: an angle, or (GWC_Active 0, while the gateway arms) a release
+    assert run.vehicle["commands_applied"] == steps and run.vehicle["commands_missing"] == 0
+    modes = run.gateway["mode_cycles"]
+    assert run.vehicle["inactive_corrections"] == modes["INIT"] + modes["STANDBY"] > 0
     last = [Codec.default().decode(msg) for msg in run.tail]
     frames = [d.frame for d in last if d is not None]
     assert GatewayCorrection(0.0, False) in frames

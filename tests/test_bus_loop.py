@@ -159,12 +159,9 @@ def test_two_processes_in_lock_step_through_the_hub(tmp_path: Path) -> None:
     assert v["sent"]["SimSync"] == 300 and v["cycles"] == 300
     assert g["cycles"] == v["sent"]["SimSync"]  # one cycle, one correction per sync ...
     assert g["sent"]["GatewayCorrection"] == v["sent"]["SimSync"] + 1  # ... + the last zero
-    assert v["sync_timeouts"] == 0
-    # each cycle a command, or an answer without one (GWC_Active 0) while the gateway arms
-    assert v["commands_applied"] + v["commands_missing"] == 300
-    assert v["commands_missing"] == v["inactive_corrections"] == g["mode_cycles"]["INIT"] + g[
-        "mode_cycles"
-    ]["STANDBY"]
+    assert v["sync_timeouts"] == 0 and v["commands_applied"] == 300
+    # the arming cycles' answers release the wheel (GWC_Active 0)
+    assert v["inactive_corrections"] == g["mode_cycles"]["INIT"] + g["mode_cycles"]["STANDBY"]
     assert g["received"]["SimSync"] == 300 and g["mode_cycles"]["DEGRADED"] == 0
     assert g["e2e"]["SteeringAngle"]["ok"] == 300
 

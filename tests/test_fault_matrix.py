@@ -10,8 +10,9 @@ and whether the car stayed on the road. The expectations follow from the gateway
 input takes ACTIVE to DEGRADED and the correction fades to zero at the rate limit (never a
 jump); when the input is back the gateway re-arms through STANDBY (20 valid cycles) to ACTIVE;
 a speed outside 15..35 m/s is PASSIVE; every output stays within the speed-scheduled authority
-and rate. The actuator reports TIMEOUT_ZERO once the gateway, faded to zero, stops commanding
-(``GWC_Active`` = 0), 50 ms later. SecOC drops spoofs and replays.
+and rate. The actuator follows the fade and is IDLE once the gateway releases the wheel
+(``GWC_Active`` = 0); only a gateway gone silent makes it time out (TIMEOUT_ZERO, 50 ms after
+the last command). SecOC drops spoofs and replays.
 
 The row marked HAZARD is a known gap (nothing detects a frozen camera); it states what happens.
 
@@ -54,8 +55,6 @@ DT = GATEWAY_PERIOD_S
 MAX_DEG = math.degrees(max_angle_rad(25.0)) + 0.0025
 #: the rate limit at 25 m/s, plus one LSB (0.005 deg) per period of wire rounding [deg/s]
 MAX_RATE_DEG_S = math.degrees(max_rate_rad_s(25.0)) + 0.005 / GATEWAY_PERIOD_S
-#: the longest fade: from the authority to zero at the rate limit [s]
-FADE_S = max_angle_rad(25.0) / max_rate_rad_s(25.0)
 #: the actuator's command timeout, and one more cycle for ActuatorStatus to report it [s]
 ACTUATOR_ZERO_S = 0.05 + 2 * DT
 
@@ -96,14 +95,12 @@ class Expect:
 
 #: fade out, re-arm when the input is back, correct again
 DEGRADE = ("ACTIVE", "DEGRADED", "STANDBY", "ACTIVE")
-#: the actuator follows the fade, times out once the gateway stops commanding, is IDLE (exactly
-#: 0.0) while the gateway re-arms, then follows it again
+#: the actuator follows the fade, is IDLE (exactly 0.0) once the gateway has released the wheel
+#: (GWC_Active 0) and while it re-arms, then follows it again: never a timeout
+FADED = ("ACTIVE", "IDLE", "ACTIVE")
+#: a gateway gone silent: the actuator times out to zero on its own, IDLE while the restarted
+#: gateway arms, then follows it
 ZERO = ("ACTIVE", "TIMEOUT_ZERO", "IDLE", "ACTIVE")
-
-
-def faded_after(reaction_s: float) -> float:
-    """When the actuator reports TIMEOUT_ZERO at the latest: reaction, fade, timeout [s]."""
-    return reaction_s + FADE_S + ACTUATOR_ZERO_S
 
 
 STEADY = ("ACTIVE",)
@@ -112,37 +109,35 @@ W = "@1.5-2.0"  # the window of most rows
 
 MATRIX: tuple[Expect, ...] = (
     Expect(f"camera-dropout{W}", DEGRADE, frozenset({"CAMERA_TIMEOUT"}),
-           stale_after(CameraLane), ZERO, faded_after(stale_after(CameraLane)), True),
+           stale_after(CameraLane), FADED, None, True),
     # HAZARD: a frozen camera is not detected (its frames stay fresh and plausible; when it
     # comes back, the true y_la is within the jump bound of gateway.plausibility)
     Expect(f"camera-frozen{W}", STEADY, NONE, None, STEADY, None, True),
     Expect(f"camera-quality{W}:q=0", DEGRADE, frozenset({"CAMERA_TIMEOUT"}),
-           refused_after(CameraLane), ZERO, faded_after(refused_after(CameraLane)), True),
+           refused_after(CameraLane), FADED, None, True),
     Expect(f"crc-burst{W}:id=SteeringAngle", DEGRADE,
-           frozenset({"STEERING_TIMEOUT", "E2E_ERROR"}), stale_after(SteeringAngle), ZERO,
-           faded_after(stale_after(SteeringAngle)), True),
+           frozenset({"STEERING_TIMEOUT", "E2E_ERROR"}), stale_after(SteeringAngle), FADED, None,
+           True),
     # one frame refused at the jump (and one at the jump back); the latched speed carries on,
     # and the E2E state machine tolerates it (at most one error in its window of five)
     Expect(f"counter-jump{W}:id=VehicleSpeed,by=5", STEADY, frozenset({"E2E_ERROR"}),
            STATUS_S, STEADY, None, True, same_as_baseline=True),
     # a lane 30 m away is a jump no car makes in 40 ms: refused by plausibility
     Expect(f"out-of-range{W}:id=CameraLane,value=30", DEGRADE,
-           frozenset({"CAMERA_TIMEOUT", "IMPLAUSIBLE"}), refused_after(CameraLane), ZERO,
-           faded_after(refused_after(CameraLane)), True),
+           frozenset({"CAMERA_TIMEOUT", "IMPLAUSIBLE"}), refused_after(CameraLane), FADED, None,
+           True),
     # a true speed outside the certified 15..35 m/s: PASSIVE, faded out, back when it returns
     Expect(f"out-of-range{W}:id=VehicleSpeed,value=40", ("ACTIVE", "PASSIVE", "STANDBY", "ACTIVE"),
-           frozenset({"SPEED_NOT_CERTIFIED"}), refused_after(VehicleSpeed),
-           ("ACTIVE", "IDLE", "TIMEOUT_ZERO", "IDLE", "ACTIVE"),
-           faded_after(refused_after(VehicleSpeed)), True),
+           frozenset({"SPEED_NOT_CERTIFIED"}), refused_after(VehicleSpeed), FADED, None, True),
     # the "not available" pattern (-32.768 m) is out of any lane's range: refused
     Expect(f"nan{W}:id=CameraLane", DEGRADE, frozenset({"CAMERA_TIMEOUT", "IMPLAUSIBLE"}),
-           refused_after(CameraLane), ZERO, faded_after(refused_after(CameraLane)), True),
+           refused_after(CameraLane), FADED, None, True),
     Expect(f"steering-loss{W}", DEGRADE, frozenset({"STEERING_TIMEOUT"}),
-           stale_after(SteeringAngle), ZERO, faded_after(stale_after(SteeringAngle)), True),
+           stale_after(SteeringAngle), FADED, None, True),
     # the speed unknown: the fade runs at the strictest rate; it ends within the window, and
     # the gateway keeps commanding zero (GWC_Active) until DEGRADED gives way to STANDBY
     Expect(f"speed-loss{W}", DEGRADE, frozenset({"SPEED_TIMEOUT"}), stale_after(VehicleSpeed),
-           ("ACTIVE", "IDLE", "ACTIVE"), None, True),
+           FADED, None, True),
     # the gateway's receive filter keeps a flood out of its input path
     Expect(f"flood{W}:id=0x000,n=20", STEADY, NONE, None, STEADY, None, True,
            same_as_baseline=True),

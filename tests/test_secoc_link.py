@@ -134,14 +134,13 @@ def test_forged_and_replayed_corrections_are_never_applied() -> None:
         if (d := CODEC.decode(m)) is not None and isinstance(d.frame, ActuatorStatus)
     ]
     assert len(applied) == 300 and set(applied) == {0.0}  # not one cycle with a forged angle
-    # every cycle answered: a command once ACTIVE, "no command" (GWC_Active 0) while arming
-    assert stats["commands_applied"] + stats["inactive_corrections"] == 300
-    assert stats["sync_timeouts"] == 0
+    # every cycle answered: an angle once ACTIVE, a release (GWC_Active 0) while arming
+    assert stats["commands_applied"] == 300 and stats["sync_timeouts"] == 0
     # the safe driver gets exactly zero: no forged 3 deg ever reached the wheel
     assert vehicle.sim.actuator.output.delta_applied_rad == 0.0
     modes = gateway.stats()["mode_cycles"]
     assert stats["inactive_corrections"] == modes["INIT"] + modes["STANDBY"] > 0  # arming
-    assert modes["ACTIVE"] == stats["commands_applied"]
+    assert modes["ACTIVE"] + stats["inactive_corrections"] == stats["commands_applied"]
 
 
 def test_replay_recomputes_the_macs_from_any_starting_freshness(tmp_path: Path) -> None:

@@ -290,7 +290,8 @@ def test_on_frame_accepts_only_e2e_good_active_corrections(
         (ok, (False, None)),  # the same frame again: a replay, dropped by SecOC
         (signer.sign(plain), (False, None)),  # authentic, but a repeated counter: not an answer
         (genuine(CODEC, GatewayCorrection(0.3 * RAD_PER_DEG, True), 5, signer), (True, None)),
-        (genuine(CODEC, GatewayCorrection(0.3 * RAD_PER_DEG, False), 6, signer), (True, None)),
+        # GWC_Active 0: an answer that releases the wheel (a command of zero)
+        (genuine(CODEC, GatewayCorrection(0.3 * RAD_PER_DEG, False), 6, signer), (True, 0.0)),
         (truncated(ok), (False, None)),  # wrong length: not an answer
     ]:
         assert node.on_frame(msg) == answer
@@ -328,8 +329,8 @@ def test_commands_stopping_time_the_actuator_out_to_zero(
 ) -> None:
     config = ActuatorConfig()
     stop_after = 20
-    answer = corrections(lambda k: (1.0 * RAD_PER_DEG, True) if k < stop_after else (0.0, False))
-    node, frames = run_sync(buses, answer, simulator(actuator=config), 0.6)
+    answer = corrections(lambda k: (1.0 * RAD_PER_DEG, True) if k < stop_after else None)
+    node, frames = run_sync(buses, answer, simulator(actuator=config), 0.6, sync_timeout_s=0.01)
     status = [f for f in frames if isinstance(f, ActuatorStatus)]  # one per cycle
     assert status[stop_after].state is ActuatorState.ACTIVE
     lsb_rad = 0.0005 * RAD_PER_DEG
@@ -344,8 +345,28 @@ def test_commands_stopping_time_the_actuator_out_to_zero(
         assert status[k].state is ActuatorState.TIMEOUT_ZERO, k
     for k in range(timed_out + ramp + 1, len(status)):
         assert status[k].delta_applied_rad == 0.0, k
+    assert node.commands_applied == stop_after and node.sync_timeouts == 60 - stop_after
+
+
+def test_an_inactive_correction_releases_the_wheel_without_a_timeout(
+    buses: tuple[can.BusABC, can.BusABC, can.BusABC],
+) -> None:
+    """GWC_Active = 0 (the gateway arming, or faded out) is a command to ramp to zero, at the
+    actuator's own rate: the actuator is ACTIVE while it ramps, then IDLE; never TIMEOUT_ZERO,
+    which means the commands stopped coming."""
+    config = ActuatorConfig()
+    stop_after = 20
+    answer = corrections(lambda k: (1.0 * RAD_PER_DEG, True) if k < stop_after else (0.0, False))
+    node, frames = run_sync(buses, answer, simulator(actuator=config), 0.6)
+    status = [f for f in frames if isinstance(f, ActuatorStatus)]
+    assert ActuatorState.TIMEOUT_ZERO not in {s.state for s in status}
+    ramp = math.ceil(1.0 * RAD_PER_DEG / (config.max_rate_rad_s * PERIOD_S))
+    released = stop_after + 1 + config.latency_periods + ramp + 1
+    assert all(
+        s.state is ActuatorState.IDLE and s.delta_applied_rad == 0.0 for s in status[released:]
+    )
     assert node.inactive_corrections == 60 - stop_after
-    assert node.commands_applied == stop_after and node.sync_timeouts == 0
+    assert node.commands_applied == 60 and node.commands_missing == 0
 
 
 def test_a_silent_gateway_is_a_sync_timeout_and_no_command(

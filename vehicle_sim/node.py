@@ -7,8 +7,10 @@ SimTruth (ground truth for test benches: ``sim.car.y_cg_m`` and the shadow plant
 every period; in lock-step mode a ``SimSync(cycle=k)`` goes last. Then it advances the
 simulator by one period with the command it got: ``sim.advance(cmd or None)``.
 
-A GatewayCorrection is used only if it passes its E2E check and says ``active``; anything else
-(bad CRC, wrong DLC, a repeated or jumped counter, ``active=False``) counts as no command, and
+A GatewayCorrection is used only if it passes its SecOC and E2E checks. One that says
+``active`` commands its angle; one that says ``active=False`` (the gateway arming, or faded out)
+releases the wheel: a command of zero, which the actuator ramps to at its own rate. Anything
+else (a bad MAC or CRC, a wrong DLC, a repeated or jumped counter) counts as no command, and
 the actuator's own timeout (:mod:`vehicle_sim.actuator`) zeroes the correction when commands
 stop: the car does not trust the gateway.
 
@@ -52,6 +54,7 @@ from dbc.codec import (
     SimSync,
 )
 from dbc.e2e import Counter, E2EReceiver, E2EStatus
+from dbc.frames import RELEASE_RAD
 from dbc.freshness import FreshnessFile
 from dbc.lockstep import answers
 from dbc.secoc import Authenticator, SecOCReceiver, VerifyStatus, load_key
@@ -216,8 +219,10 @@ class VehicleNode(CanNode):
             return False, None
         self.gateway_seen = True
         if not frame.active:
+            # GWC_Active = 0: the gateway releases the wheel, a command to ramp to zero (it
+            # is talking: not a timeout, which is for commands that stop coming)
             self.inactive_corrections += 1
-            return True, None
+            return True, RELEASE_RAD
         return True, frame.delta_correction_rad
 
     # ------------------------------------------------------------------ the loops

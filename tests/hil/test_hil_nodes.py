@@ -711,9 +711,8 @@ def test_spoofed_corrections_are_never_applied(injected_run: NodeRun) -> None:
     assert secoc["ok"] == e2e["ok"]  # every genuine correction was accepted
     assert vehicle["cycles"] == STEPS and vehicle["sync_timeouts"] == 0
     missing = vehicle["commands_missing"]
-    # none missing: the only cycles without a command are the arming ones (GWC_Active 0)
-    assert missing == vehicle["inactive_corrections"] < 50
-    assert vehicle["commands_applied"] + missing == STEPS
+    assert missing == 0 and vehicle["commands_applied"] == STEPS
+    assert 0 < vehicle["inactive_corrections"] < 50  # the arming cycles release the wheel
     assert vehicle["stale_corrections"] == 0
 
     got = series(run.node_frames(), STEPS)
@@ -896,10 +895,11 @@ def test_killed_gateway_actuator_zeroes_and_a_restarted_gateway_takes_over(
     Expected, from the log, in simulated time: the killed gateway sends nothing more (no last
     words); within the actuator timeout (50 ms) plus two cycles of its last correction, the
     ActuatorStatus frames show TIMEOUT_ZERO, and applied exactly 0.0 within that plus the
-    rate-limit ramp; they stay TIMEOUT_ZERO at 0.0 until the new gateway's first active
-    correction; then its corrections steer again: ActuatorStatus is ACTIVE (or IDLE) at most
-    two cycles later (one, if the vehicle's E2E check did not refuse the new gateway's first
-    frame for its alive counter starting again at 0), and never times out again; the car
+    rate-limit ramp; they stay TIMEOUT_ZERO at 0.0 until the new gateway's first correction
+    (it arms first, INIT and STANDBY, answering with GWC_Active = 0: a release, so the
+    actuator is IDLE at 0.0 at most two cycles later, one if the vehicle's E2E check did not
+    refuse the new gateway's first frame for its alive counter starting again at 0); then its
+    corrections steer again (ACTIVE), and it never times out again; the car
     stays on the road all along (so it ends on it); the correction was exactly 0.0 while the
     driver's path was safe; the vehicle runs all 1500 cycles; the new gateway stops with its
     last words; and both surviving nodes exit 0.
@@ -945,13 +945,15 @@ def test_killed_gateway_actuator_zeroes_and_a_restarted_gateway_takes_over(
 
     # ActuatorStatus(k) shows the step with cycle k-1's command; the new gateway's first
     # correction may be refused (WRONG_SEQUENCE: its alive counter starts again at 0, and the
-    # vehicle resynchronises on it), so the actuator may wait one more cycle
-    first_active = new_syncs[0] + next(i for i, c in enumerate(new.correction) if c.active)
-    gap = slice(first_timeout, first_active + 1)
+    # vehicle resynchronises on it), so the actuator may wait one more cycle. The new gateway
+    # answers while it arms with GWC_Active = 0, which releases the wheel: IDLE, not a timeout
+    first_new = new_syncs[0]
+    first_active = first_new + next(i for i, c in enumerate(new.correction) if c.active)
+    gap = slice(first_timeout, first_new + 1)
     assert all(s is ActuatorState.TIMEOUT_ZERO for s in states[gap]), states[gap]
     assert np.all(applied[first_zero : first_active + 1] == 0.0)
-    resumed = states[first_active + 2 :]
-    assert resumed[0] in (ActuatorState.ACTIVE, ActuatorState.IDLE), states[first_active:]
+    resumed = states[first_new + 2 :]
+    assert resumed[0] is ActuatorState.IDLE, states[first_new:]
     assert ActuatorState.TIMEOUT_ZERO not in resumed and ActuatorState.ACTIVE in resumed
     assert np.count_nonzero(new.correction_rad) > 100
 
