@@ -308,13 +308,18 @@ class GatewayNode(CanNode):
         now_s = 0.0
         try:
             while not stop.is_set():
-                if self.last_sync_cycle is None and clock.monotonic() >= next_hello_s:
-                    self.send([self.status_frame(0.0)])  # "here I am", until the first sync
-                    next_hello_s += hello_period_s
-                if self.bus_lost is not None:
-                    return
-                msg = bus.recv(timeout=self.recv_timeout_s)
+                timeout_s = self.recv_timeout_s
+                if self.last_sync_cycle is None:  # until the first sync: a hello when due
+                    timeout_s = min(timeout_s, max(0.0, next_hello_s - clock.monotonic()))
+                msg = bus.recv(timeout=timeout_s)
                 if msg is None:
+                    if self.last_sync_cycle is None and clock.monotonic() >= next_hello_s:
+                        # "here I am", and only when nothing is waiting: a hello never
+                        # follows a SimSync(0) that is already queued
+                        self.send([self.status_frame(0.0)])
+                        next_hello_s += hello_period_s
+                    if self.bus_lost is not None:
+                        return
                     continue
                 out = self.on_sync_stream(msg, pending)
                 if out is None:
