@@ -24,12 +24,13 @@ adds a NONEWDATA for each of its cycles in which nothing came (a frame half a cy
 VALID (state machine VALID, plausible, fresh), IMPLAUSIBLE, or MISSING.
 
 Missing or bad data is *state*, never an exception: :meth:`GatewayInputs.statuses`,
-:meth:`GatewayInputs.fresh` and :meth:`GatewayInputs.faults` say what is usable now. An input is fresh while the age of its
-latched value is at most ``timeout_cycles`` of its DBC cycle times (:data:`TIMEOUT_CYCLES` = 3
-by default: 30 ms for SteeringAngle, VehicleSpeed 60 ms, CameraLane 120 ms, ActuatorStatus
-30 ms). Three cycles tolerate two lost or late frames in a row (a common choice for AUTOSAR
-timeout monitoring) while a dead sensor is still noticed within a few gateway periods. In
-lock-step mode every fresh frame has age 0 (CameraLane up to 30 ms, VehicleSpeed 10 ms).
+:meth:`GatewayInputs.fresh` and :meth:`GatewayInputs.faults` say what is usable now. An input
+is fresh while the age of its latched value is at most ``timeout_cycles`` of its DBC cycle
+times (:data:`TIMEOUT_CYCLES` = 3 by default: 30 ms for SteeringAngle, VehicleSpeed 60 ms,
+CameraLane 120 ms, ActuatorStatus 30 ms). Three cycles tolerate two lost or late frames in a
+row (a common choice for AUTOSAR timeout monitoring) while a dead sensor is still noticed
+within a few gateway periods. In lock-step mode every fresh frame has age 0 (CameraLane up to
+30 ms, VehicleSpeed 10 ms).
 
 Pure logic: no bus, no clock. The node passes the time in (:meth:`GatewayInputs.update`).
 """
