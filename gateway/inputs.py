@@ -351,10 +351,6 @@ class GatewayInputs:
         """Whether each input is usable at ``now_s``: valid, and no older than its timeout."""
         return {t: s.fresh(now_s) for t, s in self.states.items()}
 
-    def all_fresh(self, now_s: float) -> bool:
-        """Whether every required input is usable at ``now_s`` (the law may run)."""
-        return all(s.fresh(now_s) for s in self.states.values())
-
     def fault_bits(self, now_s: float) -> int:
         """:meth:`faults` as a plain int (cheap: no IntFlag arithmetic)."""
         bits = 0

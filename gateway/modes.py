@@ -195,9 +195,6 @@ class Guard(Enum):
     DEGRADED_TIMED_OUT = "degraded_timeout_cycles in DEGRADED"
     ALWAYS = "otherwise"
 
-    def holds(self, c: _Cycle) -> bool:
-        return _GUARDS[self](c)
-
 
 _GUARDS: Final[dict[Guard, Callable[[_Cycle], bool]]] = {
     Guard.DISABLED: lambda c: not c.inputs.enabled,
