@@ -28,7 +28,8 @@ Clocks (``clock_mode``):
     simulator can wait for it before cycle 0.
 
 On stop (the event, or ``duration_s`` of node time) the gateway sends a last zero correction
-(``active=False``) and a GatewayStatus with mode OFF. The bus belongs to whoever opened it: the
+(``active=False``: the actuator releases the wheel at its own rate, not the gateway's fade) and
+a GatewayStatus with mode OFF. The bus belongs to whoever opened it: the
 node never shuts it down. A bus that is lost (a remote hub gone, a SocketCAN interface down)
 ends the loop with :attr:`GatewayNode.bus_lost` set, never an exception.
 """
