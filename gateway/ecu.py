@@ -37,7 +37,7 @@ from gateway.plausibility import InputStatus
 __all__ = ["CycleOutput", "GatewayEcu"]
 
 
-@dataclass(frozen=True, slots=True)
+@dataclass(slots=True)  # made every cycle on the hot path: not frozen (that costs ~1 us)
 class CycleOutput:
     """One cycle's decision, and what it was made from (for logs, traces and tests)."""
 
