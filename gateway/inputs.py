@@ -64,6 +64,7 @@ from gateway.plausibility import (
     check_speed,
     check_steering,
 )
+from gateway.stuck_camera import StuckCameraCheck
 
 __all__ = ["INPUT_TYPES", "TIMEOUT_CYCLES", "GatewayInputs", "InputState"]
 
@@ -238,6 +239,14 @@ class GatewayInputs:
         self._camera = self.states[CameraLane]
         self._speed = self.states[VehicleSpeed]
         self._actuator = self.states[ActuatorStatus]
+        #: the frozen-camera check (:mod:`gateway.stuck_camera`): fed the total steering angle
+        #: every :meth:`tick`, asked about every camera frame that passes the other checks
+        self.stuck_camera = StuckCameraCheck(
+            plausibility.calibration,
+            plausibility.frozen_min_frames,
+            plausibility.frozen_excitation_m,
+            plausibility.camera_noise_floor_m,
+        )
         #: E2E failures of all inputs since construction (never reset)
         self.e2e_errors = 0
 
@@ -282,10 +291,20 @@ class GatewayInputs:
         if isinstance(frame, CameraLane):
             speed = self.speed
             previous = self.camera  # the last frame used: a rejected one never becomes it
-            return check_camera(
+            speed_mps = speed.speed_mps if speed is not None else math.nan
+            failures = check_camera(
                 frame, previous, max(0.0, t_s - state.received_s) if previous else 0.0,
-                speed.speed_mps if speed is not None else math.nan, self.plausibility,
+                speed_mps, self.plausibility,
             )  # fmt: skip
+            if not failures and self.stuck_camera.check(
+                frame,
+                t_s - frame.age_s,
+                previous,
+                state.received_s - previous.age_s if previous is not None else math.nan,
+                speed_mps,
+            ):
+                failures = Failures.FROZEN
+            return failures
         if isinstance(frame, VehicleSpeed):
             return check_speed(frame, self.plausibility)
         if isinstance(frame, SteeringAngle):
@@ -296,9 +315,20 @@ class GatewayInputs:
 
     def tick(self, now_s: float) -> None:
         """Once per gateway cycle, before :meth:`statuses`: feed NONEWDATA to the E2E state
-        machine of each input whose frame is overdue."""
+        machine of each input whose frame is overdue; record the total front-wheel angle for
+        the frozen-camera check (NaN while the steering or the actuator is not fresh)."""
         for state in self.states.values():
             state.tick(now_s)
+        steering, actuator = self._steering.value, self._actuator.value
+        delta = math.nan
+        if (
+            isinstance(steering, SteeringAngle)
+            and isinstance(actuator, ActuatorStatus)
+            and self._steering.fresh(now_s)
+            and self._actuator.fresh(now_s)
+        ):
+            delta = steering.delta_driver_rad + actuator.delta_applied_rad
+        self.stuck_camera.record(now_s, delta)
 
     def statuses(self, now_s: float) -> tuple[InputStatus, InputStatus, InputStatus, InputStatus]:
         """(camera, speed, steering, actuator) for the mode machine, at ``now_s``."""
@@ -313,6 +343,7 @@ class GatewayInputs:
         """Forget every latched value and E2E reference (counts are kept)."""
         for state in self.states.values():
             state.reset()
+        self.stuck_camera.reset()
 
     # ----------------------------------------------------------------- the state
     @property

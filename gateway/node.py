@@ -27,9 +27,13 @@ Clocks (``clock_mode``):
     gateway announces itself with a GatewayStatus every status cycle (100 ms on its clock), so a
     simulator can wait for it before cycle 0.
 
-On stop (the event, or ``duration_s`` of node time) the gateway sends a last zero correction
-(``active=False``: the actuator releases the wheel at its own rate, not the gateway's fade) and
-a GatewayStatus with mode OFF. The bus belongs to whoever opened it: the
+On stop the gateway sends a last zero correction (``active=False``) and a GatewayStatus with
+mode OFF. Stopped by the event (SIGINT, SIGTERM) in wall mode while it corrects, it first
+fades its correction out: it keeps cycling, switched off (the mode machine's OFF, which ramps
+to zero at the rate limit like every mode but ACTIVE, ``GWC_Active`` still 1), until the output
+is zero or ``stop_fade_s`` has passed; only then does it release the wheel. At the end of
+``duration_s``, and in sync mode (no SimSync, no cycle), the release comes at once and the
+actuator ramps to zero at its own rate. The bus belongs to whoever opened it: the
 node never shuts it down. A bus that is lost (a remote hub gone, a SocketCAN interface down)
 ends the loop with :attr:`GatewayNode.bus_lost` set, never an exception.
 """
@@ -111,6 +115,9 @@ class GatewayNode(CanNode):
         How long one blocking ``recv`` waits in sync mode before the stop event is checked.
     inputs
         The input latches (a default :class:`GatewayInputs` of ``codec``).
+    stop_fade_s
+        Wall mode, stopped by the event: how long the gateway may fade its correction out
+        before it releases the wheel [s]. 0 releases at once.
     """
 
     def __init__(
@@ -129,6 +136,7 @@ class GatewayNode(CanNode):
         secoc: SecOCSender | None = None,
         freshness_file: FreshnessFile | None = None,
         mode_config: ModeConfig = DEFAULT_MODE_CONFIG,
+        stop_fade_s: float = 2.0,
     ) -> None:
         period = law.dt_s if period_s is None else period_s
         if not (math.isfinite(period) and period > 0):
@@ -139,6 +147,8 @@ class GatewayNode(CanNode):
             raise ValueError(f"expected clock_mode 'wall' or 'sync', but got {clock_mode!r}")
         if duration_s is not None and not duration_s > 0:
             raise ValueError(f"expected a duration > 0 s, but got {duration_s!r}")
+        if not (math.isfinite(stop_fade_s) and stop_fade_s >= 0):
+            raise ValueError(f"expected stop_fade_s >= 0 s, but got {stop_fade_s!r}")
         names = {codec.frame_id(t): t.__name__ for t in (GatewayCorrection, GatewayStatus)}
         super().__init__(bus, names)
         self.codec = codec
@@ -149,6 +159,9 @@ class GatewayNode(CanNode):
         self.clock_mode: ClockMode = clock_mode
         self.duration_s = duration_s
         self.recv_timeout_s = recv_timeout_s
+        self.stop_fade_s = float(stop_fade_s)
+        #: cycles run after the stop event, fading the correction out (wall mode)
+        self.fade_cycles = 0
         self.inputs = inputs or GatewayInputs(codec)
         #: inputs -> law -> mode machine -> limits: what the offline loop runs too
         self.ecu = GatewayEcu(law, self.inputs, mode_config)
@@ -195,13 +208,14 @@ class GatewayNode(CanNode):
         return decoded
 
     # -------------------------------------------------------- command -> frames
-    def cycle(self, now_s: float) -> list[can.Message]:
+    def cycle(self, now_s: float, *, enabled: bool = True) -> list[can.Message]:
         """Run one control cycle at node time ``now_s``; return the frames to send.
 
         Always a GatewayCorrection; a GatewayStatus too on every ``status_every``-th cycle
-        (the first cycle included). Sends nothing: the caller does.
+        (the first cycle included). Sends nothing: the caller does. ``enabled=False`` is the
+        driver's (or the ignition's) switch off: the mode machine goes OFF and fades out.
         """
-        out = self.ecu.cycle(now_s)
+        out = self.ecu.cycle(now_s, enabled=enabled)
         mode, correction = out.mode, out.correction_rad
         self.mode = mode
         self.reason = out.reason
@@ -294,10 +308,32 @@ class GatewayNode(CanNode):
                     return
                 keeper.wait()
                 self.overruns = keeper.overruns
+            if stop.is_set():
+                now_s = self._fade_out(keeper, now_s)
         except self.recv_lost_errors as exc:
             self.lost(exc)
         finally:
             self._finish(now_s)
+
+    def _fade_out(self, keeper: RateKeeper, now_s: float) -> float:
+        """Stopped while correcting: cycle switched off until the output is zero (at most
+        ``stop_fade_s``); the time of the last cycle."""
+        clock = self.clock
+        end_s = clock.monotonic() + self.stop_fade_s
+        last = self.ecu.last
+        while last is not None and last.active and last.correction_rad != 0.0:
+            if clock.monotonic() >= end_s - _TIME_EPS_S:
+                break
+            self.drain(self.on_frame)
+            now_s = clock.monotonic()
+            self.send(self.cycle(now_s, enabled=False))
+            self.fade_cycles += 1
+            if self.bus_lost is not None:
+                break
+            keeper.wait()
+            self.overruns = keeper.overruns
+            last = self.ecu.last
+        return now_s
 
     def run_sync(self, stop: threading.Event) -> None:
         """Lock step: one cycle per SimSync, at ``now = cycle * period`` (simulation time)."""
@@ -406,6 +442,7 @@ class GatewayNode(CanNode):
             "correcting_cycles": self.correcting_cycles,
             "max_abs_correction_rad": self.max_abs_correction_rad,
             "overruns": self.overruns,
+            "fade_cycles": self.fade_cycles,
             **self.bus_stats(),
             "unknown_received": self.unknown_received,
             "e2e": e2e,

@@ -16,7 +16,9 @@ frame may be used):
 * a camera whose ``CAM_LookAheadDist`` is not the look-ahead ``x_la`` the reduced model and the
   controller were designed for (eqs. 8, 20, 21: ``x_la`` sits in ``f1``): the law would
   mis-model that camera;
-* a jump of ``y_la`` between two camera frames that the car cannot make (below).
+* a jump of ``y_la`` between two camera frames that the car cannot make (below);
+* a frozen camera: a ``y_la`` that repeats bit for bit while the steering says it must have
+  moved (:mod:`gateway.stuck_camera`, the one check here with state: the node owns it).
 
 **Bound on the y_la jump.** From eqs. (3)-(4), the look-ahead offset moves at
 ``dy_la/dt = v + u sin(psi_VR) + x_la r`` (lateral velocity, heading relative to the road, yaw
@@ -46,7 +48,7 @@ from typing import Final
 
 from dbc.frames import ActuatorState, ActuatorStatus, CameraLane, SteeringAngle, VehicleSpeed
 from rda_base.units import RAD_PER_DEG
-from vehicle_model.params import NOMINAL, TABLE1_RANGES
+from vehicle_model.params import NOMINAL, TABLE1_RANGES, VehicleParams
 
 __all__ = [
     "CERTIFIED_SPEED_MPS",
@@ -84,6 +86,7 @@ class Failures(IntFlag):
     QUALITY_LOW = 1 << 4  #: camera quality below what the DDE needs
     LOOK_AHEAD_MISMATCH = 1 << 5  #: camera look-ahead is not the designed x_la
     SPEED_NOT_CERTIFIED = 1 << 6  #: a true speed, outside the certified range
+    FROZEN = 1 << 7  #: y_la repeats while the steering says it moved (gateway.stuck_camera)
 
     def usable(self) -> bool:
         """The value may be used (a speed outside the certified range is still a speed)."""
@@ -132,6 +135,10 @@ class PlausibilityConfig:
     y_la_margin_m: float = 0.05  #: resolution and noise of the camera
     min_jump_speed_mps: float = 5.0  #: floor of u in the jump bound
     actuator_angle_tolerance_rad: float = 5.0 * RAD_PER_DEG * 1.02  #: authority + 2 %
+    calibration: VehicleParams = NOMINAL  #: the ECU's nominal car, for the frozen check's G_hat
+    frozen_min_frames: int = 4  #: identical camera frames before the frozen check may fire
+    frozen_excitation_m: float = 0.10  #: G_hat's y_la change they cannot have missed [m]
+    camera_noise_floor_m: float = 0.0  #: the camera's specified noise; > 0: repeats alone
 
     def __post_init__(self) -> None:
         lo, hi = self.certified_speed_mps
@@ -139,6 +146,14 @@ class PlausibilityConfig:
             raise PlausibilityError(
                 f"expected 0 <= certified speeds {lo}..{hi} <= max_speed_mps "
                 f"{self.max_speed_mps}, but they are not"
+            )
+        if self.frozen_min_frames < 2:
+            raise PlausibilityError(
+                f"expected frozen_min_frames >= 2, but got {self.frozen_min_frames}"
+            )
+        if not (math.isfinite(self.camera_noise_floor_m) and self.camera_noise_floor_m >= 0.0):
+            raise PlausibilityError(
+                f"expected camera_noise_floor_m >= 0, but got {self.camera_noise_floor_m!r}"
             )
         if not 0 <= self.min_camera_quality <= 3:
             raise PlausibilityError(
@@ -151,6 +166,7 @@ class PlausibilityConfig:
             "look_ahead_tolerance_m",
             "min_jump_speed_mps",
             "actuator_angle_tolerance_rad",
+            "frozen_excitation_m",
         ):
             value = getattr(self, name)
             if not (math.isfinite(value) and value > 0.0):

@@ -12,6 +12,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from dbc.frames import GatewayMode
 from gateway.controller import load_bank
 from gateway.limits import max_angle_rad
 from rda.simulation import SimResult, simulate
@@ -28,7 +29,19 @@ AUTHORITY_RAD = DEFAULT_CHAIN.actuator_max_angle_rad  # +-5 deg
 
 def run(name: str, method: str, p: VehicleParams, latency_s: float, **chain: float) -> SimResult:
     sensors = SensorChain(camera_latency_s=latency_s, **chain)  # type: ignore[arg-type]
-    return simulate(SCENARIOS[name], method, params=p, bank=BANK, sensors=sensors)
+    res = simulate(SCENARIOS[name], method, params=p, bank=BANK, sensors=sensors)
+    assert_no_false_alarm(res)
+    return res
+
+
+def assert_no_false_alarm(res: SimResult) -> None:
+    """Once ACTIVE, the gateway stays ACTIVE: none of its input checks (E2E, plausibility, the
+    frozen-camera check of gateway/stuck_camera.py) fires on a healthy car at any corner."""
+    modes = res.trace.extra["gateway_mode"]
+    active = np.flatnonzero(modes == int(GatewayMode.ACTIVE))
+    assert active.size, "never ACTIVE"
+    left = modes[active[0]:] != int(GatewayMode.ACTIVE)
+    assert not left.any(), f"left ACTIVE at t = {res.trace.t_s[active[0] + np.argmax(left)]} s"
 
 
 @pytest.mark.parametrize("latency_s", LATENCIES_S)

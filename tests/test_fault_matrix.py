@@ -14,8 +14,6 @@ and rate. The actuator follows the fade and is IDLE once the gateway releases th
 (``GWC_Active`` = 0); only a gateway gone silent makes it time out (TIMEOUT_ZERO, 50 ms after
 the last command). SecOC drops spoofs and replays.
 
-The row marked HAZARD is a known gap (nothing detects a frozen camera); it states what happens.
-
 Every run also checks that nothing is lost: the log holds every frame each node (and the
 attacker) says it sent.
 """
@@ -38,6 +36,7 @@ from dbc.codec import FRAME_TYPES, CameraLane, Codec, GatewayStatus, SteeringAng
 from dbc.secoc import load_key
 from gateway.inputs import TIMEOUT_CYCLES
 from gateway.limits import max_angle_rad, max_rate_rad_s
+from gateway.plausibility import DEFAULT_PLAUSIBILITY
 from rda.fault_report import CycleLog, fault_summary, read_cycles
 from rda.faults import ALL_KINDS, parse_faults
 from rda.logs import read_log
@@ -76,6 +75,13 @@ def refused_after(frame_type: type) -> float:
     return CODEC.cycle_time_s(frame_type) + STATUS_S
 
 
+def frozen_after() -> float:
+    """... that it found the camera frozen: the frozen check's run of identical frames (the
+    first one the genuine value at START), one more cycle for the phase, plus the
+    GatewayStatus period [s]."""
+    return (DEFAULT_PLAUSIBILITY.frozen_min_frames + 1) * CODEC.cycle_time_s(CameraLane) + STATUS_S
+
+
 @dataclass(frozen=True)
 class Expect:
     """One row: a fault, and what today's system does about it."""
@@ -110,9 +116,13 @@ W = "@1.5-2.0"  # the window of most rows
 MATRIX: tuple[Expect, ...] = (
     Expect(f"camera-dropout{W}", DEGRADE, frozenset({"CAMERA_TIMEOUT"}),
            stale_after(CameraLane), FADED, None, True),
-    # HAZARD: a frozen camera is not detected (its frames stay fresh and plausible; when it
-    # comes back, the true y_la is within the jump bound of gateway.plausibility)
-    Expect(f"camera-frozen{W}", STEADY, NONE, None, STEADY, None, True),
+    # a frozen camera (fresh, intact, plausible frames) is given away by the car: y_la stops
+    # while its slope and the steering say it moves (gateway.stuck_camera); while correcting ...
+    Expect(f"camera-frozen{W}", DEGRADE, frozenset({"CAMERA_TIMEOUT", "IMPLAUSIBLE"}),
+           frozen_after(), FADED, None, True),
+    # ... and while the driver's path still looks safe (the freeze would hide the departure)
+    Expect("camera-frozen@0.5-1.0", DEGRADE, frozenset({"CAMERA_TIMEOUT", "IMPLAUSIBLE"}),
+           frozen_after(), ("IDLE", "ACTIVE"), None, True),
     Expect(f"camera-quality{W}:q=0", DEGRADE, frozenset({"CAMERA_TIMEOUT"}),
            refused_after(CameraLane), FADED, None, True),
     Expect(f"crc-burst{W}:id=SteeringAngle", DEGRADE,
@@ -298,17 +308,35 @@ def test_cli_faults_over_the_remote_hub(tmp_path: Path) -> None:
 
 # --- several faults in one run, the same expectations ----------------------------------------
 
-#: fig9 (the gateway corrects from ~4 s) with three faults in turn, each followed by recovery;
-#: tests/hil/test_hil_faults.py runs the same on vcan0 with the two nodes as processes
+#: fig9 (the gateway corrects from ~4 s), run on to 24 s, with every fault of the car's sensors
+#: in turn, 2 s apart (each window followed by the gateway's recovery, and the car by its
+#: correction); tests/hil/test_hil_faults.py runs the same on vcan0 with the two nodes as
+#: processes. The frozen camera comes first, while y_la still moves (at ~1.8 m/s): the check of
+#: gateway/stuck_camera.py needs motion to see it. The attacks, the flood and the gateway's
+#: kill and restart are the can-utils tests of tests/hil/test_hil_nodes.py on vcan0.
 SEQUENCE_FAULTS = (
-    "camera-dropout@5.0-5.3",
-    "out-of-range@7.0-7.3:id=VehicleSpeed,value=40",
-    "crc-burst@9.0-9.3:id=SteeringAngle",
+    "camera-frozen@4.0-4.3",
+    "camera-dropout@6.0-6.3",
+    "camera-quality@8.0-8.3:q=0",
+    "out-of-range@10.0-10.3:id=VehicleSpeed,value=40",
+    "crc-burst@12.0-12.3:id=SteeringAngle",
+    "out-of-range@14.0-14.3:id=CameraLane,value=30",
+    "nan@16.0-16.3:id=CameraLane",
+    "steering-loss@18.0-18.3",
+    "speed-loss@20.0-20.3",
+    "counter-jump@22.0-22.3:id=VehicleSpeed,by=5",
 )
 SEQUENCE_ARGS = (
-    "--scenario", "fig9", "--duration", "10.5", "--quiet",
+    "--scenario", "fig9", "--duration", "24", "--quiet",
     *(arg for spec in SEQUENCE_FAULTS for arg in ("--inject", spec)),
 )  # fmt: skip
+
+
+def test_the_sequence_covers_every_fault_of_the_car() -> None:
+    from vehicle_sim.faults import SENSOR_KINDS
+
+    kinds = {parse_faults([spec]).windows[0].kind for spec in SEQUENCE_FAULTS}
+    assert kinds == set(SENSOR_KINDS)
 
 
 def _row_for(spec: str) -> Expect:
@@ -339,7 +367,7 @@ def check_sequence_run(summary: dict[str, Any]) -> None:
     assert summary["departed"] is False
 
 
-def test_three_faults_in_one_run_in_process(tmp_path: Path) -> None:
+def test_every_fault_of_the_car_in_one_run_in_process(tmp_path: Path) -> None:
     out = tmp_path / "s.json"
     proc = rda("run", *SEQUENCE_ARGS, "--transport", "virtual", "--summary-json", str(out))
     assert proc.returncode == 0, proc.stderr

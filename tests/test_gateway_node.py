@@ -559,6 +559,62 @@ def test_stop_event_ends_sync_mode_with_zero_and_off(
     ]
 
 
+def test_stopped_while_correcting_in_wall_mode_it_fades_out_before_it_releases(
+    buses: tuple[can.BusABC, can.BusABC],
+) -> None:
+    """SIGINT/SIGTERM (the stop event) mid-correction: the gateway keeps cycling, switched
+    off, and ramps its correction to zero at the rate limit with GWC_Active 1, and only then
+    sends the release and its OFF status; never a jump of the command."""
+    gateway_bus, test_bus = buses
+    clock = FakeClock()
+    node = GatewayNode(gateway_bus, CODEC, law(), clock)
+    send = Sender()
+    active = inputs_at(y_la_m=6.0)
+    t_s = arm(node, send, active)
+    for _ in range(60):  # ACTIVE, correcting
+        feed(node, send, t_s, active)
+        node.cycle(t_s)
+        t_s += PERIOD_S
+    before = node.last_correction_rad
+    assert node.mode is GatewayMode.ACTIVE and abs(before) > 0.5 * RAD_PER_DEG
+    clock.advance(t_s)  # the node's clock where the cycles were
+    stop = threading.Event()
+    stop.set()
+    node.run(stop)
+    corrections = [f for f in drain(test_bus) if isinstance(f, GatewayCorrection)]
+    *fading, release = corrections
+    # within the rate limit at the car's speed (the inputs go stale after the stop, nothing is
+    # fed: the fade then runs at the strictest rate, slower still), plus the wire's rounding
+    step_max = max_rate_rad_s(25.0) * PERIOD_S + 2 * CORRECTION_HALF_LSB_RAD
+    outputs = [before] + [f.delta_correction_rad for f in fading]
+    steps = [abs(b - a) for a, b in itertools.pairwise(outputs)]
+    assert len(fading) == node.fade_cycles > 10
+    assert max(steps) <= step_max
+    assert all(f.active for f in fading[:-1]) and fading[-1] == GatewayCorrection(0.0, False)
+    assert release == GatewayCorrection(0.0, False)
+    assert node.mode is GatewayMode.OFF
+
+
+def test_the_stop_fade_is_bounded_in_time(buses: tuple[can.BusABC, can.BusABC]) -> None:
+    gateway_bus, test_bus = buses
+    clock = FakeClock()
+    node = GatewayNode(gateway_bus, CODEC, law(), clock, stop_fade_s=0.05)
+    send = Sender()
+    active = inputs_at(y_la_m=6.0)
+    t_s = arm(node, send, active)
+    for _ in range(60):
+        feed(node, send, t_s, active)
+        node.cycle(t_s)
+        t_s += PERIOD_S
+    clock.advance(t_s)
+    stop = threading.Event()
+    stop.set()
+    node.run(stop)
+    corrections = [f for f in drain(test_bus) if isinstance(f, GatewayCorrection)]
+    assert node.fade_cycles == 5 and len(corrections) == 6
+    assert corrections[-2].delta_correction_rad != 0.0 and corrections[-1] == GatewayCorrection(0.0, False)
+
+
 class LostBus(can.BusABC):
     """A bus whose other end is gone, as a remote bus behaves when its hub died."""
 

@@ -1,11 +1,13 @@
 """The fault matrix on SocketCAN vcan0: ``rda run --inject`` with the two nodes as processes.
 
-One run of fig9 (the gateway corrects from ~4 s) with three faults in turn, each window
-followed by the gateway's recovery: a camera dropout, a speed outside the certified range, a
-CRC burst on the steering angle. The expectations are the in-process fault matrix's rows for
-the same faults (tests/test_fault_matrix.py): the same mode sequence, fault bits and reaction
-bound, the output within the speed-scheduled authority and rate, the car on the road, and
-every frame each node says it sent in the log.
+One run of fig9 (the gateway corrects from ~4 s), 24 s long, with every fault of the car's
+sensors in turn, 2 s apart, each window followed by the gateway's recovery: a frozen camera, a
+camera dropout, a camera quality of none, a speed outside the certified range, a CRC burst on
+the steering angle, an out-of-range and a not-available camera value, steering and speed
+loss, a counter jump (tests.test_fault_matrix.SEQUENCE_FAULTS). The expectations are the
+in-process fault matrix's rows for the same faults (tests/test_fault_matrix.py): the same
+mode sequence, fault bits and reaction bound, the output within the speed-scheduled
+authority and rate, the car on the road, and every frame each node says it sent in the log.
 (The can-utils injections, ``cansend``/``cangen``/``canplayer``, are in test_hil_nodes.py.)
 """
 
