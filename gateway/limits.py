@@ -29,18 +29,24 @@ single-track model (the steady-state gain of eq. (8), cf. f0 of eq. (21))::
     a_y = u^2 delta / (l + K_us u^2)            so     |delta| <= a_max (l/u^2 + K_us)
     da_y/dt = u^2 ddelta/dt / (l + K_us u^2)    so     |ddelta/dt| <= j_max (l/u^2 + K_us)
 
-with ``l = a + b`` and the understeer gradient ``K_us`` of the *nominal* car of Table 1
-(:data:`vehicle_model.params.NOMINAL`). The rate bound treats the car as quasi-static; the 0.5 s
-averaging of the jerk criterion is what makes that a fair reading. Both bounds shrink with
-speed: at the nominal car, 2.69 deg and 4.49 deg/s at 15 m/s, 1.47 deg and 2.45 deg/s at
-25 m/s, 1.13 deg and 1.89 deg/s at 35 m/s; below about 10 m/s the actuator's 5 deg is the
-tighter bound. Non-finite speeds get the strictest limits (those of ``max_speed_mps``).
+with ``l = a + b`` and an understeer gradient ``K_us``. The rate bound treats the car as
+quasi-static; the 0.5 s averaging of the jerk criterion is what makes that a fair reading.
 
-Which car: :data:`DEFAULT_LIMITS` converts with the nominal car, as asked; Table 1's most
-responsive corner (m 1100 kg, Cf 100 kN/rad, Cr 80 kN/rad: ``K_us`` 0.0011 instead of 0.00455)
-turns the same angle into up to twice the lateral acceleration (6.3 m/s^2 at 35 m/s in the
-tests' bicycle-model runs). :data:`ROBUST_LIMITS` converts with that corner and keeps every
-corner within the budget, at about half the authority above 25 m/s.
+Which car. The gateway runs :data:`NOMINAL_LIMITS` (:data:`DEFAULT_LIMITS` is it): the
+conversion with Table 1's nominal car, 2.69 deg and 4.49 deg/s at 15 m/s, 1.47 deg and
+2.45 deg/s at 25 m/s, 1.13 deg and 1.89 deg/s at 35 m/s; below about 10 m/s the actuator's
+5 deg is the tighter bound. On Table 1's most responsive corner (m 1100 kg, Cf 100 kN/rad,
+Cr 80 kN/rad: ``K_us`` 0.0011 instead of the nominal 0.00455) those angles give up to twice
+the budget (6.3 m/s^2 at 35 m/s in the tests' bicycle-model runs). :data:`ROBUST_LIMITS`
+converts with that corner and holds the budget on every corner, at about half the authority
+above 25 m/s (2.10 / 0.88 / 0.54 deg). What that costs was measured with it wired
+(``ModeConfig(limits=ROBUST_LIMITS)``): the proposed law keeps fig9 and fig10 on the road at
+all 48 corners (a test), but fig2's distracted driver leaves the road within 3 s even with
+every input healthy (6.3 m; nominal: 5.18 m, on it), and the direct baseline leaves fig10 at
+one 35 m/s corner. A production gateway would convert with its vehicle variant's calibrated
+gain (a much narrower range than Table 1's) or close the loop on the measured lateral
+acceleration; this one keeps the nominal conversion and states the 2x as a residual risk
+(docs/safety.md). Non-finite speeds get the strictest limits (those of ``max_speed_mps``).
 
 Two readings of the jerk budget. :func:`clamp` (and :class:`BatchLimiter`) take it strictly,
 as a bound on every cycle's rate; the standards bound its 0.5 s moving average, which
@@ -85,6 +91,7 @@ __all__ = [
     "BatchLimiter",
     "Limited",
     "LimitsError",
+    "NOMINAL_LIMITS",
     "SteeringLimits",
     "WindowedLimiter",
     "clamp",
@@ -177,8 +184,9 @@ class SteeringLimits:
         )
 
 
-#: the nominal car of Table 1 with the ISO 11270 / UN R79 budget and the actuator's caps
-DEFAULT_LIMITS: Final = SteeringLimits.from_params(NOMINAL)
+#: the nominal car of Table 1 with the ISO 11270 / UN R79 budget and the actuator's caps: the
+#: budget holds for the nominal car only (up to twice it on Table 1's most responsive corner)
+NOMINAL_LIMITS: Final = SteeringLimits.from_params(NOMINAL)
 
 
 def least_understeer_params(
@@ -200,8 +208,10 @@ def least_understeer_params(
 
 
 #: the same budget for the most responsive car of Table 1 (K_us = 0.0011 rad s^2/m against the
-#: nominal 0.00455): it holds the budget on every corner of Table 1, DEFAULT_LIMITS does not
+#: nominal 0.00455): it holds the budget on every corner of Table 1, NOMINAL_LIMITS does not
 ROBUST_LIMITS: Final = SteeringLimits.from_params(least_understeer_params())
+#: what the gateway runs: the nominal car's conversion (module docstring, "Which car")
+DEFAULT_LIMITS: Final = NOMINAL_LIMITS
 
 
 class Limited(NamedTuple):

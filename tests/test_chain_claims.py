@@ -14,7 +14,8 @@ import pytest
 
 from dbc.frames import GatewayMode
 from gateway.controller import load_bank
-from gateway.limits import max_angle_rad
+from gateway.limits import DEFAULT_LIMITS, ROBUST_LIMITS, SteeringLimits, max_angle_rad
+from gateway.modes import ModeConfig
 from rda.simulation import SimResult, simulate
 from tests.test_paper_claims import corner_id
 from vehicle_model.params import NOMINAL, TABLE1_RANGES, VehicleParams, table1_corners
@@ -27,9 +28,19 @@ LATENCIES_S = (DEFAULT_CHAIN.camera_latency_s, 0.1)
 AUTHORITY_RAD = DEFAULT_CHAIN.actuator_max_angle_rad  # +-5 deg
 
 
-def run(name: str, method: str, p: VehicleParams, latency_s: float, **chain: float) -> SimResult:
+def run(
+    name: str,
+    method: str,
+    p: VehicleParams,
+    latency_s: float,
+    limits: SteeringLimits = DEFAULT_LIMITS,
+    **chain: float,
+) -> SimResult:
     sensors = SensorChain(camera_latency_s=latency_s, **chain)  # type: ignore[arg-type]
-    res = simulate(SCENARIOS[name], method, params=p, bank=BANK, sensors=sensors)
+    res = simulate(
+        SCENARIOS[name], method, params=p, bank=BANK, sensors=sensors,
+        mode_config=ModeConfig(limits=limits),
+    )  # fmt: skip
     assert_no_false_alarm(res)
     return res
 
@@ -59,9 +70,8 @@ def test_fig10_with_latency(p: VehicleParams, latency_s: float) -> None:
     for method in ("proposed", "direct", "indirect"):
         res = run("fig10", method, p, latency_s)
         s = res.summary
-        speed_mps = p.u
         # every command inside the gateway's speed-scheduled authority (gateway/limits.py)
-        assert s["max_abs_correction_rad"] <= max_angle_rad(speed_mps) + 1e-12, method
+        assert s["max_abs_correction_rad"] <= max_angle_rad(p.u) + 1e-12, method
         if method == "indirect" and _indirect_needs_more_than_the_authority(p):
             continue  # test_indirect_leaves_the_road_where_it_needs_more_than_the_authority
         assert not s["departed"], (method, s["max_abs_y_cg_m"])
@@ -69,6 +79,20 @@ def test_fig10_with_latency(p: VehicleParams, latency_s: float) -> None:
         assert np.abs(res.trace.extra["delta_request_rad"]).max() < AUTHORITY_RAD, method
         if method == "proposed":
             assert s["correction_before_first_unsafe_rad"] == 0.0
+
+
+@pytest.mark.parametrize("name", ["fig9", "fig10"])
+@pytest.mark.parametrize("p", CORNERS, ids=corner_id)
+def test_robust_limits_keep_the_proposed_law_on_the_road(name: str, p: VehicleParams) -> None:
+    """The candidate limits that hold the lateral budget on every Table 1 car (ROBUST_LIMITS,
+    about half the authority above 25 m/s: gateway/limits.py, "Which car"): the proposed law
+    still keeps fig9 and fig10 on the road at all 48 corners, with the exact zero before the
+    driver's path is unsafe, every output within those limits."""
+    res = run(name, "proposed", p, DEFAULT_CHAIN.camera_latency_s, limits=ROBUST_LIMITS)
+    s = res.summary
+    assert not s["departed"], s["max_abs_y_cg_m"]
+    assert s["correction_before_first_unsafe_rad"] == 0.0
+    assert s["max_abs_correction_rad"] <= max_angle_rad(p.u, ROBUST_LIMITS) + 1e-12
 
 
 def _indirect_needs_more_than_the_authority(p: VehicleParams) -> bool:
@@ -85,8 +109,9 @@ def test_indirect_leaves_the_road_where_it_needs_more_than_the_authority(
     p: VehicleParams, latency_s: float
 ) -> None:
     """A finding, kept as a test so it cannot change unseen: the indirect baseline (Fig. 3)
-    asks for 4-6 deg at these corners, the ISO 11270 budget allows 1.13 deg at 35 m/s, and the
-    car leaves the road. The paper's estimators (proposed, direct) ask for under 0.9 deg there."""
+    asks for 4-6 deg at these corners, the ISO 11270 budget allows 0.54 deg at 35 m/s on the
+    most responsive car, and the car leaves the road. The paper's estimators (proposed, direct)
+    stay on it."""
     res = run("fig10", "indirect", p, latency_s)
     assert np.abs(res.trace.extra["delta_request_rad"]).max() > 3 * max_angle_rad(p.u)
     assert res.summary["departed"]

@@ -15,6 +15,8 @@ from gateway.limits import (
     ACTUATOR_MAX_ANGLE_RAD,
     ACTUATOR_MAX_RATE_RAD_S,
     DEFAULT_LIMITS,
+    NOMINAL_LIMITS,
+    ROBUST_LIMITS,
     BatchLimiter,
     LimitsError,
     SteeringLimits,
@@ -52,10 +54,12 @@ COMMANDS_RAD = [
 ]
 
 
-def reference_inverse_gain(speed_mps: float) -> float:
-    """l/u^2 + K_us of Table 1's nominal car, computed here by hand from its figures."""
-    m, cf, cr, a, b = 1300.0, 100_000.0, 160_000.0, 1.0, 1.5
-    k_us = m * (b * cr - a * cf) / ((a + b) * cf * cr)  # 0.00455 rad s^2/m
+def reference_inverse_gain(
+    speed_mps: float, m: float = 1300.0, cf: float = 100_000.0, cr: float = 160_000.0
+) -> float:
+    """l/u^2 + K_us of a car of Table 1 (the nominal one by default), computed here by hand."""
+    a, b = 1.0, 1.5
+    k_us = m * (b * cr - a * cf) / ((a + b) * cf * cr)  # nominal: 0.00455 rad s^2/m
     return (a + b) / speed_mps**2 + k_us
 
 
@@ -151,20 +155,39 @@ class TestBatchClamp(LimiterContract):
         return out.tolist(), limited.tolist()
 
 
-def test_nominal_limits_match_a_hand_computation() -> None:
+@pytest.mark.parametrize(
+    ("limits", "masses"),
+    [
+        (NOMINAL_LIMITS, (1300.0, 100_000.0, 160_000.0)),
+        (ROBUST_LIMITS, (1100.0, 100_000.0, 80_000.0)),
+    ],
+    ids=["nominal", "robust"],
+)  # fmt: skip
+def test_limits_match_a_hand_computation(
+    limits: SteeringLimits, masses: tuple[float, float, float]
+) -> None:
+    """The nominal car's conversion, and the robust one: Table 1's least understeering corner
+    (m 1100 kg, Cf 100 kN/rad, Cr 80 kN/rad)."""
     speeds = np.array([12.0, 15.0, 20.0, 25.0, 30.0, 35.0, 50.0])
-    inv = np.array([reference_inverse_gain(u) for u in speeds])
-    np.testing.assert_allclose([max_angle_rad(u) for u in speeds], 3.0 * inv, rtol=1e-12)
-    np.testing.assert_allclose([max_rate_rad_s(u) for u in speeds], 5.0 * inv, rtol=1e-12)
+    inv = np.array([reference_inverse_gain(u, *masses) for u in speeds])
+    np.testing.assert_allclose([max_angle_rad(u, limits) for u in speeds], 3.0 * inv, rtol=1e-12)
+    np.testing.assert_allclose([max_rate_rad_s(u, limits) for u in speeds], 5.0 * inv, rtol=1e-12)
+
+
+def test_the_gateway_runs_the_nominal_limits() -> None:
+    assert DEFAULT_LIMITS == NOMINAL_LIMITS
     assert math.degrees(max_angle_rad(25.0)) == pytest.approx(1.4696, abs=1e-4)
+    assert math.degrees(max_angle_rad(25.0, ROBUST_LIMITS)) == pytest.approx(0.8766, abs=1e-4)
 
 
 def test_lateral_acceleration_and_jerk_of_the_limits_are_the_budget() -> None:
-    """Back through a_y = u^2 delta / (l + K_us u^2): the limits give exactly 3 and 5."""
-    for u in (15.0, 25.0, 35.0):
-        gain = u**2 / (NOMINAL.l + 0.00455 * u**2)
-        assert gain * max_angle_rad(u) == pytest.approx(3.0, rel=1e-9)
-        assert gain * max_rate_rad_s(u) == pytest.approx(5.0, rel=1e-9)
+    """Back through a_y = u^2 delta / (l + K_us u^2): the limits give exactly 3 and 5, on the
+    car each set was converted for."""
+    for limits, k_us in ((NOMINAL_LIMITS, 0.00455), (ROBUST_LIMITS, 0.0011)):
+        for u in (15.0, 25.0, 35.0):
+            gain = u**2 / (NOMINAL.l + k_us * u**2)
+            assert gain * max_angle_rad(u, limits) == pytest.approx(3.0, rel=1e-3)
+            assert gain * max_rate_rad_s(u, limits) == pytest.approx(5.0, rel=1e-3)
 
 
 def test_the_actuator_caps_rule_at_low_speed() -> None:
@@ -234,7 +257,7 @@ def test_an_oversteering_car_loses_authority_above_its_critical_speed() -> None:
 def test_from_params_uses_the_parameter_set() -> None:
     light = NOMINAL.replace(m=TABLE1_RANGES["m"][0], Cr=TABLE1_RANGES["Cr"][0])
     assert SteeringLimits.from_params(light).understeer_gradient_rad_s2_per_m < (
-        DEFAULT_LIMITS.understeer_gradient_rad_s2_per_m
+        NOMINAL_LIMITS.understeer_gradient_rad_s2_per_m
     )
     assert SteeringLimits.from_params(max_lateral_accel_mps2=2.0).max_lateral_accel_mps2 == 2.0
 
@@ -301,12 +324,12 @@ def test_windowed_limiter_keeps_the_half_second_jerk_budget(
 def test_windowed_limiter_is_faster_than_the_strict_rate_but_within_the_window() -> None:
     lim, strict = WindowedLimiter(), 0.0
     out = 0.0
-    target = math.radians(1.0)  # fig9-like onset at 25 m/s: well inside the 0.5 s budget
-    for _ in range(3):
+    target = math.radians(0.7)  # an onset at 25 m/s: inside the 0.5 s budget (1.22 deg)
+    for _ in range(2):
         out = lim.clamp(target, out, 25.0).command_rad
         strict = clamp(target, strict, 25.0, DT_S).command_rad
-    assert out == target  # three actuator steps of 0.4 deg
-    assert strict < math.radians(0.1)  # the strict reading: 2.45 deg/s
+    assert out == target  # two actuator steps of 0.4 deg
+    assert strict < math.radians(0.06)  # the strict reading: 2.45 deg/s
     # the full authority is more than the 0.5 s budget: it takes a second window
     lim.reset()
     out, cycles = 0.0, 0

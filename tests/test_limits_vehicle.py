@@ -14,7 +14,7 @@ import pytest
 from scipy.signal import butter, lfilter
 
 from gateway.limits import (
-    DEFAULT_LIMITS,
+    NOMINAL_LIMITS,
     ROBUST_LIMITS,
     SteeringLimits,
     WindowedLimiter,
@@ -82,7 +82,7 @@ def assert_within_budget(measured: tuple[float, ...]) -> None:
 def test_the_nominal_car_stays_within_the_budget(
     speed: float, form: Callable[[SteeringLimits, float], Limiter]
 ) -> None:
-    assert_within_budget(measure(NOMINAL.replace(u=speed), form(DEFAULT_LIMITS, speed)))
+    assert_within_budget(measure(NOMINAL.replace(u=speed), form(NOMINAL_LIMITS, speed)))
 
 
 @pytest.mark.parametrize("speed", SPEEDS)
@@ -94,5 +94,5 @@ def test_robust_limits_keep_every_table1_corner_within_the_budget(speed: float) 
 def test_nominal_limits_do_not_hold_on_the_most_responsive_corner() -> None:
     """Why ROBUST_LIMITS exists: the nominal conversion lets Table 1's most responsive car
     reach about twice the budget at 35 m/s."""
-    worst = max(measure(car, strict(DEFAULT_LIMITS, 35.0))[0] for car in table1_corners((35.0,)))
+    worst = max(measure(car, strict(NOMINAL_LIMITS, 35.0))[0] for car in table1_corners((35.0,)))
     assert worst > 2.0 * 3.0
