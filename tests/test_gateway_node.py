@@ -612,7 +612,8 @@ def test_the_stop_fade_is_bounded_in_time(buses: tuple[can.BusABC, can.BusABC]) 
     node.run(stop)
     corrections = [f for f in drain(test_bus) if isinstance(f, GatewayCorrection)]
     assert node.fade_cycles == 5 and len(corrections) == 6
-    assert corrections[-2].delta_correction_rad != 0.0 and corrections[-1] == GatewayCorrection(0.0, False)
+    assert corrections[-2].delta_correction_rad != 0.0  # cut short, still fading
+    assert corrections[-1] == GatewayCorrection(0.0, False)
 
 
 class LostBus(can.BusABC):
