@@ -5,7 +5,8 @@ cycles from ``START`` to ``END`` + :data:`AFTER_S` (to see the recovery) and giv
 
 ``gateway``
     its mode sequence (GatewayStatus, 10 Hz, consecutive repeats merged, from the last status
-    before the fault), the fault bits it raised, how many cycles had no genuine answer or an
+    before the fault; ``modes_with_reasons`` the same with each status's reason code), the
+    fault bits it raised, how many cycles had no genuine answer or an
     inactive one, and ``first_reaction_s``: simulated time from START to the first cycle in
     which it reacted (a correction with ``GWC_Active = 0`` or none at all, or a status whose
     mode or fault bits differ from the last one before START); None if it never did. This is
@@ -44,6 +45,7 @@ from dbc.codec import (
     GatewayCorrection,
     GatewayMode,
     GatewayStatus,
+    ModeReason,
     SimSync,
     SimTruth,
 )
@@ -71,7 +73,8 @@ class CycleLog:
     #: cycle -> (delta_C [rad], active) of the genuine answer
     answers: dict[int, tuple[float, bool]] = field(default_factory=dict)
     #: (cycle, mode, fault bits) of every genuine GatewayStatus
-    statuses: list[tuple[int, GatewayMode, int]] = field(default_factory=list)
+    #: (cycle, mode, fault bits, reason) of every GatewayStatus
+    statuses: list[tuple[int, GatewayMode, int, ModeReason]] = field(default_factory=list)
     #: cycle -> (state, applied angle [rad])
     actuator: dict[int, tuple[ActuatorState, float]] = field(default_factory=dict)
     #: cycle -> y_cg [m]
@@ -128,7 +131,7 @@ def read_cycles(frames: Sequence[can.Message], codec: Codec, key: bytes) -> Cycl
             if last_words and frame.mode is GatewayMode.OFF:
                 last_words = False
                 continue  # a shutdown at the end of the run, not a reaction to a fault
-            out.statuses.append((k, frame.mode, int(frame.faults)))
+            out.statuses.append((k, frame.mode, int(frame.faults), frame.reason))
     out.secoc = {s.value: n for s, n in receiver.counts.items() if n}
     return out
 
@@ -147,6 +150,14 @@ def _runs(values: Sequence[str]) -> list[str]:
     return out
 
 
+def _with_reason(mode: GatewayMode, reason: ModeReason) -> str:
+    """``DEGRADED (CAMERA_MISSING)``; ACTIVE's NONE and OFF's DISABLED go without."""
+    plain = (mode is GatewayMode.ACTIVE and reason is ModeReason.NONE) or (
+        mode is GatewayMode.OFF and reason is ModeReason.DISABLED
+    )
+    return mode.name if plain else f"{mode.name} ({reason.name})"
+
+
 def _fault_names(bits: int) -> list[str]:
     from dbc.codec import Faults
 
@@ -163,12 +174,13 @@ def fault_summary(cycles: CycleLog, windows: Sequence[FaultWindow]) -> list[dict
         k_end = math.ceil(end_s / dt - 1e-9)  # the first cycle after the window
         k_obs = min(cycles.last_cycle, k_end - 1 + round(AFTER_S / dt))
         before = [s for s in cycles.statuses if s[0] < k0]
-        ref_mode, ref_bits = (before[-1][1], before[-1][2]) if before else (None, 0)
+        ref = before[-1:]  # the last status before the fault, if any
+        ref_mode, ref_bits = (ref[0][1], ref[0][2]) if ref else (None, 0)
         seen = [s for s in cycles.statuses if k0 <= s[0] <= k_obs]
-        modes = _runs([m.name for m in ([ref_mode] if ref_mode is not None else [])] +
-                      [s[1].name for s in seen])  # fmt: skip
+        modes = _runs([s[1].name for s in ref + seen])
+        reasons = _runs([_with_reason(s[1], s[3]) for s in ref + seen])
         bits = 0
-        for _, _, b in seen:
+        for _, _, b, _ in seen:
             bits |= b
         reaction: int | None = None
         missing = inactive = 0
@@ -180,7 +192,7 @@ def fault_summary(cycles: CycleLog, windows: Sequence[FaultWindow]) -> list[dict
                 inactive += 1
             if reaction is None and (answer is None or not answer[1]):
                 reaction = k
-        for k, mode, b in seen:
+        for k, mode, b, _ in seen:
             if (mode != ref_mode or b != ref_bits) and (reaction is None or k < reaction):
                 reaction = k
         # the bound covers the fault and its recovery, and the step into the first cycle
@@ -211,6 +223,7 @@ def fault_summary(cycles: CycleLog, windows: Sequence[FaultWindow]) -> list[dict
                 "end_s": end_s,
                 "gateway": {
                     "modes": modes,
+                    "modes_with_reasons": reasons,
                     "fault_bits": _fault_names(bits),
                     "first_reaction_s": None if reaction is None else (reaction - k0) * dt,
                     "cycles_without_answer": missing,
@@ -245,7 +258,7 @@ def format_fault_summary(rows: Sequence[dict[str, Any]]) -> str:
         timeout = a["first_timeout_zero_s"]
         lines += [
             f"  {r['fault']}  [{r['start_s']:g}, {r['end_s']:g}) s",
-            f"    gateway : {' > '.join(g['modes']) or '-'}; faults "
+            f"    gateway : {' > '.join(g['modes_with_reasons']) or '-'}; faults "
             f"{','.join(g['fault_bits']) or 'none'}; reacted "
             + ("never" if react is None else f"after {react * 1e3:.0f} ms")
             + f"; {g['cycles_without_answer']} cycles unanswered, {g['cycles_inactive']} inactive",

@@ -97,6 +97,8 @@ class Expect:
     same_as_baseline: bool = False
     max_abs_deg: float = MAX_DEG
     max_rate_deg_s: float = MAX_RATE_DEG_S
+    #: the reason code GatewayStatus gives with the mode the gateway left ACTIVE for
+    reason: str | None = None
 
 
 #: fade out, re-arm when the input is back, correct again
@@ -115,19 +117,19 @@ W = "@1.5-2.0"  # the window of most rows
 
 MATRIX: tuple[Expect, ...] = (
     Expect(f"camera-dropout{W}", DEGRADE, frozenset({"CAMERA_TIMEOUT"}),
-           stale_after(CameraLane), FADED, None, True),
+           stale_after(CameraLane), FADED, None, True, reason="CAMERA_MISSING"),
     # a frozen camera (fresh, intact, plausible frames) is given away by the car: y_la stops
     # while its slope and the steering say it moves (gateway.stuck_camera); while correcting ...
     Expect(f"camera-frozen{W}", DEGRADE, frozenset({"CAMERA_TIMEOUT", "IMPLAUSIBLE"}),
-           frozen_after(), FADED, None, True),
+           frozen_after(), FADED, None, True, reason="CAMERA_IMPLAUSIBLE"),
     # ... and while the driver's path still looks safe (the freeze would hide the departure)
     Expect("camera-frozen@0.5-1.0", DEGRADE, frozenset({"CAMERA_TIMEOUT", "IMPLAUSIBLE"}),
-           frozen_after(), ("IDLE", "ACTIVE"), None, True),
+           frozen_after(), ("IDLE", "ACTIVE"), None, True, reason="CAMERA_IMPLAUSIBLE"),
     Expect(f"camera-quality{W}:q=0", DEGRADE, frozenset({"CAMERA_TIMEOUT"}),
-           refused_after(CameraLane), FADED, None, True),
+           refused_after(CameraLane), FADED, None, True, reason="CAMERA_MISSING"),
     Expect(f"crc-burst{W}:id=SteeringAngle", DEGRADE,
            frozenset({"STEERING_TIMEOUT", "E2E_ERROR"}), stale_after(SteeringAngle), FADED, None,
-           True),
+           True, reason="STEERING_MISSING"),
     # one frame refused at the jump (and one at the jump back); the latched speed carries on,
     # and the E2E state machine tolerates it (at most one error in its window of five)
     Expect(f"counter-jump{W}:id=VehicleSpeed,by=5", STEADY, frozenset({"E2E_ERROR"}),
@@ -135,19 +137,19 @@ MATRIX: tuple[Expect, ...] = (
     # a lane 30 m away is a jump no car makes in 40 ms: refused by plausibility
     Expect(f"out-of-range{W}:id=CameraLane,value=30", DEGRADE,
            frozenset({"CAMERA_TIMEOUT", "IMPLAUSIBLE"}), refused_after(CameraLane), FADED, None,
-           True),
+           True, reason="CAMERA_IMPLAUSIBLE"),
     # a true speed outside the certified 15..35 m/s: PASSIVE, faded out, back when it returns
     Expect(f"out-of-range{W}:id=VehicleSpeed,value=40", ("ACTIVE", "PASSIVE", "STANDBY", "ACTIVE"),
-           frozenset({"SPEED_NOT_CERTIFIED"}), refused_after(VehicleSpeed), FADED, None, True),
+           frozenset({"SPEED_NOT_CERTIFIED"}), refused_after(VehicleSpeed), FADED, None, True, reason="SPEED_NOT_CERTIFIED"),
     # the "not available" pattern (-32.768 m) is out of any lane's range: refused
     Expect(f"nan{W}:id=CameraLane", DEGRADE, frozenset({"CAMERA_TIMEOUT", "IMPLAUSIBLE"}),
-           refused_after(CameraLane), FADED, None, True),
+           refused_after(CameraLane), FADED, None, True, reason="CAMERA_IMPLAUSIBLE"),
     Expect(f"steering-loss{W}", DEGRADE, frozenset({"STEERING_TIMEOUT"}),
-           stale_after(SteeringAngle), FADED, None, True),
+           stale_after(SteeringAngle), FADED, None, True, reason="STEERING_MISSING"),
     # the speed unknown: the fade runs at the strictest rate; it ends within the window, and
     # the gateway keeps commanding zero (GWC_Active) until DEGRADED gives way to STANDBY
     Expect(f"speed-loss{W}", DEGRADE, frozenset({"SPEED_TIMEOUT"}), stale_after(VehicleSpeed),
-           FADED, None, True),
+           FADED, None, True, reason="SPEED_MISSING"),
     # the gateway's receive filter keeps a flood out of its input path
     Expect(f"flood{W}:id=0x000,n=20", STEADY, NONE, None, STEADY, None, True,
            same_as_baseline=True),
@@ -222,6 +224,8 @@ def test_fault_matrix(row: Expect, baseline: Run, tmp_path: Path) -> None:
     gateway, actuator, output = got["gateway"], got["actuator"], got["output"]
     assert tuple(gateway["modes"]) == row.modes
     assert frozenset(gateway["fault_bits"]) == row.fault_bits
+    if row.reason is not None:
+        assert gateway["modes_with_reasons"][1] == f"{row.modes[1]} ({row.reason})"
     if row.reaction_s is None:
         assert gateway["first_reaction_s"] is None
     else:
@@ -354,6 +358,8 @@ def check_sequence_run(summary: dict[str, Any]) -> None:
         gateway, output = got["gateway"], got["output"]
         assert tuple(gateway["modes"]) == row.modes, spec
         assert frozenset(gateway["fault_bits"]) == row.fault_bits, spec
+        if row.reason is not None:
+            assert gateway["modes_with_reasons"][1] == f"{row.modes[1]} ({row.reason})", spec
         assert row.reaction_s is not None and gateway["first_reaction_s"] is not None
         assert gateway["first_reaction_s"] <= row.reaction_s + 1e-9, spec
         assert output["max_abs_correction_deg"] <= MAX_DEG + 1e-9, spec
