@@ -140,7 +140,8 @@ MATRIX: tuple[Expect, ...] = (
            True, reason="CAMERA_IMPLAUSIBLE"),
     # a true speed outside the certified 15..35 m/s: PASSIVE, faded out, back when it returns
     Expect(f"out-of-range{W}:id=VehicleSpeed,value=40", ("ACTIVE", "PASSIVE", "STANDBY", "ACTIVE"),
-           frozenset({"SPEED_NOT_CERTIFIED"}), refused_after(VehicleSpeed), FADED, None, True, reason="SPEED_NOT_CERTIFIED"),
+           frozenset({"SPEED_NOT_CERTIFIED"}), refused_after(VehicleSpeed), FADED, None, True,
+           reason="SPEED_NOT_CERTIFIED"),
     # the "not available" pattern (-32.768 m) is out of any lane's range: refused
     Expect(f"nan{W}:id=CameraLane", DEGRADE, frozenset({"CAMERA_TIMEOUT", "IMPLAUSIBLE"}),
            refused_after(CameraLane), FADED, None, True, reason="CAMERA_IMPLAUSIBLE"),
