@@ -350,3 +350,19 @@ def test_run_in_vm_refuses_paths_vng_cannot_quote(
     spaced.mkdir()
     with pytest.raises(hil_vm.VmUnavailableError, match="characters vng cannot pass"):
         hil_vm.run_in_vm(fake_vm("exit 0"), "true", [spaced], 30)
+
+
+def test_the_plots_are_drawn_on_the_host_from_the_tier_s_logs(tmp_path: Path) -> None:
+    """After the VM: a Fig. 10-style PNG per plotted candump log, and none for a log the run
+    did not write."""
+    log = tmp_path / "candump" / "fig10.log"
+    log.parent.mkdir()
+    proc = subprocess.run(
+        [sys.executable, "-m", "rda.cli", "run", "--transport", "virtual", "--scenario", "fig10",
+         "--duration", "2", "--quiet", "--log", str(log)],
+        capture_output=True, text=True, timeout=300,
+    )  # fmt: skip
+    assert proc.returncode == 0, proc.stderr
+    written = hil.plot_logs(tmp_path)
+    assert written == [tmp_path / "plots" / "fig10.png"]  # no fig9-restart log: skipped
+    assert written[0].read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"

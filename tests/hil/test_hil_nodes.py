@@ -970,27 +970,19 @@ def test_killed_gateway_actuator_zeroes_and_a_restarted_gateway_takes_over(
 # --- artefacts -----------------------------------------------------------------------------
 
 
-def test_plots_of_the_runs(
+def test_log_summaries_of_the_runs(
     fig10_run: NodeRun, fig9_run: NodeRun, restart_run: NodeRun, hil_out: Path
 ) -> None:
-    """Fig. 10-style plots decoded from the candump logs (``rda report LOG --plot``'s code),
-    kept in ``hil_out/plots`` (fig10 and the restart; matplotlib costs half a minute in the
-    guest). Expected: the PNGs are written, and the log summaries (``rda report``'s, for all
-    three runs) agree with the checks above: stayed on the road, no correction before the
-    first unsafe instant."""
+    """The log summaries (``rda report``'s, decoded from each candump log) agree with the
+    checks above: stayed on the road, no correction before the first unsafe instant. Kept in
+    ``hil_out/plots``; the Fig. 10-style plots of these logs are drawn on the host after the VM
+    has exited (``tools.hil.cli.plot_logs``: matplotlib costs half a minute in the guest)."""
     from rda.logs import log_summary
-    from rda.plots import plot_traces
 
     plots = hil_out / "plots"
     plots.mkdir(parents=True, exist_ok=True)
     for run in (fig10_run, fig9_run, restart_run):
-        trace, summary = log_summary(run.log_path)
+        _, summary = log_summary(run.log_path)
         (plots / f"{run.name}-summary.json").write_text(json.dumps(summary, indent=1) + "\n")
         assert not summary["departed"]
         assert summary["correction_before_first_unsafe_rad"] == 0.0
-        if run is fig9_run:
-            continue  # matplotlib is slow in the guest: two plots tell the story
-        path = plots / f"{run.name}.png"
-        plot_traces({"vcan0": trace}, path, HIGHWAY.safe_limit_m, HIGHWAY.road_border_m,
-                    title=f"{run.name}: decoded from {run.log_path.name}")  # fmt: skip
-        assert path.stat().st_size > 0

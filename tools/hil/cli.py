@@ -160,8 +160,36 @@ def execute(args: argparse.Namespace, probes: Probes, environ: Mapping[str, str]
               file=sys.stderr)  # fmt: skip
     wall = time.monotonic() - started
     print(f"hil: pytest exit {rc} on the {where}; wall time {wall:.1f} s", flush=True)
-    print(f"hil: artefacts in {out} (report.xml, pytest.log, candump/)", flush=True)
+    for path in plot_logs(out):
+        print(f"hil: plotted {path} (on this host)", flush=True)
+    print(f"hil: artefacts in {out} (report.xml, pytest.log, candump/, plots/)", flush=True)
     return rc
+
+
+#: the tier's candump logs that get a Fig. 10-style plot (the clean run and the restart)
+PLOTTED_LOGS = ("fig10", "fig9-restart")
+
+
+def plot_logs(out: Path, names: Sequence[str] = PLOTTED_LOGS) -> list[Path]:
+    """Fig. 10-style plots of the tier's candump logs, drawn here rather than in the guest
+    (matplotlib takes half a minute to import under emulation): ``rda report LOG --plot``'s
+    code, into ``out/plots``. A log the run did not write is skipped; returns the PNGs."""
+    from rda.logs import log_summary
+    from rda.plots import plot_traces
+    from vehicle_model.highway import HIGHWAY
+
+    written = []
+    for name in names:
+        log = out / "candump" / f"{name}.log"
+        if not log.is_file():
+            continue
+        trace, _ = log_summary(log)
+        path = out / "plots" / f"{name}.png"
+        path.parent.mkdir(parents=True, exist_ok=True)
+        plot_traces({"vcan0": trace}, path, HIGHWAY.safe_limit_m, HIGHWAY.road_border_m,
+                    title=f"{name}: decoded from {log.name}")  # fmt: skip
+        written.append(path)
+    return written
 
 
 def _cannot_run(reason: str, *, fatal: bool) -> int:
