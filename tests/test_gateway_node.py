@@ -222,6 +222,16 @@ def arm(node: GatewayNode, send: Sender, frames: list[Frame], t0_s: float = 0.0)
     raise AssertionError(f"never armed: {node.mode.name} ({node.reason.name})")
 
 
+def correcting(node: GatewayNode, send: Sender, frames: list[Frame], cycles: int) -> float:
+    """Arm the node on ``frames``, then run ``cycles`` ACTIVE cycles; the next cycle's time."""
+    t_s = arm(node, send, frames)
+    for _ in range(cycles):
+        feed(node, send, t_s, frames)
+        node.cycle(t_s)
+        t_s += PERIOD_S
+    return t_s
+
+
 def test_cycle_feeds_the_law_exactly_the_latched_values_and_limits_its_request() -> None:
     node = GatewayNode(None, CODEC, law(), FakeClock())
     reference = law()
@@ -292,11 +302,7 @@ def test_lost_camera_fades_out_at_the_rate_limit_and_re_entry_resets_the_law() -
     node = GatewayNode(None, CODEC, law(), FakeClock())
     send = Sender()
     active = inputs_at(y_la_m=3.9)
-    t_s = arm(node, send, active)
-    for _ in range(40):  # ACTIVE, correcting
-        feed(node, send, t_s, active)
-        node.cycle(t_s)
-        t_s += PERIOD_S
+    t_s = correcting(node, send, active, 40)
     assert node.mode is GatewayMode.ACTIVE and node.law.x.any()
     before = node.last_correction_rad
     assert abs(before) > 0.0
@@ -568,13 +574,7 @@ def test_stopped_while_correcting_in_wall_mode_it_fades_out_before_it_releases(
     gateway_bus, test_bus = buses
     clock = FakeClock()
     node = GatewayNode(gateway_bus, CODEC, law(), clock)
-    send = Sender()
-    active = inputs_at(y_la_m=6.0)
-    t_s = arm(node, send, active)
-    for _ in range(60):  # ACTIVE, correcting
-        feed(node, send, t_s, active)
-        node.cycle(t_s)
-        t_s += PERIOD_S
+    t_s = correcting(node, Sender(), inputs_at(y_la_m=6.0), 60)
     before = node.last_correction_rad
     assert node.mode is GatewayMode.ACTIVE and abs(before) > 0.5 * RAD_PER_DEG
     clock.advance(t_s)  # the node's clock where the cycles were
@@ -599,14 +599,7 @@ def test_the_stop_fade_is_bounded_in_time(buses: tuple[can.BusABC, can.BusABC]) 
     gateway_bus, test_bus = buses
     clock = FakeClock()
     node = GatewayNode(gateway_bus, CODEC, law(), clock, stop_fade_s=0.05)
-    send = Sender()
-    active = inputs_at(y_la_m=6.0)
-    t_s = arm(node, send, active)
-    for _ in range(60):
-        feed(node, send, t_s, active)
-        node.cycle(t_s)
-        t_s += PERIOD_S
-    clock.advance(t_s)
+    clock.advance(correcting(node, Sender(), inputs_at(y_la_m=6.0), 60))
     stop = threading.Event()
     stop.set()
     node.run(stop)
