@@ -106,7 +106,11 @@ class GatewayNode(CanNode):
         The cycle period; the controller bank's sample time by default.
     status_every
         A GatewayStatus goes out with every ``status_every``-th correction (10: 100 ms, its DBC
-        cycle time).
+        cycle time), and in between on a change of the mode or its reason (the DBC's
+        ``CyclicAndSpontanWithDelay``), at most one such per ``status_gap`` cycles.
+    status_gap
+        The fewest cycles between a spontaneous GatewayStatus and the status before it (2:
+        20 ms, the DBC's GenMsgDelayTime); a change within it goes out when the gap is over.
     clock_mode
         Which loop :meth:`run` runs: ``"wall"`` or ``"sync"``.
     duration_s
@@ -129,6 +133,7 @@ class GatewayNode(CanNode):
         *,
         period_s: float | None = None,
         status_every: int = 10,
+        status_gap: int = 2,
         clock_mode: ClockMode = "wall",
         duration_s: float | None = None,
         recv_timeout_s: float = 0.05,
@@ -143,6 +148,8 @@ class GatewayNode(CanNode):
             raise ValueError(f"expected a gateway period > 0 s, but got {period!r}")
         if status_every < 1:
             raise ValueError(f"expected status_every >= 1, but got {status_every}")
+        if status_gap < 1:
+            raise ValueError(f"expected status_gap >= 1, but got {status_gap}")
         if clock_mode not in ("wall", "sync"):
             raise ValueError(f"expected clock_mode 'wall' or 'sync', but got {clock_mode!r}")
         if duration_s is not None and not duration_s > 0:
@@ -156,6 +163,12 @@ class GatewayNode(CanNode):
         self.clock = clock
         self.period_s = float(period)
         self.status_every = status_every
+        self.status_gap = status_gap
+        #: the mode and reason the last GatewayStatus carried, and the cycle it went out in
+        self._status_mode_reason: tuple[GatewayMode, ModeReason] | None = None
+        self._status_cycle = -(1 << 30)
+        #: spontaneous GatewayStatus frames (a mode or reason change between the cyclic ones)
+        self.spontaneous_statuses = 0
         self.clock_mode: ClockMode = clock_mode
         self.duration_s = duration_s
         self.recv_timeout_s = recv_timeout_s
@@ -212,7 +225,9 @@ class GatewayNode(CanNode):
         """Run one control cycle at node time ``now_s``; return the frames to send.
 
         Always a GatewayCorrection; a GatewayStatus too on every ``status_every``-th cycle
-        (the first cycle included). Sends nothing: the caller does. ``enabled=False`` is the
+        (the first cycle included), and on a cycle whose mode or reason differs from the last
+        status's, once ``status_gap`` cycles have passed since it. Sends nothing: the caller
+        does. ``enabled=False`` is the
         driver's (or the ignition's) switch off: the mode machine goes OFF and fades out.
         """
         out = self.ecu.cycle(now_s, enabled=enabled)
@@ -226,8 +241,15 @@ class GatewayNode(CanNode):
         self.last_correction_rad = correction
         active = out.active
         frames = [self._encode(GatewayCorrection(correction, active, self._answering))]
-        if self.cycles % self.status_every == 0:
+        k = self.cycles
+        if k % self.status_every == 0:
             frames.append(self.status_frame(now_s))
+        elif (
+            self._status_mode_reason != (mode, out.reason)
+            and k - self._status_cycle >= self.status_gap
+        ):
+            frames.append(self.status_frame(now_s))
+            self.spontaneous_statuses += 1
         self.cycles += 1
         return frames
 
@@ -252,6 +274,8 @@ class GatewayNode(CanNode):
             estimate if math.isfinite(estimate) else 0.0,
             ModeReason.DISABLED if mode is GatewayMode.OFF else self.reason,
         )
+        self._status_mode_reason = (status.mode, status.reason)
+        self._status_cycle = self.cycles
         return self._encode(status)
 
     def shutdown_frames(self, now_s: float) -> list[can.Message]:
@@ -443,6 +467,7 @@ class GatewayNode(CanNode):
             "max_abs_correction_rad": self.max_abs_correction_rad,
             "overruns": self.overruns,
             "fade_cycles": self.fade_cycles,
+            "spontaneous_statuses": self.spontaneous_statuses,
             **self.bus_stats(),
             "unknown_received": self.unknown_received,
             "e2e": e2e,

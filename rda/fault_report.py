@@ -4,15 +4,16 @@ Per fault window ``[START, END)`` (an open window ends with the run) the report 
 cycles from ``START`` to ``END`` + :data:`AFTER_S` (to see the recovery) and gives:
 
 ``gateway``
-    its mode sequence (GatewayStatus, 10 Hz, consecutive repeats merged, from the last status
-    before the fault; ``modes_with_reasons`` the same with each status's reason code), the
-    fault bits it raised, how many cycles had no genuine answer or an
-    inactive one, and ``first_reaction_s``: simulated time from START to the first cycle in
-    which it reacted (a correction with ``GWC_Active = 0`` or none at all, or a status whose
-    mode or fault bits differ from the last one before START); None if it never did. This is
-    the reaction as a bus monitor sees it: a gateway that leaves ACTIVE fades its correction
-    out with ``GWC_Active`` still 1, so the change shows in the next GatewayStatus (10 Hz), up
-    to 100 ms after the gateway's own transition;
+    its mode sequence (GatewayStatus, 10 Hz and at once on a change of mode or reason;
+    consecutive repeats merged; from the last status before the fault; ``modes_with_reasons``
+    the same with each status's reason code), the fault bits it raised, how many cycles had no
+    genuine answer or an inactive one, and ``first_reaction_s``: simulated time from START to
+    the first cycle in which it reacted (a correction with ``GWC_Active = 0`` or none at all,
+    or a status whose mode or fault bits differ from the last one before START); None if it
+    never did. This is the reaction as a bus monitor sees it: a gateway that leaves ACTIVE
+    fades its correction out with ``GWC_Active`` still 1, so the change shows in the
+    GatewayStatus it sends on the change, at most 20 ms (GenMsgDelayTime) after the status
+    before; new fault bits alone wait for the next cyclic one (100 ms);
 ``actuator``
     its state sequence (ActuatorStatus, every cycle), the largest applied angle, and the time
     from START to its first TIMEOUT_ZERO;

@@ -6,7 +6,9 @@ stream ``on_sync_stream``) and runs its cycles, checking after each that the nod
 
 * raised nothing;
 * sent exactly what it should: one GatewayCorrection per cycle, and a GatewayStatus after it on
-  every ``status_every``-th cycle, each E2E-good, the correction with a good SecOC MAC;
+  every ``status_every``-th cycle and otherwise only on a change of the mode or its reason
+  since the last status, never within ``status_gap`` cycles of it; each E2E-good, the
+  correction with a good SecOC MAC;
 * commanded a finite ``delta_C`` within the output bound (:class:`OutputBound`: the gateway's
   hard caps, +-5 deg and 40 deg/s, from :mod:`gateway.limits`) and never moved it faster;
 * and, tighter, kept the speed-scheduled limits of :mod:`gateway.limits` at the speed it used
@@ -87,6 +89,9 @@ class GatewayHarness:
         self.last_rad = 0.0
         self._last_own_rad = 0.0
         self._pending: list[can.Message] = []
+        #: the (mode, reason) of the last GatewayStatus out, and the cycle it went out in
+        self._last_status: tuple[object, object] | None = None
+        self._last_status_cycle = -(1 << 30)
 
     @classmethod
     def build(cls, codec: Codec | None = None, strict: bool = True) -> GatewayHarness:
@@ -131,18 +136,23 @@ class GatewayHarness:
             raise AssertionError(f"cycle {finding.cycle}: {finding.what}")
 
     def check(self, out: list[can.Message], expect_status: bool) -> None:
-        """Check one cycle's frames (see the module docstring)."""
+        """Check one cycle's frames (see the module docstring); ``expect_status``: the cyclic
+        GatewayStatus is due."""
+        cycle = self.cycles
         self.cycles += 1
         ids = [m.arbitration_id for m in out]
-        want = [self._correction_id] + ([self._status_id] if expect_status else [])
-        if ids != want:
-            self._find(f"sent IDs {[hex(i) for i in ids]}, expected {[hex(i) for i in want]}")
+        with_status = [self._correction_id, self._status_id]
+        if ids != with_status and (expect_status or ids != [self._correction_id]):
+            self._find(f"sent IDs {[hex(i) for i in ids]}, expected {[hex(i) for i in with_status]}"
+                       + ("" if expect_status else " or the correction alone"))  # fmt: skip
             return
         for msg in out:
             decoded = self._codec.decode(msg)
             if decoded is None or not decoded.ok:
                 self._find(f"sent a frame that fails its own E2E check: {msg}")
                 return
+        if len(out) == 2:
+            self._check_status(out[1], cycle, expect_status)
         if self._secoc.verify(bytes(out[0].data)) is not VerifyStatus.OK:
             self._find("sent a GatewayCorrection whose SecOC MAC or freshness is wrong")
         decoded = self._codec.decode(out[0])
@@ -166,6 +176,21 @@ class GatewayHarness:
             )
         self.last_rad = angle
         self._check_scheduled()
+
+    def _check_status(self, msg: can.Message, cycle: int, cyclic: bool) -> None:
+        """A spontaneous GatewayStatus only for a change, and not within the gap."""
+        decoded = self._codec.decode(msg)
+        assert decoded is not None and isinstance(decoded.frame, GatewayStatus)
+        now = (decoded.frame.mode, decoded.frame.reason)
+        if not cyclic:
+            if now == self._last_status:
+                self._find(f"a spontaneous GatewayStatus without a change: {now}")
+            gap = cycle - self._last_status_cycle
+            if gap < self.node.status_gap:
+                self._find(f"a spontaneous GatewayStatus {gap} cycles after the last one, "
+                           f"under the gap {self.node.status_gap}")  # fmt: skip
+        self._last_status = now
+        self._last_status_cycle = cycle
 
     def _check_scheduled(self) -> None:
         """The speed-scheduled limits, on the gateway's own (unrounded) output."""

@@ -58,28 +58,31 @@ MAX_RATE_DEG_S = math.degrees(max_rate_rad_s(25.0)) + 0.005 / GATEWAY_PERIOD_S
 ACTUATOR_ZERO_S = 0.05 + 2 * DT
 
 
-#: a bus monitor sees a mode change in the next GatewayStatus (10 Hz) [s]
+#: a bus monitor sees new fault bits alone in the next cyclic GatewayStatus (10 Hz) [s] ...
 STATUS_S = CODEC.cycle_time_s(GatewayStatus)
+#: ... and a change of the mode or its reason in a spontaneous one, at most GenMsgDelayTime
+#: (20 ms, gateway.node's status_gap) after the status before [s]
+CHANGE_S = 2 * DT
 
 
 def stale_after(frame_type: type) -> float:
     """When a bus monitor sees that the gateway took an input that stopped at START for stale,
     at the latest [s]: TIMEOUT_CYCLES of its cycle time, plus one cycle time for the phase of
-    its last frame, plus the GatewayStatus period."""
-    return (TIMEOUT_CYCLES + 1) * CODEC.cycle_time_s(frame_type) + DT + STATUS_S
+    its last frame, plus the spontaneous GatewayStatus's delay."""
+    return (TIMEOUT_CYCLES + 1) * CODEC.cycle_time_s(frame_type) + DT + CHANGE_S
 
 
 def refused_after(frame_type: type) -> float:
     """... that it refused the first bad frame of an input: its cycle time (the phase of the
-    first bad frame), plus the GatewayStatus period [s]."""
-    return CODEC.cycle_time_s(frame_type) + STATUS_S
+    first bad frame), plus the spontaneous GatewayStatus's delay [s]."""
+    return CODEC.cycle_time_s(frame_type) + CHANGE_S
 
 
 def frozen_after() -> float:
     """... that it found the camera frozen: the frozen check's run of identical frames (the
     first one the genuine value at START), one more cycle for the phase, plus the
-    GatewayStatus period [s]."""
-    return (DEFAULT_PLAUSIBILITY.frozen_min_frames + 1) * CODEC.cycle_time_s(CameraLane) + STATUS_S
+    spontaneous GatewayStatus's delay [s]."""
+    return (DEFAULT_PLAUSIBILITY.frozen_min_frames + 1) * CODEC.cycle_time_s(CameraLane) + CHANGE_S
 
 
 @dataclass(frozen=True)

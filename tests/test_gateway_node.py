@@ -373,17 +373,39 @@ def test_a_speed_outside_the_certified_range_is_passive() -> None:
     assert decode(out[0]) == GatewayCorrection(0.0, False)
 
 
-def test_correction_every_cycle_status_every_tenth() -> None:
+def test_correction_every_cycle_status_every_tenth_and_on_a_change() -> None:
+    """GatewayStatus every 10th cycle, and in between at once when the mode or its reason
+    changes (the DBC's CyclicAndSpontanWithDelay), never within 2 cycles of the last one."""
     node = GatewayNode(None, CODEC, law(), FakeClock())
     send = Sender()
-    kinds: list[list[type[Frame]]] = []
-    for k in range(25):
+    statuses: dict[int, GatewayStatus] = {}
+    steps: list[tuple[GatewayMode, ModeReason]] = []
+    for k in range(45):
         feed(node, send, k * PERIOD_S)
-        kinds.append([type(decode(m)) for m in node.cycle(k * PERIOD_S)])
-    for k, frames in enumerate(kinds):
-        expected = [GatewayCorrection, GatewayStatus] if k % 10 == 0 else [GatewayCorrection]
-        assert frames == expected, k
-    assert node.cycles == 25
+        frames = [decode(m) for m in node.cycle(k * PERIOD_S)]
+        assert isinstance(frames[0], GatewayCorrection) and len(frames) in (1, 2), k
+        if len(frames) == 2:
+            assert isinstance(frames[1], GatewayStatus)
+            statuses[k] = frames[1]
+        steps.append((node.mode, node.reason))
+    assert node.cycles == 45
+    assert {0, 10, 20, 30, 40} <= set(statuses)  # the cyclic ones
+    spontaneous = sorted(set(statuses) - {0, 10, 20, 30, 40})
+    assert spontaneous, "start-up changes the mode: INIT > STANDBY > ACTIVE"
+    ks = sorted(statuses)
+    for k in spontaneous:
+        before = ks[ks.index(k) - 1]
+        assert k - before >= 2  # GenMsgDelayTime
+        assert (statuses[k].mode, statuses[k].reason) != (
+            statuses[before].mode, statuses[before].reason
+        )
+        assert (statuses[k].mode, statuses[k].reason) == steps[k]  # what the cycle decided
+    # every change of the cycle's (mode, reason) is on the bus within the gap
+    for k in range(1, 45):
+        if steps[k] != steps[k - 1]:
+            assert any(k <= j <= k + 2 and (s.mode, s.reason) == steps[j]
+                       for j, s in statuses.items() if j < 45), k  # fmt: skip
+    assert node.stats()["spontaneous_statuses"] == len(spontaneous)
 
 
 def test_status_reports_e2e_errors_and_overruns_since_the_last_status() -> None:
@@ -472,8 +494,11 @@ def test_wall_mode_runs_on_deadlines_and_shuts_down_with_zero_and_off(
     assert len(corrections) == 10 + 1 and node.cycles == 10
     assert corrections[-1] == GatewayCorrection(0.0, False)
     assert statuses[-1].mode is GatewayMode.OFF
-    assert [s.mode for s in statuses[:-1]] == [GatewayMode.INIT]  # no inputs: cycle 0
-    assert node.stats()["sent"] == {"GatewayCorrection": 11, "GatewayStatus": 2}
+    # no inputs: INIT, STARTING at cycle 0, then naming the input it waits for (at once)
+    assert [(s.mode, s.reason) for s in statuses[:-1]] == [
+        (GatewayMode.INIT, ModeReason.STARTING), (GatewayMode.INIT, ModeReason.CAMERA_MISSING)
+    ]  # fmt: skip
+    assert node.stats()["sent"] == {"GatewayCorrection": 11, "GatewayStatus": 3}
 
 
 def test_wall_mode_counts_overruns_and_never_bursts(

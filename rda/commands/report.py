@@ -48,7 +48,7 @@ def format_log_summary(s: dict[str, Any]) -> str:
             for m in modes[:12]
         )
         more = f" ... ({len(modes) - 12} more)" if len(modes) > 12 else ""
-        lines.append(f"gateway modes (GatewayStatus, 10 Hz): {shown}{more}")
+        lines.append(f"gateway modes (GatewayStatus): {shown}{more}")
     lines += [f"  {name:<24} {n:>7}" for name, n in s["frames_per_id"].items()]
     return "\n".join(lines)
 

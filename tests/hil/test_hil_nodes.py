@@ -25,6 +25,7 @@ the frames land, however slowly the guest goes.
 
 from __future__ import annotations
 
+import itertools
 import json
 import subprocess
 import time
@@ -465,17 +466,48 @@ def test_frame_rates_per_simulated_cycle_match_the_dbc(clean_run: NodeRun) -> No
     """Frames per ID per 100 lock-step cycles (1 s of simulated time), counted between SimSync
     frames in the candump log.
 
-    Expected: GenMsgCycleTime / 10 ms frames per 100 cycles for every ID: 100 SteeringAngle,
-    ActuatorStatus, SimTruth, SimSync and GatewayCorrection, 50 VehicleSpeed, 25 CameraLane
-    (the camera's 25 Hz), 10 GatewayStatus. Tolerance 0: in lock step the rate is fixed per
+    Expected: GenMsgCycleTime / 10 ms frames per 100 cycles for every cyclic ID: 100
+    SteeringAngle, ActuatorStatus, SimTruth, SimSync and GatewayCorrection, 50 VehicleSpeed, 25
+    CameraLane (the camera's 25 Hz). GatewayStatus (CyclicAndSpontanWithDelay): one in every
+    10th cycle, and in between only on a change of the mode or its reason, at least 2 cycles
+    (GenMsgDelayTime) after the status before. Tolerance 0: in lock step the rate is fixed per
     cycle, and the wall-clock rate of a slow guest means nothing.
     """
-    windows = counts_per_window(clean_run.node_frames(), 100)
+    frames = clean_run.node_frames()
+    windows = counts_per_window(frames, 100)
     assert len(windows) == STEPS // 100 - 1  # the last window has no closing SimSync(1500)
     for frame_type in (*VEHICLE_SENDS, *GATEWAY_SENDS):
+        if frame_type is GatewayStatus:
+            continue
         expected = round(100 * DT_S / CODEC.cycle_time_s(frame_type))
         got = [w[ID[frame_type]] for w in windows]
         assert got == [expected] * len(windows), f"{frame_type.__name__} per 100 cycles: {got}"
+    statuses = statuses_by_cycle(frames)
+    last_cycle = 100 * len(windows)
+    in_runs = [(k, s) for k, s in statuses if k < last_cycle]
+    cyclic = [k for k, _ in in_runs if k % 10 == 0]
+    assert cyclic == list(range(0, last_cycle, 10))
+    for (k0, s0), (k1, s1) in itertools.pairwise(in_runs):
+        if k1 % 10:
+            assert k1 - k0 >= 2 and (s1.mode, s1.reason) != (s0.mode, s0.reason), (k0, k1)
+
+
+def statuses_by_cycle(frames: Sequence[can.Message]) -> list[tuple[int, GatewayStatus]]:
+    """Each GatewayStatus with the SimSync cycle it answered (those before the first sync, the
+    gateway's hellos, left out)."""
+    out: list[tuple[int, GatewayStatus]] = []
+    cycle: int | None = None
+    for m in frames:
+        if m.arbitration_id not in (ID[SimSync], ID[GatewayStatus]):
+            continue
+        decoded = CODEC.decode(m)
+        assert decoded is not None and decoded.ok
+        frame = decoded.frame
+        if isinstance(frame, SimSync):
+            cycle = frame.cycle
+        elif isinstance(frame, GatewayStatus) and cycle is not None:
+            out.append((cycle, frame))
+    return out
 
 
 def test_every_frame_in_the_log_passes_e2e(clean_run: NodeRun) -> None:
