@@ -44,10 +44,12 @@ from rda_base.errors import TransportError
 
 __all__ = [
     "LOOPBACK",
+    "RECEIVE_BUFFER_BYTES",
     "Transport",
     "TransportRequest",
     "add_bus_arguments",
     "choose_transport",
+    "enlarge_receive_buffer",
     "open_bus",
     "receive_filters",
     "shutdown_bus",
@@ -152,13 +154,40 @@ def open_bus(
             raise TransportError(f"cannot open CAN bus: {problem}")
     try:
         if isinstance(config, argparse.Namespace):
-            return can.cli.create_bus_from_namespace(config, prefix=prefix, **extra)
-        return can.Bus(**{**config, **extra})
+            bus = can.cli.create_bus_from_namespace(config, prefix=prefix, **extra)
+        else:
+            bus = can.Bus(**{**config, **extra})
     except argparse.ArgumentError as exc:  # create_bus_from_namespace wraps the real error
         cause = exc.__cause__ if isinstance(exc.__cause__, Exception) else exc
         raise TransportError(_describe_failure(cause, interface, channel)) from cause
     except Exception as exc:  # the configuration boundary: every failure becomes one line
         raise TransportError(_describe_failure(exc, interface, channel)) from exc
+    if interface == "socketcan":
+        enlarge_receive_buffer(getattr(bus, "socket", None))
+    return bus
+
+
+#: a SocketCAN node's receive queue [bytes]: some 5000 frames, so that a node descheduled for
+#: seconds (a loaded host, the HIL tier's emulated guest) loses nothing in the kernel, where
+#: the default (net.core.rmem_default, ~200 frames) overflows in about a second of 200 frames/s
+RECEIVE_BUFFER_BYTES = 4 << 20
+_SO_RCVBUFFORCE = getattr(socket, "SO_RCVBUFFORCE", 33)  # Linux; beyond rmem_max, as root
+
+
+def enlarge_receive_buffer(sock: socket.socket | None, size: int = RECEIVE_BUFFER_BYTES) -> int:
+    """Ask for a receive queue of ``size`` bytes on ``sock`` (``candump -r`` does the same):
+    forced when allowed (root), else up to the system's ``rmem_max``. Best effort: a socket
+    that refuses keeps its queue. Returns the size the kernel granted (0 without a socket)."""
+    if sock is None:
+        return 0
+    for option in (_SO_RCVBUFFORCE, socket.SO_RCVBUF):
+        with contextlib.suppress(OSError):
+            sock.setsockopt(socket.SOL_SOCKET, option, size)
+            break
+    try:
+        return int(sock.getsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF))
+    except OSError:
+        return 0
 
 
 def shutdown_bus(bus: can.BusABC, timeout_s: float = 2.0) -> None:

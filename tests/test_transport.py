@@ -461,3 +461,25 @@ def test_remote_hub_speed(hub: RemoteHub) -> None:
         f"{(n - 1) / elapsed:.0f} frames/s received ({n} frames in {elapsed:.2f} s; the hub "
         f"carried twice that, the sender's other {n} frames being filtered out in the hub)"
     )
+
+
+def test_a_socketcan_node_asks_for_a_large_receive_queue() -> None:
+    """The kernel's default queue (~200 CAN frames) overflows in a second of a node stalled
+    on a loaded host; a node's socket asks for RECEIVE_BUFFER_BYTES (forced as root, else up
+    to rmem_max) and never fails on a socket that refuses. Checked on a UDP socket here (this
+    kernel has no AF_CAN; the HIL tier runs it on vcan0)."""
+    import socket
+
+    from busnode.bus import RECEIVE_BUFFER_BYTES, enlarge_receive_buffer
+
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as sock:
+        before = sock.getsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF)
+        granted = enlarge_receive_buffer(sock, RECEIVE_BUFFER_BYTES)
+        assert granted == sock.getsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF)
+        assert granted >= before
+        if os.geteuid() == 0:  # forced: the kernel doubles the request for its bookkeeping
+            assert granted >= RECEIVE_BUFFER_BYTES
+    closed = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    closed.close()
+    assert enlarge_receive_buffer(closed) == 0  # refused: best effort, no exception
+    assert enlarge_receive_buffer(None) == 0
