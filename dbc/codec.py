@@ -307,6 +307,7 @@ class _Spec:
         "cycle_time_s",
         "data_ids",
         "decode_signals",
+        "delay_time_s",
         "e2e_length",
         "encode_signals",
         "frame_id",
@@ -337,6 +338,9 @@ class _Spec:
             raise DbcError(f"expected a GenMsgCycleTime for {where}")
         self.cycle_time_s: float = message.cycle_time / 1000.0
         attributes = message.dbc.attributes if message.dbc is not None else {}
+        delay = attributes.get("GenMsgDelayTime")
+        #: GenMsgDelayTime: the fewest seconds between two frames sent on a change (0: none)
+        self.delay_time_s: float = float(delay.value) / 1000.0 if delay is not None else 0.0
         if "E2EDataIDList" not in attributes:
             raise DbcError(f"expected an E2EDataIDList attribute for {where}")
         try:
@@ -433,6 +437,16 @@ class Codec:
     def cycle_time_s(self, frame_type: type[Frame]) -> float:
         """Send period of a frame type, from the DBC's GenMsgCycleTime."""
         return self._by_type[frame_type].cycle_time_s
+
+    def delay_time_s(self, frame_type: type[Frame]) -> float:
+        """Least time between two spontaneous frames of a type, from the DBC's
+        GenMsgDelayTime (0.0 when the message has none)."""
+        return self._by_type[frame_type].delay_time_s
+
+    def scale(self, frame_type: type[Frame], signal: str) -> float:
+        """The resolution (DBC factor) of one of a frame type's signals."""
+        message = self.database.get_message_by_frame_id(self.frame_id(frame_type))
+        return float(message.get_signal_by_name(signal).scale)
 
     def secured(self, frame_type: type[Frame]) -> bool:
         """Whether frames of this type carry a SecOC freshness value and MAC."""

@@ -243,6 +243,7 @@ class GatewayInputs:
         #: every :meth:`tick`, asked about every camera frame that passes the other checks
         self.stuck_camera = StuckCameraCheck(
             plausibility.calibration,
+            codec.scale(CameraLane, "CAM_LaneOffsetLA"),
             plausibility.frozen_min_frames,
             plausibility.frozen_excitation_m,
             plausibility.camera_noise_floor_m,

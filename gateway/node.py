@@ -105,12 +105,14 @@ class GatewayNode(CanNode):
     period_s
         The cycle period; the controller bank's sample time by default.
     status_every
-        A GatewayStatus goes out with every ``status_every``-th correction (10: 100 ms, its DBC
-        cycle time), and in between on a change of the mode or its reason (the DBC's
-        ``CyclicAndSpontanWithDelay``), at most one such per ``status_gap`` cycles.
+        A GatewayStatus goes out with every ``status_every``-th correction, and in between on a
+        change of the mode or its reason (the DBC's ``CyclicAndSpontanWithDelay``), at most
+        one such per ``status_gap`` cycles. None: GatewayStatus's GenMsgCycleTime over the
+        period (10: 100 ms).
     status_gap
-        The fewest cycles between a spontaneous GatewayStatus and the status before it (2:
-        20 ms, the DBC's GenMsgDelayTime); a change within it goes out when the gap is over.
+        The fewest cycles between a spontaneous GatewayStatus and the status before it; a
+        change within it goes out when the gap is over. None: GatewayStatus's GenMsgDelayTime
+        over the period (2: 20 ms), at least 1.
     clock_mode
         Which loop :meth:`run` runs: ``"wall"`` or ``"sync"``.
     duration_s
@@ -132,8 +134,8 @@ class GatewayNode(CanNode):
         clock: Clock,
         *,
         period_s: float | None = None,
-        status_every: int = 10,
-        status_gap: int = 2,
+        status_every: int | None = None,
+        status_gap: int | None = None,
         clock_mode: ClockMode = "wall",
         duration_s: float | None = None,
         recv_timeout_s: float = 0.05,
@@ -146,6 +148,10 @@ class GatewayNode(CanNode):
         period = law.dt_s if period_s is None else period_s
         if not (math.isfinite(period) and period > 0):
             raise ValueError(f"expected a gateway period > 0 s, but got {period!r}")
+        if status_every is None:
+            status_every = round(codec.cycle_time_s(GatewayStatus) / period)
+        if status_gap is None:
+            status_gap = max(1, round(codec.delay_time_s(GatewayStatus) / period))
         if status_every < 1:
             raise ValueError(f"expected status_every >= 1, but got {status_every}")
         if status_gap < 1:

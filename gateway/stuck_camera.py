@@ -47,22 +47,22 @@ from dataclasses import replace
 from typing import Final
 
 from dbc.frames import CameraLane
+from timing import GATEWAY_PERIOD_S
 from vehicle_model.params import VehicleParams
 from vehicle_model.reduced import reduced_model
 
-__all__ = ["CAMERA_LSB_M", "StuckCameraCheck", "frames_for_noise_floor"]
+__all__ = ["StuckCameraCheck", "frames_for_noise_floor"]
 
-#: resolution of CAM_LaneOffsetLA (dbc/rda.dbc) [m]
-CAMERA_LSB_M: Final = 0.001
 #: the chance of an innocent run of repeats the noise-floor check accepts
 _FALSE_ALARM: Final = 1e-9
 
 
-def frames_for_noise_floor(noise_m: float, lsb_m: float = CAMERA_LSB_M) -> int:
-    """How many identical frames a camera with white noise ``noise_m`` makes with a chance
-    below 1e-9 (module docstring); a very large number when the noise is below the LSB.
+def frames_for_noise_floor(noise_m: float, lsb_m: float) -> int:
+    """How many identical frames a camera with white noise ``noise_m``, reported in steps of
+    ``lsb_m``, makes with a chance below 1e-9 (module docstring); a very large number when the
+    noise is 0.
 
-    >>> frames_for_noise_floor(0.01)
+    >>> frames_for_noise_floor(0.01, 0.001)
     7
     """
     if not noise_m > 0.0:
@@ -78,6 +78,8 @@ class StuckCameraCheck:
     ----------
     calibration
         The ECU's nominal car, for ``G_hat`` (the control law's ``LawConfig.calibration``).
+    lsb_m
+        The resolution of ``y_la`` on the wire (CAM_LaneOffsetLA's DBC factor) [m].
     min_frames
         Identical frames (the first included) before the excitation test may fire.
     excitation_m
@@ -104,6 +106,7 @@ class StuckCameraCheck:
     def __init__(
         self,
         calibration: VehicleParams,
+        lsb_m: float,
         min_frames: int = 4,
         excitation_m: float = 0.10,
         noise_floor_m: float = 0.0,
@@ -116,9 +119,10 @@ class StuckCameraCheck:
         self.calibration = calibration
         self.min_frames = min_frames
         self.excitation_m = excitation_m
-        self.noise_frames = max(min_frames, frames_for_noise_floor(noise_floor_m))
+        self.noise_frames = max(min_frames, frames_for_noise_floor(noise_floor_m, lsb_m))
         #: (node time, total front-wheel angle) once per gateway cycle; NaN when unknown
-        self._history: deque[tuple[float, float]] = deque(maxlen=max(2, round(history_s / 0.01)))
+        cycles = max(2, round(history_s / GATEWAY_PERIOD_S))
+        self._history: deque[tuple[float, float]] = deque(maxlen=cycles)
         self._models: dict[float, tuple[float, float]] = {}
         self.repeats = 0  #: identical frames in the current run, the first one included
         self.first_exposure_s = math.nan  #: when the first of them was exposed
@@ -159,10 +163,6 @@ class StuckCameraCheck:
             self.first_exposure_s = exposure_s
             self.frozen = False
             return False
-        if not math.isfinite(self.first_exposure_s):  # a run whose start was not seen
-            self.repeats = 1
-            self.first_exposure_s = previous_exposure_s
-            self._slope = 0.0
         self.repeats += 1
         if self.frozen:
             return True

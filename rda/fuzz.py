@@ -32,7 +32,15 @@ from typing import Final
 import can
 
 from dbc import e2e
-from dbc.codec import FRAME_TYPES, Codec, GatewayCorrection, GatewayStatus, SimSync
+from dbc.codec import (
+    FRAME_TYPES,
+    Codec,
+    GatewayCorrection,
+    GatewayMode,
+    GatewayStatus,
+    ModeReason,
+    SimSync,
+)
 from dbc.secoc import SecOCReceiver, VerifyStatus
 from gateway import limits
 from gateway.inputs import INPUT_TYPES
@@ -90,7 +98,7 @@ class GatewayHarness:
         self._last_own_rad = 0.0
         self._pending: list[can.Message] = []
         #: the (mode, reason) of the last GatewayStatus out, and the cycle it went out in
-        self._last_status: tuple[object, object] | None = None
+        self._last_status: tuple[GatewayMode, ModeReason] | None = None
         self._last_status_cycle = -(1 << 30)
 
     @classmethod

@@ -61,8 +61,8 @@ ACTUATOR_ZERO_S = 0.05 + 2 * DT
 #: a bus monitor sees new fault bits alone in the next cyclic GatewayStatus (10 Hz) [s] ...
 STATUS_S = CODEC.cycle_time_s(GatewayStatus)
 #: ... and a change of the mode or its reason in a spontaneous one, at most GenMsgDelayTime
-#: (20 ms, gateway.node's status_gap) after the status before [s]
-CHANGE_S = 2 * DT
+#: (20 ms) after the status before [s]
+CHANGE_S = CODEC.delay_time_s(GatewayStatus)
 
 
 def stale_after(frame_type: type) -> float:

@@ -16,6 +16,7 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
+from dbc.codec import Codec
 from dbc.frames import CameraLane
 from gateway.inputs import GatewayInputs
 from gateway.plausibility import DEFAULT_PLAUSIBILITY, Failures, PlausibilityConfig
@@ -29,6 +30,8 @@ DT = 0.01
 CAMERA_DT = 0.04
 AGE = 0.08
 SPEED = 25.0
+#: CAM_LaneOffsetLA's resolution, from the DBC
+LSB_M = Codec.default().scale(CameraLane, "CAM_LaneOffsetLA")
 
 
 def drive(
@@ -55,13 +58,13 @@ def drive(
 
 
 def test_a_car_at_rest_with_a_steady_camera_is_not_frozen() -> None:
-    assert not any(drive(StuckCameraCheck(NOMINAL), [0.3] * 100, 0.05 * RAD_PER_DEG))
+    assert not any(drive(StuckCameraCheck(NOMINAL, LSB_M), [0.3] * 100, 0.05 * RAD_PER_DEG))
 
 
 def test_a_moving_y_la_that_stops_is_frozen_on_the_fourth_identical_frame() -> None:
     # y_la moving at 1 m/s, then stuck: the slope into the run predicts 0.12 m at 120 ms
     y = [0.04 * k for k in range(10)] + [0.36] * 10
-    frozen = drive(StuckCameraCheck(NOMINAL), y)
+    frozen = drive(StuckCameraCheck(NOMINAL, LSB_M), y)
     first = frozen.index(True)
     assert first == 9 + 3  # the 9th sample starts the run; 4 identical frames
     assert all(frozen[first:])  # sticky while the value stays
@@ -70,13 +73,13 @@ def test_a_moving_y_la_that_stops_is_frozen_on_the_fourth_identical_frame() -> N
 def test_a_slow_y_la_that_stops_is_not_frozen() -> None:
     # 0.2 m/s into the run: 0.024 m at 120 ms, 0.07 m at 360 ms: within the threshold
     y = [0.008 * k for k in range(10)] + [0.072] * 10
-    assert not any(drive(StuckCameraCheck(NOMINAL), y))
+    assert not any(drive(StuckCameraCheck(NOMINAL, LSB_M), y))
 
 
 def test_a_steering_step_under_a_stuck_camera_is_frozen_and_matches_g_hat() -> None:
     step_rad = 0.2 * RAD_PER_DEG
     deltas = [0.0] * 20 + [step_rad] * 60
-    check = StuckCameraCheck(NOMINAL)
+    check = StuckCameraCheck(NOMINAL, LSB_M)
     frozen = drive(check, [0.5] * 20, deltas)
     assert not any(frozen[:5])
     assert any(frozen)
@@ -91,21 +94,22 @@ def test_a_steering_step_under_a_stuck_camera_is_frozen_and_matches_g_hat() -> N
 
 def test_a_steering_change_too_small_to_show_is_not_frozen() -> None:
     deltas = [0.0] * 20 + [0.001 * RAD_PER_DEG] * 60  # y_exc ~ 3 mm over the run
-    assert not any(drive(StuckCameraCheck(NOMINAL), [0.5] * 20, deltas))
+    assert not any(drive(StuckCameraCheck(NOMINAL, LSB_M), [0.5] * 20, deltas))
 
 
 def test_an_unknown_steering_angle_adds_no_excitation() -> None:
     deltas = [math.nan] * 80
-    assert not any(drive(StuckCameraCheck(NOMINAL), [0.5] * 20, deltas))
+    assert not any(drive(StuckCameraCheck(NOMINAL, LSB_M), [0.5] * 20, deltas))
 
 
 def test_a_known_noise_floor_makes_repeats_alone_a_freeze() -> None:
-    n = frames_for_noise_floor(0.01)
+    n = frames_for_noise_floor(0.01, LSB_M)
     assert n == 7
-    frozen = drive(StuckCameraCheck(NOMINAL, noise_floor_m=0.01), [0.3] * 12)
+    frozen = drive(StuckCameraCheck(NOMINAL, LSB_M, noise_floor_m=0.01), [0.3] * 12)
     assert frozen.index(True) == n - 1
     # the chance it rests on: about (LSB / (2 sqrt(pi) sigma))^(n-1) < 1e-9
-    assert (0.001 / (2 * math.sqrt(math.pi) * 0.01)) ** (n - 1) < 1e-9
+    assert LSB_M == 0.001
+    assert (LSB_M / (2 * math.sqrt(math.pi) * 0.01)) ** (n - 1) < 1e-9
 
 
 def test_a_noisy_camera_is_rarely_frozen() -> None:
@@ -113,11 +117,11 @@ def test_a_noisy_camera_is_rarely_frozen() -> None:
     rng = np.random.default_rng(7)
     truth = 0.02 * np.arange(20_000) % 2.0  # a saw tooth, at most 0.5 m/s
     y = list(np.round(truth + 0.01 * rng.standard_normal(truth.size), 3))
-    assert sum(drive(StuckCameraCheck(NOMINAL), y)) == 0
+    assert sum(drive(StuckCameraCheck(NOMINAL, LSB_M), y)) == 0
 
 
 def test_the_gateway_refuses_a_frozen_frame_as_implausible() -> None:
-    from dbc.codec import ActuatorState, ActuatorStatus, Codec, Frame, SteeringAngle, VehicleSpeed
+    from dbc.codec import ActuatorState, ActuatorStatus, Frame, SteeringAngle, VehicleSpeed
     from dbc.e2e import Counter
 
     codec = Codec.default()
