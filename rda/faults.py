@@ -174,9 +174,10 @@ def help_text(width: int = 88) -> str:
     )
     lines += ["", *textwrap.wrap(note, width, initial_indent="  ", subsequent_indent="  ")]
     lines += ["", *textwrap.wrap(
-        "The summary reports per fault what the gateway did (GatewayStatus modes, fault bits, "
-        "time to its first reaction), what the actuator did, the output bound, and whether the "
-        "car stayed on the road, all decoded from the log.",
+        "The summary reports per fault what the gateway did (GatewayStatus modes with their "
+        "reason codes, fault bits, time to its first reaction), what the actuator did, the "
+        "output bound, and whether the car stayed on the road during the fault and 0.5 s "
+        "after it, all decoded from the log.",
         width, initial_indent="  ", subsequent_indent="  ",
     )]  # fmt: skip
     return "\n".join(lines)
