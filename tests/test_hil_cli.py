@@ -137,7 +137,7 @@ def test_host_with_vcan_runs_pytest_here(tmp_path: Path) -> None:
     on_host = Recorder(rc=0)
     probes = hil.Probes(
         host_has_vcan=lambda ch: ch == "vcan0",
-        try_create_vcan=never,
+        try_create_vcan=no_vcan,  # no vcan1 either: one worker
         prepare=never,
         run_on_host=on_host,
         run_in_vm=never,
@@ -150,7 +150,26 @@ def test_host_with_vcan_runs_pytest_here(tmp_path: Path) -> None:
     assert argv[-3:] == ["-k", "smoke", "-x"]
     assert ["--junitxml", str(out / "report.xml")] == argv[argv.index("--junitxml") :][:2]
     assert on_host.kwargs["env"]["RDA_HIL_OUT"] == str(out)
+    assert on_host.kwargs["env"]["RDA_HIL_CHANNELS"] == "vcan0"
+    assert "-n" not in argv
     assert on_host.kwargs["log_path"] == out / "pytest.log"
+
+
+def test_host_with_two_channels_runs_two_workers(tmp_path: Path) -> None:
+    on_host = Recorder(rc=0)
+    made: list[str] = []
+
+    def create(channel: str) -> bool:
+        made.append(channel)
+        return channel == "vcan1"
+
+    probes = hil.Probes(host_has_vcan=lambda ch: ch == "vcan0", try_create_vcan=create,
+                        prepare=never, run_on_host=on_host, run_in_vm=never)  # fmt: skip
+    assert hil.execute(parse("--out", str(tmp_path), "--workers", "3"), probes, {}) == 0
+    (argv,) = on_host.args
+    assert made == ["vcan1", "vcan2"]  # vcan2 could not be made: two workers
+    assert argv[argv.index("-n") :][:4] == ["-n", "2", "--dist", "loadgroup"]
+    assert on_host.kwargs["env"]["RDA_HIL_CHANNELS"] == "vcan0,vcan1"
 
 
 def test_host_where_vcan0_can_be_created_runs_here(tmp_path: Path) -> None:
@@ -183,6 +202,34 @@ def test_vm_gets_the_pytest_command_the_out_dir_and_the_venv_path(tmp_path: Path
     assert env["RDA_HIL_OUT"] == str(out)
     assert env["CI"] == "true"
     assert in_vm.kwargs["cwd"] == hil.repo_root()
+    # one pytest-xdist worker per guest channel, each channel brought up by the guest
+    assert in_vm.kwargs["channels"] == list(hil_vm.GUEST_CHANNELS)
+    assert env["RDA_HIL_CHANNELS"] == ",".join(hil_vm.GUEST_CHANNELS)
+    assert f"-n {len(hil_vm.GUEST_CHANNELS)} --dist loadgroup" in command
+
+
+def test_the_guest_brings_up_every_channel() -> None:
+    assert hil_vm.vcan_setup(["vcan0", "vcan1"]) == (
+        "modprobe vcan && ip link add dev vcan0 type vcan && ip link set up vcan0"
+        " && ip link add dev vcan1 type vcan && ip link set up vcan1"
+    )
+    with pytest.raises(ValueError, match="vcanN"):
+        hil_vm.vcan_setup(["vcan0; reboot"])
+
+
+@pytest.mark.parametrize(("environ", "expected"), [
+    ({}, "vcan0"),
+    ({"RDA_HIL_CHANNELS": "vcan0,vcan1"}, "vcan0"),
+    ({"RDA_HIL_CHANNELS": "vcan0,vcan1", "PYTEST_XDIST_WORKER": "gw1"}, "vcan1"),
+])  # fmt: skip
+def test_each_xdist_worker_has_its_own_channel(
+    environ: dict[str, str], expected: str
+) -> None:
+    from tests.hil.conftest import worker_channel
+
+    assert worker_channel(environ) == expected
+    with pytest.raises(pytest.UsageError, match="gw2"):
+        worker_channel({**environ, "PYTEST_XDIST_WORKER": "gw2"})
 
 
 def test_cache_defaults_to_the_environment_variable(tmp_path: Path) -> None:
@@ -229,7 +276,9 @@ def test_no_vm_insists_on_host_vcan(tmp_path: Path, capsys: pytest.CaptureFixtur
     assert "--no-vm" in capsys.readouterr().err
 
 
-@pytest.mark.parametrize("argv", [["--pytest-args", "-k 'unclosed"], ["--timeout", "0"]])
+@pytest.mark.parametrize(
+    "argv", [["--pytest-args", "-k 'unclosed"], ["--timeout", "0"], ["--workers", "0"]]
+)
 def test_bad_options_are_usage_errors(tmp_path: Path, argv: list[str]) -> None:
     with pytest.raises(UsageError):
         hil.execute(parse("--out", str(tmp_path), *argv), vm_probes(), {})

@@ -13,7 +13,7 @@ import shutil
 import signal
 import subprocess
 import time
-from collections.abc import Iterator, Sequence
+from collections.abc import Iterator, Mapping, Sequence
 from pathlib import Path
 
 import pytest
@@ -31,10 +31,25 @@ def pytest_collection_modifyitems(items: list[pytest.Item]) -> None:
             item.add_marker(pytest.mark.hil)
 
 
+def worker_channel(environ: Mapping[str, str] = os.environ) -> str:
+    """This pytest process's channel: with pytest-xdist, worker ``gwN`` takes the N-th of
+    ``RDA_HIL_CHANNELS`` (``rda hil --workers`` brings up one per worker), so parallel workers
+    never share a bus; without it, the first (``vcan0``)."""
+    channels = [c for c in environ.get("RDA_HIL_CHANNELS", CHANNEL).split(",") if c]
+    worker = environ.get("PYTEST_XDIST_WORKER", "gw0")
+    index = int(worker[2:]) if re.fullmatch(r"gw[0-9]+", worker) else 0
+    if index >= len(channels):
+        raise pytest.UsageError(
+            f"expected a channel for xdist worker {worker} in RDA_HIL_CHANNELS, but got "
+            f"{channels} (run the tier with `rda hil --workers N`)"
+        )
+    return channels[index]
+
+
 @pytest.fixture(scope="session")
 def vcan_channel() -> str:
-    """The SocketCAN channel the HIL tests use."""
-    return CHANNEL
+    """The SocketCAN channel this process's HIL tests use (:func:`worker_channel`)."""
+    return worker_channel()
 
 
 @pytest.fixture(scope="session")

@@ -23,6 +23,9 @@ import pytest
 
 from tests.test_fault_matrix import SEQUENCE_ARGS, check_sequence_run
 
+#: one module run, one pytest-xdist worker (``rda hil --workers``)
+pytestmark = pytest.mark.xdist_group("faults")
+
 RUN_TIMEOUT_S = 900.0  # bounds a hang only; under emulation node imports take a minute
 
 

@@ -397,13 +397,20 @@ def check_on_road_and_zero_while_safe(
 # --- the runs ------------------------------------------------------------------------------
 
 
+class References(dict[str, NDArray[np.float64]]):
+    """The offline loop with the CAN quantisation per scenario (what a lock-step run must give
+    bit for bit), computed on first use: a worker that runs only fig9's tests never pays for
+    fig10's."""
+
+    def __missing__(self, scenario: str) -> NDArray[np.float64]:
+        value = reference_with_can_quantisation(scenario, "proposed").trace.delta_correction_rad
+        self[scenario] = value
+        return value
+
+
 @pytest.fixture(scope="module")
-def reference(vcan_required: str) -> dict[str, NDArray[np.float64]]:
-    """The offline loop with the CAN quantisation (what a lock-step run must give bit for bit)."""
-    return {
-        s: reference_with_can_quantisation(s, "proposed").trace.delta_correction_rad
-        for s in ("fig10", "fig9")
-    }
+def reference(vcan_required: str) -> References:
+    return References()
 
 
 @pytest.fixture(scope="module")
@@ -416,7 +423,13 @@ def fig9_run(vcan_required: str, hil_out: Path) -> NodeRun:
     return run_nodes(hil_out, vcan_required, "fig9", "fig9")
 
 
-@pytest.fixture(params=["fig10", "fig9"])
+def group(name: str) -> pytest.MarkDecorator:
+    """The tests of one run stay on one pytest-xdist worker (``rda hil --workers``): the run's
+    module fixture is made once, and on that worker's own channel."""
+    return pytest.mark.xdist_group(name)
+
+
+@pytest.fixture(params=[pytest.param(s, marks=group(s)) for s in ("fig10", "fig9")])
 def clean_run(request: pytest.FixtureRequest) -> NodeRun:
     run: NodeRun = request.getfixturevalue(f"{request.param}_run")
     return run
@@ -426,7 +439,7 @@ def clean_run(request: pytest.FixtureRequest) -> NodeRun:
 
 
 def test_two_processes_on_vcan0_keep_the_car_on_the_road(
-    clean_run: NodeRun, reference: dict[str, NDArray[np.float64]]
+    clean_run: NodeRun, reference: References
 ) -> None:
     """fig10 and fig9, gateway and vehicle as two processes on vcan0, decoded from candump.
 
@@ -579,6 +592,7 @@ def check_gateway_reads_only_its_ids(run: NodeRun) -> None:
         assert gateway["received"][name] == expected, name
 
 
+@group("fig10")
 def test_kernel_filters_give_the_gateway_only_its_inputs(fig10_run: NodeRun) -> None:
     """The nodes' sockets filter in the kernel, so the gateway never reads a frame it does
     not need, although SimTruth (1500 frames), its own outputs and the test's markers flow.
@@ -679,8 +693,9 @@ def injected_run(vcan_required: str, hil_out: Path) -> NodeRun:
     return run_nodes(hil_out, vcan_required, "fig10-injected", "fig10", during=inject_during_fig10)
 
 
+@group("injected")
 def test_garbage_on_the_inputs_is_counted_and_flagged_and_changes_nothing(
-    injected_run: NodeRun, reference: dict[str, NDArray[np.float64]]
+    injected_run: NodeRun, reference: References
 ) -> None:
     """``cansend`` with the vehicle frozen at cycle >= 100 (safe phase): SteeringAngle with DLC
     7, CameraLane with a bad CRC, VehicleSpeed with a right CRC but its counter 5 ahead.
@@ -722,6 +737,7 @@ def test_garbage_on_the_inputs_is_counted_and_flagged_and_changes_nothing(
     assert all(garbage_at <= k <= garbage_at + 30 for k in flagged), (garbage_at, flagged)
 
 
+@group("injected")
 def test_spoofed_corrections_are_never_applied(injected_run: NodeRun) -> None:
     """``cansend`` on the gateway's own output ID 0x100 while the real gateway is correcting,
     with the vehicle frozen: a 2 deg correction with a bad CRC, and one with a right CRC but
@@ -773,6 +789,7 @@ def test_spoofed_corrections_are_never_applied(injected_run: NodeRun) -> None:
     assert run.notes["spoof_after_cycle"] >= first_unsafe  # it came while correcting
 
 
+@group("injected")
 def test_a_flood_of_foreign_frames_never_reaches_the_gateway(injected_run: NodeRun) -> None:
     """``cangen vcan0 -g 0 -I 111 -L 8 -n 20000``: 20,000 frames at full rate on 0x111, an ID
     not in the DBC next to the gateway's SteeringAngle input 0x110, while the lock step runs.
@@ -830,6 +847,7 @@ def replayed_run(vcan_required: str, hil_out: Path, fig10_run: NodeRun) -> NodeR
     )  # fmt: skip
 
 
+@group("fig10")
 def test_a_recorded_drive_replayed_with_canplayer_is_refused(
     replayed_run: NodeRun, fig10_run: NodeRun
 ) -> None:
@@ -922,6 +940,7 @@ def sync_cycles(frames: Sequence[can.Message]) -> list[int]:
     return [f.cycle for f in of_type(frames, SimSync)]
 
 
+@group("restart")
 def test_killed_gateway_actuator_zeroes_and_a_restarted_gateway_takes_over(
     restart_run: NodeRun,
 ) -> None:
@@ -1007,8 +1026,11 @@ def test_killed_gateway_actuator_zeroes_and_a_restarted_gateway_takes_over(
 # --- artefacts -----------------------------------------------------------------------------
 
 
+@pytest.mark.parametrize(
+    "which", [pytest.param(name, marks=group(name)) for name in ("fig10", "fig9", "restart")]
+)
 def test_log_summaries_of_the_runs(
-    fig10_run: NodeRun, fig9_run: NodeRun, restart_run: NodeRun, hil_out: Path
+    which: str, request: pytest.FixtureRequest, hil_out: Path
 ) -> None:
     """The log summaries (``rda report``'s, decoded from each candump log) agree with the
     checks above: stayed on the road, no correction before the first unsafe instant. Kept in
@@ -1018,8 +1040,8 @@ def test_log_summaries_of_the_runs(
 
     plots = hil_out / "plots"
     plots.mkdir(parents=True, exist_ok=True)
-    for run in (fig10_run, fig9_run, restart_run):
-        _, summary = log_summary(run.log_path)
-        (plots / f"{run.name}-summary.json").write_text(json.dumps(summary, indent=1) + "\n")
-        assert not summary["departed"]
-        assert summary["correction_before_first_unsafe_rad"] == 0.0
+    run: NodeRun = request.getfixturevalue(f"{which}_run")
+    _, summary = log_summary(run.log_path)
+    (plots / f"{run.name}-summary.json").write_text(json.dumps(summary, indent=1) + "\n")
+    assert not summary["departed"]
+    assert summary["correction_before_first_unsafe_rad"] == 0.0

@@ -13,6 +13,9 @@ from pathlib import Path
 
 import pytest
 
+#: one module run, one pytest-xdist worker (``rda hil --workers``)
+pytestmark = pytest.mark.xdist_group("rda-run")
+
 RUN_TIMEOUT_S = 900.0  # bounds a hang only; under emulation node imports take a minute
 
 

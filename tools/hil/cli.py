@@ -71,6 +71,15 @@ def add_subparser(subparsers: Any) -> None:
         help='extra pytest arguments, one shell-quoted string, e.g. "-k smoke -x"',
     )
     parser.add_argument(
+        "--workers",
+        type=int,
+        default=len(hil_vm.GUEST_CHANNELS),
+        metavar="N",
+        help="pytest workers in parallel, each on its own channel vcan0..vcanN-1 (pytest-xdist;"
+        " the VM has one CPU per host core; on a host, as many as it has or can make)"
+        " (default: %(default)s)",
+    )
+    parser.add_argument(
         "--timeout",
         type=float,
         default=DEFAULT_TIMEOUT_S,
@@ -93,19 +102,37 @@ def repo_root() -> Path:
     return Path(__file__).resolve().parents[2]
 
 
-def pytest_argv(out: Path, extra: Sequence[str]) -> list[str]:
+def pytest_argv(out: Path, extra: Sequence[str], workers: int = 1) -> list[str]:
+    """pytest on the tier; with ``workers`` > 1, that many pytest-xdist workers, the tests that
+    share a run kept on one worker (``--dist loadgroup``, the tests' ``xdist_group`` marks)."""
+    parallel = ["-n", str(workers), "--dist", "loadgroup"] if workers > 1 else []
     return [
         sys.executable, "-m", "pytest", "-m", "hil", TEST_DIR, "-v",
         "-p", "no:cacheprovider",  # the guest's root is a throwaway overlay
+        *parallel,
         "--junitxml", str(out / "report.xml"),
         *extra,
     ]  # fmt: skip
+
+
+def host_channels(probes: Probes, wanted: int) -> list[str]:
+    """The host's channels for the tier: ``vcan0`` and the next ones up to ``wanted`` that are
+    up or can be made (none if ``vcan0`` is neither)."""
+    channels: list[str] = []
+    for i in range(wanted):
+        channel = f"vcan{i}"
+        if not (probes.host_has_vcan(channel) or probes.try_create_vcan(channel)):
+            break
+        channels.append(channel)
+    return channels
 
 
 def execute(args: argparse.Namespace, probes: Probes, environ: Mapping[str, str]) -> int:
     """The decision logic of ``rda hil``, with the machine behind ``probes``."""
     if args.timeout <= 0:
         raise UsageError(f"expected --timeout > 0 seconds, but got {args.timeout}")
+    if args.workers < 1:
+        raise UsageError(f"expected --workers >= 1, but got {args.workers}")
     try:
         extra = shlex.split(args.pytest_args)
     except ValueError as exc:
@@ -115,15 +142,17 @@ def execute(args: argparse.Namespace, probes: Probes, environ: Mapping[str, str]
     out.mkdir(parents=True, exist_ok=True)
     log_path = out / "pytest.log"
     root = repo_root()
-    argv = pytest_argv(out, extra)
     env = {"RDA_HIL_OUT": str(out), "RDA_HIL_REQUIRE_VCAN": "1"}
     if ci:
         env["CI"] = environ.get("CI", "true")
     started = time.monotonic()
 
     try:
-        if probes.host_has_vcan(CHANNEL) or probes.try_create_vcan(CHANNEL):
-            print(f"hil: {CHANNEL} is up on this host: running pytest here", flush=True)
+        channels = host_channels(probes, args.workers)
+        if channels:
+            print(f"hil: {', '.join(channels)} up on this host: running pytest here", flush=True)
+            argv = pytest_argv(out, extra, len(channels))
+            env["RDA_HIL_CHANNELS"] = ",".join(channels)
             where = "host"
             rc = probes.run_on_host(
                 argv, cwd=root, env={**environ, **env}, timeout_s=args.timeout,
@@ -143,9 +172,12 @@ def execute(args: argparse.Namespace, probes: Probes, environ: Mapping[str, str]
                 )
                 guest_path = os.pathsep.join([str(Path(sys.executable).parent), _GUEST_PATH])
                 guest_env = {"PATH": guest_path, "MPLBACKEND": "Agg", "PYTHONUNBUFFERED": "1"}
+                channels = [f"vcan{i}" for i in range(args.workers)]
+                env["RDA_HIL_CHANNELS"] = ",".join(channels)
+                argv = pytest_argv(out, extra, len(channels))
                 rc = probes.run_in_vm(
                     assets, shlex.join(argv), [out], args.timeout - (prepared - started),
-                    cwd=root, env={**guest_env, **env}, log_path=log_path,
+                    cwd=root, env={**guest_env, **env}, log_path=log_path, channels=channels,
                 )  # fmt: skip
             except hil_vm.VmUnavailableError as exc:
                 return _cannot_run(str(exc), fatal=ci)

@@ -47,8 +47,9 @@ KERNEL_META_PACKAGE = "linux-image-amd64"
 VNG_REQUIREMENT = "virtme-ng==1.42"
 #: Python + numpy + scipy + matplotlib inside the guest; vng's default of 1G is tight
 GUEST_MEMORY = "2G"
-VCAN_SETUP = "modprobe vcan && ip link add dev vcan0 type vcan && ip link set up vcan0"
-#: the guest command exits with this when vcan0 could not be set up
+#: the guest's SocketCAN channels by default: one per parallel pytest worker of ``rda hil``
+GUEST_CHANNELS: tuple[str, ...] = ("vcan0", "vcan1")
+#: the guest command exits with this when a vcan channel could not be set up
 SETUP_FAILED = 97
 
 _SBIN = ("/usr/local/sbin", "/usr/sbin", "/sbin")
@@ -394,8 +395,10 @@ def run_in_vm(
     env: Mapping[str, str] | None = None,
     log_path: Path | None = None,
     memory: str = GUEST_MEMORY,
+    channels: Sequence[str] = ("vcan0",),
 ) -> int:
-    """Boot the kernel, bring up ``vcan0``, run ``command`` (POSIX sh) and power off.
+    """Boot the kernel, bring up the vcan ``channels``, run ``command`` (POSIX sh) and power
+    off.
 
     The guest sees the host's filesystem read-only, except ``rwdirs``; it starts in ``cwd``
     (default: the current folder), with ``env`` set for ``command`` only.
@@ -427,8 +430,9 @@ def run_in_vm(
     guest_env = {**{k: str(v) for k, v in caches.items()}, **(env or {})}
     exports = "".join(f"export {_env_name(k)}={shlex.quote(v)}; " for k, v in guest_env.items())
     quoted_status = shlex.quote(str(status))
+    setup = vcan_setup(channels)
     script = (
-        f"if ! {{ {VCAN_SETUP}; }}; then echo setup > {quoted_status}; exit {SETUP_FAILED}; fi; "
+        f"if ! {{ {setup}; }}; then echo setup > {quoted_status}; exit {SETUP_FAILED}; fi; "
         f"{exports}( {command} ); rc=$?; echo $rc > {quoted_status}; exit $rc"
     )
     argv = [str(assets.vng), "--disable-kvm", "--memory", memory]
@@ -449,9 +453,22 @@ def run_in_vm(
         status.unlink(missing_ok=True)
     if outcome == "setup":
         raise VmUnavailableError(
-            f"vcan0 could not be set up in the guest (kernel {assets.kernel_version})"
+            f"{', '.join(channels)} could not be set up in the guest "
+            f"(kernel {assets.kernel_version})"
         )
     return int(outcome)
+
+
+def vcan_setup(channels: Sequence[str]) -> str:
+    """The guest's shell command that loads ``vcan`` and brings up each of ``channels``."""
+    if not channels:
+        raise ValueError("expected at least one vcan channel")
+    steps = ["modprobe vcan"]
+    for channel in channels:
+        if not re.fullmatch(r"vcan[0-9]+", channel):
+            raise ValueError(f"expected a channel named vcanN, but got {channel!r}")
+        steps += [f"ip link add dev {channel} type vcan", f"ip link set up {channel}"]
+    return " && ".join(steps)
 
 
 def _env_name(name: str) -> str:
