@@ -237,9 +237,16 @@ def run_campaign(
     return result
 
 
+#: the most vehicles per task by default: a batch's per-period cost is mostly numpy's call
+#: overhead below a few thousand vehicles (fig10 / proposed, one core, ns per vehicle and
+#: period: 1150 at 500, 960-1010 at 1000, 740-780 at 2500, 660 at 5000)
+MAX_DEFAULT_CHUNK = 2500
+
+
 def default_chunk(n: int) -> int:
-    """Vehicles per task: a quarter of ``n`` (so two cores share the work), 16..1000."""
-    return max(16, min(1000, math.ceil(n / 4)))
+    """Vehicles per task: a quarter of ``n`` (so two cores share the work and Ctrl-C keeps
+    some), 16..:data:`MAX_DEFAULT_CHUNK`."""
+    return max(16, min(MAX_DEFAULT_CHUNK, math.ceil(n / 4)))
 
 
 def _check_chain(chain: SensorChain) -> None:

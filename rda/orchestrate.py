@@ -102,6 +102,32 @@ def bus_logger(
         writer.stop()
 
 
+def _await_logged(
+    listener: ProgressListener, expected: int | None, limit_s: float = 3.0
+) -> None:
+    """Return once the logger has every frame of the run.
+
+    ``expected`` is what the participants say they sent (their ``sent`` counters): the wait
+    ends the moment the logger has that many, with no idle time. When it is not known (a
+    SIGKILLed gateway cannot report), or the count is not reached within ``limit_s``, the bus
+    must be quiet for a while instead (:func:`_quiesce`).
+    """
+    if expected is not None:
+        deadline = time.monotonic() + limit_s
+        while listener.frames < expected and time.monotonic() < deadline:
+            time.sleep(0.001)
+        if listener.frames >= expected:
+            return
+    _quiesce(listener)
+
+
+def _sent(*counters: dict[str, int] | None) -> int | None:
+    """Frames sent in all, from each participant's per-name counts (None if one is unknown)."""
+    if any(c is None for c in counters):
+        return None
+    return sum(sum(c.values()) for c in counters if c is not None)
+
+
 def _quiesce(listener: ProgressListener, quiet_s: float = 0.3, limit_s: float = 3.0) -> None:
     """Wait until no frame has arrived for ``quiet_s`` (the last frames reach the logger)."""
     deadline = time.monotonic() + limit_s
@@ -233,7 +259,13 @@ def _run_in_process(
                     gw_thread.join(timeout=10.0)
                 else:
                     lifecycle.join(10.0)
-            _quiesce(listener)
+            # a lifecycle's proxies drop frames the gateway counts as sent: no exact count
+            expected = (
+                _sent(gateway.sent, vehicle.sent, attacker.sent if attacker else {})
+                if lifecycle is None and not gw_thread.is_alive()
+                else None
+            )
+            _await_logged(listener, expected)
         instances = lifecycle.gateways if lifecycle else [gateway]
         g = _merged_gateway_stats([n.stats() for n in instances])
         return g, vehicle.stats(), listener.frames
@@ -332,7 +364,7 @@ def _run_processes(
                 terminate(current.proc, 10.0)  # SIGTERM: a last zero correction and status OFF
                 if current.proc.returncode != 0:
                     _fail(current)
-            _quiesce(listener)
+            _await_logged(listener, _reported_sent(tmp, len(gateways), killed, attacker))
         finally:
             for child in children:
                 terminate(child.proc, 5.0)
@@ -340,6 +372,21 @@ def _run_processes(
         g = _merged_gateway_stats([json.loads(p.read_text()) for p in reports if p.exists()])
         v = json.loads((tmp / "v.json").read_text())
         return g, v, listener.frames
+
+
+def _reported_sent(
+    tmp: Path, gateways: int, killed: set[int], attacker: Attacker | None
+) -> int | None:
+    """Frames the children's stats files say they sent, plus the attacker's; None when a
+    gateway was killed (no stats) or a file is missing."""
+    if killed:
+        return None
+    paths = [tmp / f"g{i}.json" for i in range(gateways)] + [tmp / "v.json"]
+    try:
+        counts = [json.loads(p.read_text()).get("sent", {}) for p in paths]
+    except (OSError, ValueError):
+        return None
+    return _sent(*counts, attacker.sent if attacker else {})
 
 
 def _own_bus(stack: contextlib.ExitStack, bus_kwargs: dict[str, Any]) -> can.BusABC:

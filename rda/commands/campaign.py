@@ -73,7 +73,7 @@ def add_subparser(sub: Any) -> None:
     p.add_argument(
         "--chunk",
         type=int,
-        help="vehicles per task (default: n / 4, within 16..1000; it depends on n alone, "
+        help="vehicles per task (default: n / 4, within 16..2500; it depends on n alone, "
         "so local and Dask runs of one seed agree bit for bit)",
     )
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
