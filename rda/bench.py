@@ -426,7 +426,10 @@ def run_bench(
 
     say(f"campaign of {config.campaign_vehicles} vehicles (fig10, proposed)")
     camp = measure_campaign(config.campaign_vehicles)
-    say(f"the same closed loop with python-control, {config.python_control_runs} runs")
+    say(
+        f"the same closed loop with python-control (1 kHz; and the lighter 100 Hz loop), "
+        f"{config.python_control_runs} runs each"
+    )
     speed = measure_speedup(
         camp["campaign_wall_s"], camp["campaign_vehicles"], config.python_control_runs
     )

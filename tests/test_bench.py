@@ -51,18 +51,36 @@ def test_the_campaign_figures_are_consistent(figures: dict) -> None:
     assert figures["campaign_speedup_vs_python_control"] == pytest.approx(
         also["python_control_run_s"] / (also["campaign_wall_s"] / 64)
     )
+    assert also["campaign_speedup_vs_python_control_100hz"] == pytest.approx(
+        also["python_control_100hz_run_s"] / (also["campaign_wall_s"] / 64)
+    )
 
 
 def test_the_python_control_loop_is_the_closed_loop() -> None:
-    """python-control's nlsys of the loop against rda simulate with the camera at the gateway
-    rate (what the nlsys leaves out: the 25 Hz hold; the driver at 1 kHz, a 1e-3 effect)."""
+    """python-control's nlsys of the loop at 1 kHz against rda simulate (what the nlsys leaves
+    out: the gateway's limits and mode machine, whose arming moves the correction ~1e-3)."""
+    from rda.bench_campaign import python_control_run
+    from rda.simulation import simulate
+    from vehicle_sim.scenarios import get_scenario
+
+    _, resp = python_control_run("fig10")
+    assert resp.time[1] - resp.time[0] == pytest.approx(1e-3)  # the plant's rate
+    s = simulate(get_scenario("fig10"), "proposed").summary
+    assert np.max(np.abs(resp.outputs[1])) == pytest.approx(s["max_abs_y_cg_m"], rel=2e-4)
+    assert np.max(np.abs(resp.outputs[2])) == pytest.approx(s["max_abs_correction_rad"], rel=2e-3)
+
+
+def test_the_lighter_python_control_loop_is_the_loop_at_100_hz() -> None:
+    """The conservative figure's loop: all at the gateway period, against rda simulate with the
+    camera at 100 Hz (what it leaves out besides: the driver at 1 kHz, a 1e-3 effect)."""
     from rda.bench_campaign import python_control_run
     from rda.simulation import simulate
     from vehicle_sim.scenarios import get_scenario
     from vehicle_sim.sensors import DEFAULT_CHAIN
 
-    _, resp = python_control_run("fig10")
     chain = DEFAULT_CHAIN.with_overrides({"camera_rate_hz": 100.0})
+    _, resp = python_control_run("fig10", None, chain)
+    assert resp.time[1] - resp.time[0] == pytest.approx(0.01)
     s = simulate(get_scenario("fig10"), "proposed", sensors=chain).summary
     assert np.max(np.abs(resp.outputs[1])) == pytest.approx(s["max_abs_y_cg_m"], rel=2e-3)
     assert np.max(np.abs(resp.outputs[2])) == pytest.approx(s["max_abs_correction_rad"], rel=2e-3)
