@@ -1,7 +1,9 @@
 """Child processes that never outlive their parent: own process group, parent-death signal,
 and a terminate that escalates from SIGTERM to SIGKILL and always reaps.
 
-Used for the remote hub and for the nodes ``rda run`` starts.
+Used for the remote hub and for the nodes ``rda run`` starts. A node can also be forked from
+a :class:`rda.zygote.Zygote` (no interpreter start-up, no imports): :func:`spawn` does that
+when given one, and the helpers here take either kind of child (:class:`ChildProcess`).
 """
 
 from __future__ import annotations
@@ -14,7 +16,24 @@ import signal
 import subprocess
 import sys
 from collections.abc import Callable, Sequence
-from typing import IO
+from typing import IO, TYPE_CHECKING, Protocol, overload
+
+if TYPE_CHECKING:
+    from rda.zygote import Zygote
+
+
+class ChildProcess(Protocol):
+    """What the project uses of a child: :class:`subprocess.Popen` or
+    :class:`rda.zygote.ZygoteChild`."""
+
+    @property
+    def pid(self) -> int: ...
+    @property
+    def returncode(self) -> int | None: ...
+    @property
+    def stdout(self) -> IO[bytes] | None: ...
+    def poll(self) -> int | None: ...
+    def wait(self, timeout: float | None = None) -> int: ...
 
 
 def collect_lines(stream: IO[bytes], lines: collections.deque[str]) -> None:
@@ -23,7 +42,7 @@ def collect_lines(stream: IO[bytes], lines: collections.deque[str]) -> None:
             lines.append(raw.decode(errors="replace").rstrip())
 
 
-def terminate(proc: subprocess.Popen[bytes], timeout_s: float) -> None:
+def terminate(proc: ChildProcess, timeout_s: float) -> None:
     """SIGTERM the process group of ``proc``, wait, then SIGKILL it; reap it either way."""
     try:
         if proc.poll() is None:
@@ -39,7 +58,7 @@ def terminate(proc: subprocess.Popen[bytes], timeout_s: float) -> None:
         raise
 
 
-def signal_group(proc: subprocess.Popen[bytes], sig: signal.Signals) -> None:
+def signal_group(proc: ChildProcess, sig: signal.Signals) -> None:
     # Only while proc is not yet reaped: its pid (= its process group id) cannot be reused.
     if proc.returncode is None:
         with contextlib.suppress(ProcessLookupError):
@@ -70,15 +89,40 @@ def parent_death_signal(parent_pid: int) -> Callable[[], None] | None:
     return preexec
 
 
-def spawn(argv: Sequence[str]) -> subprocess.Popen[bytes]:
+@overload
+def spawn(argv: Sequence[str]) -> subprocess.Popen[bytes]: ...
+@overload
+def spawn(argv: Sequence[str], zygote: Zygote | None) -> ChildProcess: ...
+def spawn(argv: Sequence[str], zygote: Zygote | None = None) -> ChildProcess:
     """Start ``argv`` in its own process group, output (stdout + stderr) on a pipe, and set to
-    receive SIGTERM if this process dies."""
+    receive SIGTERM if this process dies.
+
+    With a ``zygote``, and ``argv`` of the form it runs (``[sys.executable, "-m", MODULE,
+    ...]``), the child is forked from it; otherwise, or if the zygote fails, it is a fresh
+    interpreter (:class:`subprocess.Popen`).
+    """
+    env = {**os.environ, "PYTHONUNBUFFERED": "1"}
+    if zygote is not None:
+        from rda.zygote import ZygoteError, supported_argv
+
+        with contextlib.suppress(ValueError, ZygoteError):
+            supported_argv(argv)
+            read_fd, write_fd = os.pipe()
+            try:
+                child = zygote.spawn(argv, stdin=None, stdout=write_fd, stderr=write_fd, env=env)
+            except BaseException:
+                os.close(read_fd)
+                raise
+            finally:
+                os.close(write_fd)
+            child.stdout = open(read_fd, "rb")  # noqa: SIM115  # as Popen's stdout
+            return child
     return subprocess.Popen(
         list(argv),
         stdin=subprocess.DEVNULL,
         stdout=subprocess.PIPE,
         stderr=subprocess.STDOUT,
-        env={**os.environ, "PYTHONUNBUFFERED": "1"},
+        env=env,
         process_group=0,
         preexec_fn=parent_death_signal(os.getpid()),
     )

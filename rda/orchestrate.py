@@ -6,6 +6,10 @@ Transports:
 ``remote``     two processes on a python-can-remote hub this module starts on 127.0.0.1;
 ``virtual``    both nodes in this process, as threads on python-can's in-process bus.
 
+The two node processes (and a restarted gateway) are forked from a :class:`rda.zygote.Zygote`
+started before anything else, so they do not pay for a fresh interpreter and its imports;
+``RDA_ZYGOTE=0`` (or a thread already running) starts fresh interpreters instead.
+
 The orchestrator's own bus listens to everything and writes it with python-can's logger
 (candump format for ``.log``). Nothing is left running when it returns or fails.
 """
@@ -15,7 +19,6 @@ from __future__ import annotations
 import contextlib
 import json
 import signal
-import subprocess
 import tempfile
 import threading
 import time
@@ -30,11 +33,12 @@ import can
 
 from busnode.bus import Transport, TransportRequest, choose_transport, shutdown_bus
 from rda.attacker import Attacker
-from rda.child import collect_lines, signal_group, spawn, terminate
+from rda.child import ChildProcess, collect_lines, signal_group, spawn, terminate
 from rda.faults import FaultPlan
 from rda.lifecycle import InProcessLifecycle, ProcessLifecycle
 from rda.remote_hub import RemoteHub
 from rda.wiring import NodePlan, build_nodes, build_plan_gateway, node_argv
+from rda.zygote import NODE_PRELOAD, Zygote
 from rda_base.errors import StartupError, UsageError
 from timing import GATEWAY_PERIOD_S
 
@@ -246,7 +250,7 @@ def _run_in_process(
 @dataclass
 class _Child:
     name: str
-    proc: subprocess.Popen[bytes]
+    proc: ChildProcess
     output: deque[str] = field(default_factory=lambda: deque(maxlen=50))
 
     def tail(self) -> str:
@@ -254,8 +258,8 @@ class _Child:
         return lines[-1] if lines else "(no output)"
 
 
-def _spawn(name: str, argv: Sequence[str]) -> _Child:
-    proc = spawn(argv)
+def _spawn(name: str, argv: Sequence[str], zygote: Zygote | None) -> _Child:
+    proc = spawn(argv, zygote)
     child = _Child(name, proc)
     assert proc.stdout is not None
     threading.Thread(
@@ -275,6 +279,9 @@ def _run_processes(
     from dbc.codec import Codec
 
     with contextlib.ExitStack() as stack:
+        zygote = Zygote.start(NODE_PRELOAD)  # first: the hub and the logger start threads
+        if zygote is not None:
+            stack.callback(zygote.close)  # last: after every child has been stopped
         if transport == "remote":
             hub = stack.enter_context(RemoteHub())
             bus_kwargs: dict[str, Any] = dict(hub.bus_kwargs)
@@ -301,7 +308,7 @@ def _run_processes(
 
         def restart() -> None:
             argv = node_argv("gateway", config.plan, bus_args, tmp / f"g{len(gateways)}.json")
-            child = _spawn("gateway", argv)
+            child = _spawn("gateway", argv, zygote)
             children.append(child)
             gateways.append(child)
 
@@ -315,10 +322,11 @@ def _run_processes(
             )
         try:
             argv = node_argv("gateway", config.plan, bus_args, tmp / "g0.json")
-            gateway = _spawn("gateway", argv)
+            gateway = _spawn("gateway", argv, zygote)
             children.append(gateway)
             gateways.append(gateway)
-            vehicle = _spawn("vehicle", node_argv("vehicle", config.plan, bus_args, tmp / "v.json"))
+            v_argv = node_argv("vehicle", config.plan, bus_args, tmp / "v.json")
+            vehicle = _spawn("vehicle", v_argv, zygote)
             children.append(vehicle)
             while vehicle.proc.poll() is None:
                 current = gateways[-1]
