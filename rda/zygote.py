@@ -66,6 +66,7 @@ import time
 import traceback
 import warnings
 from collections.abc import Mapping, Sequence
+from pathlib import Path
 from types import TracebackType
 from typing import IO, Any, Final, TextIO
 
@@ -457,6 +458,7 @@ def _node_main(
     for fd in {*fds, null} - {0, 1, 2}:
         os.close(fd)
 
+    _show_argv([sys.executable, "-m", request["module"], *request["args"]])
     os.chdir(request["cwd"])
     env: dict[str, str] = request["env"]
     _python_path(env)
@@ -467,6 +469,24 @@ def _node_main(
     threading.excepthook = threading.__excepthook__
     _fresh_warnings(env.get("PYTHONWARNINGS", ""))
     return _run_module(request["module"], request["args"])
+
+
+def _show_argv(argv: Sequence[str]) -> None:
+    """Put ``argv`` in ``/proc/self/cmdline`` (what ps, pgrep and the tests' process scans
+    read), which a fork would otherwise show as the caller's. It is written over the caller's
+    own argument strings, through ``/proc/self/mem``, so it is cut to their length."""
+    with contextlib.suppress(OSError, ValueError, IndexError):
+        fields = Path("/proc/self/stat").read_text().rpartition(")")[2].split()
+        start, end = int(fields[45]), int(fields[46])  # arg_start, arg_end: fields 48, 49
+        if end <= start:
+            return
+        text = "\0".join(argv).encode()
+        if len(text) >= end - start:  # no room for the interpreter's path: its name will do
+            text = "\0".join([os.path.basename(argv[0]), *argv[1:]]).encode()
+        text = text[: end - start - 1].ljust(end - start, b"\0")
+        with open("/proc/self/mem", "r+b", buffering=0) as mem:
+            mem.seek(start)
+            mem.write(text)
 
 
 def _default_signals() -> None:

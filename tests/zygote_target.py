@@ -36,7 +36,7 @@ def main(argv: list[str]) -> int:
     if what == "where":
         print(json.dumps({
             "cwd": os.getcwd(), "probe": os.environ.get("RDA_ZYGOTE_PROBE"),
-            "pid": os.getpid(), "pgid": os.getpgid(0), "argv": sys.argv[1:],
+            "pid": os.getpid(), "pgid": os.getpgid(0), "argv": sys.argv,
         }))  # fmt: skip
         return 0
     if what == "spawn":
