@@ -3,6 +3,10 @@
 Every test in this folder is marked ``hil`` here, and skips when ``vcan0`` is absent, so a
 plain ``pytest`` on a host without CAN still passes. ``rda hil`` sets ``RDA_HIL_REQUIRE_VCAN=1``,
 which turns that skip into a failure: a HIL run that tested nothing must not look green.
+
+The node processes are forked from one :class:`rda.zygote.Zygote` per session, started by the
+first fixture of all (before the bus monitors start their threads): a fresh interpreter spends
+20-25 s on imports in the emulated guest. ``RDA_ZYGOTE=0`` starts fresh ones instead.
 """
 
 from __future__ import annotations
@@ -18,6 +22,8 @@ from pathlib import Path
 
 import pytest
 
+from rda.zygote import NODE_PRELOAD, Zygote
+from tests.hil import helpers
 from tools.hil.vm import host_has_vcan
 
 CHANNEL = "vcan0"
@@ -49,6 +55,22 @@ def _skip_or_fail_without_vcan(present: bool, channel: str) -> None:
     if os.environ.get("RDA_HIL_REQUIRE_VCAN"):
         pytest.fail(reason)
     pytest.skip(reason)
+
+
+@pytest.fixture(scope="session", autouse=True)
+def _node_zygote(_vcan_present: bool) -> Iterator[Zygote | None]:
+    """The session's zygote for :class:`tests.hil.helpers.Nodes` (None: fresh interpreters).
+
+    Session-wide and autouse, so it is set up before the module fixtures that start threads;
+    it forks only when there is a ``vcan0`` to run nodes on."""
+    zygote = Zygote.start(NODE_PRELOAD) if _vcan_present else None
+    helpers.use_zygote(zygote)
+    try:
+        yield zygote
+    finally:
+        helpers.use_zygote(None)
+        if zygote is not None:
+            zygote.close()
 
 
 @pytest.fixture(autouse=True)

@@ -9,6 +9,9 @@ broken run ends (``HANG_S``), never to decide pass or fail.
 * :class:`Nodes` starts ``python -m rda.cli gateway|vehicle ...`` as processes, each in its
   own process group, with its output in a file, and SIGTERMs then SIGKILLs whatever is still
   running when the ``with`` block ends (the parent-death signal covers a killed test run).
+  They are forked from the session's :class:`rda.zygote.Zygote` (:func:`use_zygote`, set by
+  ``conftest.py`` before any thread starts), which has imported all that once; without one
+  (``RDA_ZYGOTE=0``) each is a fresh interpreter.
 * :class:`BusMonitor` reads a few IDs (kernel-filtered) in a thread and keeps the latest frame
   of each, so a test can act at a known point of a lock-step run ("SimSync cycle >= 100").
   :meth:`BusMonitor.barrier` returns once every frame sent before it has reached the monitor
@@ -35,8 +38,9 @@ from typing import Any, Literal
 import can
 
 from busnode.bus import open_bus, shutdown_bus
-from rda.child import parent_death_signal
+from rda.child import ChildProcess, parent_death_signal
 from rda.wiring import NodePlan, node_argv
+from rda.zygote import Zygote, ZygoteError
 
 #: bounds how long a broken run may hang; never a pass/fail threshold
 HANG_S = 900.0
@@ -46,6 +50,15 @@ TERM_GRACE_S = 60.0
 MARKER_ID = 0x7F0
 #: how often a wait looks at the monitor's frames
 POLL_S = 0.02
+
+
+_zygote: Zygote | None = None
+
+
+def use_zygote(zygote: Zygote | None) -> None:
+    """Fork the nodes from ``zygote`` from now on (None: start fresh interpreters)."""
+    global _zygote
+    _zygote = zygote
 
 
 def rda_argv(*args: str) -> list[str]:
@@ -68,16 +81,25 @@ class Node:
         self.out_path = out_path
         self.stats_path = stats_path
         self.started_s = time.monotonic()
+        env = {**os.environ, "PYTHONUNBUFFERED": "1"}
+        self.proc: ChildProcess
         with out_path.open("wb") as out:
-            self.proc = subprocess.Popen(
-                self.argv,
-                stdin=subprocess.DEVNULL,
-                stdout=out,
-                stderr=subprocess.STDOUT,
-                env={**os.environ, "PYTHONUNBUFFERED": "1"},
-                process_group=0,
-                preexec_fn=parent_death_signal(os.getpid()),
-            )
+            try:
+                if _zygote is None:
+                    raise ZygoteError("no zygote")
+                self.proc = _zygote.spawn(
+                    self.argv, stdout=out.fileno(), stderr=out.fileno(), env=env
+                )
+            except (ValueError, ZygoteError):  # not `python -m`, or no zygote: a fresh one
+                self.proc = subprocess.Popen(
+                    self.argv,
+                    stdin=subprocess.DEVNULL,
+                    stdout=out,
+                    stderr=subprocess.STDOUT,
+                    env=env,
+                    process_group=0,
+                    preexec_fn=parent_death_signal(os.getpid()),
+                )
         self.paused = False
 
     @property
@@ -121,7 +143,7 @@ class Node:
             except subprocess.TimeoutExpired:
                 self.signal(signal.SIGKILL)
                 self.proc.wait()
-        return self.proc.returncode
+        return self.proc.wait()  # reaped by now: its status
 
     def wait(self, timeout_s: float = HANG_S) -> int:
         """Wait for the node to exit by itself; SIGKILL it if it outlives ``timeout_s``."""
