@@ -33,6 +33,12 @@ Figures (all from this process unless said):
 ``node_start_s``
     From spawning ``rda gateway --clock sync`` on a hub until its first GatewayStatus hello
     arrives: the whole start-up (interpreter, imports, DBC, controller bank, bus).
+``also``: ``node_start_forked_s``, ``zygote_preload_s``
+    The same, for a gateway forked from a :class:`rda.zygote.Zygote` (as ``rda run`` and the
+    HIL tests start nodes): from the spawn request to the hello. And how long the zygote took
+    to be ready, paid once per ``rda run`` or test session: its imports, less what this
+    process had imported before it forked (in ``rda bench``, nearly all). None when no
+    zygote can start here (``RDA_ZYGOTE=0``, or a thread running).
 """
 
 from __future__ import annotations
@@ -46,11 +52,14 @@ import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import can
 
 from timing import GATEWAY_PERIOD_S
+
+if TYPE_CHECKING:
+    from rda.zygote import Zygote
 
 __all__ = [
     "KEYS",
@@ -62,6 +71,7 @@ __all__ = [
     "measure_lateness",
     "measure_law",
     "measure_node_start",
+    "measure_node_start_forked",
     "measure_sync_speedup",
     "percentile",
     "run_bench",
@@ -330,6 +340,25 @@ def measure_sync_speedup(
 
 def measure_node_start(runs: int) -> float:
     """Median seconds from spawning ``rda gateway --clock sync`` on a hub to its hello."""
+    return _node_start(runs, None)
+
+
+def measure_node_start_forked(runs: int) -> dict[str, float | None]:
+    """``node_start_forked_s`` and ``zygote_preload_s`` (module docstring); None without a
+    zygote."""
+    from rda.zygote import NODE_PRELOAD, Zygote
+
+    t0 = time.monotonic()
+    zygote = Zygote.start(NODE_PRELOAD)  # before the hub's threads
+    if zygote is None:
+        return {"node_start_forked_s": None, "zygote_preload_s": None}
+    with zygote:
+        zygote.wait_ready()
+        preload_s = time.monotonic() - t0
+        return {"node_start_forked_s": _node_start(runs, zygote), "zygote_preload_s": preload_s}
+
+
+def _node_start(runs: int, zygote: Zygote | None) -> float:
     from busnode.bus import shutdown_bus
     from dbc.codec import Codec, GatewayStatus
     from rda.child import spawn, terminate
@@ -344,7 +373,7 @@ def measure_node_start(runs: int) -> float:
                 t0 = time.monotonic()
                 proc = spawn(
                     [sys.executable, "-m", "rda.cli", "gateway", "--clock", "sync",
-                     "--interface", "remote", "--channel", hub.url]
+                     "--interface", "remote", "--channel", hub.url], zygote,
                 )  # fmt: skip
                 try:
                     while True:
@@ -406,7 +435,7 @@ def run_bench(
     out.update(measure_cycle(config.cycles))
     out["cycle_over_codec_floor"] = out["cycle_us_p50"] / out["codec_floor_us_p50"]
     say("control law alone, scalar and 10 000 vehicles batched")
-    also = measure_law(config.cycles)
+    also: dict[str, Any] = dict(measure_law(config.cycles))
     late = measure_lateness(config.cycles_seconds, config.bare_seconds, say)
     out["lateness_us_p99"] = late["lateness_us_p99"]
     out["bare_loop_lateness_us_p99"] = late["bare_loop_lateness_us_p99"]
@@ -422,6 +451,8 @@ def run_bench(
         )
     say(f"gateway start-up on a hub, {config.start_runs} runs")
     out["node_start_s"] = measure_node_start(config.start_runs)
+    say(f"gateway start-up forked from a zygote, {config.start_runs} runs")
+    forked = measure_node_start_forked(config.start_runs)
     from rda.bench_campaign import measure_campaign, measure_speedup
 
     say(f"campaign of {config.campaign_vehicles} vehicles (fig10, proposed)")
@@ -434,6 +465,7 @@ def run_bench(
     out["campaign_speedup_vs_python_control"] = speed.pop("campaign_speedup_vs_python_control")
     also.update(camp)
     also.update(speed)
+    also.update(forked)
     out["also"] = also
     out["notes"] = {}
     out["measured"] = {

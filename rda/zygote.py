@@ -308,6 +308,19 @@ class Zygote:
             raise ZygoteError(str(reply["error"]))
         return ZygoteChild(int(reply["pid"]), argv, None)
 
+    def wait_ready(self) -> None:
+        """Return once the zygote has imported its preload modules and serves requests (a
+        spawn waits for that anyway; this is for timing the two apart)."""
+        with self._lock:
+            try:
+                self._sock.settimeout(_SPAWN_TIMEOUT_S)
+                self._sock.sendall(json.dumps({"ping": True}).encode())
+                answer = self._sock.recv(4096)
+            except OSError as exc:
+                raise ZygoteError(f"the zygote did not answer: {exc}") from exc
+        if not answer:
+            raise ZygoteError("the zygote has exited")
+
     def close(self, timeout_s: float = 5.0) -> None:
         """Stop the zygote (it exits when its socket closes) and reap it. Nodes keep running."""
         with self._lock:
@@ -375,7 +388,11 @@ def _zygote_main(sock: socket.socket, caller: int, prctl: Any, preload: list[str
             return  # the caller closed the socket
         reply: dict[str, Any]
         try:
-            reply = {"pid": _fork_node(json.loads(data), fds, sock, caller, prctl)}
+            request = json.loads(data)
+            if request.get("ping"):
+                reply = {"pong": True}
+            else:
+                reply = {"pid": _fork_node(request, fds, sock, caller, prctl)}
         except Exception as exc:
             reply = {"error": f"{type(exc).__name__}: {exc}"}
         finally:

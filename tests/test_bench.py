@@ -32,6 +32,12 @@ def test_the_json_has_every_key(figures: dict) -> None:
             assert isinstance(figures[key], float) and figures[key] > 0, key
 
 
+def test_the_forked_start_up_is_measured(figures: dict) -> None:
+    also = figures["also"]
+    assert isinstance(also["node_start_forked_s"], float) and also["node_start_forked_s"] > 0
+    assert isinstance(also["zygote_preload_s"], float) and also["zygote_preload_s"] >= 0
+
+
 def test_the_ratios_are_the_ratios_of_the_figures(figures: dict) -> None:
     assert figures["cycle_over_codec_floor"] == pytest.approx(
         figures["cycle_us_p50"] / figures["codec_floor_us_p50"]
