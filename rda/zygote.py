@@ -37,8 +37,14 @@ Threads: forking a multi-threaded Python is unsafe (another thread may hold a lo
 then waits for forever), so :meth:`Zygote.start` forks at once and refuses (returns None)
 when more than one Python thread runs: start it before anything starts a thread. The zygote
 sets ``OPENBLAS_NUM_THREADS`` and ``OMP_NUM_THREADS`` to 1 (unless set) before importing
-numpy, which would otherwise start BLAS threads in it. ``RDA_ZYGOTE=0`` turns it all off:
-:meth:`Zygote.start` returns None and callers start fresh interpreters.
+numpy, which would otherwise start BLAS threads in it. A caller that has imported numpy
+already (``rda run`` has) has one OpenBLAS worker thread per extra core, not seen by
+:mod:`threading`; OpenBLAS's pthread build, which numpy ships, shuts its pool down before
+any fork (a ``pthread_atfork`` handler), so that fork is safe. ``RDA_ZYGOTE=0`` turns it all
+off: :meth:`Zygote.start` returns None and callers start fresh interpreters.
+
+What ps shows: a fork's ``/proc/PID/cmdline`` would be the caller's; the node writes its own
+argv there (over the caller's argument strings, so cut to their length).
 
 File descriptors: every descriptor the zygote inherits (the caller's files, sockets and
 pipes) is pointed at ``/dev/null`` rather than closed, so its number stays taken: a Python
