@@ -59,6 +59,7 @@ from __future__ import annotations
 import atexit
 import contextlib
 import ctypes
+import importlib
 import io
 import json
 import os
@@ -490,7 +491,9 @@ def _node_main(
     _fresh_stdio(unbuffered=bool(env.get("PYTHONUNBUFFERED")))
     sys.excepthook = sys.__excepthook__
     threading.excepthook = threading.__excepthook__
+    sys.orig_argv = [sys.executable, "-m", request["module"], *request["args"]]
     _fresh_warnings(env.get("PYTHONWARNINGS", ""))
+    _fresh_logging()
     return _run_module(request["module"], request["args"])
 
 
@@ -564,7 +567,10 @@ def _fresh_stdio(unbuffered: bool) -> None:
 
 
 def _fresh_warnings(options: str) -> None:
-    """The warnings filters of a fresh interpreter, plus ``PYTHONWARNINGS``."""
+    """The warnings module of a fresh interpreter: its own way of showing a warning (a caller
+    inside ``catch_warnings(record=True)``, as pytest runs a test, would have replaced it with
+    a list's append) and its default filters, plus ``PYTHONWARNINGS``."""
+    importlib.reload(warnings)
     warnings.resetwarnings()
     for action, category, module in _DEFAULT_WARNINGS:
         warnings.filterwarnings(action, category=category, module=module)  # type: ignore[arg-type]
@@ -572,6 +578,20 @@ def _fresh_warnings(options: str) -> None:
     if opts:
         with contextlib.suppress(Exception):
             warnings._processoptions(opts)  # type: ignore[attr-defined]
+
+
+def _fresh_logging() -> None:
+    """The root logger of a fresh interpreter: no handlers (so a warning reaches stderr
+    through ``logging.lastResort``, as python-can's "not properly shut down" does), level
+    WARNING, nothing disabled. A caller's own handlers (pytest's capture) are not the node's."""
+    if "logging" not in sys.modules:
+        return
+    import logging
+
+    for handler in list(logging.root.handlers):
+        logging.root.removeHandler(handler)
+    logging.root.setLevel(logging.WARNING)
+    logging.disable(logging.NOTSET)
 
 
 def _run_module(module: str, args: list[str]) -> int:

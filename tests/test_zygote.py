@@ -139,6 +139,21 @@ def test_wait_timeout_and_command_line(zygote: Zygote) -> None:
         assert child.wait(HANG_S) == -signal.SIGTERM
 
 
+def test_warnings_and_logging_reach_stderr_as_in_a_fresh_interpreter(zygote: Zygote) -> None:
+    """The zygote was forked inside pytest, which records warnings and captures logging; the
+    node shows them on its stderr, as a fresh interpreter does (python-can reports an unclosed
+    bus through logging: the HIL tests look for it in the node's output)."""
+    fresh = _fresh(target("warn"))
+    fresh_out, _ = fresh.communicate(timeout=HANG_S)
+    child, out = _forked(zygote, target("warn"))
+    with out:
+        forked_out = out.read()
+    assert child.wait(HANG_S) == fresh.returncode == 0
+    assert b"UserWarning: zygote_target: a warning" in fresh_out
+    assert b"zygote_target: a logged warning" in fresh_out
+    assert forked_out == fresh_out
+
+
 def test_output_arrives_live_and_in_full(zygote: Zygote) -> None:
     """The node prints 200 lines, then waits for its stdin to close: every line is read while
     it still runs."""

@@ -4,6 +4,7 @@
 ``raise``        an uncaught exception
 ``lines N``      print N numbered lines, one every few ms, then wait for stdin to close
 ``ready``        print "ready", then sleep until signalled (SIGINT: KeyboardInterrupt)
+``warn``         a UserWarning and a logged warning (to stderr, as a fresh interpreter shows them)
 ``where``        print the working directory, RDA_ZYGOTE_PROBE and the process group as JSON
 ``spawn``        (a parent) start a zygote and a ``ready`` node from it, print both pids,
                  then sleep until killed
@@ -33,6 +34,13 @@ def main(argv: list[str]) -> int:
         print("ready", flush=True)
         while True:
             time.sleep(1.0)
+    if what == "warn":
+        import logging
+        import warnings
+
+        warnings.warn("zygote_target: a warning", UserWarning, stacklevel=1)
+        logging.getLogger("can").warning("zygote_target: a logged warning")
+        return 0
     if what == "where":
         print(json.dumps({
             "cwd": os.getcwd(), "probe": os.environ.get("RDA_ZYGOTE_PROBE"),
