@@ -22,7 +22,6 @@ from typing import Any
 
 import pytest
 
-import rda.orchestrate
 from rda.child import spawn
 from rda.orchestrate import RunConfig, run
 from rda.wiring import NodePlan
@@ -314,14 +313,14 @@ def test_rda_run_is_the_same_with_and_without_the_zygote(
     """A lock-step ``rda run`` over the remote hub: same stats and frames either way, and the
     nodes really were forked (or really not)."""
     kinds: list[str] = []
-    real_spawn = rda.orchestrate.spawn
+    real_spawn = spawn  # rda.child's, which rda.orchestrate calls
 
     def recording_spawn(argv: Any, zygote: Any = None) -> Any:
         proc = real_spawn(argv, zygote)
         kinds.append(type(proc).__name__)
         return proc
 
-    monkeypatch.setattr(rda.orchestrate, "spawn", recording_spawn)
+    monkeypatch.setattr("rda.orchestrate.spawn", recording_spawn)
     results = {}
     for flag in ("1", "0"):
         monkeypatch.setenv("RDA_ZYGOTE", flag)
