@@ -94,8 +94,9 @@ _PR_SET_CHILD_SUBREAPER: Final = 36
 _PR_GET_CHILD_SUBREAPER: Final = 37
 #: the largest request (argv + environment) the zygote reads
 _MAX_REQUEST: Final = 1 << 20
-#: how long a spawn waits for the zygote's answer; bounds a hang only
-_SPAWN_TIMEOUT_S: Final = 120.0
+#: how long a spawn waits for the zygote's answer (the first waits for its imports, 20-70 s in
+#: the emulated guest); bounds a hang only
+_SPAWN_TIMEOUT_S: Final = 900.0
 #: the warnings filters of a fresh CPython 3.11 without -W or -X dev, last one applied first
 _DEFAULT_WARNINGS: Final = (
     ("ignore", ResourceWarning, ""),
@@ -233,7 +234,8 @@ class Zygote:
         self._sock = sock
         self._prctl = prctl
         self._lock = threading.Lock()
-        self._closed = False
+        self._closed = False  # no more requests
+        self._reaped = False
 
     @classmethod
     def start(cls, preload: Sequence[str] = NODE_PRELOAD) -> Zygote | None:
@@ -299,18 +301,7 @@ class Zygote:
             "given": [fd is not None for fd in (stdin, stdout, stderr)],
         }
         fds = [fd for fd in (stdin, stdout, stderr) if fd is not None]
-        with self._lock:
-            if self._closed:
-                raise ZygoteError("the zygote is closed")
-            try:
-                self._sock.settimeout(_SPAWN_TIMEOUT_S)
-                socket.send_fds(self._sock, [json.dumps(request).encode()], fds)
-                answer = self._sock.recv(4096)
-            except OSError as exc:
-                raise ZygoteError(f"the zygote did not answer: {exc}") from exc
-        if not answer:
-            raise ZygoteError("the zygote has exited")
-        reply = json.loads(answer)
+        reply = self._ask(request, fds)
         if "error" in reply:
             raise ZygoteError(str(reply["error"]))
         return ZygoteChild(int(reply["pid"]), argv, None)
@@ -318,21 +309,37 @@ class Zygote:
     def wait_ready(self) -> None:
         """Return once the zygote has imported its preload modules and serves requests (a
         spawn waits for that anyway; this is for timing the two apart)."""
+        self._ask({"ping": True}, [])
+
+    def _ask(self, request: dict[str, Any], fds: list[int]) -> dict[str, Any]:
+        """One request, one answer. A zygote that fails to answer is killed and not asked
+        again: a late answer would otherwise be taken for the next request's."""
         with self._lock:
+            if self._closed:
+                raise ZygoteError("the zygote is closed")
             try:
                 self._sock.settimeout(_SPAWN_TIMEOUT_S)
-                self._sock.sendall(json.dumps({"ping": True}).encode())
+                socket.send_fds(self._sock, [json.dumps(request).encode()], fds)
                 answer = self._sock.recv(4096)
-            except OSError as exc:
+                if not answer:
+                    raise ZygoteError("the zygote has exited")
+                reply: dict[str, Any] = json.loads(answer)
+                return reply
+            except (OSError, ValueError) as exc:
+                self._closed = True
+                self._sock.close()
+                with contextlib.suppress(ProcessLookupError):
+                    os.kill(self.pid, signal.SIGKILL)  # not reaped yet: close() does that
+                if isinstance(exc, ZygoteError):
+                    raise
                 raise ZygoteError(f"the zygote did not answer: {exc}") from exc
-        if not answer:
-            raise ZygoteError("the zygote has exited")
 
     def close(self, timeout_s: float = 5.0) -> None:
         """Stop the zygote (it exits when its socket closes) and reap it. Nodes keep running."""
         with self._lock:
-            if self._closed:
+            if self._reaped:
                 return
+            self._reaped = True
             self._closed = True
             self._sock.close()
         reaper = ZygoteChild(self.pid, ["zygote"], None)
@@ -371,6 +378,7 @@ def _zygote_main(sock: socket.socket, caller: int, prctl: Any, preload: list[str
     if os.getppid() != caller:  # the caller died before prctl took effect
         return
     os.setpgid(0, 0)  # a Ctrl-C or a signal to the caller's group is the caller's to handle
+    _show_argv(["rda-zygote", f"parent={caller}"])  # in ps, not a second copy of the caller
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     signal.signal(signal.SIGTERM, signal.SIG_DFL)
     signal.signal(signal.SIGCHLD, signal.SIG_DFL)

@@ -227,6 +227,8 @@ def test_close_reaps_the_zygote_and_nodes_outlive_it() -> None:
     child, out = _forked(z, target("ready"))
     with out:
         assert out.readline() == b"ready\n"
+        zygote_cmdline = Path(f"/proc/{z.pid}/cmdline").read_bytes()
+        assert zygote_cmdline.startswith(f"rda-zygote\0parent={os.getpid()}\0".encode())
         z.close()
         assert _gone(z.pid)
         assert child.poll() is None  # still ours to wait for
