@@ -6,9 +6,10 @@ Transports:
 ``remote``     two processes on a python-can-remote hub this module starts on 127.0.0.1;
 ``virtual``    both nodes in this process, as threads on python-can's in-process bus.
 
-The two node processes (and a restarted gateway) are forked from a :class:`rda.zygote.Zygote`
-started before anything else, so they do not pay for a fresh interpreter and its imports;
-``RDA_ZYGOTE=0`` (or a thread already running) starts fresh interpreters instead.
+The two node processes, a restarted gateway and the remote hub are forked from a
+:class:`rda.zygote.Zygote` started before anything else, so they do not pay for a fresh
+interpreter and its imports; ``RDA_ZYGOTE=0`` (or a thread already running) starts fresh
+interpreters instead.
 
 The orchestrator's own bus listens to everything and writes it with python-can's logger
 (candump format for ``.log``). Nothing is left running when it returns or fails.
@@ -283,7 +284,7 @@ def _run_processes(
         if zygote is not None:
             stack.callback(zygote.close)  # last: after every child has been stopped
         if transport == "remote":
-            hub = stack.enter_context(RemoteHub())
+            hub = stack.enter_context(RemoteHub(zygote=zygote))
             bus_kwargs: dict[str, Any] = dict(hub.bus_kwargs)
         else:
             bus_kwargs = {"interface": "socketcan", "channel": config.channel}

@@ -40,20 +40,22 @@ from __future__ import annotations
 
 import collections
 import socket
-import subprocess
 import sys
 import threading
 import time
 import uuid
 import weakref
 from types import TracebackType
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import can
 
 from busnode.bus import LOOPBACK, _one_line, shutdown_bus
-from rda.child import collect_lines, spawn, terminate
+from rda.child import ChildProcess, collect_lines, spawn, terminate
 from rda_base.errors import StartupError, UsageError
+
+if TYPE_CHECKING:
+    from rda.zygote import Zygote
 
 
 class RemoteHub:
@@ -76,6 +78,9 @@ class RemoteHub:
         How long the hub gets to exit after SIGTERM before it is killed.
     python
         The interpreter that runs it (this one by default).
+    zygote
+        Fork the hub from this :class:`rda.zygote.Zygote` (no interpreter start-up); None, or
+        another ``python``: a fresh interpreter.
 
     Examples
     --------
@@ -98,6 +103,7 @@ class RemoteHub:
         startup_timeout_s: float = 10.0,
         stop_timeout_s: float = 3.0,
         python: str | None = None,
+        zygote: Zygote | None = None,
     ) -> None:
         if port is not None and not 0 < port < 65536:
             raise UsageError(f"expected a TCP port in [1, 65535], but got {port}")
@@ -109,9 +115,10 @@ class RemoteHub:
         self.startup_timeout_s = startup_timeout_s
         self.stop_timeout_s = stop_timeout_s
         self.python = python or sys.executable
+        self.zygote = zygote
         #: process id of the hub last started (kept after it stopped, for checks)
         self.pid: int | None = None
-        self._proc: subprocess.Popen[bytes] | None = None
+        self._proc: ChildProcess | None = None
         self._output: collections.deque[str] = collections.deque(maxlen=40)
         self._reader: threading.Thread | None = None
         self._finalizer: weakref.finalize[Any, Any] | None = None
@@ -204,7 +211,7 @@ class RemoteHub:
         ]  # fmt: skip
         self._output.clear()
         try:
-            proc = spawn(command)
+            proc = spawn(command, self.zygote)
         except OSError as exc:
             raise StartupError(f"remote hub: cannot run {self.python}: {_one_line(exc)}") from exc
         self._proc = proc

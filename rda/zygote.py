@@ -79,10 +79,12 @@ from typing import IO, Any, Final, TextIO
 
 __all__ = ["NODE_PRELOAD", "Zygote", "ZygoteChild", "ZygoteError", "enabled"]
 
-#: what the nodes ``rda run`` and the HIL tests start import (measured with ``-X importtime``)
+#: what the nodes ``rda run`` and the HIL tests start import (measured with ``-X importtime``),
+#: and the remote hub (``python -m can_remote``)
 NODE_PRELOAD: Final = (
     "numpy", "numpy.random", "can", "cantools", "can.interfaces.socketcan", "can_remote",
-    "can_remote.client", "encodings.idna", "busnode.bus", "busnode.cli", "dbc.codec",
+    "can_remote.client", "can_remote.server", "encodings.idna", "busnode.bus", "busnode.cli",
+    "dbc.codec",
     "gateway.cli", "gateway.node", "vehicle_sim.cli", "vehicle_sim.node", "rda.cli",
     "rda.commands.gateway", "rda.commands.vehicle", "rda.commands.run", "rda.commands.simulate",
     "rda.commands.campaign", "rda.commands.design", "rda.commands.replay",

@@ -313,7 +313,7 @@ def test_rda_run_is_the_same_with_and_without_the_zygote(
     tmp_path: Path, monkeypatch: pytest.MonkeyPatch
 ) -> None:
     """A lock-step ``rda run`` over the remote hub: same stats and frames either way, and the
-    nodes really were forked (or really not)."""
+    hub and the nodes really were forked (or really not)."""
     kinds: list[str] = []
     real_spawn = spawn  # rda.child's, which rda.orchestrate calls
 
@@ -322,7 +322,8 @@ def test_rda_run_is_the_same_with_and_without_the_zygote(
         kinds.append(type(proc).__name__)
         return proc
 
-    monkeypatch.setattr("rda.orchestrate.spawn", recording_spawn)
+    monkeypatch.setattr("rda.orchestrate.spawn", recording_spawn)  # the nodes
+    monkeypatch.setattr("rda.remote_hub.spawn", recording_spawn)  # the hub
     results = {}
     for flag in ("1", "0"):
         monkeypatch.setenv("RDA_ZYGOTE", flag)
@@ -331,7 +332,7 @@ def test_rda_run_is_the_same_with_and_without_the_zygote(
         log = tmp_path / f"z{flag}.log"
         cfg = RunConfig(NodePlan(scenario="fig10", duration_s=2.0), "remote", log_path=log)
         results[flag] = run(cfg)
-        assert kinds == (["ZygoteChild"] * 2 if flag == "1" else ["Popen"] * 2)
+        assert kinds == (["ZygoteChild"] * 3 if flag == "1" else ["Popen"] * 3)
     forked, fresh = results["1"], results["0"]
     assert forked.vehicle_stats == fresh.vehicle_stats
     assert _lock_step(forked.gateway_stats) == _lock_step(fresh.gateway_stats)
