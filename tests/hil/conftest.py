@@ -23,7 +23,6 @@ from pathlib import Path
 import pytest
 
 from rda.zygote import NODE_PRELOAD, Zygote
-from tests.hil import helpers
 from tools.hil.vm import host_has_vcan
 
 CHANNEL = "vcan0"
@@ -77,7 +76,11 @@ def _node_zygote(_vcan_present: bool) -> Iterator[Zygote | None]:
     """The session's zygote for :class:`tests.hil.helpers.Nodes` (None: fresh interpreters).
 
     Session-wide and autouse, so it is set up before the module fixtures that start threads;
-    it forks only when there is a ``vcan0`` to run nodes on."""
+    it forks only when there is a ``vcan0`` to run nodes on. The helpers are imported here,
+    not at the top: pytest-xdist's controller imports this file too, and never runs a node
+    (numpy, cantools and python-can cost it ~30 s in the emulated guest)."""
+    from tests.hil import helpers
+
     zygote = Zygote.start(NODE_PRELOAD) if _vcan_present else None
     helpers.use_zygote(zygote)
     try:

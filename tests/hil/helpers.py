@@ -28,6 +28,7 @@ import shutil
 import signal
 import subprocess
 import sys
+import tempfile
 import threading
 import time
 from collections.abc import Callable, Sequence
@@ -64,6 +65,33 @@ def use_zygote(zygote: Zygote | None) -> None:
 def rda_argv(*args: str) -> list[str]:
     """``python -m rda.cli ARGS``, with this interpreter (the venv's, in the guest too)."""
     return [sys.executable, "-m", "rda.cli", *args]
+
+
+def run_command(argv: Sequence[str], timeout_s: float = HANG_S) -> subprocess.CompletedProcess[str]:
+    """``subprocess.run(argv, capture_output=True, text=True)``, forked from the session's
+    zygote when ``argv`` is ``python -m ...`` (an ``rda`` command starts in a second, not after
+    ~20 s of imports in the emulated guest); a command outliving ``timeout_s`` is killed."""
+    if _zygote is not None:
+        with tempfile.TemporaryFile() as out, tempfile.TemporaryFile() as err:
+            try:
+                proc = _zygote.spawn(argv, stdout=out.fileno(), stderr=err.fileno(),
+                                     env=dict(os.environ))  # fmt: skip
+            except (ValueError, ZygoteError):
+                proc = None
+            if proc is not None:
+                try:
+                    status = proc.wait(timeout_s)
+                except subprocess.TimeoutExpired:
+                    with contextlib.suppress(ProcessLookupError):
+                        os.killpg(proc.pid, signal.SIGKILL)
+                    proc.wait()
+                    raise
+                out.seek(0)
+                err.seek(0)
+                text = (out.read().decode(errors="replace"), err.read().decode(errors="replace"))
+                return subprocess.CompletedProcess(list(argv), status, *text)
+    return subprocess.run(list(argv), capture_output=True, text=True, timeout=timeout_s,
+                          check=False)  # fmt: skip
 
 
 def socketcan_args(channel: str) -> list[str]:

@@ -14,13 +14,13 @@ authority and rate, the car on the road, and every frame each node says it sent 
 from __future__ import annotations
 
 import json
-import subprocess
 import sys
 from pathlib import Path
 from typing import Any
 
 import pytest
 
+from tests.hil.helpers import run_command
 from tests.test_fault_matrix import SEQUENCE_ARGS, check_sequence_run
 
 #: one module run, one pytest-xdist worker (``rda hil --workers``)
@@ -34,10 +34,11 @@ def fault_run(vcan_required: str, hil_out: Path) -> dict[str, Any]:
     log = hil_out / "candump" / "rda-run-faults.log"
     log.parent.mkdir(parents=True, exist_ok=True)
     summary = hil_out / "rda-run-faults.json"
-    out = subprocess.run(
+    # forked from the session's zygote: the command line is the user's, the imports are done
+    out = run_command(
         [sys.executable, "-m", "rda.cli", "run", *SEQUENCE_ARGS, "--transport", "socketcan",
          "--channel", vcan_required, "--log", str(log), "--summary-json", str(summary)],
-        capture_output=True, text=True, timeout=RUN_TIMEOUT_S,
+        RUN_TIMEOUT_S,
     )  # fmt: skip
     (hil_out / "rda-run-faults.out").write_text(out.stdout + out.stderr)
     assert out.returncode == 0, out.stderr[-2000:]

@@ -13,6 +13,8 @@ from pathlib import Path
 
 import pytest
 
+from tests.hil.helpers import run_command
+
 #: one module run, one pytest-xdist worker (``rda hil --workers``)
 pytestmark = pytest.mark.xdist_group("rda-run")
 
@@ -58,6 +60,7 @@ def test_rda_run_on_vcan0_keeps_the_car_on_the_road(run_log: tuple[Path, dict]) 
 
 def test_rda_run_log_replays_bit_exactly(run_log: tuple[Path, dict]) -> None:
     log, _ = run_log
-    out = rda("replay", str(log))
+    # forked from the session's zygote (the run above is the fresh interpreter a user starts)
+    out = run_command([sys.executable, "-m", "rda.cli", "replay", str(log)], RUN_TIMEOUT_S)
     assert out.returncode == 0, out.stdout[-2000:]
     assert "bit-exact" in out.stdout
