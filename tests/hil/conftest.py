@@ -19,6 +19,7 @@ import subprocess
 import time
 from collections.abc import Iterator, Mapping, Sequence
 from pathlib import Path
+from typing import Final
 
 import pytest
 
@@ -29,11 +30,27 @@ CHANNEL = "vcan0"
 HERE = Path(__file__).resolve().parent
 
 
+#: the runs (``xdist_group`` names), longest first as measured in the guest: pytest-xdist
+#: hands out groups in collection order (``--no-loadscope-reorder``), so the two workers end
+#: close together (longest-first is the classic greedy for two machines); ungrouped tests last
+GROUP_ORDER: Final = ("fig10", "faults", "fig9", "injected", "bus", "restart", "rda-run")
+
+
+def _group_rank(item: pytest.Item) -> int:
+    mark = item.get_closest_marker("xdist_group")
+    name = mark.args[0] if mark is not None and mark.args else None
+    return GROUP_ORDER.index(name) if name in GROUP_ORDER else len(GROUP_ORDER)
+
+
 @pytest.hookimpl(tryfirst=True)  # before `-m hil` deselects by marker
 def pytest_collection_modifyitems(items: list[pytest.Item]) -> None:
     for item in items:
         if HERE in item.path.resolve().parents:
             item.add_marker(pytest.mark.hil)
+    hil = [item for item in items if HERE in item.path.resolve().parents]
+    if hil:  # a stable sort: the order within a group, and of the other tests, is kept
+        others = [item for item in items if HERE not in item.path.resolve().parents]
+        items[:] = others + sorted(hil, key=_group_rank)
 
 
 def worker_channel(environ: Mapping[str, str] = os.environ) -> str:

@@ -35,6 +35,7 @@ def vcan_factory(vcan_channel: str) -> BusFactory:
     return factory
 
 
+@pytest.mark.xdist_group("bus")  # a long one: scheduled among the runs (conftest.GROUP_ORDER)
 def test_fig10_on_vcan0_reproduces_the_offline_run(vcan_factory: BusFactory) -> None:
     """Fig. 10 in lock step on vcan0 is the offline closed loop, bit for bit after the CAN
     quantisation; exactly 0.0 correction while the driver's path is safe; on the road; one

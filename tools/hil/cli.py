@@ -104,8 +104,13 @@ def repo_root() -> Path:
 
 def pytest_argv(out: Path, extra: Sequence[str], workers: int = 1) -> list[str]:
     """pytest on the tier; with ``workers`` > 1, that many pytest-xdist workers, the tests that
-    share a run kept on one worker (``--dist loadgroup``, the tests' ``xdist_group`` marks)."""
-    parallel = ["-n", str(workers), "--dist", "loadgroup"] if workers > 1 else []
+    share a run kept on one worker (``--dist loadgroup``, the tests' ``xdist_group`` marks),
+    handed out in the order ``tests/hil/conftest.py`` collects them (longest run first)."""
+    parallel = (
+        ["-n", str(workers), "--dist", "loadgroup", "--no-loadscope-reorder"]
+        if workers > 1
+        else []
+    )  # fmt: skip
     return [
         sys.executable, "-m", "pytest", "-m", "hil", TEST_DIR, "-v",
         "-p", "no:cacheprovider",  # the guest's root is a throwaway overlay
