@@ -59,6 +59,7 @@ from __future__ import annotations
 import atexit
 import contextlib
 import ctypes
+import gc
 import importlib
 import io
 import json
@@ -395,6 +396,12 @@ def _zygote_main(sock: socket.socket, caller: int, prctl: Any, preload: list[str
         import logging
 
         atexit.register(logging.shutdown)
+    # Everything the zygote holds (the caller's heap, the preloaded modules) out of the nodes'
+    # garbage collections: a full collection would walk all of it in every node, and write
+    # each object's GC header, copying every page of it (copy-on-write); under the HIL tier's
+    # emulation both are slow. The gc module's docs give this recipe for fork without exec.
+    gc.collect()
+    gc.freeze()
     sock.settimeout(None)
     while True:
         try:
