@@ -67,11 +67,14 @@ def rda_argv(*args: str) -> list[str]:
     return [sys.executable, "-m", "rda.cli", *args]
 
 
-def run_command(argv: Sequence[str], timeout_s: float = HANG_S) -> subprocess.CompletedProcess[str]:
+def run_command(
+    argv: Sequence[str], timeout_s: float = HANG_S, *, fork: bool = True
+) -> subprocess.CompletedProcess[str]:
     """``subprocess.run(argv, capture_output=True, text=True)``, forked from the session's
-    zygote when ``argv`` is ``python -m ...`` (an ``rda`` command starts in a second, not after
-    ~20 s of imports in the emulated guest); a command outliving ``timeout_s`` is killed."""
-    if _zygote is not None:
+    zygote when ``fork`` and ``argv`` is ``python -m ...`` (an ``rda`` command starts in a
+    second, not after ~20 s of imports in the emulated guest); a command outliving
+    ``timeout_s`` is killed."""
+    if fork and _zygote is not None:
         with tempfile.TemporaryFile() as out, tempfile.TemporaryFile() as err:
             try:
                 proc = _zygote.spawn(argv, stdout=out.fileno(), stderr=err.fileno(),

@@ -34,11 +34,12 @@ def fault_run(vcan_required: str, hil_out: Path) -> dict[str, Any]:
     log = hil_out / "candump" / "rda-run-faults.log"
     log.parent.mkdir(parents=True, exist_ok=True)
     summary = hil_out / "rda-run-faults.json"
-    # forked from the session's zygote: the command line is the user's, the imports are done
+    # a fresh interpreter, as a user starts it (forked from the zygote it was no faster: the
+    # run's lock step, not its start, is what costs here)
     out = run_command(
         [sys.executable, "-m", "rda.cli", "run", *SEQUENCE_ARGS, "--transport", "socketcan",
          "--channel", vcan_required, "--log", str(log), "--summary-json", str(summary)],
-        RUN_TIMEOUT_S,
+        RUN_TIMEOUT_S, fork=False,
     )  # fmt: skip
     (hil_out / "rda-run-faults.out").write_text(out.stdout + out.stderr)
     assert out.returncode == 0, out.stderr[-2000:]
