@@ -2,6 +2,8 @@
 
 On a host that has ``vcan0`` (or can make one) pytest runs right there. Otherwise a Debian
 kernel is booted under QEMU (see :mod:`tools.hil.vm`) and the same pytest runs inside it.
+Either way ``--workers`` pytest-xdist workers run in parallel, each on its own channel
+(``vcan0``, ``vcan1``, ...; the guest brings them all up), the tests of one run on one worker.
 
 When the VM cannot be had, CI (``CI=true``) fails with the reason; on a developer's machine
 the tier is skipped with one line, and the exit status is 0.
