@@ -9,6 +9,18 @@ import can
 import pytest
 
 
+#: tests that must run before any other test has started a thread that outlives it (a Dask
+#: cluster leaves its "Dask-Offload" thread behind for good): a zygote forks only while the
+#: process has one thread (rda.zygote)
+RUN_FIRST = ("test_zygote.py",)
+
+
+def pytest_collection_modifyitems(items: list[pytest.Item]) -> None:
+    first = [item for item in items if item.path.name in RUN_FIRST]
+    if first:
+        items[:] = first + [item for item in items if item.path.name not in RUN_FIRST]
+
+
 @pytest.fixture(autouse=True)
 def no_bus_left_open(monkeypatch: pytest.MonkeyPatch) -> Iterator[None]:
     """Fail any test that leaves a CAN bus open (python-can's own test habit)."""
