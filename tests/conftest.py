@@ -8,7 +8,6 @@ from typing import Any
 import can
 import pytest
 
-
 #: tests that must run before any other test has started a thread that outlives it (a Dask
 #: cluster leaves its "Dask-Offload" thread behind for good): a zygote forks only while the
 #: process has one thread (rda.zygote)
