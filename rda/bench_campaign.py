@@ -32,6 +32,7 @@ from __future__ import annotations
 
 import statistics
 import time
+from collections.abc import Callable
 from typing import Any
 
 import numpy as np
@@ -66,8 +67,10 @@ def closed_loop_nlsys(
     params: VehicleParams = NOMINAL,
     chain: SensorChain = DEFAULT_CHAIN,
     plant_dt_s: float | None = PLANT_DT_S,
-) -> tuple[Any, float]:
-    """The closed loop (see the module docstring) as a ``control.nlsys``; and its ``dt``.
+) -> tuple[Any, float, Callable[[float], np.ndarray]]:
+    """The closed loop (see the module docstring) as a ``control.nlsys``; its ``dt``; and the
+    state of the loop at rest at a lateral offset ``y0`` [m], as ``rda simulate`` starts it
+    (both plants there, and the camera's exposures and held frame too: it ran before t = 0).
 
     ``plant_dt_s`` is the system's step: the plant's exact ZOH and the driver's sampling
     (1 kHz, as the batch and ``rda simulate``); the gateway's part (camera, DDE, ``G_C``,
@@ -154,30 +157,19 @@ def closed_loop_nlsys(
     def output(t: float, x: np.ndarray, w: np.ndarray, p: dict[str, Any]) -> np.ndarray:
         return np.array([x[2], x[4], x[i_app]])  # y_la, y_cg, the applied correction
 
+    def rest_state(y0_m: float) -> np.ndarray:
+        x0 = np.zeros(nx)
+        x0[[2, 4, i_sh + 2, i_sh + 4]] = y0_m  # truth and shadow: y_la, y_cg
+        x0[i_exp:i_cam] = y0_m
+        x0[i_cam] = y0_m  # the held frame
+        x0[i_cam + 1] = -((-d) % every)  # the period it was published in (<= 0)
+        return x0
+
     sys_ = ct.nlsys(
         update, output, inputs=["delta_driver", "curvature"],
         outputs=["y_la", "y_cg", "delta_applied"], states=nx, dt=dt, name="rda_closed_loop",
     )  # fmt: skip
-    return sys_, dt
-
-
-def initial_state(sys_: Any, y0_m: float, chain: SensorChain = DEFAULT_CHAIN) -> np.ndarray:
-    """The loop at rest at ``y0_m`` (as ``rda simulate`` starts it): both plants there, and
-    the camera's exposures and held frame too (it ran before t = 0)."""
-    from gateway.controller import load_bank
-
-    period = load_bank().dt_s
-    every = periods(chain.camera_period_s, period, "camera_rate_hz (its period)")
-    d = periods(chain.camera_latency_s, period, "camera_latency_s")
-    x0 = np.zeros(sys_.nstates)
-    x0[[2, 4, 7, 9]] = y0_m  # truth and shadow: y_la, y_cg
-    nc = sys_.nstates - (14 + d + 1 + 2 + d + every + 1)
-    nc -= periods(chain.actuator_latency_s, period, "actuator_latency_s")
-    i_exp = 14 + nc
-    x0[i_exp : i_exp + d + 1] = y0_m
-    x0[i_exp + d + 1] = y0_m  # the held frame
-    x0[i_exp + d + 2] = -((-d) % every)  # the period it was published in (<= 0)
-    return x0
+    return sys_, dt, rest_state
 
 
 def python_control_run(
@@ -189,11 +181,11 @@ def python_control_run(
     import control as ct
 
     sc = get_scenario(scenario)
-    sys_, dt = closed_loop_nlsys(chain=chain, plant_dt_s=plant_dt_s)
+    sys_, dt, rest_state = closed_loop_nlsys(chain=chain, plant_dt_s=plant_dt_s)
     steps = int(np.floor(sc.duration_s / dt + 1e-9))
     t = np.asarray(np.arange(steps) * dt, dtype=np.float64)
     inputs = np.vstack([sc.driver(t), sc.road.curvature_at(t)])
-    x0 = initial_state(sys_, sc.y0_m, chain)
+    x0 = rest_state(sc.y0_m)
     t0 = time.perf_counter()
     resp = ct.input_output_response(sys_, t, inputs, x0)
     return time.perf_counter() - t0, resp
