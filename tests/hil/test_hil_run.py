@@ -1,7 +1,8 @@
 """The main job, ``rda run``, on SocketCAN vcan0: what a user with a vcan0 gets.
 
-``--transport auto`` must pick socketcan here (vcan0 is up), start the two nodes as
-processes, log with python-can, and the log must replay bit-exactly.
+``--transport auto`` must pick socketcan here (the worker's channel, ``vcan0`` or ``vcan1``,
+is up), start the two nodes as processes, log with python-can, and the log must replay
+bit-exactly.
 """
 
 from __future__ import annotations
