@@ -16,7 +16,7 @@ import signal
 import subprocess
 import sys
 from collections.abc import Callable, Sequence
-from typing import IO, TYPE_CHECKING, Protocol, overload
+from typing import IO, TYPE_CHECKING, Protocol
 
 if TYPE_CHECKING:
     from rda.zygote import Zygote
@@ -30,8 +30,8 @@ class ChildProcess(Protocol):
     def pid(self) -> int: ...
     @property
     def returncode(self) -> int | None: ...
-    @property
-    def stdout(self) -> IO[bytes] | None: ...
+    stdout: IO[bytes] | None  #: set by :func:`spawn` to the read end of its pipe
+
     def poll(self) -> int | None: ...
     def wait(self, timeout: float | None = None) -> int: ...
 
@@ -89,13 +89,12 @@ def parent_death_signal(parent_pid: int) -> Callable[[], None] | None:
     return preexec
 
 
-@overload
-def spawn(argv: Sequence[str]) -> subprocess.Popen[bytes]: ...
-@overload
-def spawn(argv: Sequence[str], zygote: Zygote | None) -> ChildProcess: ...
-def spawn(argv: Sequence[str], zygote: Zygote | None = None) -> ChildProcess:
-    """Start ``argv`` in its own process group, output (stdout + stderr) on a pipe, and set to
-    receive SIGTERM if this process dies.
+def start(
+    argv: Sequence[str], stdout: int, stderr: int, zygote: Zygote | None = None
+) -> ChildProcess:
+    """Start ``argv`` in its own process group, its output on the descriptors ``stdout`` and
+    ``stderr`` (the caller keeps and closes its own), stdin ``/dev/null``, the environment this
+    process's plus ``PYTHONUNBUFFERED=1``, and set to receive SIGTERM if this process dies.
 
     With a ``zygote``, and ``argv`` of the form it runs (``[sys.executable, "-m", MODULE,
     ...]``), the child is forked from it; otherwise, or if the zygote fails, it is a fresh
@@ -103,26 +102,30 @@ def spawn(argv: Sequence[str], zygote: Zygote | None = None) -> ChildProcess:
     """
     env = {**os.environ, "PYTHONUNBUFFERED": "1"}
     if zygote is not None:
-        from rda.zygote import ZygoteError, supported_argv
+        from rda.zygote import ZygoteError
 
         with contextlib.suppress(ValueError, ZygoteError):
-            supported_argv(argv)
-            read_fd, write_fd = os.pipe()
-            try:
-                child = zygote.spawn(argv, stdin=None, stdout=write_fd, stderr=write_fd, env=env)
-            except BaseException:
-                os.close(read_fd)
-                raise
-            finally:
-                os.close(write_fd)
-            child.stdout = open(read_fd, "rb")  # noqa: SIM115  # as Popen's stdout
-            return child
+            return zygote.spawn(argv, stdin=None, stdout=stdout, stderr=stderr, env=env)
     return subprocess.Popen(
         list(argv),
         stdin=subprocess.DEVNULL,
-        stdout=subprocess.PIPE,
-        stderr=subprocess.STDOUT,
+        stdout=stdout,
+        stderr=stderr,
         env=env,
         process_group=0,
         preexec_fn=parent_death_signal(os.getpid()),
     )
+
+
+def spawn(argv: Sequence[str], zygote: Zygote | None = None) -> ChildProcess:
+    """:func:`start` with stdout and stderr together on a pipe, readable as ``.stdout``."""
+    read_fd, write_fd = os.pipe()
+    try:
+        child = start(argv, write_fd, write_fd, zygote)
+    except BaseException:
+        os.close(read_fd)
+        raise
+    finally:
+        os.close(write_fd)
+    child.stdout = open(read_fd, "rb")  # noqa: SIM115  # as Popen's stdout
+    return child

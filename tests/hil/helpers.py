@@ -39,9 +39,9 @@ from typing import Any, Literal
 import can
 
 from busnode.bus import open_bus, shutdown_bus
-from rda.child import ChildProcess, parent_death_signal
+from rda.child import ChildProcess, start
 from rda.wiring import NodePlan, node_argv
-from rda.zygote import Zygote, ZygoteError
+from rda.zygote import Zygote
 
 #: bounds how long a broken run may hang; never a pass/fail threshold
 HANG_S = 900.0
@@ -72,29 +72,21 @@ def run_command(
 ) -> subprocess.CompletedProcess[str]:
     """``subprocess.run(argv, capture_output=True, text=True)``, forked from the session's
     zygote when ``fork`` and ``argv`` is ``python -m ...`` (an ``rda`` command starts in a
-    second, not after ~20 s of imports in the emulated guest); a command outliving
-    ``timeout_s`` is killed."""
-    if fork and _zygote is not None:
-        with tempfile.TemporaryFile() as out, tempfile.TemporaryFile() as err:
-            try:
-                proc = _zygote.spawn(argv, stdout=out.fileno(), stderr=err.fileno(),
-                                     env=dict(os.environ))  # fmt: skip
-            except (ValueError, ZygoteError):
-                proc = None
-            if proc is not None:
-                try:
-                    status = proc.wait(timeout_s)
-                except subprocess.TimeoutExpired:
-                    with contextlib.suppress(ProcessLookupError):
-                        os.killpg(proc.pid, signal.SIGKILL)
-                    proc.wait()
-                    raise
-                out.seek(0)
-                err.seek(0)
-                text = (out.read().decode(errors="replace"), err.read().decode(errors="replace"))
-                return subprocess.CompletedProcess(list(argv), status, *text)
-    return subprocess.run(list(argv), capture_output=True, text=True, timeout=timeout_s,
-                          check=False)  # fmt: skip
+    second, not after ~20 s of imports in the emulated guest; :func:`rda.child.start`); a
+    command outliving ``timeout_s`` is killed, with its process group."""
+    with tempfile.TemporaryFile() as out, tempfile.TemporaryFile() as err:
+        proc = start(argv, out.fileno(), err.fileno(), _zygote if fork else None)
+        try:
+            status = proc.wait(timeout_s)
+        except subprocess.TimeoutExpired:
+            with contextlib.suppress(ProcessLookupError):
+                os.killpg(proc.pid, signal.SIGKILL)
+            proc.wait()
+            raise
+        out.seek(0)
+        err.seek(0)
+        text = (out.read().decode(errors="replace"), err.read().decode(errors="replace"))
+        return subprocess.CompletedProcess(list(argv), status, *text)
 
 
 def socketcan_args(channel: str) -> list[str]:
@@ -112,25 +104,8 @@ class Node:
         self.out_path = out_path
         self.stats_path = stats_path
         self.started_s = time.monotonic()
-        env = {**os.environ, "PYTHONUNBUFFERED": "1"}
-        self.proc: ChildProcess
-        with out_path.open("wb") as out:
-            try:
-                if _zygote is None:
-                    raise ZygoteError("no zygote")
-                self.proc = _zygote.spawn(
-                    self.argv, stdout=out.fileno(), stderr=out.fileno(), env=env
-                )
-            except (ValueError, ZygoteError):  # not `python -m`, or no zygote: a fresh one
-                self.proc = subprocess.Popen(
-                    self.argv,
-                    stdin=subprocess.DEVNULL,
-                    stdout=out,
-                    stderr=subprocess.STDOUT,
-                    env=env,
-                    process_group=0,
-                    preexec_fn=parent_death_signal(os.getpid()),
-                )
+        with out_path.open("wb") as out:  # the node's own copy stays open; ours closes
+            self.proc: ChildProcess = start(self.argv, out.fileno(), out.fileno(), _zygote)
         self.paused = False
 
     @property
