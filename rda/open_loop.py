@@ -9,10 +9,14 @@ do not reach the car; the car's frames are the recorded ones).
 
 The grid
     Cycle ``k`` runs at log time ``t_k = t0 + k * period`` (100 Hz). It latches every input
-    frame stamped before ``t_k``, with its log timestamp as its receive time, so the input
-    timeouts see the recorded ages. ``t0`` puts the grid in phase with the recorded gateway:
-    the median phase of its logged corrections (a correction is logged right after the cycle
-    that made it). A log without corrections starts its grid at its first frame.
+    frame stamped before ``t_k``, received at ``t_k``: the live gateway
+    (:meth:`GatewayNode.run_wall`) drains its bus right before each cycle and stamps each
+    frame with its clock then, so the time a frame waited for the cycle is in none of its
+    ages (the input timeouts, the camera's age that aligns the DDE, eq. 15). A frame that
+    arrived during a live cycle waits for the next one in both. ``t0`` puts the grid in phase
+    with the recorded gateway: the median phase of its logged corrections (a correction is
+    logged right after the cycle that made it). A log without corrections starts its grid at
+    its first frame.
 
 Comparing (:func:`compare`)
     Each logged correction is paired with the replayed cycle of its grid period (a live cycle
@@ -26,7 +30,11 @@ Comparing (:func:`compare`)
     close to a deadline can fall on either side: then, and from then on while the law's
     states remember it, the two differ. While every cycle so far latched the same frames
     (:attr:`Comparison.same_history`) the corrections are the same bit for bit: the same code
-    on the same inputs.
+    on the same inputs. The history also ends where the recorded gateway was switched off
+    (its GatewayStatus turns OFF with reason DISABLED: the driver's switch, or the node's stop
+    event, on which it fades its correction out): that switch is an input no log holds. As a
+    spontaneous status may wait for ``GenMsgDelayTime``, the cycles that status may have
+    been late by are left out too.
 
 Several logs at once, locally or on Dask, and the files ``--out`` writes:
 :mod:`rda.replay_jobs`.
@@ -42,7 +50,7 @@ from typing import Any
 
 import can
 
-from dbc.codec import Codec, GatewayCorrection, GatewayMode, GatewayStatus, SimSync
+from dbc.codec import Codec, GatewayCorrection, GatewayMode, GatewayStatus, ModeReason, SimSync
 from gateway.inputs import INPUT_TYPES
 from rda_base.errors import LogError
 
@@ -200,7 +208,7 @@ def open_loop(
             break
         while j < len(inputs) and inputs[j][1].timestamp < t_k:
             index, msg = inputs[j]
-            node.on_frame(msg, msg.timestamp)
+            node.on_frame(msg, t_k)  # received when drained, as in run_wall
             latest[msg.arbitration_id] = index
             j += 1
         out = node.cycle(t_k)
@@ -229,6 +237,28 @@ def open_loop(
 
 def _is_active(correction_rad: float, active: bool) -> bool:
     return active and correction_rad != 0.0
+
+
+def _switched_off_at(
+    ordered: Sequence[can.Message], codec: Codec, last_words: can.Message | None
+) -> float | None:
+    """When the logged gateway reported being switched off: the first GatewayStatus with mode
+    OFF and reason DISABLED after one with another mode, before its ``last_words`` (whose own
+    status says OFF too); None if it never was."""
+    status_id = codec.frame_id(GatewayStatus)
+    end_s = last_words.timestamp if last_words is not None else math.inf
+    was_on = False
+    for m in ordered:
+        if m.arbitration_id != status_id or m.timestamp >= end_s:
+            continue
+        dec = codec.decode(m)
+        if dec is None or not dec.ok or not isinstance(dec.frame, GatewayStatus):
+            continue
+        off = dec.frame.mode == GatewayMode.OFF and dec.frame.reason == ModeReason.DISABLED
+        if off and was_on:
+            return float(m.timestamp)
+        was_on = was_on or dec.frame.mode != GatewayMode.OFF
+    return None
 
 
 def _last_words(ordered: Sequence[can.Message], codec: Codec) -> can.Message | None:
@@ -290,9 +320,17 @@ def compare(
     if not cycles or t0 is None:
         return cmp
     period = cycles[1].t_s - cycles[0].t_s if len(cycles) > 1 else 0.01
+    # the first cycle that may have run switched off (the status says so up to a gap late)
+    last_words = _last_words(ordered, codec)
+    off_s = _switched_off_at(ordered, codec, last_words)
+    late_cycles = max(1, round(codec.delay_time_s(GatewayStatus) / period)) - 1
+    off_k = (
+        math.floor((off_s - t0) / period + _EARLY_FRACTION) - late_cycles
+        if off_s is not None
+        else math.inf
+    )
     in_history = True
     previous_k = -1
-    last_words = _last_words(ordered, codec)
     for m in ordered:
         if m.arbitration_id != corr_id or m is last_words:
             continue
@@ -313,8 +351,9 @@ def compare(
         uncertain = arrived_within_guard(m.timestamp)
         cmp.uncertain += uncertain
         same = not uncertain and latched_before(m.timestamp) == cycle.latched
-        # a skipped live cycle (an overrun) or a repeated pairing breaks the history too
-        in_history = in_history and same and k == previous_k + 1
+        # a skipped live cycle (an overrun), a repeated pairing or the switch-off breaks the
+        # history too
+        in_history = in_history and same and k == previous_k + 1 and k < off_k
         previous_k = k
         diff = abs(logged.delta_correction_rad - cycle.correction_rad)
         equal = (logged.delta_correction_rad, logged.active) == (cycle.correction_rad, cycle.active)

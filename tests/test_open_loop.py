@@ -24,7 +24,15 @@ from pathlib import Path
 import can
 import pytest
 
-from dbc.codec import Codec, GatewayCorrection, GatewayStatus, SimSync
+from dbc.codec import (
+    Codec,
+    Faults,
+    GatewayCorrection,
+    GatewayMode,
+    GatewayStatus,
+    ModeReason,
+    SimSync,
+)
 from gateway.inputs import INPUT_TYPES
 from rda.logs import read_log
 from rda.open_loop import ReplayOptions, compare, open_loop
@@ -66,9 +74,12 @@ def sync_log(tmp_path_factory: pytest.TempPathFactory) -> Path:
     return log
 
 
-def retimed_as_wall_clock(frames: list[can.Message], codec: Codec) -> list[can.Message]:
-    """A lock-step log as a perfectly regular wall-clock one: cycle k's inputs 1 ms before
-    ``k * period``, its correction (and status) 0.2 ms after; SimSync and the hellos dropped."""
+def retimed_as_wall_clock(
+    frames: list[can.Message], codec: Codec, lead_s: float = 1e-3
+) -> list[can.Message]:
+    """A lock-step log as a perfectly regular wall-clock one: cycle k's inputs ``lead_s``
+    before ``k * period``, its correction (and status) 0.2 ms after; SimSync and the hellos
+    dropped."""
     sync_id = codec.frame_id(SimSync)
     out_ids = {codec.frame_id(GatewayCorrection), codec.frame_id(GatewayStatus)}
     k = -1
@@ -86,7 +97,7 @@ def retimed_as_wall_clock(frames: list[can.Message], codec: Codec) -> list[can.M
                 continue  # a hello before the first sync
             t = k * PERIOD_S + 2e-4 + offset_us * 1e-6
         else:
-            t = (k + 1) * PERIOD_S - 1e-3 + offset_us * 1e-6
+            t = (k + 1) * PERIOD_S - lead_s + offset_us * 1e-6
         retimed.append(
             can.Message(timestamp=100.0 + t, arbitration_id=fid, data=m.data, is_extended_id=False)
         )
@@ -104,6 +115,53 @@ def test_a_regular_wall_clock_log_replays_identically(sync_log: Path) -> None:
     assert cmp.uncertain == 0
     assert cmp.mismatched_in_history == 0 and cmp.max_abs_diff_rad == 0.0
     assert cmp.logged_active == cmp.replayed_active > 400
+
+
+@pytest.mark.parametrize("lead_s", [1e-3, 5e-3, 8e-3])
+def test_the_cars_phase_does_not_change_the_replay(
+    tmp_path_factory: pytest.TempPathFactory, lead_s: float
+) -> None:
+    """fig10 (whose corrections stay inside the limits, unlike fig2's), the car's frames
+    ``lead_s`` before the gateway's cycle: every correction identical. The live gateway stamps
+    a frame when it drains it, just before its cycle, so the time a frame waited for the cycle
+    is in no age it computes (the camera's, which aligns the DDE, eq. 15); the replay must not
+    count it either. With the log's stamps as receive times, 8 ms made 99 of 1500 differ."""
+    log = tmp_path_factory.mktemp("fig10") / "fig10-sync.log"
+    out = rda("run", "--transport", "virtual", "--scenario", "fig10", "--log", str(log), "--quiet")
+    assert out.returncode == 0, out.stderr
+    codec = Codec.default()
+    frames = retimed_as_wall_clock(read_log(log), codec, lead_s)
+    cmp = compare(frames, open_loop(frames, codec), codec)
+    assert cmp.paired == 1500
+    assert cmp.same_history == cmp.identical == cmp.paired
+    assert cmp.max_abs_diff_rad == 0.0
+
+
+def test_the_history_ends_where_the_recorded_gateway_was_switched_off(sync_log: Path) -> None:
+    """At cycle 400 the recorded gateway is switched off (a GatewayStatus OFF / DISABLED, as
+    its stop event gives in real time) and its corrections fade: not the replay's business,
+    which no log input explains. The pairs before stay in step; without the status, the same
+    fade is a mismatch in the history."""
+    codec = Codec.default()
+    frames = retimed_as_wall_clock(read_log(sync_log), codec)
+    corr_id = codec.frame_id(GatewayCorrection)
+    t_off = 100.0 + 400 * PERIOD_S
+    faded = [
+        codec.encode(GatewayCorrection(0.0, True), 0) if m.arbitration_id == corr_id
+        and m.timestamp > t_off else m
+        for m in frames
+    ]  # fmt: skip
+    for m, old in zip(faded, frames, strict=True):
+        m.timestamp = old.timestamp
+    off = codec.encode(GatewayStatus(GatewayMode.OFF, Faults.NONE, 0, 0.0, ModeReason.DISABLED), 0)
+    off.timestamp = t_off + 3e-4
+    cmp = compare(faded, open_loop(faded, codec), codec)
+    assert cmp.mismatched_in_history > 0  # the fade, unexplained
+    switched = sorted([*faded, off], key=lambda m: m.timestamp)
+    cmp = compare(switched, open_loop(switched, codec), codec)
+    # the status may be one cycle (GenMsgDelayTime, 20 ms) late: cycle 399 is left out too
+    assert cmp.same_history == 399
+    assert cmp.mismatched_in_history == 0
 
 
 def test_a_wrong_method_is_seen(sync_log: Path) -> None:
