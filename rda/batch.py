@@ -51,7 +51,8 @@ from gateway.plausibility import DEFAULT_PLAUSIBILITY, InputStatus, check_camera
 from rda.simulation import packaged_codec, trace_from_columns
 from rda.trace import Trace
 from vehicle_model.highway import HIGHWAY
-from vehicle_sim.batch import Y_CG, Y_LA, BatchVehicles, VehicleCase
+from vehicle_sim.batch import BatchVehicles, VehicleCase
+from vehicle_sim.plant import Y_CG, Y_LA
 from vehicle_sim.publisher import CAMERA_QUALITY, publish_periods
 from vehicle_sim.scenarios import Scenario
 from vehicle_sim.simulator import PLANT_DT_S

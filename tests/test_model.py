@@ -115,3 +115,34 @@ def test_steady_cornering_keeps_the_look_ahead_offset() -> None:
     for _ in range(10_000):
         plant.step(float(delta), w)
     assert abs(plant.y_la_m) < 1e-9 and abs(plant.y_cg_m) < 1e-9
+
+
+@pytest.mark.parametrize("scenario", ["fig10", "curve-drift"])
+@pytest.mark.parametrize("p", [NOMINAL, *list(table1_corners())[::23]], ids=str)
+def test_a_lifted_period_is_the_plant_stepped_at_1_khz(scenario: str, p: VehicleParams) -> None:
+    """The simulator's linear plants advance a period in closed form (PeriodMaps); that is
+    the same ZOH stepped ``sub`` times: states and the 1 kHz peak of |y_cg| agree to rounding,
+    with a correction held over each period and the road's curvature inside it."""
+    from vehicle_sim.scenarios import get_scenario
+    from vehicle_sim.simulator import VehicleSimulator
+
+    sim = VehicleSimulator(get_scenario(scenario), p, 0.01)
+    truth, shadow = LinearPlant(p, 1e-3), LinearPlant(p, 1e-3)
+    y0 = get_scenario(scenario).y0_m
+    truth.reset(y0)
+    shadow.reset(y0)
+    peak = abs(truth.y_cg_m)
+    rng = np.random.default_rng(3)
+    for _ in range(300):
+        command = float(rng.normal(0.0, 0.01))
+        t = sim.t_s + np.arange(sim.sub) * 1e-3
+        delta_d, w = sim.scenario.driver(t), sim.scenario.road.curvature_at(t)
+        dc = sim.advance(command).delta_applied_rad
+        for i in range(sim.sub):
+            truth.step(float(delta_d[i]) + dc, float(w[i]))
+            shadow.step(float(delta_d[i]), float(w[i]))
+            peak = max(peak, abs(truth.y_cg_m))
+        np.testing.assert_allclose(sim.car.x, truth.x, rtol=1e-12, atol=1e-12)
+        np.testing.assert_allclose(sim.shadow.x, shadow.x, rtol=1e-12, atol=1e-12)
+    assert abs(sim.max_abs_y_cg_m - peak) <= 1e-12 * peak
+    assert np.any(w != 0.0) == (scenario == "curve-drift")

@@ -33,14 +33,13 @@ from vehicle_model.discretise import zoh
 from vehicle_model.params import VehicleParams
 from vehicle_sim.actuator import ActuatorConfig
 from vehicle_sim.driver import ScaledDriver
-from vehicle_sim.plant import linear_plant_matrices
+from vehicle_sim.plant import Y_CG, Y_LA, lift_period, linear_plant_matrices
 from vehicle_sim.scenarios import Scenario
 from vehicle_sim.sensors import SensorChain, periods
 from vehicle_sim.simulator import PLANT_DT_S
 
 FloatArray = NDArray[np.float64]
 IntArray = NDArray[np.intp]
-Y_LA, Y_CG = 2, 4  #: rows of the plant state [v, r, y_la, psi_VR, y_cg]
 
 
 @dataclass(frozen=True)
@@ -214,26 +213,16 @@ class BatchVehicles:
     def _lift(self, plant_dt_s: float) -> None:
         mats = [linear_plant_matrices(c.params) for c in self.cases]
         Ad, Bd = zoh(np.stack([a for a, _ in mats]), np.stack([b for _, b in mats]), plant_dt_s)
-        sub = self.sub
-        powers = [np.broadcast_to(np.eye(5), Ad.shape).copy()]
-        for _ in range(sub):
-            powers.append(powers[-1] @ Ad)
-        P = np.stack(powers)  # (sub+1, N, 5, 5): Ad^j
-        PB = P[:sub] @ Bd[None]  # (sub, N, 5, 2): Ad^j Bd
+        maps = lift_period(Ad, Bd, self.sub)
         # x[k+1] = Phi x[k] + G[j] u[k, j] summed over j (input j acts sub-1-j steps)
-        self._Phi = np.ascontiguousarray(P[sub].transpose(1, 2, 0))  # (5, 5, N)
-        G = PB[::-1]  # G[j] = Ad^(sub-1-j) Bd
-        self._Gd = np.ascontiguousarray(G[..., 0].transpose(0, 2, 1))  # (sub, 5, N)
-        self._Gw = np.ascontiguousarray(G[..., 1].transpose(0, 2, 1))
+        self._Phi = np.ascontiguousarray(maps.phi.transpose(1, 2, 0))  # (5, 5, N)
+        self._Gd = np.ascontiguousarray(maps.g[..., 0].transpose(0, 2, 1))  # (sub, 5, N)
+        self._Gw = np.ascontiguousarray(maps.g[..., 1].transpose(0, 2, 1))
         self._Gc = self._Gd.sum(axis=0)  # the correction, held over the period
         # y_cg after m = 1..sub steps: R[m] x[k] + sum_{j<m} H[m, j] u[k, j]
-        self._R = np.ascontiguousarray(P[1:, :, Y_CG, :].transpose(0, 2, 1))  # (sub, 5, N)
-        Hd = np.zeros((sub, sub, self.n))
-        Hw = np.zeros((sub, sub, self.n))
-        for m in range(1, sub + 1):
-            for j in range(m):
-                Hd[m - 1, j] = PB[m - 1 - j, :, Y_CG, 0]
-                Hw[m - 1, j] = PB[m - 1 - j, :, Y_CG, 1]
+        self._R = np.ascontiguousarray(maps.power[:, :, Y_CG, :].transpose(0, 2, 1))  # (sub, 5, N)
+        Hd = np.ascontiguousarray(maps.h[..., Y_CG, 0])  # (sub, sub, N)
+        Hw = np.ascontiguousarray(maps.h[..., Y_CG, 1])
         self._Hd, self._Hw, self._Hc = Hd, Hw, Hd.sum(axis=1)
 
     def reset(self) -> None:

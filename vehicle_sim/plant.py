@@ -8,6 +8,7 @@ is what decides whether the car has left the road: ``y_cg' = v + u psi_VR`` (lin
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass
 from typing import Protocol
 
 import numpy as np
@@ -18,6 +19,7 @@ from vehicle_model.model import bicycle_coefficients, vehicle_road_model
 from vehicle_model.params import VehicleParams
 
 FloatArray = NDArray[np.float64]
+Y_LA, Y_CG = 2, 4  #: rows of the linear plant's state [v, r, y_la, psi_VR, y_cg]
 
 
 class Plant(Protocol):
@@ -47,6 +49,40 @@ def linear_plant_matrices(params: VehicleParams) -> tuple[FloatArray, FloatArray
     return A, B
 
 
+@dataclass(frozen=True)
+class PeriodMaps:
+    """``sub`` exact plant steps of a stack of ``N`` linear plants, lifted to one period.
+
+    With the plant's ZOH ``x+ = Ad x + Bd u`` and ``u[j] = [delta_j, w_j]`` held over plant
+    step ``j`` of the period, exactly (products of the same ``Ad`` and ``Bd``)::
+
+        x after the period     = Ad^sub x + sum_j Ad^(sub-1-j) Bd u[j]     = phi x + sum_j g[j] u[j]
+        x after m = 1..sub steps = Ad^m x + sum_(j<m) Ad^(m-1-j) Bd u[j]   = power[m-1] x + ...
+
+    Shapes: ``phi`` (N, 5, 5); ``g`` (sub, N, 5, 2); ``power`` (sub, N, 5, 5);
+    ``h`` (sub, sub, N, 5, 2) with ``h[m-1, j] = Ad^(m-1-j) Bd`` for ``j < m``, else zero.
+    """
+
+    phi: FloatArray
+    g: FloatArray
+    power: FloatArray
+    h: FloatArray
+
+
+def lift_period(Ad: FloatArray, Bd: FloatArray, sub: int) -> PeriodMaps:
+    """:class:`PeriodMaps` of plants ``Ad`` (N, 5, 5), ``Bd`` (N, 5, 2) over ``sub`` steps."""
+    powers = [np.broadcast_to(np.eye(Ad.shape[-1]), Ad.shape).copy()]
+    for _ in range(sub):
+        powers.append(powers[-1] @ Ad)
+    P = np.stack(powers)  # (sub+1, N, 5, 5): Ad^j
+    PB = P[:sub] @ Bd[None]  # (sub, N, 5, 2): Ad^j Bd
+    h = np.zeros((sub, *PB.shape))
+    for m in range(1, sub + 1):
+        for j in range(m):
+            h[m - 1, j] = PB[m - 1 - j]
+    return PeriodMaps(phi=P[sub], g=PB[::-1].copy(), power=P[1:], h=h)
+
+
 class LinearPlant:
     """Eq. (8) plus ``y_cg``, stepped exactly (zero-order hold on the inputs)."""
 
@@ -66,14 +102,17 @@ class LinearPlant:
     def step(self, delta_rad: float, curvature_per_m: float) -> None:
         self.x = self._Ad @ self.x + self._Bd @ np.array([delta_rad, curvature_per_m])
 
+    def period_maps(self, sub: int) -> PeriodMaps:
+        """This plant's ``sub`` steps lifted to one period (:func:`lift_period`, N = 1)."""
+        return lift_period(self._Ad[None], self._Bd[None], sub)
+
     @property
     def y_la_m(self) -> float:
-        return float(self.x[2])
+        return float(self.x[Y_LA])
 
     @property
     def y_cg_m(self) -> float:
-        return float(self.x[4])
-
+        return float(self.x[Y_CG])
 
 
 class NonlinearPlant:
@@ -135,7 +174,6 @@ class NonlinearPlant:
     @property
     def y_cg_m(self) -> float:
         return float(self.x[5])
-
 
 
 PLANTS = {"linear": LinearPlant, "nonlinear": NonlinearPlant}
