@@ -125,6 +125,10 @@ class E2EStatus(enum.Enum):
     LENGTH_ERROR = "length_error"
     NO_NEW_DATA = "no_new_data"  # nothing was received this cycle
 
+    # Members are singletons compared by identity: hash them so, in C. Enum's own __hash__
+    # (of the name) is a Python call, and a status is a dict key several times per frame.
+    __hash__ = object.__hash__
+
     @property
     def ok(self) -> bool:
         """True if the data of this reception may be used."""

@@ -90,11 +90,14 @@ class Failures(IntFlag):
 
     def usable(self) -> bool:
         """The value may be used (a speed outside the certified range is still a speed)."""
-        return not (self & ~Failures.SPEED_NOT_CERTIFIED)
+        return not int(self) & _UNUSABLE  # plain ints: IntFlag's & and ~ cost ~1 us each
 
     def certified(self) -> bool:
         """The value may be used *and* is inside the controller's certified conditions."""
         return self == Failures.NONE
+
+
+_UNUSABLE: Final = ~int(Failures.SPEED_NOT_CERTIFIED)
 
 
 class InputStatus(IntEnum):
