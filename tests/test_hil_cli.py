@@ -12,7 +12,7 @@ import stat
 import subprocess
 import sys
 import time
-from collections.abc import Callable, Mapping
+from collections.abc import Callable, Mapping, Sequence
 from pathlib import Path
 from typing import Any, NoReturn
 
@@ -77,6 +77,7 @@ def vm_probes(**overrides: Callable[..., Any]) -> hil.Probes:
         "host_has_vcan": no_vcan,
         "try_create_vcan": no_vcan,
         "run_on_host": never,
+        "warm_bytecode": lambda root, args: (0.0, None),
     }
     return hil.Probes(**{**base, **overrides})
 
@@ -415,3 +416,43 @@ def test_the_plots_are_drawn_on_the_host_from_the_tier_s_logs(tmp_path: Path) ->
     written = hil.plot_logs(tmp_path)
     assert written == [tmp_path / "plots" / "fig10.png"]  # no fig9-restart log: skipped
     assert written[0].read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+def test_the_vm_path_writes_the_guest_s_bytecode_first(tmp_path: Path) -> None:
+    """Before the boot, on the host: the tier's own collection, so every module the guest's
+    pytest imports has its bytecode cached (the guest cannot write it)."""
+    calls: list[tuple[Path, list[str]]] = []
+
+    def warm(root: Path, args: Sequence[str]) -> tuple[float, str | None]:
+        calls.append((root, list(args)))
+        return 0.5, None
+
+    def in_vm(*args: Any, **kwargs: Any) -> int:
+        assert calls, "the bytecode must be written before the guest runs"
+        return 0
+
+    probes = vm_probes(prepare=lambda _: fake_assets(tmp_path), run_in_vm=in_vm, warm_bytecode=warm)
+    assert hil.execute(parse("--out", str(tmp_path / "out")), probes, {}) == 0
+    assert calls == [(hil.repo_root(), hil.collect_args())]
+    assert all(a in hil.pytest_argv(tmp_path, []) for a in hil.collect_args())
+
+
+def test_warm_bytecode_caches_modules_and_pytest_s_rewrites_despite_the_environment(
+    tmp_path: Path,
+) -> None:
+    from tools.hil.bytecode import warm_bytecode
+
+    (tmp_path / "pkg").mkdir()
+    (tmp_path / "pkg" / "__init__.py").write_text("")
+    (tmp_path / "pkg" / "mod.py").write_text("X = 1\n")
+    (tmp_path / "tests").mkdir()
+    (tmp_path / "tests" / "test_x.py").write_text("def test_x():\n    assert 1 + 1 == 2\n")
+    environ = {**os.environ, "PYTHONDONTWRITEBYTECODE": "1"}
+    seconds, problem = warm_bytecode(tmp_path, ["tests", "-p", "no:cacheprovider"], environ)
+    assert problem is None and seconds > 0
+    assert list((tmp_path / "pkg" / "__pycache__").glob("mod.cpython-*.pyc"))
+    assert list((tmp_path / "tests" / "__pycache__").glob("test_x.cpython-*-pytest-*.pyc"))
+
+    (tmp_path / "tests" / "test_bad.py").write_text("def broken(:\n")
+    _, problem = warm_bytecode(tmp_path, ["tests", "-p", "no:cacheprovider"], environ)
+    assert problem is not None and "exited 2" in problem

@@ -23,6 +23,7 @@ from typing import Any
 
 from rda_base.errors import UsageError
 from tools.hil import vm as hil_vm
+from tools.hil.bytecode import warm_bytecode
 
 CHANNEL = "vcan0"
 TEST_DIR = "tests/hil"
@@ -42,6 +43,8 @@ class Probes:
     run_on_host: Callable[..., int] = hil_vm.run_streamed
     #: (assets, command, rwdirs, timeout_s, cwd, env, log_path) -> exit status
     run_in_vm: Callable[..., int] = hil_vm.run_in_vm
+    #: (root, collect_args) -> (seconds, problem or None): the guest's bytecode, on the host
+    warm_bytecode: Callable[[Path, Sequence[str]], tuple[float, str | None]] = warm_bytecode
 
 
 def add_subparser(subparsers: Any) -> None:
@@ -114,12 +117,16 @@ def pytest_argv(out: Path, extra: Sequence[str], workers: int = 1) -> list[str]:
         else []
     )  # fmt: skip
     return [
-        sys.executable, "-m", "pytest", "-m", "hil", TEST_DIR, "-v",
-        "-p", "no:cacheprovider",  # the guest's root is a throwaway overlay
+        sys.executable, "-m", "pytest", *collect_args(), "-v",
         *parallel,
         "--junitxml", str(out / "report.xml"),
         *extra,
     ]  # fmt: skip
+
+
+def collect_args() -> list[str]:
+    """What the tier's pytest collects, for :func:`tools.hil.bytecode.warm_bytecode`."""
+    return ["-m", "hil", TEST_DIR, "-p", "no:cacheprovider"]  # the guest's root: read-only
 
 
 def host_channels(probes: Probes, wanted: int) -> list[str]:
@@ -171,10 +178,12 @@ def execute(args: argparse.Namespace, probes: Probes, environ: Mapping[str, str]
             cache = args.cache or hil_vm.default_cache_dir(environ)
             try:
                 assets = probes.prepare(cache)
+                warmed_s, problem = probes.warm_bytecode(root, collect_args())
                 prepared = time.monotonic()
                 print(
-                    f"hil: prepared in {prepared - started:.1f} s; booting kernel "
-                    f"{assets.kernel_version} under QEMU (software emulation)",
+                    f"hil: prepared in {prepared - started:.1f} s (of which {warmed_s:.1f} s "
+                    f"writing the guest's bytecode{f': {problem}' if problem else ''}); "
+                    f"booting kernel {assets.kernel_version} under QEMU (software emulation)",
                     flush=True,
                 )
                 guest_path = os.pathsep.join([str(Path(sys.executable).parent), _GUEST_PATH])
