@@ -338,6 +338,7 @@ def test_run_streamed_times_out_and_kills(tmp_path: Path) -> None:
 # run_in_vm against a fake vng that runs the guest script on the host, with fake modprobe/ip
 
 FAKE_VNG = """#!/bin/sh
+printf '%s\\n' "$@" > "$(dirname "$0")/argv"
 while [ $# -gt 0 ]; do
     if [ "$1" = --exec ]; then exec sh -c "$2"; fi
     shift
@@ -359,6 +360,8 @@ def fake_vm(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> Callable[[str], 
         bin_dir.mkdir(exist_ok=True)
         for tool in ("modprobe", "ip"):
             _executable(bin_dir / tool, f"#!/bin/sh\n{vcan_setup}\n")
+        # the guest's mounts, recorded (never run on the host)
+        _executable(bin_dir / "mount", f'#!/bin/sh\necho "$@" >> {tmp_path}/mounts\n')
         _executable(bin_dir / "vng", FAKE_VNG)
         monkeypatch.setenv("PATH", os.pathsep.join([str(bin_dir), os.environ["PATH"]]))
         assets = fake_assets(tmp_path)
@@ -456,3 +459,31 @@ def test_warm_bytecode_caches_modules_and_pytest_s_rewrites_despite_the_environm
     (tmp_path / "tests" / "test_bad.py").write_text("def broken(:\n")
     _, problem = warm_bytecode(tmp_path, ["tests", "-p", "no:cacheprovider"], environ)
     assert problem is not None and "exited 2" in problem
+
+
+def test_the_python_trees_are_shared_again_with_the_guest_s_cache_on(
+    fake_vm: Callable[[str], hil_vm.VmAssets], tmp_path: Path
+) -> None:
+    """The Python installation and the venv: each its own read-only 9p device, mounted over
+    its own path with ``cache=loose`` before the command runs."""
+    trees = hil_vm.cached_trees([tmp_path])
+    base, venv = Path(sys.base_prefix).resolve(), Path(sys.prefix).resolve()
+    assert base in trees
+    assert venv in trees or base in (venv, *venv.parents)  # a venv inside the installation
+    out = tmp_path / "out"
+    out.mkdir()
+    assert hil_vm.run_in_vm(fake_vm("exit 0"), "true", [out], 30) == 0
+    argv = (tmp_path / "bin" / "argv").read_text().splitlines()
+    qemu = next(a for a in argv if a.startswith("--qemu-opts="))
+    mounted = (tmp_path / "mounts").read_text().splitlines()
+    assert len(mounted) == len(trees) >= 1
+    for i, tree in enumerate(trees):
+        assert f"local,id=rdatree{i},path={tree},security_model=none,readonly=on" in qemu
+        assert f"virtio-9p-pci,fsdev=rdatree{i},mount_tag=rdatree{i}" in qemu
+        assert mounted[i].endswith(f"cache=loose,ro rdatree{i} {tree}")
+
+
+def test_a_tree_holding_a_writable_folder_is_not_cached() -> None:
+    venv = Path(sys.prefix).resolve()
+    assert venv not in hil_vm.cached_trees([venv / "out"])
+    assert hil_vm.cached_shares([]) == ([], "")

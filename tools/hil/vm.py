@@ -431,13 +431,17 @@ def run_in_vm(
     exports = "".join(f"export {_env_name(k)}={shlex.quote(v)}; " for k, v in guest_env.items())
     quoted_status = shlex.quote(str(status))
     setup = vcan_setup(channels)
+    qemu, mounts = cached_shares(cached_trees(shared))
     script = (
+        f"{mounts + '; ' if mounts else ''}"
         f"if ! {{ {setup}; }}; then echo setup > {quoted_status}; exit {SETUP_FAILED}; fi; "
         f"{exports}( {command} ); rc=$?; echo $rc > {quoted_status}; exit $rc"
     )
     argv = [str(assets.vng), "--disable-kvm", "--memory", memory]
     for d in shared:
         argv += ["--rwdir", str(d)]
+    if qemu:
+        argv.append("--qemu-opts=" + " ".join(qemu))
     argv += ["--run", str(assets.vmlinuz), "--exec", script]
     # vng starts `virtme-run` by name through a shell, so the venv's bin must be on PATH
     host_env = dict(os.environ)
@@ -457,6 +461,49 @@ def run_in_vm(
             f"(kernel {assets.kernel_version})"
         )
     return int(outcome)
+
+
+def cached_trees(rwdirs: Sequence[Path]) -> list[Path]:
+    """The trees the guest reads most and never writes, to share again with its page cache on:
+    the Python installation and the venv this process runs in.
+
+    Through vng's root share every ``stat`` crosses to QEMU's 9p server; under emulation that
+    took ~5 ms, and each import does several (``import numpy``: 9 s). The same tree shared
+    with ``cache=loose`` answered the first ``stat`` in 1.4 ms and the next ones from the
+    guest's cache in 0.04 ms (``import numpy``: 3.6-4.1 s; the tier's pytest collection: 36-39
+    s -> 16-19 s). Loose caching is right for a tree nobody changes while the guest runs; a
+    tree holding one of ``rwdirs`` is left out, as is a path QEMU's option syntax cannot carry
+    (a comma)."""
+    trees: list[Path] = []
+    for tree in (Path(sys.base_prefix).resolve(), Path(sys.prefix).resolve()):
+        if not tree.is_dir() or "," in str(tree) or not _SAFE_PATH.match(str(tree)):
+            continue
+        if any(tree == t or t in tree.parents or tree in t.parents for t in trees):
+            continue  # one tree inside the other: the outer share carries both
+        if any(r == tree or tree in r.parents for r in (Path(d).resolve() for d in rwdirs)):
+            continue
+        trees.append(tree)
+    return trees
+
+
+def cached_shares(trees: Sequence[Path]) -> tuple[list[str], str]:
+    """QEMU's arguments for read-only 9p devices of ``trees``, and the guest's shell command
+    that mounts each over its own path with ``cache=loose`` (a failed mount only warns: the
+    root share still serves the files)."""
+    qemu: list[str] = []
+    mounts: list[str] = []
+    for i, tree in enumerate(trees):
+        tag = f"rdatree{i}"
+        qemu += [
+            "-fsdev", f"local,id={tag},path={tree},security_model=none,readonly=on",
+            "-device", f"virtio-9p-pci,fsdev={tag},mount_tag={tag}",
+        ]  # fmt: skip
+        where = shlex.quote(str(tree))
+        mounts.append(
+            f"mount -t 9p -o trans=virtio,version=9p2000.L,msize=512000,cache=loose,ro "
+            f"{tag} {where} || echo 'hil: {tag}: no cached mount of {tree}' >&2"
+        )
+    return qemu, "; ".join(mounts)
 
 
 def vcan_setup(channels: Sequence[str]) -> str:
