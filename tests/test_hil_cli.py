@@ -487,3 +487,19 @@ def test_a_tree_holding_a_writable_folder_is_not_cached() -> None:
     venv = Path(sys.prefix).resolve()
     assert venv not in hil_vm.cached_trees([venv / "out"])
     assert hil_vm.cached_shares([]) == ([], "")
+
+
+def test_a_long_command_reaches_the_guest_through_a_file(
+    fake_vm: Callable[[str], hil_vm.VmAssets], tmp_path: Path
+) -> None:
+    """vng puts --exec on the kernel's command line (2 KiB, base64): the command itself goes
+    in a script file of the shared run folder, whatever its length, and the file is removed."""
+    out = tmp_path / "out"
+    out.mkdir()
+    command = f"echo {'x' * 5000} > {out}/long"
+    assert hil_vm.run_in_vm(fake_vm("exit 0"), command, [out], 30) == 0
+    assert (out / "long").read_text() == "x" * 5000 + "\n"
+    argv = (tmp_path / "bin" / "argv").read_text().splitlines()
+    exec_arg = argv[argv.index("--exec") + 1]
+    assert len(exec_arg) < 200 and exec_arg.startswith("sh ")
+    assert not list((tmp_path / "cache" / "run").glob("command-*.sh"))

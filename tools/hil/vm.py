@@ -442,11 +442,18 @@ def run_in_vm(
         argv += ["--rwdir", str(d)]
     if qemu:
         argv.append("--qemu-opts=" + " ".join(qemu))
-    argv += ["--run", str(assets.vmlinuz), "--exec", script]
+    # The script goes in a file of the shared run folder: vng passes --exec on the kernel's
+    # command line (base64), whose 2 KiB a long command overflows, and then nothing runs.
+    script_path = run_dir / f"command-{os.getpid()}.sh"
+    script_path.write_text(script + "\n")
+    argv += ["--run", str(assets.vmlinuz), "--exec", f"sh {shlex.quote(str(script_path))}"]
     # vng starts `virtme-run` by name through a shell, so the venv's bin must be on PATH
     host_env = dict(os.environ)
     host_env["PATH"] = os.pathsep.join([str(assets.vng.parent), host_env.get("PATH", "")])
-    vng_rc = run_streamed(argv, cwd=cwd, env=host_env, timeout_s=timeout_s, log_path=log_path)
+    try:
+        vng_rc = run_streamed(argv, cwd=cwd, env=host_env, timeout_s=timeout_s, log_path=log_path)
+    finally:
+        script_path.unlink(missing_ok=True)
     try:
         outcome = status.read_text().strip()
     except OSError:
