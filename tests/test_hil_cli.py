@@ -489,6 +489,13 @@ def test_a_tree_holding_a_writable_folder_is_not_cached() -> None:
     assert hil_vm.cached_shares([]) == ([], "")
 
 
+def test_a_python_in_a_system_folder_is_not_mounted_over(monkeypatch: pytest.MonkeyPatch) -> None:
+    """A distribution's Python lives in /usr, which the guest's system needs as vng set it up."""
+    monkeypatch.setattr(sys, "base_prefix", "/usr")
+    monkeypatch.setattr(sys, "prefix", "/usr")
+    assert hil_vm.cached_trees([]) == []
+
+
 def test_a_long_command_reaches_the_guest_through_a_file(
     fake_vm: Callable[[str], hil_vm.VmAssets], tmp_path: Path
 ) -> None:

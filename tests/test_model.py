@@ -118,7 +118,9 @@ def test_steady_cornering_keeps_the_look_ahead_offset() -> None:
 
 
 @pytest.mark.parametrize("scenario", ["fig10", "curve-drift"])
-@pytest.mark.parametrize("p", [NOMINAL, *list(table1_corners())[::23]], ids=str)
+@pytest.mark.parametrize(
+    "p", [NOMINAL, *list(table1_corners())[::23]], ids=lambda p: f"Cf{p.Cf:g}-Cr{p.Cr:g}-u{p.u:g}"
+)
 def test_a_lifted_period_is_the_plant_stepped_at_1_khz(scenario: str, p: VehicleParams) -> None:
     """The simulator's linear plants advance a period in closed form (PeriodMaps); that is
     the same ZOH stepped ``sub`` times: states and the 1 kHz peak of |y_cg| agree to rounding,

@@ -470,6 +470,13 @@ def run_in_vm(
     return int(outcome)
 
 
+#: folders the guest's system lives in (vng overlays several of them): never mounted over
+_SYSTEM_TREES: frozenset[Path] = frozenset(
+    Path(p) for p in ("/", "/usr", "/usr/local", "/etc", "/lib", "/opt", "/srv", "/var", "/home",
+                      "/tmp", "/root")
+)  # fmt: skip
+
+
 def cached_trees(rwdirs: Sequence[Path]) -> list[Path]:
     """The trees the guest reads most and never writes, to share again with its page cache on:
     the Python installation and the venv this process runs in.
@@ -484,6 +491,8 @@ def cached_trees(rwdirs: Sequence[Path]) -> list[Path]:
     trees: list[Path] = []
     for tree in (Path(sys.base_prefix).resolve(), Path(sys.prefix).resolve()):
         if not tree.is_dir() or "," in str(tree) or not _SAFE_PATH.match(str(tree)):
+            continue
+        if tree in _SYSTEM_TREES:  # e.g. a distribution's Python in /usr: the guest's own
             continue
         if any(tree == t or t in tree.parents or tree in t.parents for t in trees):
             continue  # one tree inside the other: the outer share carries both
