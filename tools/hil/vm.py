@@ -484,10 +484,10 @@ def cached_trees(rwdirs: Sequence[Path]) -> list[Path]:
     Through vng's root share every ``stat`` crosses to QEMU's 9p server; under emulation that
     took ~5 ms, and each import does several (``import numpy``: 9 s). The same tree shared
     with ``cache=loose`` answered the first ``stat`` in 1.4 ms and the next ones from the
-    guest's cache in 0.04 ms (``import numpy``: 3.6-4.1 s; the tier's pytest collection: 36-39
-    s -> 16-19 s). Loose caching is right for a tree nobody changes while the guest runs; a
-    tree holding one of ``rwdirs`` is left out, as is a path QEMU's option syntax cannot carry
-    (a comma)."""
+    guest's cache in 0.04 ms (``import numpy``: 3.6-4.1 s; the tier's pytest collection, with
+    the bytecode: 30-33 s -> 11-23 s). Loose caching is right for a tree nobody changes while
+    the guest runs; a tree holding one of ``rwdirs`` is left out, as is a path QEMU's option
+    syntax cannot carry (a comma), and a system folder the guest itself needs."""
     trees: list[Path] = []
     for tree in (Path(sys.base_prefix).resolve(), Path(sys.prefix).resolve()):
         if not tree.is_dir() or "," in str(tree) or not _SAFE_PATH.match(str(tree)):
