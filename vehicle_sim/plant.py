@@ -102,10 +102,6 @@ class LinearPlant:
     def step(self, delta_rad: float, curvature_per_m: float) -> None:
         self.x = self._Ad @ self.x + self._Bd @ np.array([delta_rad, curvature_per_m])
 
-    def period_maps(self, sub: int) -> PeriodMaps:
-        """This plant's ``sub`` steps lifted to one period (:func:`lift_period`, N = 1)."""
-        return lift_period(self._Ad[None], self._Bd[None], sub)
-
     @property
     def y_la_m(self) -> float:
         return float(self.x[Y_LA])
@@ -113,6 +109,42 @@ class LinearPlant:
     @property
     def y_cg_m(self) -> float:
         return float(self.x[Y_CG])
+
+
+class LinearPair:
+    """A car's truth plant and its shadow (the driver alone), both :class:`LinearPlant` of the
+    same car, advanced one period of ``sub`` plant steps at a time in closed form
+    (:class:`PeriodMaps`, N = 1): the same ZOH steps, summed exactly, in a few products."""
+
+    def __init__(self, truth: LinearPlant, shadow: LinearPlant, sub: int) -> None:
+        if not (np.array_equal(truth._Ad, shadow._Ad) and np.array_equal(truth._Bd, shadow._Bd)):
+            raise ValueError("expected the truth and the shadow plant of one car")
+        self.truth, self.shadow = truth, shadow
+        maps = lift_period(truth._Ad[None], truth._Bd[None], sub)
+        self._phi = maps.phi[0]  # (5, 5)
+        self._gd = maps.g[:, 0, :, 0].T.copy()  # (5, sub): the driver's angle at each step
+        self._gw = maps.g[:, 0, :, 1].T.copy()  # ... the road's curvature
+        self._gc = self._gd.sum(axis=1)  # the correction, held over the period
+        self._r = maps.power[:, 0, Y_CG, :].copy()  # (sub, 5): y_cg after 1..sub steps
+        self._hd = maps.h[:, :, 0, Y_CG, 0].copy()  # (sub, sub)
+        self._hw = maps.h[:, :, 0, Y_CG, 1].copy()
+        self._hc = self._hd.sum(axis=1)
+
+    def advance(self, delta_d: FloatArray, w: FloatArray, correction_rad: float) -> float:
+        """One period: the driver's angle ``delta_d`` and the road's curvature ``w`` at each
+        plant step, the correction held over it (the truth only). Returns the largest
+        ``|y_cg|`` of the truth after each of the steps."""
+        car, shadow = self.truth.x, self.shadow.x
+        drive = self._gd @ delta_d
+        y_cg = self._r @ car
+        y_cg += self._hd @ delta_d
+        y_cg += self._hc * correction_rad
+        if w.any():
+            drive += self._gw @ w
+            y_cg += self._hw @ w
+        self.truth.x = self._phi @ car + drive + self._gc * correction_rad
+        self.shadow.x = self._phi @ shadow + drive
+        return float(np.abs(y_cg).max())
 
 
 class NonlinearPlant:

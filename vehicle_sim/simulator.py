@@ -16,7 +16,7 @@ from numpy.typing import NDArray
 
 from vehicle_model.params import VehicleParams
 from vehicle_sim.actuator import Actuator, ActuatorConfig, ActuatorOutput
-from vehicle_sim.plant import Y_CG, LinearPlant, make_plant
+from vehicle_sim.plant import LinearPair, LinearPlant, make_plant
 from vehicle_sim.scenarios import Scenario
 from vehicle_sim.sensors import DEFAULT_CHAIN, SensorChain, periods
 
@@ -73,21 +73,10 @@ class VehicleSimulator:
         self.shadow = make_plant(plant, params, plant_dt_s)
         car, shadow = self.car, self.shadow
         self._linear = (
-            (car, shadow)
+            LinearPair(car, shadow, sub)
             if isinstance(car, LinearPlant) and isinstance(shadow, LinearPlant)
             else None
         )
-        if isinstance(car, LinearPlant):
-            # the sub plant steps of a period in one product each (vehicle_sim.plant.PeriodMaps)
-            maps = car.period_maps(sub)
-            self._phi = maps.phi[0]  # (5, 5)
-            self._gd = maps.g[:, 0, :, 0].T.copy()  # (5, sub): the driver's angle at each step
-            self._gw = maps.g[:, 0, :, 1].T.copy()  # ... the road's curvature
-            self._gc = self._gd.sum(axis=1)  # the correction, held over the period
-            self._r = maps.power[:, 0, Y_CG, :].copy()  # (sub, 5): y_cg after 1..sub steps
-            self._hd = maps.h[:, :, 0, Y_CG, 0].copy()  # (sub, sub)
-            self._hw = maps.h[:, :, 0, Y_CG, 1].copy()
-            self._hc = self._hd.sum(axis=1)
         self.actuator = Actuator(actuator, dt_s)
         self.reset()
 
@@ -153,7 +142,7 @@ class VehicleSimulator:
         w = self.scenario.road.curvature_at(t)
         dc = out.delta_applied_rad
         if self._linear is not None:
-            self._advance_lifted(self._linear, delta_d, w, dc)
+            self.max_abs_y_cg_m = max(self.max_abs_y_cg_m, self._linear.advance(delta_d, w, dc))
         else:
             peak = self.max_abs_y_cg_m
             for i in range(self.sub):
@@ -163,23 +152,6 @@ class VehicleSimulator:
             self.max_abs_y_cg_m = peak
         self.k += 1
         return out
-
-    def _advance_lifted(
-        self, plants: tuple[LinearPlant, LinearPlant], delta_d: FloatArray, w: FloatArray, dc: float
-    ) -> None:
-        """The linear plants' period in closed form: the same ZOH steps, summed exactly."""
-        truth, shadow_plant = plants
-        car, shadow = truth.x, shadow_plant.x
-        drive = self._gd @ delta_d
-        y_cg = self._r @ car
-        y_cg += self._hd @ delta_d
-        y_cg += self._hc * dc
-        if w.any():
-            drive += self._gw @ w
-            y_cg += self._hw @ w
-        truth.x = self._phi @ car + drive + self._gc * dc
-        shadow_plant.x = self._phi @ shadow + drive
-        self.max_abs_y_cg_m = max(self.max_abs_y_cg_m, float(np.abs(y_cg).max()))
 
     def duration_steps(self, duration_s: float | None = None) -> int:
         d = self.scenario.duration_s if duration_s is None else duration_s

@@ -48,7 +48,7 @@ def warm_bytecode(
     packages = sorted(p for p in root.iterdir() if (p / "__init__.py").is_file())
     for package in packages:
         compileall.compile_dir(str(package), quiet=1, rx=_SKIP)
-    env = {k: v for k, v in (os.environ if environ is None else environ).items()}
+    env = dict(os.environ if environ is None else environ)
     env.pop("PYTHONDONTWRITEBYTECODE", None)
     argv = [sys.executable, "-m", "pytest", "--collect-only", "-q", *collect_args]
     try:
