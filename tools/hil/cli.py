@@ -5,6 +5,10 @@ kernel is booted under QEMU (see :mod:`tools.hil.vm`) and the same pytest runs i
 Either way ``--workers`` pytest-xdist workers run in parallel, each on its own channel
 (``vcan0``, ``vcan1``, ...; the guest brings them all up), the tests of one run on one worker.
 
+Before the boot it writes, on the host, the bytecode the guest would otherwise compile in
+each process (``__pycache__`` in the checkout, pytest's rewritten test modules); the guest
+reads the Python installation and the venv through their own cached, read-only mounts.
+
 When the VM cannot be had, CI (``CI=true``) fails with the reason; on a developer's machine
 the tier is skipped with one line, and the exit status is 0.
 """
