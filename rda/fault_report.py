@@ -43,6 +43,7 @@ from dbc.codec import (
     ActuatorState,
     ActuatorStatus,
     Codec,
+    Decoded,
     GatewayCorrection,
     GatewayMode,
     GatewayStatus,
@@ -85,8 +86,14 @@ class CycleLog:
     secoc: dict[str, int] = field(default_factory=dict)
 
 
-def read_cycles(frames: Sequence[can.Message], codec: Codec, key: bytes) -> CycleLog:
-    """Sort a lock-step log into cycles (see :class:`CycleLog`)."""
+def read_cycles(
+    frames: Sequence[can.Message],
+    codec: Codec,
+    key: bytes,
+    decoded: Sequence[Decoded | None] | None = None,
+) -> CycleLog:
+    """Sort a lock-step log into cycles (see :class:`CycleLog`). ``decoded`` is
+    :func:`rda.logs.decode_frames` of ``frames``, if the caller has it already."""
     out = CycleLog()
     receiver = SecOCReceiver(Authenticator(key))
     vehicle_ids = {codec.frame_id(t) for t in _types(_VEHICLE_IDS)}
@@ -96,17 +103,20 @@ def read_cycles(frames: Sequence[can.Message], codec: Codec, key: bytes) -> Cycl
     last_words = False
     pending: list[Any] = []  # vehicle frames: they belong to the next SimSync's cycle
     secured = codec.secured(GatewayCorrection)
-    for msg in frames:
-        decoded = codec.decode(msg)
-        if decoded is None:
+    if decoded is None:
+        decoded = [codec.decode(m) for m in frames]
+    elif len(decoded) != len(frames):
+        raise ValueError(f"expected {len(frames)} decoded frames, but got {len(decoded)}")
+    for msg, dec in zip(frames, decoded, strict=True):
+        if dec is None:
             continue
         if msg.arbitration_id == correction_id and secured:
             status = receiver.verify(bytes(msg.data))
             if status is not VerifyStatus.OK:
                 continue
-        if not decoded.ok or decoded.frame is None:
+        if not dec.ok or dec.frame is None:
             continue
-        frame = decoded.frame
+        frame = dec.frame
         if msg.arbitration_id in vehicle_ids:
             pending.append(frame)
             continue

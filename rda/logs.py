@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import math
 from collections import Counter
-from collections.abc import Iterator
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -20,6 +20,7 @@ import numpy as np
 from dbc.codec import (
     CameraLane,
     Codec,
+    Decoded,
     GatewayCorrection,
     GatewayMode,
     GatewayStatus,
@@ -72,23 +73,28 @@ class LogStats:
         return out
 
 
-def _decoded(frames: list[can.Message], codec: Codec) -> Iterator[tuple[can.Message, Any]]:
-    for m in frames:
-        yield m, codec.decode(m)
+def decode_frames(frames: Sequence[can.Message], codec: Codec) -> list[Decoded | None]:
+    """Every frame of a log decoded once, for the readers that take ``decoded``
+    (:func:`decode_log`, :func:`rda.fault_report.read_cycles`): a log read for both is decoded
+    once, not twice (under the HIL guest's emulation a long log's decode takes seconds)."""
+    decode = codec.decode
+    return [decode(m) for m in frames]
 
 
 def decode_log(
-    frames: list[can.Message],
+    frames: Sequence[can.Message],
     codec: Codec,
     dt_s: float = GATEWAY_PERIOD_S,
     key: bytes | None = None,
+    decoded: Sequence[Decoded | None] | None = None,
 ) -> tuple[Trace, LogStats]:
     """One trace row per gateway correction frame, with the latest value of everything else.
 
     In lock-step logs the time is the SimSync cycle times ``dt_s``; otherwise the frame's
     timestamp from the start of the log. With the SecOC ``key``, corrections that fail their
     MAC or freshness (an attacker's, ``rda run --inject spoof``/``replay``) are left out, as
-    the actuator leaves them out.
+    the actuator leaves them out. ``decoded`` is :func:`decode_frames` of ``frames``, if the
+    caller has it already.
     """
     from dbc.secoc import Authenticator, SecOCReceiver, VerifyStatus
 
@@ -101,7 +107,11 @@ def decode_log(
     last_mode_off = False
     stamps: list[float] = []  # receive time of each row's correction
     truth_span = [math.inf, -math.inf]  # when the simulator was publishing
-    for msg, dec in _decoded(frames, codec):
+    if decoded is None:
+        decoded = decode_frames(frames, codec)
+    elif len(decoded) != len(frames):
+        raise ValueError(f"expected {len(frames)} decoded frames, but got {len(decoded)}")
+    for msg, dec in zip(frames, decoded, strict=True):
         stats.frames += 1
         stats.per_id[msg.arbitration_id] += 1
         if dec is None:
@@ -176,11 +186,23 @@ def log_summary(
     """Decode ``log`` and compute the run summary from the bus alone (genuine corrections
     only, if the SecOC ``key`` is given: see :func:`decode_log`)."""
     from dbc.codec import load_database
+
+    codec = Codec(load_database(dbc)) if dbc else Codec.default()
+    frames = read_log(log)
+    return frames_summary(frames, decode_frames(frames, codec), codec, key)
+
+
+def frames_summary(
+    frames: Sequence[can.Message],
+    decoded: Sequence[Decoded | None],
+    codec: Codec,
+    key: bytes | None = None,
+) -> tuple[Trace, dict[str, Any]]:
+    """:func:`log_summary` of a log already read (``frames``) and decoded (``decoded``)."""
     from rda.trace import summarize
     from vehicle_model.highway import HIGHWAY
 
-    codec = Codec(load_database(dbc)) if dbc else Codec.default()
-    trace, stats = decode_log(read_log(log), codec, key=key)
+    trace, stats = decode_log(frames, codec, key=key, decoded=decoded)
     summary = summarize(trace, HIGHWAY.safe_limit_m, HIGHWAY.road_border_m)
     summary.update(
         frames=stats.frames,

@@ -78,6 +78,7 @@ def vm_probes(**overrides: Callable[..., Any]) -> hil.Probes:
         "try_create_vcan": no_vcan,
         "run_on_host": never,
         "warm_bytecode": lambda root, args: (0.0, None),
+        "precompute_references": lambda root, out: (0.0, None),
     }
     return hil.Probes(**{**base, **overrides})
 
@@ -438,6 +439,45 @@ def test_the_vm_path_writes_the_guest_s_bytecode_first(tmp_path: Path) -> None:
     assert hil.execute(parse("--out", str(tmp_path / "out")), probes, {}) == 0
     assert calls == [(hil.repo_root(), hil.collect_args())]
     assert all(a in hil.pytest_argv(tmp_path, []) for a in hil.collect_args())
+
+
+def test_the_vm_path_computes_the_offline_references_on_the_host_into_the_shared_out(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """Before the boot, into the out folder the guest shares; a failure is reported on the
+    prepare line and the tier still runs (the guest then computes them itself)."""
+    calls: list[tuple[Path, Path]] = []
+
+    def refs(root: Path, out: Path) -> tuple[float, str | None]:
+        calls.append((root, out))
+        return 0.4, "python -m tests.hil.references exited 1: boom"
+
+    def in_vm(assets: Any, command: str, rwdirs: Sequence[Path], *a: Any, **kw: Any) -> int:
+        assert calls, "the references must be computed before the guest runs"
+        assert calls[0][1] in [Path(d) for d in rwdirs]  # where the guest can read them
+        return 0
+
+    out = tmp_path / "out"
+    probes = vm_probes(
+        prepare=lambda _: fake_assets(tmp_path), run_in_vm=in_vm, precompute_references=refs
+    )
+    assert hil.execute(parse("--out", str(out)), probes, {}) == 0
+    assert calls == [(hil.repo_root(), out.resolve())]
+    prepared = [line for line in capsys.readouterr().out.splitlines() if "prepared in" in line]
+    assert len(prepared) == 1 and "0.4 s computing the offline references: " in prepared[0]
+    assert "exited 1: boom" in prepared[0]
+
+
+def test_precompute_references_reports_a_failed_run(tmp_path: Path) -> None:
+    from tools.hil.precompute import precompute_references
+
+    (tmp_path / "tests" / "hil").mkdir(parents=True)
+    for init in ("tests/__init__.py", "tests/hil/__init__.py"):
+        (tmp_path / init).write_text("")
+    (tmp_path / "tests" / "hil" / "references.py").write_text("raise SystemExit('no refs')\n")
+    seconds, problem = precompute_references(tmp_path, tmp_path / "out")
+    assert seconds > 0 and problem is not None
+    assert "exited 1" in problem and "no refs" in problem
 
 
 def test_warm_bytecode_caches_modules_and_pytest_s_rewrites_despite_the_environment(

@@ -138,8 +138,9 @@ def fault_plan(plan: NodePlan, faults: FaultPlan, transport: str, tmp: Path) -> 
 
 
 def _run(args: argparse.Namespace, config: Any, total: float) -> int:
+    from dbc.codec import Codec
     from rda.commands.report import format_log_summary
-    from rda.logs import log_summary
+    from rda.logs import decode_frames, frames_summary, read_log
     from rda.orchestrate import run as run_nodes
 
     what = "simulated" if args.clock == "sync" else "elapsed (wall clock)"
@@ -154,7 +155,10 @@ def _run(args: argparse.Namespace, config: Any, total: float) -> int:
         from dbc.secoc import load_key
 
         key = load_key()
-    trace, summary = log_summary(result.log_path, key=key)
+    codec = Codec.default()
+    frames = read_log(result.log_path)
+    decoded = decode_frames(frames, codec)  # once, for the summary and the fault report
+    trace, summary = frames_summary(frames, decoded, codec, key=key)
     summary.update(
         scenario=args.scenario,
         method=args.method,
@@ -170,12 +174,10 @@ def _run(args: argparse.Namespace, config: Any, total: float) -> int:
         gateway_mode_cycles=result.gateway_stats.get("mode_cycles", {}),
     )
     if config.faults:
-        from dbc.codec import Codec
         from rda.fault_report import fault_summary, read_cycles
-        from rda.logs import read_log
 
         assert key is not None
-        cycles = read_cycles(read_log(result.log_path), Codec.default(), key)
+        cycles = read_cycles(frames, codec, key, decoded)
         summary.update(
             faults=fault_summary(cycles, config.faults.windows),
             attacker_sent=result.attacker_sent,

@@ -33,7 +33,7 @@ HERE = Path(__file__).resolve().parent
 #: the runs (``xdist_group`` names), longest first as measured in the guest: pytest-xdist
 #: hands out groups in collection order (``--no-loadscope-reorder``), so the two workers end
 #: close together (longest-first is the classic greedy for two machines); ungrouped tests last
-GROUP_ORDER: Final = ("fig10", "faults", "fig9", "injected", "bus", "restart", "rda-run")
+GROUP_ORDER: Final = ("fig10", "faults", "fig9", "injected", "restart", "rda-run")
 
 
 def _group_rank(item: pytest.Item) -> int:

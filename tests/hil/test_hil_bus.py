@@ -1,11 +1,15 @@
-"""The end-to-end bus checks of :mod:`tests.bus_scenarios`, rerun on a real SocketCAN ``vcan0``.
+"""The harness of :mod:`tests.bus_scenarios` on a real SocketCAN ``vcan0``.
 
-The same functions ``tests/test_bus_loop.py`` runs on python-can's ``virtual`` bus and through
-a remote hub run here on the kernel's CAN stack: every node bus is a ``socketcan`` socket on
+The functions ``tests/test_bus_loop.py`` runs on python-can's ``virtual`` bus and through a
+remote hub run here on the kernel's CAN stack: every node bus is a ``socketcan`` socket on
 ``vcan0`` with the node's receive IDs as *kernel* filters (:func:`busnode.bus.open_bus`), and
-the frame log is one more raw socket that receives everything. Both nodes are threads of this
-process, so no node process has to start (each costs a minute of imports in the guest). The
-autouse fixture of ``tests/conftest.py`` fails a test that leaves a bus open, here too.
+the frame log is one more raw socket that receives everything; both nodes are threads of this
+process. The autouse fixture of ``tests/conftest.py`` fails a test that leaves a bus open, here
+too.
+
+Fig. 10 bit for bit against the offline loop is not rerun here: ``test_hil_nodes.py`` checks
+it, and fig9, with the nodes as the two processes ``rda run`` starts, recorded by candump
+(the in-process run on ``vcan0`` repeated that check, at ~50 s of the guest's time).
 """
 
 from __future__ import annotations
@@ -16,12 +20,7 @@ import can
 import pytest
 
 from busnode.bus import open_bus
-from tests.bus_scenarios import (
-    BusFactory,
-    check_fig10_reproduces_offline,
-    check_lockstep_complete,
-    run_lockstep,
-)
+from tests.bus_scenarios import BusFactory, check_lockstep_complete, run_lockstep
 
 
 @pytest.fixture
@@ -33,15 +32,6 @@ def vcan_factory(vcan_channel: str) -> BusFactory:
         return open_bus(kwargs, receive_ids=receive_ids)
 
     return factory
-
-
-@pytest.mark.xdist_group("bus")  # a long one: scheduled among the runs (conftest.GROUP_ORDER)
-def test_fig10_on_vcan0_reproduces_the_offline_run(vcan_factory: BusFactory) -> None:
-    """Fig. 10 in lock step on vcan0 is the offline closed loop, bit for bit after the CAN
-    quantisation; exactly 0.0 correction while the driver's path is safe; on the road; one
-    correction per cycle and the gateway's last words (see ``check_fig10_reproduces_offline``).
-    """
-    check_fig10_reproduces_offline(vcan_factory)
 
 
 def test_method_none_on_vcan0_never_corrects(vcan_factory: BusFactory) -> None:

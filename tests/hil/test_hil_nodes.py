@@ -65,7 +65,6 @@ from tests.bus_scenarios import (
     BusRun,
     check_lockstep_complete,
     decode_run,
-    reference_with_can_quantisation,
 )
 from tests.hil.conftest import Candump
 from tests.hil.helpers import (
@@ -81,6 +80,9 @@ from tests.hil.helpers import (
     receive_all_sockets,
     socketcan_args,
 )
+from tests.hil.references import Reference
+from tests.hil.references import compute as compute_reference
+from tests.hil.references import load as load_references
 from vehicle_model.highway import HIGHWAY
 from vehicle_sim.actuator import ActuatorConfig
 from vehicle_sim.node import vehicle_receive_ids
@@ -397,20 +399,25 @@ def check_on_road_and_zero_while_safe(
 # --- the runs ------------------------------------------------------------------------------
 
 
-class References(dict[str, NDArray[np.float64]]):
+class References(dict[str, Reference]):
     """The offline loop with the CAN quantisation per scenario (what a lock-step run must give
-    bit for bit), computed on first use: a worker that runs only fig9's tests never pays for
-    fig10's."""
+    bit for bit): those ``rda hil`` computed on the host for this code
+    (:mod:`tests.hil.references`), else computed here on first use, so a worker that runs only
+    fig9's tests never pays for fig10's."""
 
-    def __missing__(self, scenario: str) -> NDArray[np.float64]:
-        value = reference_with_can_quantisation(scenario, "proposed").trace.delta_correction_rad
+    def __missing__(self, scenario: str) -> Reference:
+        value = compute_reference(scenario)
         self[scenario] = value
         return value
 
 
 @pytest.fixture(scope="module")
-def reference(vcan_required: str) -> References:
-    return References()
+def reference(vcan_required: str, hil_out: Path) -> References:
+    precomputed, note = load_references(hil_out)
+    print(f"references: {note}")
+    references = References()
+    references.update(precomputed)
+    return references
 
 
 @pytest.fixture(scope="module")
@@ -447,14 +454,22 @@ def test_two_processes_on_vcan0_keep_the_car_on_the_road(
     gateway's last words (zero correction, status OFF); SimTruth's y_cg stays inside the road
     border (5.35 m); the correction is exactly 0.0 until SimTruth's desired path first leaves
     y_L = 3.75 m, then the gateway intervenes; and the corrections are the offline loop's with
-    CAN quantisation, bit for bit (the processes change nothing).
+    CAN quantisation, bit for bit (the processes change nothing), and so is GWC_Active: off
+    while the gateway arms (INIT, STANDBY), then on for good, within 50 cycles. The reference is
+    the one ``rda hil`` computed on the host for this code (:mod:`tests.hil.references`), so the
+    nodes in the guest reproduce the loop computed on another CPU.
     """
     bus_run = lockstep(clean_run)
     check_lockstep_complete(bus_run, STEPS)
     first_unsafe = check_on_road_and_zero_while_safe(
         bus_run.correction_rad, bus_run.y_cg_m, bus_run.y_la_desired_true_m
     )
-    np.testing.assert_array_equal(bus_run.correction_rad, reference[clean_run.scenario])
+    expected = reference[clean_run.scenario]
+    np.testing.assert_array_equal(bus_run.correction_rad, expected.correction_rad)
+    # inactive while the gateway arms (INIT, STANDBY), then active for good
+    np.testing.assert_array_equal(bus_run.correction_active, expected.active)
+    first_active = int(np.argmax(bus_run.correction_active))
+    assert 0 < first_active < 50 and bus_run.correction_active[first_active:].all()
     assert clean_run.gateway["mode_cycles"]["DEGRADED"] == 0
     print(f"{clean_run.name}: first unsafe at cycle {first_unsafe}, max |y_cg| "
           f"{np.max(np.abs(bus_run.y_cg_m)):.3f} m")  # fmt: skip
@@ -728,7 +743,8 @@ def test_garbage_on_the_inputs_is_counted_and_flagged_and_changes_nothing(
 
     got = series(run.node_frames(), STEPS)
     spoofed_at = run.notes["spoof_after_cycle"]
-    np.testing.assert_array_equal(got.correction_rad[:spoofed_at], reference["fig10"][:spoofed_at])
+    expected = reference["fig10"].correction_rad
+    np.testing.assert_array_equal(got.correction_rad[:spoofed_at], expected[:spoofed_at])
     check_on_road_and_zero_while_safe(got.correction_rad, got.y_cg_m, got.y_la_desired_true_m)
 
     garbage_at = run.notes["garbage_after_cycle"]

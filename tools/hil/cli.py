@@ -6,8 +6,10 @@ Either way ``--workers`` pytest-xdist workers run in parallel, each on its own c
 (``vcan0``, ``vcan1``, ...; the guest brings them all up), the tests of one run on one worker.
 
 Before the boot it writes, on the host, the bytecode the guest would otherwise compile in
-each process (``__pycache__`` in the checkout, pytest's rewritten test modules); the guest
-reads the Python installation and the venv through their own cached, read-only mounts.
+each process (``__pycache__`` in the checkout, pytest's rewritten test modules), and the
+offline loop the runs are compared with (``OUT/references.npz``, used in the guest only for
+the same code); the guest reads the Python installation and the venv through their own
+cached, read-only mounts.
 
 When the VM cannot be had, CI (``CI=true``) fails with the reason; on a developer's machine
 the tier is skipped with one line, and the exit status is 0.
@@ -28,6 +30,7 @@ from typing import Any
 from rda_base.errors import UsageError
 from tools.hil import vm as hil_vm
 from tools.hil.bytecode import warm_bytecode
+from tools.hil.precompute import precompute_references
 
 CHANNEL = "vcan0"
 TEST_DIR = "tests/hil"
@@ -49,6 +52,10 @@ class Probes:
     run_in_vm: Callable[..., int] = hil_vm.run_in_vm
     #: (root, collect_args) -> (seconds, problem or None): the guest's bytecode, on the host
     warm_bytecode: Callable[[Path, Sequence[str]], tuple[float, str | None]] = warm_bytecode
+    #: (root, out) -> (seconds, problem or None): the runs' offline references, on the host
+    precompute_references: Callable[[Path, Path], tuple[float, str | None]] = (
+        precompute_references
+    )
 
 
 def add_subparser(subparsers: Any) -> None:
@@ -183,10 +190,13 @@ def execute(args: argparse.Namespace, probes: Probes, environ: Mapping[str, str]
             try:
                 assets = probes.prepare(cache)
                 warmed_s, problem = probes.warm_bytecode(root, collect_args())
+                references_s, references_problem = probes.precompute_references(root, out)
                 prepared = time.monotonic()
                 print(
                     f"hil: prepared in {prepared - started:.1f} s (of which {warmed_s:.1f} s "
-                    f"writing the guest's bytecode{f': {problem}' if problem else ''}); "
+                    f"writing the guest's bytecode{f': {problem}' if problem else ''}, "
+                    f"{references_s:.1f} s computing the offline references"
+                    f"{f': {references_problem}' if references_problem else ''}); "
                     f"booting kernel {assets.kernel_version} under QEMU (software emulation)",
                     flush=True,
                 )
