@@ -30,27 +30,60 @@ CHANNEL = "vcan0"
 HERE = Path(__file__).resolve().parent
 
 
-#: the runs (``xdist_group`` names), longest first as measured in the guest: pytest-xdist
-#: hands out groups in collection order (``--no-loadscope-reorder``), so the two workers end
-#: close together (longest-first is the classic greedy for two machines); ungrouped tests last
-GROUP_ORDER: Final = ("fig10", "faults", "fig9", "injected", "restart", "rda-run")
+#: each run's cost in the guest [s]: the run and the tests that share it (``hil_run`` marks),
+#: measured 2026-12-15 with two workers (``tools.hil``). The workers' lanes are balanced on
+#: these; a run missing here is a collection error.
+RUN_COST_S: Final[Mapping[str, float]] = {
+    "fig10": 120.0, "faults": 100.0, "fig9": 75.0, "injected": 70.0, "restart": 46.0,
+    "rda-run": 30.0, "smoke": 14.0, "bus": 10.0,
+}  # fmt: skip
 
 
-def _group_rank(item: pytest.Item) -> int:
-    mark = item.get_closest_marker("xdist_group")
-    name = mark.args[0] if mark is not None and mark.args else None
-    return GROUP_ORDER.index(name) if name in GROUP_ORDER else len(GROUP_ORDER)
+def lanes(workers: int, costs: Mapping[str, float] = RUN_COST_S) -> dict[str, str]:
+    """Run name -> lane (``lane0`` .. ``lane{workers-1}``): the longest run first, each onto
+    the least-loaded lane (LPT, the classic greedy for parallel machines).
+
+    pytest-xdist's ``loadgroup`` keeps one ``xdist_group`` on one worker, but hands the groups
+    out two at a time as it pleases (with one group per run, the two workers ended 40-60 s
+    apart). With one group per lane and as many lanes as workers, each worker takes one lane,
+    and the lanes are balanced on the measured costs.
+    """
+    if workers < 1:
+        raise ValueError(f"expected at least one worker, but got {workers}")
+    load = [0.0] * workers
+    out: dict[str, str] = {}
+    for run, cost in sorted(costs.items(), key=lambda kv: (-kv[1], kv[0])):
+        lane = min(range(workers), key=lambda i: (load[i], i))
+        out[run] = f"lane{lane}"
+        load[lane] += cost
+    return out
 
 
-@pytest.hookimpl(tryfirst=True)  # before `-m hil` deselects by marker
-def pytest_collection_modifyitems(items: list[pytest.Item]) -> None:
-    for item in items:
-        if HERE in item.path.resolve().parents:
-            item.add_marker(pytest.mark.hil)
+def _run_name(item: pytest.Item) -> str | None:
+    mark = item.get_closest_marker("hil_run")
+    return str(mark.args[0]) if mark is not None and mark.args else None
+
+
+@pytest.hookimpl(tryfirst=True)  # before `-m hil` deselects by marker, and xdist groups
+def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:
     hil = [item for item in items if HERE in item.path.resolve().parents]
-    if hil:  # a stable sort: the order within a group, and of the other tests, is kept
-        others = [item for item in items if HERE not in item.path.resolve().parents]
-        items[:] = others + sorted(hil, key=_group_rank)
+    for item in hil:
+        item.add_marker(pytest.mark.hil)
+    # set in each pytest-xdist worker, which is where the collection happens
+    workers = int(os.environ.get("PYTEST_XDIST_WORKER_COUNT", "1") or "1")
+    if workers < 2:
+        return
+    lane_of = lanes(workers)
+    for item in hil:
+        run = _run_name(item)
+        if run is None:
+            continue
+        if run not in lane_of:
+            raise pytest.UsageError(
+                f"{item.nodeid}: expected its hil_run {run!r} in tests/hil/conftest.py "
+                f"RUN_COST_S ({', '.join(RUN_COST_S)}), to balance the workers"
+            )
+        item.add_marker(pytest.mark.xdist_group(lane_of[run]))
 
 
 def worker_channel(environ: Mapping[str, str] = os.environ) -> str:

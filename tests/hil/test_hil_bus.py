@@ -34,6 +34,7 @@ def vcan_factory(vcan_channel: str) -> BusFactory:
     return factory
 
 
+@pytest.mark.hil_run("bus")
 def test_method_none_on_vcan0_never_corrects(vcan_factory: BusFactory) -> None:
     """fig9 for 4 s with ``--method none``: the lock step completes (400 cycles, no timeout)
     and every correction is exactly 0.0, the gateway arming (INIT, STANDBY) and then ACTIVE, as

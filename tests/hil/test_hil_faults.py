@@ -24,7 +24,7 @@ from tests.hil.helpers import run_command
 from tests.test_fault_matrix import SEQUENCE_ARGS, check_sequence_run
 
 #: one module run, one pytest-xdist worker (``rda hil --workers``)
-pytestmark = pytest.mark.xdist_group("faults")
+pytestmark = pytest.mark.hil_run("faults")
 
 RUN_TIMEOUT_S = 900.0  # bounds a hang only; under emulation node imports take a minute
 

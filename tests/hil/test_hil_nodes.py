@@ -431,9 +431,10 @@ def fig9_run(vcan_required: str, hil_out: Path) -> NodeRun:
 
 
 def group(name: str) -> pytest.MarkDecorator:
-    """The tests of one run stay on one pytest-xdist worker (``rda hil --workers``): the run's
-    module fixture is made once, and on that worker's own channel."""
-    return pytest.mark.xdist_group(name)
+    """The tests of one run (``hil_run``): with pytest-xdist they stay on one worker
+    (``tests/hil/conftest.py`` puts each run in a lane), so the run's module fixture is made
+    once, on that worker's own channel."""
+    return pytest.mark.hil_run(name)
 
 
 @pytest.fixture(params=[pytest.param(s, marks=group(s)) for s in ("fig10", "fig9")])

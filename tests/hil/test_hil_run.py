@@ -17,7 +17,7 @@ import pytest
 from tests.hil.helpers import run_command
 
 #: one module run, one pytest-xdist worker (``rda hil --workers``)
-pytestmark = pytest.mark.xdist_group("rda-run")
+pytestmark = pytest.mark.hil_run("rda-run")
 
 RUN_TIMEOUT_S = 900.0  # bounds a hang only; under emulation node imports take a minute
 

@@ -10,10 +10,13 @@ import time
 from typing import TYPE_CHECKING
 
 import can
+import pytest
 from can.interfaces.socketcan import SocketcanBus
 
 if TYPE_CHECKING:
     from tests.hil.conftest import Candump
+
+pytestmark = pytest.mark.hil_run("smoke")  # one lane (tests/hil/conftest.py)
 
 N_FRAMES = 100
 RECV_DEADLINE_S = 120.0  # a fresh Python importing python-can takes seconds under emulation

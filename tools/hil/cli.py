@@ -119,9 +119,10 @@ def repo_root() -> Path:
 
 
 def pytest_argv(out: Path, extra: Sequence[str], workers: int = 1) -> list[str]:
-    """pytest on the tier; with ``workers`` > 1, that many pytest-xdist workers, the tests that
-    share a run kept on one worker (``--dist loadgroup``, the tests' ``xdist_group`` marks),
-    handed out in the order ``tests/hil/conftest.py`` collects them (longest run first)."""
+    """pytest on the tier; with ``workers`` > 1, that many pytest-xdist workers, each taking
+    one lane of runs (``--dist loadgroup``: ``tests/hil/conftest.py`` turns the tests'
+    ``hil_run`` marks into one ``xdist_group`` per lane, balanced on the runs' measured
+    costs)."""
     parallel = (
         ["-n", str(workers), "--dist", "loadgroup", "--no-loadscope-reorder"]
         if workers > 1
