@@ -504,29 +504,45 @@ def test_warm_bytecode_caches_modules_and_pytest_s_rewrites_despite_the_environm
 def test_the_python_trees_are_shared_again_with_the_guest_s_cache_on(
     fake_vm: Callable[[str], hil_vm.VmAssets], tmp_path: Path
 ) -> None:
-    """The Python installation and the venv: each its own read-only 9p device, mounted over
-    its own path with ``cache=loose`` before the command runs."""
-    trees = hil_vm.cached_trees([tmp_path])
+    """The Python installation, the venv and the checkout (the guest's start folder): each its
+    own read-only 9p device, mounted over its own path with ``cache=loose`` before the command
+    runs. The tier's out folder inside the checkout stays writable: it is bound aside first and
+    back over the cached checkout after, and the command starts in the new mount."""
+    checkout = tmp_path / "checkout"
+    out = checkout / "out" / "hil"
+    out.mkdir(parents=True)
+    trees = hil_vm.cached_trees([out], also=[checkout])
     base, venv = Path(sys.base_prefix).resolve(), Path(sys.prefix).resolve()
-    assert base in trees
+    assert base in trees and checkout in trees
     assert venv in trees or base in (venv, *venv.parents)  # a venv inside the installation
-    out = tmp_path / "out"
-    out.mkdir()
-    assert hil_vm.run_in_vm(fake_vm("exit 0"), "true", [out], 30) == 0
+    assert hil_vm.run_in_vm(fake_vm("exit 0"), f"pwd > {out}/pwd", [out], 30, cwd=checkout) == 0
+    assert (out / "pwd").read_text().strip() == str(checkout)
     argv = (tmp_path / "bin" / "argv").read_text().splitlines()
     qemu = next(a for a in argv if a.startswith("--qemu-opts="))
     mounted = (tmp_path / "mounts").read_text().splitlines()
-    assert len(mounted) == len(trees) >= 1
+    nine_p = [m for m in mounted if m.startswith("-t 9p")]
+    assert len(nine_p) == len(trees) >= 2
     for i, tree in enumerate(trees):
         assert f"local,id=rdatree{i},path={tree},security_model=none,readonly=on" in qemu
         assert f"virtio-9p-pci,fsdev=rdatree{i},mount_tag=rdatree{i}" in qemu
-        assert mounted[i].endswith(f"cache=loose,ro rdatree{i} {tree}")
+        assert nine_p[i].endswith(f"cache=loose,ro rdatree{i} {tree}")
+    i = trees.index(checkout)
+    at = mounted.index(nine_p[i])
+    keep = tmp_path / "cache" / "run" / f"keep-{os.getpid()}" / f"{i}-0"
+    assert mounted[at - 1] == f"--bind {out} {keep}"  # aside, before the checkout's mount
+    assert mounted[at + 1] == f"--bind {keep} {out}"  # and back over it
+    assert not keep.parent.exists()  # the mount points are removed after the run
 
 
-def test_a_tree_holding_a_writable_folder_is_not_cached() -> None:
+def test_a_tree_inside_a_writable_folder_is_not_cached_and_nested_trees_share_once() -> None:
     venv = Path(sys.prefix).resolve()
-    assert venv not in hil_vm.cached_trees([venv / "out"])
+    assert venv not in hil_vm.cached_trees([venv.parent])
+    assert venv not in hil_vm.cached_trees([venv])
+    assert hil_vm.cached_trees([], also=[venv, venv.parent]).count(venv.parent) == 1
+    assert venv not in hil_vm.cached_trees([], also=[venv.parent])  # the outer carries it
     assert hil_vm.cached_shares([]) == ([], "")
+    with pytest.raises(ValueError, match="keep folder"):
+        hil_vm.cached_shares([venv.parent], [venv / "out"])
 
 
 def test_a_python_in_a_system_folder_is_not_mounted_over(monkeypatch: pytest.MonkeyPatch) -> None:

@@ -431,9 +431,19 @@ def run_in_vm(
     exports = "".join(f"export {_env_name(k)}={shlex.quote(v)}; " for k, v in guest_env.items())
     quoted_status = shlex.quote(str(status))
     setup = vcan_setup(channels)
-    qemu, mounts = cached_shares(cached_trees(shared))
+    start_in = (cwd or Path.cwd()).resolve()
+    trees = cached_trees(shared, also=[start_in])
+    keep = run_dir / f"keep-{os.getpid()}"
+    for i, tree in enumerate(trees):
+        for j, _ in enumerate(r for r in shared if tree in r.parents):
+            (keep / f"{i}-{j}").mkdir(parents=True, exist_ok=True)
+    qemu, mounts = cached_shares(trees, shared, keep)
+    # back into the start folder through the new mounts: the shell still sits in the old one
+    again = f"; cd {shlex.quote(str(start_in))}" if any(
+        t == start_in or t in start_in.parents for t in trees
+    ) else ""  # fmt: skip
     script = (
-        f"{mounts + '; ' if mounts else ''}"
+        f"{mounts + again + '; ' if mounts else ''}"
         f"if ! {{ {setup}; }}; then echo setup > {quoted_status}; exit {SETUP_FAILED}; fi; "
         f"{exports}( {command} ); rc=$?; echo $rc > {quoted_status}; exit $rc"
     )
@@ -454,6 +464,7 @@ def run_in_vm(
         vng_rc = run_streamed(argv, cwd=cwd, env=host_env, timeout_s=timeout_s, log_path=log_path)
     finally:
         script_path.unlink(missing_ok=True)
+        shutil.rmtree(keep, ignore_errors=True)  # empty folders: mount points in the guest
     try:
         outcome = status.read_text().strip()
     except OSError:
@@ -477,37 +488,47 @@ _SYSTEM_TREES: frozenset[Path] = frozenset(
 )  # fmt: skip
 
 
-def cached_trees(rwdirs: Sequence[Path]) -> list[Path]:
+def cached_trees(rwdirs: Sequence[Path], also: Sequence[Path] = ()) -> list[Path]:
     """The trees the guest reads most and never writes, to share again with its page cache on:
-    the Python installation and the venv this process runs in.
+    the Python installation, the venv this process runs in, and ``also`` (the checkout).
 
     Through vng's root share every ``stat`` crosses to QEMU's 9p server; under emulation that
     took ~5 ms, and each import does several (``import numpy``: 9 s). The same tree shared
     with ``cache=loose`` answered the first ``stat`` in 1.4 ms and the next ones from the
     guest's cache in 0.04 ms (``import numpy``: 3.6-4.1 s; the tier's pytest collection, with
     the bytecode: 30-33 s -> 11-23 s). Loose caching is right for a tree nobody changes while
-    the guest runs; a tree holding one of ``rwdirs`` is left out, as is a path QEMU's option
-    syntax cannot carry (a comma), and a system folder the guest itself needs."""
-    trees: list[Path] = []
-    for tree in (Path(sys.base_prefix).resolve(), Path(sys.prefix).resolve()):
+    the guest runs. A tree inside one of ``rwdirs`` is left out (it must stay writable; one
+    that holds a writable folder is kept, and :func:`cached_shares` puts the folder back over
+    it), as are a path QEMU's option syntax cannot carry (a comma) and a system folder the
+    guest itself needs; of two nested trees, the outer one carries both."""
+    writable = [Path(d).resolve() for d in rwdirs]
+    candidates: list[Path] = []
+    for tree in (p.resolve() for p in (Path(sys.base_prefix), Path(sys.prefix), *also)):
         if not tree.is_dir() or "," in str(tree) or not _SAFE_PATH.match(str(tree)):
             continue
         if tree in _SYSTEM_TREES:  # e.g. a distribution's Python in /usr: the guest's own
             continue
-        if any(tree == t or t in tree.parents or tree in t.parents for t in trees):
-            continue  # one tree inside the other: the outer share carries both
-        if any(r == tree or tree in r.parents for r in (Path(d).resolve() for d in rwdirs)):
+        if any(r == tree or r in tree.parents for r in writable):
             continue
-        trees.append(tree)
-    return trees
+        if tree not in candidates:
+            candidates.append(tree)
+    return [t for t in candidates if not any(o in t.parents for o in candidates)]
 
 
-def cached_shares(trees: Sequence[Path]) -> tuple[list[str], str]:
+def cached_shares(
+    trees: Sequence[Path], rwdirs: Sequence[Path] = (), keep: Path | None = None
+) -> tuple[list[str], str]:
     """QEMU's arguments for read-only 9p devices of ``trees``, and the guest's shell command
-    that mounts each over its own path with ``cache=loose`` (a failed mount only warns: the
-    root share still serves the files)."""
+    that mounts each over its own path with ``cache=loose``.
+
+    A writable folder inside a tree (the tier's out folder inside the checkout) is first bound
+    to a folder of its own under ``keep`` (which must exist, one ``keep/<tree>-<folder>`` per
+    pair), and bound back over the cached tree after it is mounted. A failed mount only warns:
+    the root share still serves the files, and a tree whose writable folder could not be put
+    aside is not mounted."""
     qemu: list[str] = []
     mounts: list[str] = []
+    writable = [Path(d).resolve() for d in rwdirs]
     for i, tree in enumerate(trees):
         tag = f"rdatree{i}"
         qemu += [
@@ -515,10 +536,27 @@ def cached_shares(trees: Sequence[Path]) -> tuple[list[str], str]:
             "-device", f"virtio-9p-pci,fsdev={tag},mount_tag={tag}",
         ]  # fmt: skip
         where = shlex.quote(str(tree))
-        mounts.append(
+        warn = f"echo 'hil: {tag}: no cached mount of {tree}' >&2"
+        mount = (
             f"mount -t 9p -o trans=virtio,version=9p2000.L,msize=512000,cache=loose,ro "
-            f"{tag} {where} || echo 'hil: {tag}: no cached mount of {tree}' >&2"
+            f"{tag} {where}"
         )
+        held = [r for r in writable if tree in r.parents]
+        if held and keep is None:
+            raise ValueError(f"expected a keep folder for the writable folders inside {tree}")
+        aside = [(shlex.quote(str(r)), shlex.quote(str(keep / f"{i}-{j}"))) for j, r in
+                 enumerate(held)] if keep is not None else []  # fmt: skip
+        put_aside = " && ".join(f"mount --bind {r} {k}" for r, k in aside)
+        put_back = "; ".join(
+            f"mount --bind {k} {r} || echo 'hil: {r} is not writable' >&2" for r, k in aside
+        )
+        if aside:
+            mounts.append(
+                f"if {put_aside}; then if {mount}; then {put_back}; else {warn}; fi; "
+                f"else {warn}; fi"
+            )
+        else:
+            mounts.append(f"{mount} || {warn}")
     return qemu, "; ".join(mounts)
 
 
