@@ -422,9 +422,14 @@ def run_in_vm(
     shared = [run_dir, *(Path(d).resolve() for d in rwdirs)]
     for d in shared:
         _require_safe_path(d, "the shared folder")
-    # the guest's home is read-only: give it caches that last, or matplotlib rebuilds its font
-    # cache in every process (about 20 s each under emulation)
-    caches = {"XDG_CACHE_HOME": run_dir / "xdg-cache", "MPLCONFIGDIR": run_dir / "matplotlib"}
+    # the guest's home and start folder are read-only: give it caches that last, or matplotlib
+    # rebuilds its font cache in every process (about 20 s each under emulation), and
+    # hypothesis warns that it has no writable .hypothesis folder
+    caches = {
+        "XDG_CACHE_HOME": run_dir / "xdg-cache",
+        "MPLCONFIGDIR": run_dir / "matplotlib",
+        "HYPOTHESIS_STORAGE_DIRECTORY": run_dir / "hypothesis",
+    }
     for d in caches.values():
         d.mkdir(exist_ok=True)
     guest_env = {**{k: str(v) for k, v in caches.items()}, **(env or {})}
