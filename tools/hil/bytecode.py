@@ -23,11 +23,12 @@ from __future__ import annotations
 import compileall
 import os
 import re
-import subprocess
 import sys
 import time
 from collections.abc import Mapping, Sequence
 from pathlib import Path
+
+from tools.hil.host_step import run_step
 
 __all__ = ["warm_bytecode"]
 
@@ -51,14 +52,5 @@ def warm_bytecode(
     env = dict(os.environ if environ is None else environ)
     env.pop("PYTHONDONTWRITEBYTECODE", None)
     argv = [sys.executable, "-m", "pytest", "--collect-only", "-q", *collect_args]
-    try:
-        done = subprocess.run(
-            argv, cwd=root, env=env, capture_output=True, text=True, timeout=timeout_s
-        )
-    except (OSError, subprocess.TimeoutExpired) as exc:
-        return time.monotonic() - started, f"{' '.join(argv[2:5])}: {exc}"
-    problem = None
-    if done.returncode != 0:
-        last = (done.stdout.strip().splitlines() or ["(no output)"])[-1]
-        problem = f"pytest --collect-only exited {done.returncode}: {last}"
+    problem = run_step(argv, root, env, timeout_s, "pytest --collect-only")
     return time.monotonic() - started, problem

@@ -10,11 +10,12 @@ it was computed from, and the guest uses it only for the same code.
 from __future__ import annotations
 
 import os
-import subprocess
 import sys
 import time
 from collections.abc import Mapping
 from pathlib import Path
+
+from tools.hil.host_step import run_step
 
 __all__ = ["precompute_references"]
 
@@ -33,14 +34,6 @@ def precompute_references(
     started = time.monotonic()
     argv = [sys.executable, "-m", REFERENCES_MODULE, str(out)]
     env = dict(os.environ if environ is None else environ)
-    try:
-        done = subprocess.run(
-            argv, cwd=root, env=env, capture_output=True, text=True, timeout=timeout_s
-        )
-    except (OSError, subprocess.TimeoutExpired) as exc:
-        return time.monotonic() - started, f"{' '.join(argv[1:3])}: {exc}"
-    problem = None
-    if done.returncode != 0:
-        last = (done.stderr.strip().splitlines() or ["(no output)"])[-1]
-        problem = f"{' '.join(argv[1:3])} exited {done.returncode}: {last}"
+    what = f"python -m {REFERENCES_MODULE}"
+    problem = run_step(argv, root, env, timeout_s, what, tail_of="stderr")
     return time.monotonic() - started, problem
