@@ -40,10 +40,11 @@ def test_two_lanes_end_within_the_smallest_run_of_each_other() -> None:
     assert lanes(2)["fig10"] != lanes(2)["faults"]  # the two longest runs never share a lane
 
 
-def collect(extra_test: str | None, tmp_path: Path) -> subprocess.CompletedProcess[str]:
+def collect(extra_test: str | None) -> subprocess.CompletedProcess[str]:
     args = ["tests/hil"]
     if extra_test is not None:
-        path = ROOT / "tests" / "hil" / f"test_zz_lane_probe_{os.getpid()}.py"
+        # not a test_*.py name: no other collection of tests/hil picks it up meanwhile
+        path = ROOT / "tests" / "hil" / f"_lane_probe_{os.getpid()}.py"
         path.write_text(extra_test)
         args = [str(path.relative_to(ROOT))]
     env = {**os.environ, "PYTEST_XDIST_WORKER_COUNT": "2"}
@@ -58,14 +59,14 @@ def collect(extra_test: str | None, tmp_path: Path) -> subprocess.CompletedProce
             path.unlink()
 
 
-def test_every_run_of_the_tier_has_a_cost(tmp_path: Path) -> None:
-    done = collect(None, tmp_path)
+def test_every_run_of_the_tier_has_a_cost() -> None:
+    done = collect(None)
     assert done.returncode == 0, done.stdout + done.stderr
     assert "test_each_fault_on_vcan0_as_in_the_matrix" in done.stdout  # the tier, collected
 
 
-def test_a_run_without_a_cost_is_a_collection_error(tmp_path: Path) -> None:
+def test_a_run_without_a_cost_is_a_collection_error() -> None:
     probe = "import pytest\n\n@pytest.mark.hil_run('nowhere')\ndef test_x():\n    pass\n"
-    done = collect(probe, tmp_path)
+    done = collect(probe)
     assert done.returncode != 0
     assert "hil_run 'nowhere'" in done.stdout + done.stderr and "RUN_COST_S" in done.stderr
