@@ -230,7 +230,7 @@ class GatewayNode(CanNode):
     def cycle(self, now_s: float, *, enabled: bool = True) -> list[can.Message]:
         """Run one control cycle at node time ``now_s``; return the frames to send.
 
-        Always a GatewayCorrection; a GatewayStatus too on every ``status_every``-th cycle
+        Always a GatewayCorrection, first; a GatewayStatus too on every ``status_every``-th cycle
         (the first cycle included), and on a cycle whose mode or reason differs from the last
         status's, once ``status_gap`` cycles have passed since it. Sends nothing: the caller
         does. ``enabled=False`` is the
@@ -411,7 +411,8 @@ class GatewayNode(CanNode):
         """Lock step, one received frame at a time: what :meth:`run_sync` and a replay do.
 
         Frames before a SimSync wait in ``pending`` and are latched at that sync's time; a
-        usable SimSync runs one cycle and returns its frames to send. Anything else: None.
+        usable SimSync runs one cycle and returns its frames to send, the answer to the sync
+        (GatewayCorrection) last. Anything else: None.
         """
         if msg.arbitration_id != self._sync_id or msg.is_extended_id:
             pending.append(msg)  # latched at the time of the sync that follows
@@ -423,7 +424,12 @@ class GatewayNode(CanNode):
         for early in pending:
             self.on_frame(early, now_s)
         pending.clear()
-        return self.cycle(now_s)
+        frames = self.cycle(now_s)
+        # The answer last: it releases the car's next period, so with it last every frame of
+        # cycle k is on the bus before any of cycle k+1. (A GatewayStatus sent after it raced
+        # the car's next frames through the hub: two runs of one plan logged it a cycle apart.)
+        frames.append(frames.pop(0))
+        return frames
 
     def _accept_sync(self, msg: can.Message) -> int | None:
         """The cycle number of a usable SimSync, else None (counted either way).

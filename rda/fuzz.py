@@ -133,7 +133,7 @@ class GatewayHarness:
         expect_status = self.node.cycles % self.node.status_every == 0
         out = self.node.on_sync_stream(msg, self._pending)
         if out is not None:
-            self.check(out, expect_status)
+            self.check(out, expect_status, answer_last=True)
         return out
 
     # ------------------------------------------------------------------ checking
@@ -143,13 +143,16 @@ class GatewayHarness:
         if self.strict:
             raise AssertionError(f"cycle {finding.cycle}: {finding.what}")
 
-    def check(self, out: list[can.Message], expect_status: bool) -> None:
+    def check(self, out: list[can.Message], expect_status: bool, answer_last: bool = False) -> None:
         """Check one cycle's frames (see the module docstring); ``expect_status``: the cyclic
-        GatewayStatus is due."""
+        GatewayStatus is due; ``answer_last``: the lock-step order, GatewayCorrection after
+        the status (the wall-clock cycle sends it first)."""
         cycle = self.cycles
         self.cycles += 1
         ids = [m.arbitration_id for m in out]
         with_status = [self._correction_id, self._status_id]
+        if answer_last:
+            with_status.reverse()
         if ids != with_status and (expect_status or ids != [self._correction_id]):
             self._find(f"sent IDs {[hex(i) for i in ids]}, expected {[hex(i) for i in with_status]}"
                        + ("" if expect_status else " or the correction alone"))  # fmt: skip
@@ -159,11 +162,12 @@ class GatewayHarness:
             if decoded is None or not decoded.ok:
                 self._find(f"sent a frame that fails its own E2E check: {msg}")
                 return
+        correction = out[-1] if answer_last else out[0]
         if len(out) == 2:
-            self._check_status(out[1], cycle, expect_status)
-        if self._secoc.verify(bytes(out[0].data)) is not VerifyStatus.OK:
+            self._check_status(out[0] if answer_last else out[1], cycle, expect_status)
+        if self._secoc.verify(bytes(correction.data)) is not VerifyStatus.OK:
             self._find("sent a GatewayCorrection whose SecOC MAC or freshness is wrong")
-        decoded = self._codec.decode(out[0])
+        decoded = self._codec.decode(correction)
         assert decoded is not None and isinstance(decoded.frame, GatewayCorrection)
         angle = decoded.frame.delta_correction_rad
         if not math.isfinite(angle):

@@ -24,7 +24,7 @@ import can
 import pytest
 
 from busnode.bus import open_bus, shutdown_bus
-from dbc.codec import Codec, GatewayCorrection, GatewayMode, GatewayStatus
+from dbc.codec import Codec, GatewayCorrection, GatewayMode, GatewayStatus, SimSync
 from gateway.control_law import ControlLaw, LawConfig
 from gateway.controller import load_bank
 from gateway.node import GatewayNode, gateway_receive_ids
@@ -212,3 +212,50 @@ def test_a_lost_hub_is_reported_and_exits_1_without_traceback() -> None:
     assert status == 1, err
     assert "Traceback" not in err and "not properly shut down" not in err, err
     assert "CAN bus lost" in err
+
+
+def lockstep_sequence(log: Path, codec: Codec) -> list[tuple[int, object]]:
+    """A lock-step log from SimSync(0) on, as (ID, decoded frame): what two runs of the same
+    plan must share (the bytes of GatewayStatus differ with the number of hellos before it,
+    which is wall-clock time: each advances its alive counter)."""
+    from rda.logs import read_log
+
+    frames = read_log(log)
+    sync_id = codec.frame_id(SimSync)
+    start = next(i for i, m in enumerate(frames) if m.arbitration_id == sync_id)
+    out: list[tuple[int, object]] = []
+    for m in frames[start:]:
+        decoded = codec.decode(m)
+        assert decoded is not None and decoded.ok, m
+        out.append((m.arbitration_id, decoded.frame))
+    return out
+
+
+def test_two_runs_of_one_plan_over_the_hub_log_the_same_frames_in_the_same_order(
+    tmp_path: Path,
+) -> None:
+    """Two processes through the hub, as ``rda run --transport remote`` runs them, twice.
+
+    Expected: the two logs hold the same frames in the same order, every cycle's gateway
+    frames before the car's next ones. The gateway sends its answer (GatewayCorrection) last:
+    it releases the car's next period, so a GatewayStatus sent after it raced the car's next
+    frames through the hub, and landed a cycle late in about one log in two (then a fault's
+    reaction time, read from the log, moved by 10 ms between two runs of one plan)."""
+    from rda.orchestrate import RunConfig, run
+    from rda.wiring import NodePlan
+
+    codec = Codec.default()
+    plan = NodePlan(scenario="fig9", duration_s=6.0, inject=("camera-dropout@4.0-4.3",))
+    logs = [tmp_path / f"{i}.log" for i in range(2)]
+    for log in logs:
+        result = run(RunConfig(plan, "remote", log_path=log))
+        assert result.vehicle_stats["sync_timeouts"] == 0
+    first, second = (lockstep_sequence(log, codec) for log in logs)
+    assert len(first) > 600 * 5
+    assert first == second
+    status_id, correction_id = codec.frame_id(GatewayStatus), codec.frame_id(GatewayCorrection)
+    statuses = [i for i, (fid, _) in enumerate(first) if fid == status_id]
+    assert len(statuses) > 60  # 10 Hz, and the spontaneous ones on the dropout's mode changes
+    # each cycle's status right before its answer; the run's last words end the log
+    assert all(first[i + 1][0] == correction_id for i in statuses[:-1])
+    assert statuses[-1] == len(first) - 1

@@ -340,7 +340,8 @@ class Series:
     last_words: list[Frame]  #: the gateway's frames after its last answer
     truth: list[SimTruth]
     actuator: list[ActuatorStatus]
-    #: (cycle of the answer it went with, status); cycle -1: a hello before the first sync
+    #: (cycle of the answer it went out with, status): a cycle's status comes right before
+    #: its answer (``GatewayNode.on_sync_stream``); cycle -1: a hello before the first sync
     statuses: list[tuple[int, GatewayStatus]]
 
     @property
@@ -361,19 +362,22 @@ def series(frames: Sequence[can.Message], cycles: int) -> Series:
     corrections: list[GatewayCorrection] = []
     last_words: list[Frame] = []
     statuses: list[tuple[int, GatewayStatus]] = []
+    synced = False
     for decoded in decoded_frames(frames):
         assert decoded.ok, f"bad frame among the nodes' frames: {decoded}"
         frame = decoded.frame
-        if isinstance(frame, GatewayCorrection):
+        if isinstance(frame, SimSync):
+            synced = True
+        elif isinstance(frame, GatewayCorrection):
             if len(corrections) < cycles:
                 corrections.append(frame)
             else:
                 last_words.append(frame)
         elif isinstance(frame, GatewayStatus):
-            if len(corrections) < cycles or not last_words:
-                statuses.append((len(corrections) - 1, frame))
-            else:
+            if last_words:  # the status OFF after the last zero correction
                 last_words.append(frame)
+            else:  # with the answer that follows it
+                statuses.append((len(corrections) if synced else -1, frame))
     return Series(
         corrections, last_words, of_type(frames, SimTruth), of_type(frames, ActuatorStatus),
         statuses,
