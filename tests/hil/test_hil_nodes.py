@@ -526,25 +526,21 @@ def test_frame_rates_per_simulated_cycle_match_the_dbc(clean_run: NodeRun) -> No
 
 
 def statuses_by_cycle(frames: Sequence[can.Message]) -> list[tuple[int, GatewayStatus]]:
-    """Each GatewayStatus with the cycle of the gateway's correction just before it (the
-    gateway sends a cycle's status right after its correction; the car's next SimSync may
-    reach the bus between the two). The hellos before the first correction are left out."""
+    """Each GatewayStatus with its cycle: that of the SimSync before it (the gateway sends a
+    cycle's status right before the correction that answers the sync, and the car's next
+    SimSync only after that answer). The hellos before the first SimSync are left out."""
     out: list[tuple[int, GatewayStatus]] = []
     sync: int | None = None
-    answered: int | None = None
     for m in frames:
-        if m.arbitration_id not in (ID[SimSync], ID[GatewayCorrection], ID[GatewayStatus]):
+        if m.arbitration_id not in (ID[SimSync], ID[GatewayStatus]):
             continue
         decoded = CODEC.decode(m)
         assert decoded is not None and decoded.ok
         frame = decoded.frame
         if isinstance(frame, SimSync):
             sync = frame.cycle
-        elif isinstance(frame, GatewayCorrection) and sync is not None:
-            # the latest cycle up to the current sync with this GWC_SyncCycle (mod 256)
-            answered = sync - (sync - frame.sync_cycle) % 256
-        elif isinstance(frame, GatewayStatus) and answered is not None:
-            out.append((answered, frame))
+        elif isinstance(frame, GatewayStatus) and sync is not None:
+            out.append((sync, frame))
     return out
 
 
