@@ -3,13 +3,15 @@
 On a host that has ``vcan0`` (or can make one) pytest runs right there. Otherwise a Debian
 kernel is booted under QEMU (see :mod:`tools.hil.vm`) and the same pytest runs inside it.
 Either way ``--workers`` pytest-xdist workers run in parallel, each on its own channel
-(``vcan0``, ``vcan1``, ...; the guest brings them all up), the tests of one run on one worker.
+(``vcan0``, ``vcan1``, ...; the guest brings them all up), each taking one lane of runs
+balanced on their measured costs (``tests/hil/conftest.py``), the tests of one run on one
+worker.
 
 Before the boot it writes, on the host, the bytecode the guest would otherwise compile in
 each process (``__pycache__`` in the checkout, pytest's rewritten test modules), and the
 offline loop the runs are compared with (``OUT/references.npz``, used in the guest only for
-the same code); the guest reads the Python installation and the venv through their own
-cached, read-only mounts.
+the same code); the guest reads the Python installation, the venv and the checkout through
+their own cached, read-only mounts (the out folder stays writable).
 
 When the VM cannot be had, CI (``CI=true``) fails with the reason; on a developer's machine
 the tier is skipped with one line, and the exit status is 0.
