@@ -53,6 +53,7 @@ from dbc.codec import (
 )
 from dbc.lockstep import answers
 from dbc.secoc import Authenticator, SecOCReceiver, VerifyStatus
+from rda.logs import decode_frames
 from rda_base.units import DEG_PER_RAD
 from timing import GATEWAY_PERIOD_S
 from vehicle_model.highway import HIGHWAY
@@ -103,11 +104,7 @@ def read_cycles(
     last_words = False
     pending: list[Any] = []  # vehicle frames: they belong to the next SimSync's cycle
     secured = codec.secured(GatewayCorrection)
-    if decoded is None:
-        decoded = [codec.decode(m) for m in frames]
-    elif len(decoded) != len(frames):
-        raise ValueError(f"expected {len(frames)} decoded frames, but got {len(decoded)}")
-    for msg, dec in zip(frames, decoded, strict=True):
+    for msg, dec in zip(frames, decode_frames(frames, codec, decoded), strict=True):
         if dec is None:
             continue
         if msg.arbitration_id == correction_id and secured:

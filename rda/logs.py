@@ -73,12 +73,22 @@ class LogStats:
         return out
 
 
-def decode_frames(frames: Sequence[can.Message], codec: Codec) -> list[Decoded | None]:
+def decode_frames(
+    frames: Sequence[can.Message],
+    codec: Codec,
+    decoded: Sequence[Decoded | None] | None = None,
+) -> Sequence[Decoded | None]:
     """Every frame of a log decoded once, for the readers that take ``decoded``
     (:func:`decode_log`, :func:`rda.fault_report.read_cycles`): a log read for both is decoded
-    once, not twice (under the HIL guest's emulation a long log's decode takes seconds)."""
-    decode = codec.decode
-    return [decode(m) for m in frames]
+    once, not twice (under the HIL guest's emulation a long log's decode takes seconds).
+    ``decoded``, when given, is that decode already made: checked against ``frames``, and
+    returned as it is."""
+    if decoded is None:
+        decode = codec.decode
+        return [decode(m) for m in frames]
+    if len(decoded) != len(frames):
+        raise ValueError(f"expected {len(frames)} decoded frames, but got {len(decoded)}")
+    return decoded
 
 
 def decode_log(
@@ -107,11 +117,7 @@ def decode_log(
     last_mode_off = False
     stamps: list[float] = []  # receive time of each row's correction
     truth_span = [math.inf, -math.inf]  # when the simulator was publishing
-    if decoded is None:
-        decoded = decode_frames(frames, codec)
-    elif len(decoded) != len(frames):
-        raise ValueError(f"expected {len(frames)} decoded frames, but got {len(decoded)}")
-    for msg, dec in zip(frames, decoded, strict=True):
+    for msg, dec in zip(frames, decode_frames(frames, codec, decoded), strict=True):
         stats.frames += 1
         stats.per_id[msg.arbitration_id] += 1
         if dec is None:

@@ -65,7 +65,7 @@ def _run_name(item: pytest.Item) -> str | None:
 
 
 @pytest.hookimpl(tryfirst=True)  # before `-m hil` deselects by marker, and xdist groups
-def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:
+def pytest_collection_modifyitems(items: list[pytest.Item]) -> None:
     hil = [item for item in items if HERE in item.path.resolve().parents]
     for item in hil:
         item.add_marker(pytest.mark.hil)

@@ -125,11 +125,7 @@ def pytest_argv(out: Path, extra: Sequence[str], workers: int = 1) -> list[str]:
     one lane of runs (``--dist loadgroup``: ``tests/hil/conftest.py`` turns the tests'
     ``hil_run`` marks into one ``xdist_group`` per lane, balanced on the runs' measured
     costs)."""
-    parallel = (
-        ["-n", str(workers), "--dist", "loadgroup", "--no-loadscope-reorder"]
-        if workers > 1
-        else []
-    )  # fmt: skip
+    parallel = ["-n", str(workers), "--dist", "loadgroup"] if workers > 1 else []
     return [
         sys.executable, "-m", "pytest", *collect_args(), "-v",
         *parallel,

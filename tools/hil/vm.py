@@ -439,9 +439,9 @@ def run_in_vm(
     start_in = (cwd or Path.cwd()).resolve()
     trees = cached_trees(shared, also=[start_in])
     keep = run_dir / f"keep-{os.getpid()}"
-    for i, tree in enumerate(trees):
-        for j, _ in enumerate(r for r in shared if tree in r.parents):
-            (keep / f"{i}-{j}").mkdir(parents=True, exist_ok=True)
+    for pairs in set_aside(trees, shared, keep):
+        for _, aside in pairs:
+            aside.mkdir(parents=True, exist_ok=True)
     qemu, mounts = cached_shares(trees, shared, keep)
     # back into the start folder through the new mounts: the shell still sits in the old one
     again = f"; cd {shlex.quote(str(start_in))}" if any(
@@ -533,7 +533,7 @@ def cached_shares(
     aside is not mounted."""
     qemu: list[str] = []
     mounts: list[str] = []
-    writable = [Path(d).resolve() for d in rwdirs]
+    held = set_aside(trees, rwdirs, keep)
     for i, tree in enumerate(trees):
         tag = f"rdatree{i}"
         qemu += [
@@ -546,11 +546,7 @@ def cached_shares(
             f"mount -t 9p -o trans=virtio,version=9p2000.L,msize=512000,cache=loose,ro "
             f"{tag} {where}"
         )
-        held = [r for r in writable if tree in r.parents]
-        if held and keep is None:
-            raise ValueError(f"expected a keep folder for the writable folders inside {tree}")
-        aside = [(shlex.quote(str(r)), shlex.quote(str(keep / f"{i}-{j}"))) for j, r in
-                 enumerate(held)] if keep is not None else []  # fmt: skip
+        aside = [(shlex.quote(str(r)), shlex.quote(str(k))) for r, k in held[i]]
         put_aside = " && ".join(f"mount --bind {r} {k}" for r, k in aside)
         put_back = "; ".join(
             f"mount --bind {k} {r} || echo 'hil: {r} is not writable' >&2" for r, k in aside
@@ -563,6 +559,21 @@ def cached_shares(
         else:
             mounts.append(f"{mount} || {warn}")
     return qemu, "; ".join(mounts)
+
+
+def set_aside(
+    trees: Sequence[Path], rwdirs: Sequence[Path], keep: Path | None
+) -> list[list[tuple[Path, Path]]]:
+    """For each of ``trees``, the writable folders inside it, each with the folder under
+    ``keep`` it is bound to while the tree is mounted (``keep/<tree>-<folder>``)."""
+    writable = [Path(d).resolve() for d in rwdirs]
+    out: list[list[tuple[Path, Path]]] = []
+    for i, tree in enumerate(trees):
+        held = [r for r in writable if tree in r.parents]
+        if held and keep is None:
+            raise ValueError(f"expected a keep folder for the writable folders inside {tree}")
+        out.append([(r, keep / f"{i}-{j}") for j, r in enumerate(held)] if keep else [])
+    return out
 
 
 def vcan_setup(channels: Sequence[str]) -> str:
