@@ -2,8 +2,11 @@
 
 The same object runs in the offline simulator, the batch Monte-Carlo and the real-time
 gateway. It takes numbers in and gives numbers out: no I/O, no clock, no globals. It works on
-a scalar (one vehicle) or on numpy arrays of ``N`` vehicles, and ``step`` allocates no new
-arrays for the batch (all work goes into buffers made at construction).
+plain floats (one vehicle) or on numpy arrays of ``N`` vehicles: the equations below are written
+once, with Python's operators, and the few operations operators cannot say for both (a
+saturation, a per-vehicle choice, a ring of past samples) come from :mod:`gateway.law_ops`. The
+two evaluate the same IEEE operations in the same order, so vehicle ``i`` of a batch is bit for
+bit the single run, and one vehicle pays float arithmetic, not numpy's per-call cost.
 
 Per step, with the sample time ``dt`` of the controller bank:
 
@@ -31,19 +34,24 @@ beyond ``LawConfig.max_camera_age_s`` use the oldest sample kept.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from enum import StrEnum
+from typing import Any, cast
 
 import numpy as np
 from numpy.typing import NDArray
 
 from gateway.controller import ControllerBank
+from gateway.law_ops import MANY, ONE
 from rda_base.errors import ConfigError
 from vehicle_model.highway import HIGHWAY
 from vehicle_model.params import NOMINAL, VehicleParams
 from vehicle_model.reduced import understeer_gradient
 
 FloatArray = NDArray[np.float64]
+#: a value of the law: a float for one vehicle, an array of ``n`` for a batch
+Value = float | FloatArray
 
 
 class Method(StrEnum):
@@ -83,6 +91,10 @@ class ControlLaw:
         Method, safe limit ``y_L`` and the nominal parameters the estimator uses.
     n
         Number of vehicles for batch use, or None for a scalar law.
+
+    The law's values (outputs, states) are floats for one vehicle and arrays of ``n`` for a
+    batch: ``delta_C_rad``, ``y_la_desired_est_m``, ``y_d_m``, ``error_m``, ``band``; the
+    controller's state is :attr:`state`.
     """
 
     def __init__(self, bank: ControllerBank, config: LawConfig, n: int | None = None) -> None:
@@ -91,172 +103,164 @@ class ControlLaw:
         self.dt_s = bank.dt_s
         self.scalar = n is None
         self.n = 1 if n is None else int(n)
-        N = self.n
+        self._ops = ONE if n is None else MANY
         order = max(b.order for b in bank.bands)
-        # Bank matrices padded to a common order, stacked on a leading band axis.
+        self.order = order
+        # Each band's matrices, padded to a common order, entry by entry: A[i][j] is that
+        # entry in every band (a tuple for one vehicle, indexed by the band; an array for many,
+        # indexed by each vehicle's band).
         nb = len(bank.bands)
-        self._Ab = np.zeros((nb, order, order))
-        self._Bb = np.zeros((nb, order))
-        self._Cb = np.zeros((nb, order))
-        self._Db = np.zeros(nb)
+        Ab, Bb, Cb, Db = (
+            np.zeros((nb, order, order)),
+            np.zeros((nb, order)),
+            np.zeros((nb, order)),
+            np.zeros(nb),
+        )
         for i, b in enumerate(bank.bands):
             k = b.order
-            self._Ab[i, :k, :k] = b.discrete.A
-            self._Bb[i, :k] = b.discrete.B[:, 0]
-            self._Cb[i, :k] = b.discrete.C[0, :]
-            self._Db[i] = b.discrete.D[0, 0]
-        self._edges = bank.edges_mps[:-1].copy()
-        # Per-vehicle controller: matrices of its current band, and its state.
-        self.band = np.zeros(N, dtype=np.intp)
-        self._A = np.empty((N, order, order))
-        self._B = np.empty((N, order))
-        self._C = np.empty((N, order))
-        self._D = np.empty(N)
-        self.x = np.zeros((N, order))
-        self._ax = np.empty((N, order))
-        self._cx = np.empty((N, order))
-        # G_hat states [y, psi-like] for G_hat*delta_C (proposed) or G_hat*delta_d (direct).
-        self.xg = np.zeros((N, 2))
-        self._g1 = np.empty(N)
-        self._g2 = np.empty(N)
-        self._tmp = np.empty(N)
-        # History of the estimator output G_hat*delta (xg[:, 0]), a ring over the last H samples
-        # (the same write position for every vehicle), to align it with the camera's sample.
+            Ab[i, :k, :k] = b.discrete.A
+            Bb[i, :k] = b.discrete.B[:, 0]
+            Cb[i, :k] = b.discrete.C[0, :]
+            Db[i] = b.discrete.D[0, 0]
+        by_band = (lambda v: tuple(float(x) for x in v)) if self.scalar else np.array
+        self._Ab = [[by_band(Ab[:, i, j]) for j in range(order)] for i in range(order)]
+        self._Bb = [by_band(Bb[:, i]) for i in range(order)]
+        self._Cb = [by_band(Cb[:, j]) for j in range(order)]
+        self._Db = by_band(Db)
+        edges = bank.edges_mps[:-1]
+        self._edges = [float(e) for e in edges] if self.scalar else edges.copy()
         H = round(config.max_camera_age_s / self.dt_s) + 1
         self._H = H
-        self._hist = np.zeros((N, H))
-        self._hist_flat = self._hist.reshape(-1)  # a view: np.take reads it in place
-        self._row0 = np.arange(N, dtype=np.intp) * H
-        self._pos = 0
-        self._lag = np.empty(N)
-        self._idx = np.empty(N, dtype=np.intp)
-        self._aligned = np.empty(N)
-        self._age = np.empty(N)
-        # Inputs and outputs.
-        self._y_la = np.empty(N)
-        self._dd = np.empty(N)
-        self._dap = np.empty(N)
-        self._u = np.empty(N)
-        self.y_la_desired_est_m = np.zeros(N)
-        self.y_d_m = np.zeros(N)
-        self.error_m = np.zeros(N)
-        self.delta_C_rad = np.zeros(N)
-        self._last_speed = np.full(N, np.nan)
-        self._speed_changed = np.empty(N, dtype=bool)
-        self._band_initialised = False
-        self._direct_pending = np.ones(N, dtype=bool)  #: direct: start from the next camera
+        self._inv_dt = 1.0 / self.dt_s
         p = config.calibration
         self._kus = understeer_gradient(p)
         self._l = p.l
         self._lead_num = p.x_la + p.b
         self._mr_over_cr = p.m * p.a / p.l / p.Cr if config.estimator_mass_term else 0.0
+        # Each vehicle's band and its matrices (chosen at the first step), G_hat's input gains.
+        band: Any = 0 if self.scalar else np.zeros(self.n, dtype=np.intp)
+        self.band = band
+        self._A = [[self._Ab[i][j][band] for j in range(order)] for i in range(order)]
+        self._B = [self._Bb[i][band] for i in range(order)]
+        self._C = [self._Cb[j][band] for j in range(order)]
+        self._D = self._Db[band]
+        self._bd1 = self._bd2 = self._ops.full(math.nan, self.n)
+        self.reset()
+
+    @property
+    def state(self) -> FloatArray:
+        """The controller states, as an array ``(n, order)`` (a copy)."""
+        return np.stack([np.broadcast_to(v, (self.n,)) for v in self.x], axis=1).astype(float)
+
+    @property
+    def estimator_state(self) -> FloatArray:
+        """``G_hat``'s states ``[y, psi-like]``, as an array ``(n, 2)`` (a copy)."""
+        return np.stack([np.broadcast_to(v, (self.n,)) for v in self.xg], axis=1).astype(float)
+
+    @property
+    def ghat_input_gains(self) -> tuple[float | FloatArray, float | FloatArray]:
+        """``Bd`` of ``G_hat`` (ZOH of eq. 20) at the last speed."""
+        return self._bd1, self._bd2
+
+    @property
+    def feedthrough(self) -> float | FloatArray:
+        """``D`` of each vehicle's band controller."""
+        return cast(Value, self._D)
 
     def reset(self, which: NDArray[np.bool_] | None = None) -> None:
         """Return vehicles to rest: zero controller and estimator states (every vehicle, or
         those where ``which`` is True). A vehicle's history of ``G_hat delta`` is zeroed too, so
         it is at rest whatever the ring's write position."""
+        ops, n, order = self._ops, self.n, self.order
         if which is None:
-            self.x.fill(0.0)
-            self.xg.fill(0.0)
-            self._hist.fill(0.0)
+            zero = ops.full(0.0, n)
+            self.x = [ops.full(0.0, n) for _ in range(order)]
+            self.xg = [ops.full(0.0, n), ops.full(0.0, n)]  # G_hat states [y, psi-like]
+            # History of G_hat*delta (xg[0]), a ring over the last H samples (the same write
+            # position for every vehicle), to align it with the camera's sample.
+            self._hist = ops.ring(self._H, n)
             self._pos = 0
-            self.delta_C_rad.fill(0.0)
-            self.y_la_desired_est_m.fill(0.0)
-            self._last_speed.fill(np.nan)
+            self.delta_C_rad = zero
+            self.y_la_desired_est_m = zero
+            self.y_d_m = zero
+            self.error_m = zero
+            self._last_speed = ops.full(math.nan, n)
             self._band_initialised = False
-            self._direct_pending.fill(True)
+            self._direct_pending = ops.full(True, n) if self.scalar else np.ones(n, dtype=bool)
             return
+        # a subset: only a batch has one
         if not which.any():
             return
-        self.x[which] = 0.0
-        self.xg[which] = 0.0
-        self._hist[which] = 0.0
-        self.delta_C_rad[which] = 0.0
-        self.y_la_desired_est_m[which] = 0.0
-        self._last_speed[which] = np.nan  # re-derive G_hat and re-check the band there
-        self._direct_pending[which] = True
+        self.x = [np.where(which, 0.0, v) for v in self.x]
+        self.xg = [np.where(which, 0.0, v) for v in self.xg]
+        self._hist[:, which] = 0.0
+        self.delta_C_rad = np.where(which, 0.0, self.delta_C_rad)
+        self.y_la_desired_est_m = np.where(which, 0.0, self.y_la_desired_est_m)
+        self._last_speed = np.where(which, np.nan, self._last_speed)  # re-derive G_hat, band
+        self._direct_pending = self._direct_pending | which
 
     # ------------------------------------------------------------------ helpers
-    def _on_speed(self, speed: FloatArray) -> None:
+    def _on_speed(self, speed: Any) -> None:
         """Re-derive what depends on the measured speed, only when it changed."""
-        if self._band_initialised:
-            np.not_equal(speed, self._last_speed, out=self._speed_changed)
-            if not self._speed_changed.any():
-                return
-        self._last_speed[...] = speed
+        if self._band_initialised and not self._ops.any(self._ops.differs(speed, self._last_speed)):
+            return
+        self._last_speed = speed
         self._ghat_coefficients(speed)
         self._schedule(speed)
 
-    def _schedule(self, speed: FloatArray) -> None:
+    def _schedule(self, speed: Any) -> None:
         """Pick each vehicle's band. A vehicle changes band only while its controller is at
         rest (state exactly zero), so switching never bumps the correction."""
-        want = np.searchsorted(self._edges, speed, side="right")
+        ops = self._ops
+        want = ops.band_of(self._edges, speed)
         if not self._band_initialised:
-            change = np.ones(self.n, dtype=bool)
+            change: Any = True
             self._band_initialised = True
         else:
-            # Keep re-checking next step while a vehicle waits to switch.
-            change = (want != self.band) & ~self.x.any(axis=1)
-            if np.any((want != self.band) & ~change):
-                self._last_speed.fill(np.nan)
-            if not change.any():
+            differs = ops.differs(want, self.band)
+            change = differs & ops.at_rest(self.x)
+            if ops.any(ops.differs(differs, change)):  # some wait to switch: re-check next step
+                self._last_speed = ops.full(math.nan, self.n)
+            if not ops.any(change):
                 return
-        idx = np.flatnonzero(change)
-        self.band[idx] = want[idx]
-        self._A[idx] = self._Ab[want[idx]]
-        self._B[idx] = self._Bb[want[idx]]
-        self._C[idx] = self._Cb[want[idx]]
-        self._D[idx] = self._Db[want[idx]]
+        order, sel = self.order, ops.select
+        self.band = sel(change, want, self.band)
+        self._A = [
+            [sel(change, self._Ab[i][j][want], self._A[i][j]) for j in range(order)]
+            for i in range(order)
+        ]
+        self._B = [sel(change, self._Bb[i][want], self._B[i]) for i in range(order)]
+        self._C = [sel(change, self._Cb[j][want], self._C[j]) for j in range(order)]
+        self._D = sel(change, self._Db[want], self._D)
 
-    def _ghat_coefficients(self, speed: FloatArray) -> None:
+    def _ghat_coefficients(self, u: Any) -> None:
         """ZOH discretisation of eq. (20) at each vehicle's speed, in closed form.
 
         ``A_hat = [[0, u], [0, 0]]`` gives ``Ad = [[1, u dt], [0, 1]]`` and
         ``Bd = [b1 dt + u b2 dt^2 / 2, b2 dt]`` with ``b1 = lead f0``, ``b2 = f0 / u``.
         """
         dt = self.dt_s
-        f0, lead = self._g1, self._g2
-        np.square(speed, out=f0)
-        np.divide(self._l, f0, out=f0)
-        f0 += self._kus
-        np.divide(1.0, f0, out=f0)  # f0 = 1 / (l/u^2 + K_us)        (21)
-        np.divide(self._lead_num, speed, out=lead)
-        np.multiply(speed, self._mr_over_cr, out=self._tmp)
-        lead -= self._tmp  # (x_la + b)/u - m_r u / Cr            (20)
-        # b1 dt + u b2 dt^2/2 = f0 dt (lead + dt/2);  b2 dt = f0 dt / u
-        lead += 0.5 * dt
-        lead *= f0
-        lead *= dt  # -> first Bd entry
-        np.divide(f0, speed, out=f0)
-        f0 *= dt  # -> second Bd entry
+        try:
+            f0 = 1.0 / (self._l / (u * u) + self._kus)  # 1 / (l/u^2 + K_us)        (21)
+            lead = self._lead_num / u - self._mr_over_cr * u  # (x_la + b)/u - m_r u / Cr  (20)
+            # b1 dt + u b2 dt^2/2 = f0 dt (lead + dt/2);  b2 dt = f0 dt / u
+            self._bd1 = (lead + 0.5 * dt) * f0 * dt
+            self._bd2 = f0 / u * dt
+        except ZeroDivisionError:  # one vehicle at standstill: NaN, as numpy gives a batch
+            self._bd1 = self._bd2 = math.nan
 
-    def _ghat_advance(self, speed: FloatArray, u: FloatArray) -> None:
-        """x <- Ad x + Bd u for the G_hat states."""
-        bd1, bd2 = self._g2, self._g1
-        np.multiply(speed, self.xg[:, 1], out=self._tmp)
-        self._tmp *= self.dt_s
-        self.xg[:, 0] += self._tmp
-        np.multiply(bd1, u, out=self._tmp)
-        self.xg[:, 0] += self._tmp
-        np.multiply(bd2, u, out=self._tmp)
-        self.xg[:, 1] += self._tmp
+    def _ghat_advance(self, u: Any, v: Any) -> None:
+        """x <- Ad x + Bd v for the G_hat states."""
+        y, psi = self.xg
+        self.xg = [y + u * psi * self.dt_s + self._bd1 * v, psi + self._bd2 * v]
 
-    def _record_and_align(self, age: FloatArray) -> FloatArray:
-        """Store this sample's ``xg[:, 0]`` and return its value ``round(age/dt)`` samples ago."""
+    def _record_and_align(self, age: Any) -> Any:
+        """Store this sample's ``xg[0]`` and return its value ``round(age/dt)`` samples ago."""
         H = self._H
-        self._pos = (self._pos + 1) % H
-        pos = self._pos
-        self._hist[:, pos] = self.xg[:, 0]
-        lag = self._lag
-        np.multiply(age, 1.0 / self.dt_s, out=lag)
-        np.rint(lag, out=lag)
-        np.clip(lag, 0.0, H - 1.0, out=lag)
-        np.subtract(pos + H, lag, out=lag)  # >= 1: no negative modulo
-        np.fmod(lag, H, out=lag)
-        np.copyto(self._idx, lag, casting="unsafe")
-        self._idx += self._row0
-        np.take(self._hist_flat, self._idx, out=self._aligned, mode="clip")  # no buffer
-        return self._aligned
+        self._pos = pos = (self._pos + 1) % H
+        self._hist[pos] = self.xg[0]
+        lag = self._ops.lag(age, self._inv_dt, H - 1)
+        return self._ops.ring_read(self._hist, (pos + H - lag) % H)
 
     # --------------------------------------------------------------------- step
     def step(
@@ -284,50 +288,49 @@ class ControlLaw:
             Age of ``y_la_m`` [s]: the camera's exposure-to-bus latency plus the time it has been
             held. The estimate of eq. (15) (and ``direct``'s) is taken at the exposure instant.
         """
-        y, dd, dap, u = self._y_la, self._dd, self._dap, self._u
-        y[...] = y_la_m
-        dd[...] = delta_driver_rad
-        dap[...] = delta_applied_rad
-        u[...] = speed_mps
-        self._age[...] = camera_age_s
+        ops, n = self._ops, self.n
+        y = ops.value(y_la_m, n)
         method = self.config.method
-        out = self.delta_C_rad
         if method is Method.NONE:
-            out.fill(0.0)
-            self.y_la_desired_est_m[...] = y
-            return self._result(out)
+            self.y_la_desired_est_m = y
+            self.delta_C_rad = ops.full(0.0, n)
+            return cast(Value, self.delta_C_rad)
+        u = ops.value(speed_mps, n)
+        age = ops.value(camera_age_s, n)
         self._on_speed(u)
-        est = self.y_la_desired_est_m
         if method is Method.PROPOSED:
-            self._ghat_advance(u, dap)  # G_hat delta_C up to this sample
+            self._ghat_advance(u, ops.value(delta_applied_rad, n))  # G_hat delta_C up to now
             # (15), with G_hat delta_C at the camera's exposure instant
-            np.subtract(y, self._record_and_align(self._age), out=est)
+            est = y - self._record_and_align(age)
         elif method is Method.DIRECT:
             pending = self._direct_pending
-            if pending.any():  # open loop from the first camera sample
-                self.xg[pending, 0] = y[pending]
-                self._hist[pending] = y[pending, None]
-                pending.fill(False)
+            if ops.any(pending):  # open loop from the first camera sample
+                self.xg[0] = ops.select(pending, y, self.xg[0])
+                self._hist = ops.ring_fill(self._hist, pending, y)
+                self._direct_pending = ops.full(False, n) if self.scalar else np.zeros(n, bool)
             # y_la_d_hat = G_hat delta_d (Fig. 4), at the camera's exposure instant
-            est[...] = self._record_and_align(self._age)
-            self._ghat_advance(u, dd)  # D = 0: this sample's delta_d acts from now on
+            est = self._record_and_align(age)
+            self._ghat_advance(u, ops.value(delta_driver_rad, n))  # D = 0: acts from now on
         else:  # INDIRECT (Fig. 3)
-            est[...] = y
-        yL = self.config.y_L_m
-        # (14), (16): eta*y + lambda == sat(y); maximum/minimum is np.clip without its
-        # Python wrapper (1.8 us of 3.6 us at n = 1), the same values bit for bit
-        np.minimum(np.maximum(est, -yL, out=self.y_d_m), yL, out=self.y_d_m)
-        e = self.error_m
-        np.subtract(self.y_d_m, y, out=e)
+            est = y
+        self.y_la_desired_est_m = est
+        # (14), (16): eta*y + lambda == sat(y)
+        self.y_d_m = y_d = ops.sat(est, self.config.y_L_m)
+        self.error_m = e = y_d - y
         # delta_C = C x + D e ;  x <- A x + B e                         (13)
-        np.multiply(self._C, self.x, out=self._cx)
-        np.add.reduce(self._cx, axis=1, out=out)  # np.sum's own reduction, 1.7 us less
-        np.multiply(self._D, e, out=self._tmp)
-        out += self._tmp
-        np.matmul(self._A, self.x[:, :, None], out=self._ax[:, :, None])
-        np.multiply(self._B, e[:, None], out=self._cx)
-        np.add(self._ax, self._cx, out=self.x)
-        return self._result(out)
+        x, A, C = self.x, self._A, self._C
+        out = self._D * e
+        for j, xj in enumerate(x):
+            out = out + C[j] * xj
+        new_x = []
+        for i, Ai in enumerate(A):
+            acc = self._B[i] * e
+            for j, xj in enumerate(x):
+                acc = acc + Ai[j] * xj
+            new_x.append(acc)
+        self.x = new_x
+        self.delta_C_rad = out
+        return cast(Value, out)
 
     def limit_to(self, output_rad: float | FloatArray) -> None:
         """Anti-windup: make the last step's controller state consistent with the output that
@@ -343,17 +346,13 @@ class ControlLaw:
         Call it after :meth:`step`, before the next one; a vehicle whose output equals its
         request is left unchanged (bit for bit).
         """
-        self._tmp[...] = output_rad
-        self._tmp -= self.delta_C_rad  # delta_out - delta_C
-        if not self._tmp.any():
+        ops = self._ops
+        out = ops.value(output_rad, self.n)
+        gap = out - self.delta_C_rad  # delta_out - delta_C
+        if not ops.any(gap):
             return
-        if not self.config.anti_windup:  # for comparisons only: the state keeps the request
-            self.delta_C_rad[...] = output_rad
-            return
-        np.divide(self._tmp, self._D, out=self._tmp, where=self._D != 0.0)
-        self._tmp[self._D == 0.0] = 0.0
-        self.x += self._B * self._tmp[:, None]
-        self.delta_C_rad[...] = output_rad
-
-    def _result(self, out: FloatArray) -> float | FloatArray:
-        return float(out[0]) if self.scalar else out
+        if self.config.anti_windup:  # without: for comparisons only, the state keeps the request
+            r = ops.divide_or_zero(gap, self._D)
+            # where r is 0 (unlimited, or D == 0) the state is unchanged: x + B*0 == x
+            self.x = [xi + Bi * r for xi, Bi in zip(self.x, self._B, strict=True)]
+        self.delta_C_rad = out

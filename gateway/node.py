@@ -272,7 +272,7 @@ class GatewayNode(CanNode):
             bits |= _OVERRUN
         self._e2e_errors_at_status = e2e_errors
         self._overruns_at_status = self.overruns
-        estimate = float(self.law.y_la_desired_est_m[0])
+        estimate = float(self.law.y_la_desired_est_m)
         status = GatewayStatus(
             self.mode if mode is None else mode,
             Faults(bits),

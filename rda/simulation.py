@@ -158,7 +158,7 @@ def simulate(
             dc=delta_c,
             ycg=sim.car.y_cg_m,
             yla=sim.car.y_la_m,
-            est=float(law.y_la_desired_est_m[0]),
+            est=float(law.y_la_desired_est_m),
             true=sim.shadow.y_la_m,
             ycg_true=sim.shadow.y_cg_m,
             applied=m.delta_applied_rad,

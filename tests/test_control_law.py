@@ -1,4 +1,4 @@
-"""The control law: the same object for one vehicle and for N, exact zeros, no allocation."""
+"""The control law: the same object for one vehicle and for N, exact zeros."""
 
 from __future__ import annotations
 
@@ -44,14 +44,14 @@ def test_proposed_is_exactly_zero_inside_the_safe_region() -> None:
     for k, tk in enumerate(t):
         y = 3.7 * np.sin(0.5 * tk)  # anywhere inside +-y_L, whatever the driver does
         assert law.step(y, 0.01 * np.cos(tk), 0.0, 25.0) == 0.0, k
-    assert np.all(law.x == 0.0)
+    assert np.all(law.state == 0.0)
 
 
 def test_proposed_acts_outside_and_releases() -> None:
     law = ControlLaw(BANK, LawConfig(method=Method.PROPOSED, y_L_m=3.75))
     dc = law.step(4.5, 0.0, 0.0, 25.0)
     assert dc < 0.0  # steer back toward the centre (y_la positive = left of the centreline)
-    assert law.y_d_m[0] == 3.75 and law.error_m[0] == pytest.approx(-0.75)
+    assert law.y_d_m == 3.75 and law.error_m == pytest.approx(-0.75)
 
 
 def test_indirect_and_none() -> None:
@@ -72,15 +72,17 @@ def test_direct_acts_on_model_error_in_the_safe_region() -> None:
 def test_band_switch_only_at_rest() -> None:
     law = ControlLaw(BANK, LawConfig())
     law.step(5.0, 0.0, 0.0, 17.0)
-    band = int(law.band[0])
+    band = int(law.band)
     law.step(5.0, 0.0, 0.0, 33.0)  # controller state is nonzero: keep the band
-    assert int(law.band[0]) == band
+    assert int(law.band) == band
     law.reset()
     law.step(0.0, 0.0, 0.0, 33.0)
-    assert int(law.band[0]) == BANK.band_index(33.0)
+    assert int(law.band) == BANK.band_index(33.0)
 
 
-def test_step_allocates_no_per_vehicle_arrays() -> None:
+def test_a_batch_step_works_in_a_few_vehicle_arrays_not_copies_of_its_history() -> None:
+    """The batch law's step makes its temporaries per operation, a handful of arrays of n at a
+    time; it never copies the ring of past estimates (51 arrays of n)."""
     n = 200_000
     law = ControlLaw(BANK, LawConfig(method=Method.PROPOSED), n=n)
     y = np.linspace(-6, 6, n)
@@ -95,9 +97,9 @@ def test_step_allocates_no_per_vehicle_arrays() -> None:
         law.step(y, dd, ap, u)
     _, peak = tracemalloc.get_traced_memory()
     tracemalloc.stop()
-    # One float array of n vehicles is 1.6 MB. numpy's ufunc iterator keeps a fixed 64 kB
-    # buffer for broadcasting, which does not grow with n; nothing per-vehicle may appear.
-    assert peak < 8 * n / 4, peak
+    one_array = 8 * n
+    assert law._hist.nbytes == 51 * one_array
+    assert peak < 16 * one_array, peak / one_array
 
 
 @pytest.mark.parametrize("speed", [15.0, 22.0, 35.0])
@@ -114,7 +116,7 @@ def test_estimator_model_is_the_zoh_of_eq20(speed: float) -> None:
     r = reduced_model(NOMINAL.replace(u=speed), keep_mass_term=False)
     d = ct.sample_system(ct.ss(r.A, r.B, r.C, 0.0), BANK.dt_s, method="zoh")
     np.testing.assert_allclose(np.asarray(d.A), [[1.0, speed * BANK.dt_s], [0.0, 1.0]])
-    np.testing.assert_allclose([law._g2[0], law._g1[0]], np.asarray(d.B).ravel(), rtol=1e-12)
+    np.testing.assert_allclose(law.ghat_input_gains, np.asarray(d.B).ravel(), rtol=1e-12)
 
 
 # --- anti-windup (limit_to) ---------------------------------------------------------------
@@ -134,11 +136,11 @@ def test_limit_to_moves_the_state_as_if_the_error_had_been_the_realisable_one() 
     assert isinstance(u1, float)
     u = 0.5 * u1  # what the limiter let out
     limited.limit_to(u)
-    d = float(limited._D[0])
+    d = float(limited.feedthrough)
     e_r = (y_L - y1) + (u - u1) / d
     assert reference.step(y_L - e_r, 0.0, 0.0, 25.0) == pytest.approx(u, rel=1e-12)
-    np.testing.assert_allclose(limited.x, reference.x, rtol=1e-12, atol=1e-15)
-    assert float(limited.delta_C_rad[0]) == u
+    np.testing.assert_allclose(limited.state, reference.state, rtol=1e-12, atol=1e-15)
+    assert float(limited.delta_C_rad) == u
 
 
 def test_limit_to_leaves_an_unlimited_vehicle_bit_for_bit() -> None:
@@ -146,12 +148,12 @@ def test_limit_to_leaves_an_unlimited_vehicle_bit_for_bit() -> None:
     y = np.array([3.9, 4.5, 0.0])
     out = law.step(y, np.zeros(3), np.zeros(3), np.full(3, 25.0))
     assert not isinstance(out, float)
-    before = law.x.copy()
+    before = law.state
     sent = out.copy()
     sent[1] *= 0.5  # only vehicle 1 was limited
     law.limit_to(sent)
-    np.testing.assert_array_equal(law.x[[0, 2]], before[[0, 2]])
-    assert not np.array_equal(law.x[1], before[1])
+    np.testing.assert_array_equal(law.state[[0, 2]], before[[0, 2]])
+    assert not np.array_equal(law.state[1], before[1])
 
 
 def test_anti_windup_is_what_keeps_a_law_that_leans_on_the_limits_from_winding_up() -> None:

@@ -43,7 +43,7 @@ def test_no_phantom_estimate_when_the_plant_is_the_model(delay: int) -> None:
         else:
             age += DT
         dc = law.step(held, 0.0, applied, U, age)
-        ests.append(float(law.y_la_desired_est_m[0]))
+        ests.append(float(law.y_la_desired_est_m))
         applied = float(dc)
         x = Ad @ x + Bd * applied
         ys.append(float(x[0]))
@@ -63,8 +63,8 @@ def test_unaligned_dde_would_see_a_phantom() -> None:
     for k in range(400):
         held = ys[max(0, k - 8)]
         law.step(held, 0.0, applied, U, 0.0)
-        ests.append(float(law.y_la_desired_est_m[0]))
-        applied = float(law.delta_C_rad[0])
+        ests.append(float(law.y_la_desired_est_m))
+        applied = float(law.delta_C_rad)
         x = Ad @ x + Bd * applied
         ys.append(float(x[0]))
     assert np.max(np.abs(np.array(ests) - 4.5)) > 0.05

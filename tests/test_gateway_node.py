@@ -240,7 +240,7 @@ def test_cycle_feeds_the_law_exactly_the_latched_values_and_limits_its_request()
     frames[3] = ActuatorStatus(0.05 * RAD_PER_DEG, ActuatorState.ACTIVE)
     t0_s = arm(node, send, frames)
     assert node.last_correction_rad == 0.0  # the entering cycle sends no request of its own
-    assert not node.law.x.any() and not node.law.xg.any()  # and resets the law
+    assert not node.law.state.any() and not node.law.estimator_state.any()  # and resets the law
     previous = 0.0
     limited = 0
     for k in range(30):
@@ -303,7 +303,7 @@ def test_lost_camera_fades_out_at_the_rate_limit_and_re_entry_resets_the_law() -
     send = Sender()
     active = inputs_at(y_la_m=3.9)
     t_s = correcting(node, send, active, 40)
-    assert node.mode is GatewayMode.ACTIVE and node.law.x.any()
+    assert node.mode is GatewayMode.ACTIVE and node.law.state.any()
     before = node.last_correction_rad
     assert abs(before) > 0.0
     # The camera stops; everything else keeps coming.
@@ -330,7 +330,7 @@ def test_lost_camera_fades_out_at_the_rate_limit_and_re_entry_resets_the_law() -
     assert status.reason is ModeReason.CAMERA_MISSING
     # The camera returns: STANDBY, then ACTIVE after arm_cycles, with the law reset on entry.
     arm(node, send, active, t_s)
-    assert not node.law.x.any() and not node.law.xg.any()
+    assert not node.law.state.any() and not node.law.estimator_state.any()
     assert node.last_correction_rad == 0.0
 
 
