@@ -33,6 +33,8 @@ Figures (all from this process unless said):
 ``node_start_s``
     From spawning ``rda gateway --clock sync`` on a hub until its first GatewayStatus hello
     arrives: the whole start-up (interpreter, imports, DBC, controller bank, bus).
+``also``: ``nodes_us_per_period``, ``thread_round_trip_us``, ``sync_inprocess_ceiling``
+    The floor under a lock-step period (:func:`measure_lockstep_floor`).
 ``also``: ``node_start_forked_s``, ``zygote_preload_s``
     The same, for a gateway forked from a :class:`rda.zygote.Zygote` (as ``rda run`` and the
     HIL tests start nodes): from the spawn request to the hello. And how long the zygote took
@@ -70,6 +72,7 @@ __all__ = [
     "measure_cycle",
     "measure_lateness",
     "measure_law",
+    "measure_lockstep_floor",
     "measure_node_start",
     "measure_node_start_forked",
     "measure_sync_speedup",
@@ -121,6 +124,7 @@ class BenchConfig:
     start_runs: int = 3  #: node start-ups timed (median)
     campaign_vehicles: int = 10_000  #: vehicles of the timed campaign
     python_control_runs: int = 3  #: python-control runs timed (median)
+    floor_periods: int = 1500  #: lock-step periods of the floor (fig10's 15 s)
 
 
 def percentile(values: Sequence[float], q: float) -> float:
@@ -338,6 +342,74 @@ def measure_sync_speedup(
     return simulated_s / statistics.median(walls)
 
 
+def measure_lockstep_floor(periods: int, round_trips: int = 2000) -> dict[str, float]:
+    """What a lock-step period costs at least, in this process: the two nodes' own work, and
+    one hand-off between two threads.
+
+    ``nodes_us_per_period``: the car and the gateway of fig10 in lock step with no bus at all,
+    in one thread (the car's frames of period ``k`` and its SimSync go straight into
+    :meth:`GatewayNode.on_sync_stream`, whose answer goes straight into the car's
+    ``on_frame``): every encode, decode, E2E and SecOC check, the law and the plant.
+    ``thread_round_trip_us``: one ``queue.Queue`` ping-pong between two threads, which an
+    in-process lock step on python-can's ``virtual`` bus pays at least once a period (the car
+    waits for the gateway's answer). ``sync_inprocess_ceiling``: the period over the two,
+    the speed-up such a lock step could reach here if nothing else cost anything.
+    """
+    import queue
+
+    from dbc.codec import Codec, GatewayMode
+    from gateway.node import build_gateway
+    from timing.clock import FakeClock
+    from vehicle_sim.node import build_vehicle
+
+    codec = Codec.default()
+    bus = NullBus()
+    try:
+        gateway = build_gateway(bus, codec, clock=FakeClock(), clock_mode="sync")
+        car = build_vehicle(bus, codec, clock=FakeClock(), clock_mode="sync")
+        sim = car.sim
+        pending: list[can.Message] = []
+        answers = 0
+        perf = time.perf_counter_ns
+        t0 = perf()
+        for _ in range(periods):
+            k = sim.k
+            command = None
+            for msg in car.frames_for(sim.measure(), k):
+                for answer in gateway.on_sync_stream(msg, pending) or ():
+                    answered, value = car.on_frame(answer, expect_cycle=k)
+                    if answered:
+                        command = value
+                        answers += 1
+            sim.advance(command)
+        nodes_us = (perf() - t0) / periods / 1000.0
+    finally:
+        bus.shutdown()
+    assert answers == periods, f"the gateway answered {answers} of {periods} periods"
+    assert gateway.mode_cycles[GatewayMode.ACTIVE] > 0, "the floor must exercise the law"
+    ping: queue.Queue[int] = queue.Queue()
+    pong: queue.Queue[int] = queue.Queue()
+
+    def echo() -> None:
+        for _ in range(round_trips):
+            pong.put(ping.get())
+
+    thread = threading.Thread(target=echo, name="bench-echo")
+    thread.start()
+    t0 = perf()
+    for i in range(round_trips):
+        ping.put(i)
+        pong.get()
+    round_trip_us = (perf() - t0) / round_trips / 1000.0
+    thread.join()
+    period_us = GATEWAY_PERIOD_S * 1e6
+    return {
+        "nodes_us_per_period": nodes_us,
+        "thread_round_trip_us": round_trip_us,
+        "sync_inprocess_ceiling": period_us / (nodes_us + round_trip_us),
+    }
+
+
 def measure_node_start(runs: int) -> float:
     """Median seconds from spawning ``rda gateway --clock sync`` on a hub to its hello."""
     return _node_start(runs, None)
@@ -436,6 +508,8 @@ def run_bench(
     out["cycle_over_codec_floor"] = out["cycle_us_p50"] / out["codec_floor_us_p50"]
     say("control law alone, scalar and 10 000 vehicles batched")
     also: dict[str, Any] = dict(measure_law(config.cycles))
+    say("lock-step floor: both nodes' work with no bus, and one thread hand-off")
+    also.update(measure_lockstep_floor(config.floor_periods))
     late = measure_lateness(config.cycles_seconds, config.bare_seconds, say)
     out["lateness_us_p99"] = late["lateness_us_p99"]
     out["bare_loop_lateness_us_p99"] = late["bare_loop_lateness_us_p99"]

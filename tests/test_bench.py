@@ -38,6 +38,14 @@ def test_the_forked_start_up_is_measured(figures: dict) -> None:
     assert isinstance(also["zygote_preload_s"], float) and also["zygote_preload_s"] >= 0
 
 
+def test_the_lock_step_floor_is_its_two_parts(figures: dict) -> None:
+    also = figures["also"]
+    assert also["nodes_us_per_period"] > 0 and also["thread_round_trip_us"] > 0
+    assert also["sync_inprocess_ceiling"] == pytest.approx(
+        10_000.0 / (also["nodes_us_per_period"] + also["thread_round_trip_us"])
+    )
+
+
 def test_the_ratios_are_the_ratios_of_the_figures(figures: dict) -> None:
     assert figures["cycle_over_codec_floor"] == pytest.approx(
         figures["cycle_us_p50"] / figures["codec_floor_us_p50"]

@@ -63,7 +63,7 @@ def config_from(args: argparse.Namespace) -> Any:
     quick = BenchConfig(
         cycles=500, cycles_seconds=1.0, bare_seconds=1.0, sync_runs=1,
         sync_scenario="fig2", sync_duration_s=1.0, start_runs=1, campaign_vehicles=64,
-        python_control_runs=1,
+        python_control_runs=1, floor_periods=100,
     )  # fmt: skip
     base = quick if args.quick else BenchConfig()
     changes: dict[str, Any] = {}
@@ -124,6 +124,11 @@ def format_table(figures: dict[str, Any]) -> str:
     lines.append(
         f"also: control law step {also['law_step_us']:.3g} us scalar, "
         f"{also['law_batch_ns_per_vehicle']:.3g} ns per vehicle batched (10 000)"
+    )
+    lines.append(
+        f"also: a lock-step period's floor here: both nodes' work {also['nodes_us_per_period']:.3g}"
+        f" us with no bus, one thread hand-off {also['thread_round_trip_us']:.3g} us; at most "
+        f"{also['sync_inprocess_ceiling']:.3g}x real time in one process"
     )
     m = figures["measured"]
     lines.append(
