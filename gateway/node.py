@@ -206,6 +206,8 @@ class GatewayNode(CanNode):
         self.sync_counts: dict[E2EStatus, int] = dict.fromkeys(E2EStatus, 0)
         self.mode_cycles: dict[GatewayMode, int] = dict.fromkeys(GatewayMode, 0)
         self.last_sync_cycle: int | None = None
+        self._next_hello_s = 0.0  #: lock step: when the next hello is due (before the first sync)
+        self._sync_now_s = 0.0  #: lock step: the time of the last cycle run
         self._overruns_at_status = 0
         self._e2e_errors_at_status = 0
 
@@ -370,40 +372,60 @@ class GatewayNode(CanNode):
         bus = self.need_bus()
         clock = self.clock
         pending: list[can.Message] = []
-        hello_period_s = self.status_every * self.period_s
-        next_hello_s = clock.monotonic()
-        now_s = 0.0
+        self.start_sync()
         try:
             while not stop.is_set():
                 timeout_s = self.recv_timeout_s
                 if self.last_sync_cycle is None:  # until the first sync: a hello when due
-                    timeout_s = min(timeout_s, max(0.0, next_hello_s - clock.monotonic()))
+                    timeout_s = min(timeout_s, max(0.0, self._next_hello_s - clock.monotonic()))
                 msg = bus.recv(timeout=timeout_s)
                 if msg is None:
-                    if self.last_sync_cycle is None and clock.monotonic() >= next_hello_s:
-                        # "here I am", and only when nothing is waiting: a hello never
-                        # follows a SimSync(0) that is already queued
-                        self.send([self.status_frame(0.0)])
-                        next_hello_s += hello_period_s
+                    self.sync_idle()
                     if self.bus_lost is not None:
                         return
                     continue
-                out = self.on_sync_stream(msg, pending)
-                if out is None:
-                    continue
-                assert self.last_sync_cycle is not None
-                k = self.last_sync_cycle
-                now_s = k * self.period_s
-                self.send(out)
-                if self.bus_lost is not None:
-                    return
-                end_s = (k + 1) * self.period_s
-                if self.duration_s is not None and end_s >= self.duration_s - _TIME_EPS_S:
+                if not self.sync_received(msg, pending):
                     break
         except self.recv_lost_errors as exc:
             self.lost(exc)
         finally:
-            self._finish(now_s)
+            self.finish_sync()
+
+    # The lock step in steps: :meth:`run_sync` drives them from its own blocking loop, and an
+    # in-process run (:mod:`rda.inprocess`) from the car's, whenever the car waits.
+    def start_sync(self) -> None:
+        """Before the lock step's first frame: the first hello is due now."""
+        self._next_hello_s = self.clock.monotonic()
+        self._sync_now_s = 0.0
+
+    def sync_idle(self) -> None:
+        """Nothing received: until the first sync, a hello ("here I am") when one is due.
+
+        Only when nothing is waiting: a hello never follows a SimSync(0) already queued.
+        """
+        if self.last_sync_cycle is None and self.clock.monotonic() >= self._next_hello_s:
+            self.send([self.status_frame(0.0)])
+            self._next_hello_s += self.status_every * self.period_s
+
+    def sync_received(self, msg: can.Message, pending: list[can.Message]) -> bool:
+        """One received frame: a usable SimSync runs its cycle and sends its frames
+        (:meth:`on_sync_stream`). False once the run is over: its duration reached, or the
+        bus lost."""
+        out = self.on_sync_stream(msg, pending)
+        if out is None:
+            return True
+        assert self.last_sync_cycle is not None
+        k = self.last_sync_cycle
+        self._sync_now_s = k * self.period_s
+        self.send(out)
+        if self.bus_lost is not None:
+            return False
+        end_s = (k + 1) * self.period_s
+        return not (self.duration_s is not None and end_s >= self.duration_s - _TIME_EPS_S)
+
+    def finish_sync(self) -> None:
+        """The lock step's end: the last words at the last cycle's time (:meth:`_finish`)."""
+        self._finish(self._sync_now_s)
 
     def on_sync_stream(
         self, msg: can.Message, pending: list[can.Message]

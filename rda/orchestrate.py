@@ -4,7 +4,9 @@ Transports:
 
 ``socketcan``  the nodes are two processes on a kernel CAN channel (``vcan0``);
 ``remote``     two processes on a python-can-remote hub this module starts on 127.0.0.1;
-``virtual``    both nodes in this process, as threads on python-can's in-process bus.
+``virtual``    both nodes in this process, on python-can's in-process bus: in lock step in
+               one thread (:mod:`rda.inprocess`), in real time or with a restart or an
+               attacker as threads.
 
 The two node processes, a restarted gateway and the remote hub are forked from a
 :class:`rda.zygote.Zygote` started before anything else, so they do not pay for a fresh
@@ -96,14 +98,23 @@ def bus_logger(
 ) -> Iterator[can.Notifier]:
     """Write every frame on ``bus`` to ``log_path`` (python-can picks the format by suffix),
     naming ``channel`` in formats that record one (candump's ``vcan0``, ``hub0``, ...)."""
+    with log_writer(log_path, channel) as writer:
+        notifier = can.Notifier(bus, [writer, listener], timeout=0.05)
+        try:
+            yield notifier
+        finally:
+            notifier.stop()
+
+
+@contextlib.contextmanager
+def log_writer(log_path: Path, channel: str) -> Iterator[can.Listener]:
+    """python-can's writer for ``log_path`` (the format by its suffix), stopped at the end."""
     log_path.parent.mkdir(parents=True, exist_ok=True)
     kwargs = {"channel": channel} if log_path.suffix == ".log" else {}
     writer = can.Logger(str(log_path), **kwargs)
-    notifier = can.Notifier(bus, [writer, listener], timeout=0.05)
     try:
-        yield notifier
+        yield writer
     finally:
-        notifier.stop()
         writer.stop()
 
 
@@ -239,6 +250,8 @@ def _run_in_process(
 
     try:
         log_bus = raw_bus(None)
+        if lifecycle is None and attacker is None and config.plan.clock == "sync":
+            return _run_in_one_thread(config, codec, sync_id, report, raw_bus, log_bus)
         gateway, vehicle = build_nodes(config.plan, bus_for, codec)
         restart_bus = lifecycle.restart_bus(raw_bus(gateway_ids)) if lifecycle else None
         if restart_bus is not None:
@@ -277,6 +290,44 @@ def _run_in_process(
     finally:
         for bus in buses:
             shutdown_bus(bus)
+
+
+def _run_in_one_thread(
+    config: RunConfig,
+    codec: Any,
+    sync_id: int,
+    report: Callable[[int], None],
+    raw_bus: Callable[[Sequence[int] | None], can.BusABC],
+    log_bus: can.BusABC,
+) -> tuple[dict[str, Any], dict[str, Any], int]:
+    """The plain lock step in process: the gateway and the logger run whenever the car
+    waits (:mod:`rda.inprocess`), no thread hand-offs."""
+    from gateway.node import gateway_receive_ids
+    from rda.inprocess import OneThreadLockStep, PumpedBus
+
+    gateway_ids = gateway_receive_ids(codec)
+    listener = ProgressListener(sync_id, report)
+    with log_writer(config.log_path, "virtual0") as writer:
+        stepper = OneThreadLockStep(gateway_ids, log_bus, [writer, listener])
+
+        pumped: list[can.BusABC] = []
+
+        def bus_for(ids: Sequence[int] | None) -> can.BusABC:
+            if ids is not None and list(ids) == gateway_ids:
+                return raw_bus(None)  # the stepper applies the gateway's receive filter
+            pumped.append(PumpedBus(raw_bus(ids), stepper.pump))
+            return pumped[-1]
+
+        try:
+            gateway, vehicle = build_nodes(config.plan, bus_for, codec)
+            stepper.attach(gateway)
+            vehicle.run(threading.Event())
+            stepper.finish()
+            _await_logged(listener, _sent(gateway.sent, vehicle.sent))
+        finally:
+            for bus in pumped:
+                bus.shutdown()
+    return _merged_gateway_stats([gateway.stats()]), vehicle.stats(), listener.frames
 
 
 # ------------------------------------------------------------------------ two processes
