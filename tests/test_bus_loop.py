@@ -259,3 +259,34 @@ def test_two_runs_of_one_plan_over_the_hub_log_the_same_frames_in_the_same_order
     # each cycle's status right before its answer; the run's last words end the log
     assert all(first[i + 1][0] == correction_id for i in statuses[:-1])
     assert statuses[-1] == len(first) - 1
+
+
+def test_the_one_thread_run_in_process_logs_what_two_processes_over_the_hub_log(
+    tmp_path: Path,
+) -> None:
+    """``rda run --transport virtual`` in lock step runs the gateway and the logger in the
+    car's thread, whenever the car waits (rda.inprocess); ``remote`` runs two processes
+    through the hub. Expected: the same frames in the same order from SimSync(0) on, with a
+    camera dropout's mode changes and spontaneous statuses in it; every frame each node sent
+    in the log; and the gateway's counts as the process's."""
+    from rda.orchestrate import RunConfig, run
+    from rda.wiring import NodePlan
+
+    codec = Codec.default()
+    plan = NodePlan(scenario="fig9", duration_s=6.0, inject=("camera-dropout@4.0-4.3",))
+    results = {
+        transport: run(RunConfig(plan, transport, log_path=tmp_path / f"{transport}.log"))
+        for transport in ("virtual", "remote")
+    }
+    virtual, remote = (
+        lockstep_sequence(tmp_path / f"{t}.log", codec) for t in ("virtual", "remote")
+    )
+    assert len(virtual) > 600 * 5
+    assert virtual == remote
+    one = results["virtual"]
+    assert one.vehicle_stats["sync_timeouts"] == 0
+    sent = sum(one.gateway_stats["sent"].values()) + sum(one.vehicle_stats["sent"].values())
+    assert one.frames_logged == sent
+    g_one, g_two = (results[t].gateway_stats for t in ("virtual", "remote"))
+    for key in ("cycles", "mode_cycles", "spontaneous_statuses", "max_abs_correction_rad"):
+        assert g_one[key] == g_two[key], key
