@@ -350,10 +350,10 @@ def measure_lockstep_floor(periods: int, round_trips: int = 2000) -> dict[str, f
     in one thread (the car's frames of period ``k`` and its SimSync go straight into
     :meth:`GatewayNode.on_sync_stream`, whose answer goes straight into the car's
     ``on_frame``): every encode, decode, E2E and SecOC check, the law and the plant.
-    ``thread_round_trip_us``: one ``queue.Queue`` ping-pong between two threads, which an
-    in-process lock step on python-can's ``virtual`` bus pays at least once a period (the car
-    waits for the gateway's answer). ``sync_inprocess_ceiling``: the period over the two,
-    the speed-up such a lock step could reach here if nothing else cost anything.
+    ``sync_inprocess_ceiling``: the period over that, the speed-up a lock step could reach
+    here if its bus cost nothing. ``thread_round_trip_us``: one ``queue.Queue`` ping-pong
+    between two threads, what a lock step with a thread per node pays several times a period
+    (the in-process lock step runs in one thread for that reason: :mod:`rda.inprocess`).
     """
     import queue
 
@@ -406,7 +406,7 @@ def measure_lockstep_floor(periods: int, round_trips: int = 2000) -> dict[str, f
     return {
         "nodes_us_per_period": nodes_us,
         "thread_round_trip_us": round_trip_us,
-        "sync_inprocess_ceiling": period_us / (nodes_us + round_trip_us),
+        "sync_inprocess_ceiling": period_us / nodes_us,
     }
 
 

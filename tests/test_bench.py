@@ -38,12 +38,10 @@ def test_the_forked_start_up_is_measured(figures: dict) -> None:
     assert isinstance(also["zygote_preload_s"], float) and also["zygote_preload_s"] >= 0
 
 
-def test_the_lock_step_floor_is_its_two_parts(figures: dict) -> None:
+def test_the_lock_step_ceiling_is_the_period_over_the_nodes_work(figures: dict) -> None:
     also = figures["also"]
     assert also["nodes_us_per_period"] > 0 and also["thread_round_trip_us"] > 0
-    assert also["sync_inprocess_ceiling"] == pytest.approx(
-        10_000.0 / (also["nodes_us_per_period"] + also["thread_round_trip_us"])
-    )
+    assert also["sync_inprocess_ceiling"] == pytest.approx(10_000.0 / also["nodes_us_per_period"])
 
 
 def test_the_ratios_are_the_ratios_of_the_figures(figures: dict) -> None:

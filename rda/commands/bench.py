@@ -126,9 +126,9 @@ def format_table(figures: dict[str, Any]) -> str:
         f"{also['law_batch_ns_per_vehicle']:.3g} ns per vehicle batched (10 000)"
     )
     lines.append(
-        f"also: a lock-step period's floor here: both nodes' work {also['nodes_us_per_period']:.3g}"
-        f" us with no bus, one thread hand-off {also['thread_round_trip_us']:.3g} us; at most "
-        f"{also['sync_inprocess_ceiling']:.3g}x real time in one process"
+        f"also: both nodes' work {also['nodes_us_per_period']:.3g} us a lock-step period with no "
+        f"bus (at most {also['sync_inprocess_ceiling']:.3g}x real time); one hand-off between "
+        f"two threads {also['thread_round_trip_us']:.3g} us"
     )
     m = figures["measured"]
     lines.append(
