@@ -173,17 +173,17 @@ class ControlLaw:
         it is at rest whatever the ring's write position."""
         ops, n, order = self._ops, self.n, self.order
         if which is None:
-            zero = ops.full(0.0, n)
             self.x = [ops.full(0.0, n) for _ in range(order)]
             self.xg = [ops.full(0.0, n), ops.full(0.0, n)]  # G_hat states [y, psi-like]
             # History of G_hat*delta (xg[0]), a ring over the last H samples (the same write
             # position for every vehicle), to align it with the camera's sample.
             self._hist = ops.ring(self._H, n)
             self._pos = 0
-            self.delta_C_rad = zero
-            self.y_la_desired_est_m = zero
-            self.y_d_m = zero
-            self.error_m = zero
+            # one array each: a caller may write into an output (rda.batch keeps an estimate)
+            self.delta_C_rad = ops.full(0.0, n)
+            self.y_la_desired_est_m = ops.full(0.0, n)
+            self.y_d_m = ops.full(0.0, n)
+            self.error_m = ops.full(0.0, n)
             self._last_speed = ops.full(math.nan, n)
             self._band_initialised = False
             self._direct_pending = ops.full(True, n) if self.scalar else np.ones(n, dtype=bool)

@@ -113,8 +113,9 @@ class _Many:
     """``N`` vehicles: numpy arrays of shape ``(N,)``; a ring is ``(depth, N)``."""
 
     def value(self, v: Any, n: int) -> Any:
-        a = np.asarray(v, dtype=np.float64)
-        return a if a.shape == (n,) else np.broadcast_to(a, (n,)).copy()
+        # always a copy: the law keeps some inputs as its outputs (y_la as the estimate of
+        # ``indirect``), and a caller may write into those after the step
+        return np.array(np.broadcast_to(np.asarray(v, dtype=np.float64), (n,)))
 
     def full(self, fill: float, n: int) -> Any:
         return np.full(n, fill)

@@ -180,3 +180,26 @@ def test_anti_windup_is_what_keeps_a_law_that_leans_on_the_limits_from_winding_u
         for aw in (True, False)
     }
     assert not any(v > 5.35 for v in lead.values())  # the default stays on the road either way
+
+
+@pytest.mark.parametrize("method", list(Method))
+def test_a_batch_never_hands_back_the_callers_arrays(method: Method) -> None:
+    """rda.batch writes into the law's estimate after a step (where no law ran, it keeps the
+    one before). Expected: that never changes the caller's inputs, nor another output."""
+    n = 4
+    law = ControlLaw(BANK, LawConfig(method=method), n=n)
+    y = np.array([0.5, 4.0, -4.5, 6.0])
+    inputs = (y, np.zeros(n), np.zeros(n), np.full(n, 25.0))
+    kept = [a.copy() for a in inputs]
+    for _ in range(3):
+        out = law.step(*inputs)
+        assert not isinstance(out, float)
+        before = out.copy()
+        law.y_la_desired_est_m[...] = 99.0
+        law.y_d_m[...] = 99.0
+        for a, b in zip(inputs, kept, strict=True):
+            np.testing.assert_array_equal(a, b)
+        np.testing.assert_array_equal(law.delta_C_rad, before)
+    law.reset()
+    law.y_la_desired_est_m[...] = 99.0
+    assert not np.any(law.delta_C_rad) and not np.any(law.error_m)
