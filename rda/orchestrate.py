@@ -321,8 +321,10 @@ def _run_in_one_thread(
         try:
             gateway, vehicle = build_nodes(config.plan, bus_for, codec)
             stepper.attach(gateway)
-            vehicle.run(threading.Event())
-            stepper.finish()
+            try:
+                vehicle.run(threading.Event())
+            finally:  # also on Ctrl-C: the gateway's last words, and the log complete
+                stepper.finish()
             _await_logged(listener, _sent(gateway.sent, vehicle.sent))
         finally:
             for bus in pumped:
