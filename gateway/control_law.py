@@ -186,7 +186,7 @@ class ControlLaw:
             self.error_m = ops.full(0.0, n)
             self._last_speed = ops.full(math.nan, n)
             self._band_initialised = False
-            self._direct_pending = ops.full(True, n) if self.scalar else np.ones(n, dtype=bool)
+            self._direct_pending = ops.full(True, n)  # a bool array for many
             return
         # a subset: only a batch has one
         if not which.any():
@@ -307,7 +307,7 @@ class ControlLaw:
             if ops.any(pending):  # open loop from the first camera sample
                 self.xg[0] = ops.select(pending, y, self.xg[0])
                 self._hist = ops.ring_fill(self._hist, pending, y)
-                self._direct_pending = ops.full(False, n) if self.scalar else np.zeros(n, bool)
+                self._direct_pending = ops.full(False, n)
             # y_la_d_hat = G_hat delta_d (Fig. 4), at the camera's exposure instant
             est = self._record_and_align(age)
             self._ghat_advance(u, ops.value(delta_driver_rad, n))  # D = 0: acts from now on

@@ -28,7 +28,7 @@ class LawOps(Protocol):
         """An input as the law's value type (a float, or an array of ``n``)."""
 
     def full(self, fill: float, n: int) -> Any:
-        """``fill`` for every vehicle."""
+        """``fill`` for every vehicle (a bool gives a mask)."""
 
     def sat(self, v: Any, limit: float) -> Any:
         """``v`` saturated to ``[-limit, limit]``: ``eta v + lambda`` of eqs. (14), (16)."""
