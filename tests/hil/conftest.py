@@ -16,6 +16,7 @@ import re
 import shutil
 import signal
 import subprocess
+import tempfile
 import time
 from collections.abc import Iterator, Mapping, Sequence
 from pathlib import Path
@@ -167,10 +168,15 @@ def hil_out(tmp_path_factory: pytest.TempPathFactory) -> Path:
 
 
 class Candump:
-    """A real ``candump -L`` on one channel, logging to :attr:`path`.
+    """A real ``candump -L`` on one channel; :meth:`stop` leaves its log at :attr:`path`.
 
     ``args`` are more candump options, e.g. ``("-r", str(64 << 20))`` for a larger socket
     receive buffer when a burst must not overflow it.
+
+    While it runs, candump writes to :attr:`live_path`, a file in a local scratch folder, and
+    :meth:`stop` copies it to :attr:`path`. candump flushes every frame, one ``write`` each;
+    in the guest the out folder is a 9p share mounted ``sync``, where one flushed line took
+    ~460 us of the host's QEMU against ~15 us in the guest's own ``/tmp``, ~8 a period.
     """
 
     def __init__(self, channel: str, path: Path, args: Sequence[str] = ()) -> None:
@@ -180,9 +186,11 @@ class Candump:
         self.channel = channel
         self.path = path
         path.parent.mkdir(parents=True, exist_ok=True)
+        self._scratch = Path(tempfile.mkdtemp(prefix="rda-candump-"))
+        self.live_path = self._scratch / path.name
         before = _receivers(channel)
         argv = [exe, "-L", *args, channel]
-        with path.open("wb") as log:
+        with self.live_path.open("wb") as log:
             self._proc = subprocess.Popen(argv, stdout=log, stderr=subprocess.PIPE)
         self._wait_bound(before)
 
@@ -204,7 +212,8 @@ class Candump:
         pytest.fail(f"candump did not bind to {self.channel} within 30 s")
 
     def stop(self) -> Path:
-        """SIGINT candump, as a user's Ctrl-C would, and wait for it to flush its log."""
+        """SIGINT candump, as a user's Ctrl-C would, wait for it to flush its log, and copy
+        the log to :attr:`path` (once: a second call only returns the path)."""
         if self._proc.poll() is None:
             self._proc.send_signal(signal.SIGINT)
             try:
@@ -214,6 +223,9 @@ class Candump:
                 self._proc.wait()
         if self._proc.stderr is not None:
             self._proc.stderr.close()
+        if self.live_path.exists():
+            shutil.copyfile(self.live_path, self.path)
+            shutil.rmtree(self._scratch, ignore_errors=True)
         return self.path
 
 

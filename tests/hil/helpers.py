@@ -38,7 +38,7 @@ from typing import Any, Literal
 
 import can
 
-from busnode.bus import open_bus, shutdown_bus
+from busnode.bus import open_bus, receive_filters, shutdown_bus
 from rda.child import ChildProcess, start
 from rda.wiring import NodePlan, node_argv
 from rda.zygote import Zygote
@@ -305,6 +305,11 @@ class BusMonitor:
             before = self.counts.get(MARKER_ID, 0)
         cansend(channel, can.Message(arbitration_id=MARKER_ID, is_extended_id=False, data=tag))
         self.wait_until(lambda m: m.count(MARKER_ID) > before, f"the barrier marker {tag!r}")
+
+    def watch(self, ids: Sequence[int]) -> None:
+        """Read only ``ids`` (and the marker) from now on: the kernel drops the rest before
+        this process wakes. The latest frames and counts of other IDs stay as they were."""
+        self.bus.set_filters(receive_filters([*ids, MARKER_ID]))
 
     def last(self, can_id: int) -> can.Message | None:
         with self._lock:

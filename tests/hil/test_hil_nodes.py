@@ -27,7 +27,9 @@ from __future__ import annotations
 
 import itertools
 import json
+import shutil
 import subprocess
+import tempfile
 import time
 from collections import Counter
 from collections.abc import Callable, Sequence
@@ -100,13 +102,15 @@ VEHICLE_SENDS = (SteeringAngle, CameraLane, VehicleSpeed, ActuatorStatus, SimTru
 GATEWAY_SENDS = (GatewayCorrection, GatewayStatus)
 GATEWAY_READS = (SteeringAngle, CameraLane, VehicleSpeed, ActuatorStatus, SimSync)
 
-#: lock step: how long the vehicle waits for each answer. Never reached in a healthy run; a
-#: the gateway's SecOC freshness counter, in the run's folder (kept across a restart)
+#: the gateway's SecOC freshness counter, in the run's state folder (kept across a restart)
 FRESHNESS = "gateway.freshness"
+#: the actuator's last accepted SecOC freshness (``rda vehicle --secoc-state-file``)
+ACTUATOR_STATE = "actuator.freshness"
+#: lock step: how long the vehicle waits for each answer. Never reached in a healthy run; a
 #: hang bound only (the restart run, which needs timeouts, sets its own).
 SYNC_TIMEOUT_S = 60.0
 #: candump's socket receive buffer: big enough to queue a whole cangen burst, which candump
-#: writes to the shared folder at only ~2,000 frames/s in the guest
+#: logs at only a few thousand frames/s in the guest
 CANDUMP_RCVBUF = 64 << 20
 #: the flood: an 11-bit ID next to the gateway's SteeringAngle input (0x110), not in the DBC;
 #: an exact-match kernel filter drops it, a sloppy mask (0x7F0) would not
@@ -130,6 +134,8 @@ class Running:
     nodes: Nodes
     gateway: Node
     vehicle: Node
+    #: the nodes' SecOC state files (:data:`FRESHNESS`, :data:`ACTUATOR_STATE`)
+    state: Path
     #: every frame the test put on the bus, except markers and the cangen flood
     injected: list[can.Message] = field(default_factory=list)
     notes: dict[str, Any] = field(default_factory=dict)
@@ -204,21 +210,32 @@ def run_nodes(
     vehicle_args: Sequence[str] = (),
     during: Callable[[Running], None] | None = None,
     freshness_seed: int | None = None,
+    actuator_seed: int | None = None,
 ) -> NodeRun:
     """Gateway and vehicle as two processes in lock step on ``channel``, candump recording.
 
-    ``during`` runs once cycle 0 has been seen, while the run goes on. At the end the vehicle
-    exits by itself, the (last) gateway gets SIGTERM, and candump stops once it has logged
-    everything (a marker frame sent after the nodes are gone has reached its log).
+    ``during`` runs once cycle 0 has been seen, while the run goes on; then the bus monitor
+    stops reading the nodes' frames. At the end the vehicle exits by itself, the (last)
+    gateway gets SIGTERM, and candump stops once it has logged everything (a marker frame
+    sent after the nodes are gone has reached its log).
+
+    The gateway keeps its SecOC freshness in a file (``--freshness-file``), from
+    ``freshness_seed`` if given, as if it had run before; with ``actuator_seed`` the vehicle
+    keeps the last value it accepted too (``--secoc-state-file``), as having accepted up to
+    it. Both files live in a local scratch folder while the nodes run (they write one before
+    every secured frame: in the guest's 9p out folder each write cost ~0.5 ms of the lock
+    step) and are copied into the run's folder at the end.
     """
     started = time.monotonic()
     folder = hil_out / "runs" / name
     folder.mkdir(parents=True, exist_ok=True)
-    # a fresh car meets a fresh gateway: a freshness file left by an earlier tier run in the
-    # same out/ would make this gateway resume far ahead of what the new car accepts
-    (folder / FRESHNESS).unlink(missing_ok=True)
+    # a fresh car meets a fresh gateway: a new state folder, never one of an earlier run
+    state = Path(tempfile.mkdtemp(prefix=f"rda-hil-{name}-"))
     if freshness_seed is not None:  # as if the gateway had run before: resume from there
-        (folder / FRESHNESS).write_text(f"{freshness_seed}\n")
+        (state / FRESHNESS).write_text(f"{freshness_seed}\n")
+    if actuator_seed is not None:
+        (state / ACTUATOR_STATE).write_text(f"{actuator_seed}\n")
+        vehicle_args = [*vehicle_args, "--secoc-state-file", str(state / ACTUATOR_STATE)]
     dump = Candump(channel, hil_out / "candump" / f"{name}.log", ("-r", str(CANDUMP_RCVBUF)))
     try:
         with (
@@ -233,7 +250,7 @@ def run_nodes(
                 sync_timeout_s=SYNC_TIMEOUT_S,
             )  # fmt: skip
             gateway = nodes.start_planned(
-                "gateway", "gateway", plan, "--freshness-file", str(folder / FRESHNESS)
+                "gateway", "gateway", plan, "--freshness-file", str(state / FRESHNESS)
             )
             vehicle = nodes.start_planned("vehicle", "vehicle", plan, *vehicle_args)
             monitor.wait_until(
@@ -241,12 +258,14 @@ def run_nodes(
                 "cycle 0",
             )
             assert vehicle.alive() and gateway.alive(), f"{vehicle.tail()}\n{gateway.tail()}"
-            running = Running(channel, monitor, nodes, gateway, vehicle)
+            running = Running(channel, monitor, nodes, gateway, vehicle, state)
             running.notes["startup_s"] = time.monotonic() - started
             filters_during = kernel_filters(channel)
             all_during = receive_all_sockets(channel)
             if during is not None:
                 during(running)
+            # nothing reads it from here on: spare the guest's CPUs a thread woken per frame
+            monitor.watch([])
             vehicle.wait()
             running.gateway.stop()
             for node in nodes.started:
@@ -258,6 +277,9 @@ def run_nodes(
         log_caught_up(dump, channel)
     finally:
         log = dump.stop()
+        for kept in state.iterdir():
+            shutil.copyfile(kept, folder / kept.name)
+        shutil.rmtree(state, ignore_errors=True)
     frames = list(can.LogReader(str(log)))
     run = NodeRun(
         name, scenario, log, frames, gateway_stats, vehicle_stats,
@@ -284,8 +306,8 @@ def log_caught_up(dump: Candump, channel: str) -> None:
     needle = f" {MARKER_ID:03X}#{tag.hex().upper()}".encode()
     deadline = time.monotonic() + HANG_S
     while time.monotonic() < deadline:
-        with dump.path.open("rb") as log:
-            log.seek(max(0, dump.path.stat().st_size - 4096))
+        with dump.live_path.open("rb") as log:
+            log.seek(max(0, dump.live_path.stat().st_size - 4096))
             if needle in log.read():
                 return
         time.sleep(0.2)
@@ -855,12 +877,10 @@ def replayed_run(vcan_required: str, hil_out: Path, fig10_run: NodeRun) -> NodeR
     lines = [ln for ln in fig10_run.log_path.read_text().splitlines() if " 100#" in ln]
     recording = hil_out / "candump" / "fig10-corrections.log"
     recording.write_text("\n".join(lines) + "\n")
-    state = hil_out / "runs" / "replayed-actuator.fv"
-    state.write_text("99999\n")
     return run_nodes(
         hil_out, vcan_required, "gentle-weave-replayed", "gentle-weave",
-        vehicle_args=["--secoc-state-file", str(state)],
         during=replay_recorded_corrections(recording), freshness_seed=100000,
+        actuator_seed=99999,
     )  # fmt: skip
 
 
@@ -931,7 +951,7 @@ def kill_and_restart_gateway(r: Running) -> None:
     # old one sent, so the actuator accepts it (a gateway starting at 0 would be refused)
     gateway = r.nodes.start_planned(
         "gateway-restarted", "gateway", NodePlan(clock="sync"),
-        "--freshness-file", str(r.nodes.folder / FRESHNESS),
+        "--freshness-file", str(r.state / FRESHNESS),
     )  # fmt: skip
     r.monitor.wait_until(
         lambda m: m.count(ID[GatewayStatus]) > statuses or not gateway.alive(),
