@@ -136,7 +136,10 @@ def pytest_argv(out: Path, extra: Sequence[str], workers: int = 1) -> list[str]:
 
 def collect_args() -> list[str]:
     """What the tier's pytest collects, for :func:`tools.hil.bytecode.warm_bytecode`."""
-    return ["-m", "hil", TEST_DIR, "-p", "no:cacheprovider"]  # the guest's root: read-only
+    # no cache: the guest's root is read-only. No hypothesis plugin: no HIL test uses it, and
+    # its import cost each of the guest's three pytest processes ~3 s (the collection 23 s ->
+    # 16.5 s, measured in the guest)
+    return ["-m", "hil", TEST_DIR, "-p", "no:cacheprovider", "-p", "no:hypothesispytest"]
 
 
 def host_channels(probes: Probes, wanted: int) -> list[str]:
