@@ -77,6 +77,7 @@ def vm_probes(**overrides: Callable[..., Any]) -> hil.Probes:
         "host_has_vcan": no_vcan,
         "try_create_vcan": no_vcan,
         "run_on_host": never,
+        "run_log_checks": Recorder(rc=0),
         "warm_bytecode": lambda root, args: (0.0, None),
         "precompute_references": lambda root, out: (0.0, None),
     }
@@ -143,6 +144,7 @@ def test_host_with_vcan_runs_pytest_here(tmp_path: Path) -> None:
         prepare=never,
         run_on_host=on_host,
         run_in_vm=never,
+        run_log_checks=Recorder(rc=0),
     )
     out = tmp_path / "out"
     rc = hil.execute(parse("--out", str(out), "--pytest-args", "-k smoke -x"), probes, {})
@@ -166,7 +168,8 @@ def test_host_with_two_channels_runs_two_workers(tmp_path: Path) -> None:
         return channel == "vcan1"
 
     probes = hil.Probes(host_has_vcan=lambda ch: ch == "vcan0", try_create_vcan=create,
-                        prepare=never, run_on_host=on_host, run_in_vm=never)  # fmt: skip
+                        prepare=never, run_on_host=on_host, run_in_vm=never,
+                        run_log_checks=Recorder(rc=0))  # fmt: skip
     assert hil.execute(parse("--out", str(tmp_path), "--workers", "3"), probes, {}) == 0
     (argv,) = on_host.args
     assert made == ["vcan1", "vcan2"]  # vcan2 could not be made: two workers
@@ -177,7 +180,8 @@ def test_host_with_two_channels_runs_two_workers(tmp_path: Path) -> None:
 def test_host_where_vcan0_can_be_created_runs_here(tmp_path: Path) -> None:
     on_host = Recorder(rc=3)
     probes = hil.Probes(host_has_vcan=no_vcan, try_create_vcan=lambda ch: True,
-                        prepare=never, run_on_host=on_host, run_in_vm=never)  # fmt: skip
+                        prepare=never, run_on_host=on_host, run_in_vm=never,
+                        run_log_checks=Recorder(rc=0))  # fmt: skip
     assert hil.execute(parse("--out", str(tmp_path)), probes, {}) == 3
 
 
@@ -224,9 +228,7 @@ def test_the_guest_brings_up_every_channel() -> None:
     ({"RDA_HIL_CHANNELS": "vcan0,vcan1"}, "vcan0"),
     ({"RDA_HIL_CHANNELS": "vcan0,vcan1", "PYTEST_XDIST_WORKER": "gw1"}, "vcan1"),
 ])  # fmt: skip
-def test_each_xdist_worker_has_its_own_channel(
-    environ: dict[str, str], expected: str
-) -> None:
+def test_each_xdist_worker_has_its_own_channel(environ: dict[str, str], expected: str) -> None:
     from tests.hil.conftest import worker_channel
 
     assert worker_channel(environ) == expected
@@ -566,3 +568,83 @@ def test_a_long_command_reaches_the_guest_through_a_file(
     exec_arg = argv[argv.index("--exec") + 1]
     assert len(exec_arg) < 200 and exec_arg.startswith("sh ")
     assert not list((tmp_path / "cache" / "run").glob("command-*.sh"))
+
+
+# -- the artefacts' checks, on the host after the runs ---------------------------------------
+
+
+def test_the_logs_are_checked_on_the_host_after_the_vm(tmp_path: Path) -> None:
+    in_vm, checks = Recorder(rc=0), Recorder(rc=0)
+    out = tmp_path / "out"
+    stale = out / "runs" / "fig10"
+    stale.mkdir(parents=True)
+    (stale / "run.json").write_text("{}")  # an earlier tier's record
+
+    def guest(*args: Any, **kwargs: Any) -> int:
+        assert not stale.exists(), "an earlier tier's records must be gone before the runs"
+        return in_vm(*args, **kwargs)
+
+    probes = vm_probes(prepare=lambda _: fake_assets(tmp_path), run_in_vm=guest,
+                       run_log_checks=checks)  # fmt: skip
+    args = parse("--out", str(out), "--pytest-args", "-k fig10")
+    assert hil.execute(args, probes, {"CI": "true"}) == 0
+    _, command, _, _ = in_vm.args
+    assert f"--ignore {hil.LOG_TEST_DIR}" in command  # never in the guest
+    (argv,) = checks.args
+    assert argv[:6] == [sys.executable, "-m", "pytest", "-m", "hil", hil.LOG_TEST_DIR]
+    assert argv[-2:] == ["-k", "fig10"]
+    assert ["--junitxml", str(out / "report-logs.xml")] == argv[argv.index("--junitxml") :][:2]
+    assert checks.kwargs["env"]["RDA_HIL_ARTEFACTS"] == str(out)
+    assert checks.kwargs["env"]["CI"] == "true"
+    assert checks.kwargs["cwd"] == hil.repo_root()
+    assert checks.kwargs["log_path"] == out / "pytest-logs.log"
+
+
+@pytest.mark.parametrize(
+    ("guest_rc", "checks_rc", "expected"),
+    [(0, 1, 1), (1, 0, 1), (2, 1, 2), (0, hil.NO_TESTS_COLLECTED, 0)],
+)
+def test_a_failed_check_of_the_logs_fails_the_tier(
+    tmp_path: Path, guest_rc: int, checks_rc: int, expected: int
+) -> None:
+    """The checks run after a failed guest too (what finished is still checked); a ``-k``
+    that selects none of them is no failure."""
+    checks = Recorder(rc=checks_rc)
+    probes = vm_probes(prepare=lambda _: fake_assets(tmp_path), run_in_vm=Recorder(rc=guest_rc),
+                       run_log_checks=checks)  # fmt: skip
+    assert hil.execute(parse("--out", str(tmp_path)), probes, {"CI": "true"}) == expected
+    assert checks.args, "the logs' checks must run"
+
+
+def test_no_log_checks_when_the_guest_ran_no_test(tmp_path: Path) -> None:
+    probes = vm_probes(prepare=lambda _: fake_assets(tmp_path),
+                       run_in_vm=Recorder(rc=hil.NO_TESTS_COLLECTED),
+                       run_log_checks=never)  # fmt: skip
+    assert hil.execute(parse("--out", str(tmp_path)), probes, {"CI": "true"}) == (
+        hil.NO_TESTS_COLLECTED
+    )
+
+
+def test_the_checks_of_the_logs_skip_outside_the_tier() -> None:
+    """Run by a plain ``pytest -m hil``, with no artefacts named, they skip; none fails."""
+    env = {k: v for k, v in os.environ.items() if k != "RDA_HIL_ARTEFACTS"}
+    done = subprocess.run(
+        [sys.executable, "-m", "pytest", "-q", "-p", "no:cacheprovider", "-m", "hil",
+         hil.LOG_TEST_DIR, "-rs"],
+        cwd=hil.repo_root(), env=env, capture_output=True, text=True, timeout=300,
+    )  # fmt: skip
+    assert done.returncode == 0, done.stdout[-2000:]
+    assert " skipped" in done.stdout and "failed" not in done.stdout
+    assert "`rda hil` runs them after its runs" in done.stdout
+
+
+def test_a_run_without_its_record_fails_its_checks(tmp_path: Path) -> None:
+    """Under ``rda hil`` (``RDA_HIL_ARTEFACTS`` set) a run that left no record fails, naming it."""
+    env = {**os.environ, "RDA_HIL_ARTEFACTS": str(tmp_path)}
+    done = subprocess.run(
+        [sys.executable, "-m", "pytest", "-q", "-p", "no:cacheprovider", "-m", "hil",
+         hil.LOG_TEST_DIR, "-k", "e2e and fig9"],
+        cwd=hil.repo_root(), env=env, capture_output=True, text=True, timeout=300,
+    )  # fmt: skip
+    assert done.returncode == 1, done.stdout[-2000:]
+    assert "no record of the run 'fig9'" in done.stdout

@@ -32,11 +32,12 @@ HERE = Path(__file__).resolve().parent
 
 
 #: each run's cost in the guest [s]: the run and the tests that share it (``hil_run`` marks),
-#: measured 2026-12-15 13:00 UTC with two workers (``tools.hil``; report.xml). The workers'
-#: lanes are balanced on these; a run missing here is a collection error.
+#: measured 2026-12-15 13:00 UTC with two workers (``tools.hil``; report.xml), less the
+#: checks of the logs that now run on the host (``tests/hil/logs``). The workers' lanes are
+#: balanced on these; a run missing here is a collection error.
 RUN_COST_S: Final[Mapping[str, float]] = {
-    "fig10": 73.0, "faults": 65.0, "restart": 41.5, "injected": 40.0, "fig9": 37.0,
-    "rda-run": 29.0, "smoke": 9.5, "bus": 9.5,
+    "faults": 65.0, "fig10": 61.0, "injected": 40.0, "restart": 39.0, "fig9": 31.0,
+    "rda-run": 26.0, "smoke": 9.5, "bus": 9.5,
 }  # fmt: skip
 
 

@@ -9,8 +9,8 @@ ordered by the protocol, not by how fast the emulated guest runs.
 Starting a node process costs 20-70 s of imports in the guest, so this module makes four runs
 and shares each between several tests (module-scoped fixtures):
 
-``fig10``          clean Fig. 10 run: end to end, frame rates, E2E, completeness, filters.
-``fig9``           clean Fig. 9 run ("falling asleep"): end to end, frame rates, E2E.
+``fig10``          clean Fig. 10 run: end to end, filters.
+``fig9``           clean Fig. 9 run ("falling asleep"): end to end.
 ``fig10-injected`` Fig. 10 with garbage on the gateway's inputs, spoofed corrections and a
                    flood of foreign frames, all from can-utils while the run goes on.
 ``fig9-restart``   Fig. 9 with the gateway SIGKILLed while it corrects, then restarted.
@@ -21,12 +21,14 @@ then only waits, so the bus is quiet; a barrier makes sure the test has seen eve
 far (the last E2E counters), and the injected frames land at one place in the frame order.
 The expected outcomes below follow from that order alone, so they hold wherever in the run
 the frames land, however slowly the guest goes.
+
+Each run leaves its candump log and its record (:mod:`tests.hil.node_runs`) in the out folder;
+the checks that need nothing else (frame rates, E2E of every frame, completeness against the
+nodes' stats, the log summaries) run on the host after the VM, in ``tests/hil/logs``.
 """
 
 from __future__ import annotations
 
-import itertools
-import json
 import shutil
 import subprocess
 import tempfile
@@ -40,14 +42,12 @@ from typing import Any
 import can
 import numpy as np
 import pytest
-from cantools.autosar.end_to_end import compute_profile2_crc
 from numpy.typing import NDArray
 
 from dbc.codec import (
     ActuatorState,
     ActuatorStatus,
     CameraLane,
-    Codec,
     Decoded,
     Faults,
     Frame,
@@ -82,6 +82,14 @@ from tests.hil.helpers import (
     receive_all_sockets,
     socketcan_args,
 )
+from tests.hil.node_runs import (
+    CODEC,
+    DT_S,
+    GATEWAY_READS,
+    ID,
+    STEPS,
+    NodeRun,
+)
 from tests.hil.references import Reference
 from tests.hil.references import compute as compute_reference
 from tests.hil.references import load as load_references
@@ -89,18 +97,6 @@ from vehicle_model.highway import HIGHWAY
 from vehicle_sim.actuator import ActuatorConfig
 from vehicle_sim.node import vehicle_receive_ids
 from vehicle_sim.sensors import DEFAULT_CHAIN
-
-CODEC = Codec.default()
-DT_S = CODEC.cycle_time_s(GatewayCorrection)
-STEPS = 1500  #: fig9 and fig10 are 15 s: 1500 cycles of 10 ms
-
-ID = {t: CODEC.frame_id(t) for t in (
-    GatewayCorrection, SteeringAngle, ActuatorStatus, VehicleSpeed, CameraLane, GatewayStatus,
-    SimSync, SimTruth,
-)}  # fmt: skip
-VEHICLE_SENDS = (SteeringAngle, CameraLane, VehicleSpeed, ActuatorStatus, SimTruth, SimSync)
-GATEWAY_SENDS = (GatewayCorrection, GatewayStatus)
-GATEWAY_READS = (SteeringAngle, CameraLane, VehicleSpeed, ActuatorStatus, SimSync)
 
 #: the gateway's SecOC freshness counter, in the run's state folder (kept across a restart)
 FRESHNESS = "gateway.freshness"
@@ -150,43 +146,6 @@ class Running:
     def inject(self, msg: can.Message) -> None:
         cansend(self.channel, msg)
         self.injected.append(msg)
-
-
-@dataclass
-class NodeRun:
-    name: str
-    scenario: str
-    log_path: Path
-    frames: list[can.Message]
-    gateway: dict[str, Any]
-    vehicle: dict[str, Any]
-    filters_before: list[tuple[int, int]]
-    filters_during: list[tuple[int, int]]
-    receive_all_before: int
-    receive_all_during: int
-    injected: list[can.Message]
-    notes: dict[str, Any]
-    wall_s: float
-
-    def node_frames(self) -> list[can.Message]:
-        """The frames the nodes sent: without markers, the flood and the injected frames."""
-        injected = {frame_key(m) for m in self.injected}
-        return [
-            m
-            for m in self.frames
-            if CODEC.frame_type(m.arbitration_id) is not None and frame_key(m) not in injected
-        ]
-
-    def marker_index(self, tag: str) -> int:
-        """Where the barrier ``tag`` is in the log."""
-        for i, m in enumerate(self.frames):
-            if m.arbitration_id == MARKER_ID and bytes(m.data) == tag.encode():
-                return i
-        raise AssertionError(f"no marker {tag!r} in {self.log_path}")
-
-
-def frame_key(msg: can.Message) -> tuple[int, bool, bytes]:
-    return msg.arbitration_id, msg.is_extended_id, bytes(msg.data)
 
 
 def monitor_frame(monitor: BusMonitor, frame_type: type[Frame]) -> Any:
@@ -286,11 +245,7 @@ def run_nodes(
         filters_before, filters_during, all_before, all_during,
         running.injected, running.notes, time.monotonic() - started,
     )  # fmt: skip
-    summary = {
-        "wall_s": run.wall_s, "notes": run.notes, "frames_logged": len(frames),
-        "injected": [f"{m.arbitration_id:03X}#{bytes(m.data).hex()}" for m in run.injected],
-    }  # fmt: skip
-    (folder / "run.json").write_text(json.dumps(summary, indent=1, default=str) + "\n")
+    run.save(hil_out)  # for the checks of its log on the host (tests/hil/logs)
     print(f"run {name}: {run.wall_s:.1f} s wall, {len(frames)} frames logged, notes {run.notes}")
     return run
 
@@ -500,120 +455,6 @@ def test_two_processes_on_vcan0_keep_the_car_on_the_road(
     assert clean_run.gateway["mode_cycles"]["DEGRADED"] == 0
     print(f"{clean_run.name}: first unsafe at cycle {first_unsafe}, max |y_cg| "
           f"{np.max(np.abs(bus_run.y_cg_m)):.3f} m")  # fmt: skip
-
-
-# --- 2. rates, E2E, completeness -------------------------------------------------------------
-
-
-def counts_per_window(frames: Sequence[can.Message], window: int) -> list[Counter[int]]:
-    """Frames per ID in each run of ``window`` cycles: from just after SimSync(w*j) up to and
-    including SimSync(w*(j+1)) (the vehicle's frames of those cycles, the gateway's answers
-    to SimSync(w*j) .. SimSync(w*(j+1)-1))."""
-    syncs = [i for i, m in enumerate(frames) if m.arbitration_id == ID[SimSync]]
-    out = []
-    for start in range(0, len(syncs) - window, window):
-        lo, hi = syncs[start], syncs[start + window]
-        out.append(Counter(m.arbitration_id for m in frames[lo + 1 : hi + 1]))
-    return out
-
-
-def test_frame_rates_per_simulated_cycle_match_the_dbc(clean_run: NodeRun) -> None:
-    """Frames per ID per 100 lock-step cycles (1 s of simulated time), counted between SimSync
-    frames in the candump log.
-
-    Expected: GenMsgCycleTime / 10 ms frames per 100 cycles for every cyclic ID: 100
-    SteeringAngle, ActuatorStatus, SimTruth, SimSync and GatewayCorrection, 50 VehicleSpeed, 25
-    CameraLane (the camera's 25 Hz). GatewayStatus (CyclicAndSpontanWithDelay): one in every
-    10th cycle, and in between only on a change of the mode or its reason, at least 2 cycles
-    (GenMsgDelayTime) after the status before. Tolerance 0: in lock step the rate is fixed per
-    cycle, and the wall-clock rate of a slow guest means nothing.
-    """
-    frames = clean_run.node_frames()
-    windows = counts_per_window(frames, 100)
-    assert len(windows) == STEPS // 100 - 1  # the last window has no closing SimSync(1500)
-    for frame_type in (*VEHICLE_SENDS, *GATEWAY_SENDS):
-        if frame_type is GatewayStatus:
-            continue
-        expected = round(100 * DT_S / CODEC.cycle_time_s(frame_type))
-        got = [w[ID[frame_type]] for w in windows]
-        assert got == [expected] * len(windows), f"{frame_type.__name__} per 100 cycles: {got}"
-    statuses = statuses_by_cycle(frames)
-    last_cycle = 100 * len(windows)
-    in_runs = [(k, s) for k, s in statuses if k < last_cycle]
-    cyclic = [k for k, _ in in_runs if k % 10 == 0]
-    assert cyclic == list(range(0, last_cycle, 10))
-    for (k0, s0), (k1, s1) in itertools.pairwise(in_runs):
-        if k1 % 10:
-            assert k1 - k0 >= 2 and (s1.mode, s1.reason) != (s0.mode, s0.reason), (k0, k1)
-
-
-def statuses_by_cycle(frames: Sequence[can.Message]) -> list[tuple[int, GatewayStatus]]:
-    """Each GatewayStatus with its cycle: that of the SimSync before it (the gateway sends a
-    cycle's status right before the correction that answers the sync, and the car's next
-    SimSync only after that answer). The hellos before the first SimSync are left out."""
-    out: list[tuple[int, GatewayStatus]] = []
-    sync: int | None = None
-    for m in frames:
-        if m.arbitration_id not in (ID[SimSync], ID[GatewayStatus]):
-            continue
-        decoded = CODEC.decode(m)
-        assert decoded is not None and decoded.ok
-        frame = decoded.frame
-        if isinstance(frame, SimSync):
-            sync = frame.cycle
-        elif isinstance(frame, GatewayStatus) and sync is not None:
-            out.append((sync, frame))
-    return out
-
-
-def test_every_frame_in_the_log_passes_e2e(clean_run: NodeRun) -> None:
-    """Every frame in the log passes an AUTOSAR E2E profile 2 check written here apart from the
-    project's E2E code: DLC 8; CRC byte 0 equal to cantools' ``compute_profile2_crc`` with the
-    Data ID the DBC's E2EDataIDList gives for the frame's counter; and each ID's alive counter
-    (low nibble of byte 1) stepping by exactly 1 mod 16 from its first frame to its last, the
-    gateway's hello and shutdown frames included; and every frame decodes to defined values.
-    Expected: no failure of any kind, for all eight IDs, and no frame of an ID outside the
-    DBC except the test's own barrier markers."""
-    foreign = {m.arbitration_id for m in clean_run.frames if CODEC.frame_type(m.arbitration_id)
-               is None}  # fmt: skip
-    assert foreign <= {MARKER_ID}
-    last: dict[int, int] = {}
-    failures: Counter[tuple[str, str]] = Counter()
-    checked: Counter[str] = Counter()
-    for m in clean_run.node_frames():
-        frame_type = CODEC.frame_type(m.arbitration_id)
-        assert frame_type is not None
-        name, data = frame_type.__name__, bytes(m.data)
-        checked[name] += 1
-        if len(data) != 8:
-            failures[name, "dlc"] += 1
-            continue
-        counter = data[1] & 0x0F
-        data_id = CODEC.data_ids(frame_type)[counter]
-        covered = data[:4] if CODEC.secured(frame_type) else data  # SecOC: the authentic PDU
-        if compute_profile2_crc(covered, data_id) != data[0]:
-            failures[name, "crc"] += 1
-        previous = last.get(m.arbitration_id)
-        if previous is not None and counter != (previous + 1) % 16:
-            failures[name, f"counter {previous} -> {counter}"] += 1
-        last[m.arbitration_id] = counter
-        decoded = CODEC.decode(m)
-        if decoded is None or decoded.frame is None:
-            failures[name, "values"] += 1
-    assert not failures, f"E2E failures in {clean_run.log_path}: {dict(failures)}"
-    assert set(checked) == {t.__name__ for t in ID}, checked
-
-
-def test_the_log_holds_every_frame_the_nodes_sent(clean_run: NodeRun) -> None:
-    """candump's log against the nodes' own --stats-json: per frame type, as many frames in
-    the log as the node says it sent. Expected: equal for all eight IDs (nothing lost between
-    the processes, the kernel and candump), and no send errors."""
-    logged = Counter(m.arbitration_id for m in clean_run.frames)
-    for node, types in ((clean_run.vehicle, VEHICLE_SENDS), (clean_run.gateway, GATEWAY_SENDS)):
-        assert node["send_errors"] == 0
-        for frame_type in types:
-            sent = node["sent"][frame_type.__name__]
-            assert logged[ID[frame_type]] == sent, f"{frame_type.__name__}: sent {sent}"
 
 
 # --- 3. kernel receive filters ---------------------------------------------------------------
@@ -1058,27 +899,3 @@ def test_killed_gateway_actuator_zeroes_and_a_restarted_gateway_takes_over(
                      first_zero=first_zero, first_new_active=first_active,
                      max_abs_y_cg_m=float(np.max(np.abs(y_cg))))  # fmt: skip
     print(f"restart: {run.notes}")
-
-
-# --- artefacts -----------------------------------------------------------------------------
-
-
-@pytest.mark.parametrize(
-    "which", [pytest.param(name, marks=group(name)) for name in ("fig10", "fig9", "restart")]
-)
-def test_log_summaries_of_the_runs(
-    which: str, request: pytest.FixtureRequest, hil_out: Path
-) -> None:
-    """The log summaries (``rda report``'s, decoded from each candump log) agree with the
-    checks above: stayed on the road, no correction before the first unsafe instant. Kept in
-    ``hil_out/plots``; the Fig. 10-style plots of these logs are drawn on the host after the VM
-    has exited (``tools.hil.cli.plot_logs``: matplotlib costs half a minute in the guest)."""
-    from rda.logs import log_summary
-
-    plots = hil_out / "plots"
-    plots.mkdir(parents=True, exist_ok=True)
-    run: NodeRun = request.getfixturevalue(f"{which}_run")
-    _, summary = log_summary(run.log_path)
-    (plots / f"{run.name}-summary.json").write_text(json.dumps(summary, indent=1) + "\n")
-    assert not summary["departed"]
-    assert summary["correction_before_first_unsafe_rad"] == 0.0

@@ -1,8 +1,8 @@
 """The main job, ``rda run``, on SocketCAN vcan0: what a user with a vcan0 gets.
 
 ``--transport auto`` must pick socketcan here (the worker's channel, ``vcan0`` or ``vcan1``,
-is up), start the two nodes as processes, log with python-can, and the log must replay
-bit-exactly.
+is up), start the two nodes as processes, and log with python-can; that the log replays
+bit-exactly is checked on the host after the VM (``tests/hil/logs``).
 """
 
 from __future__ import annotations
@@ -13,8 +13,6 @@ import sys
 from pathlib import Path
 
 import pytest
-
-from tests.hil.helpers import run_command
 
 #: one module run, one pytest-xdist worker (``rda hil --workers``)
 pytestmark = pytest.mark.hil_run("rda-run")
@@ -57,11 +55,3 @@ def test_rda_run_on_vcan0_keeps_the_car_on_the_road(run_log: tuple[Path, dict]) 
     assert s["frames_per_id"]["0x100 GatewayCorrection"] == 601  # + the shutdown frame
     assert s["e2e_errors"] == {}
     assert s["vehicle_sync_timeouts"] == 0
-
-
-def test_rda_run_log_replays_bit_exactly(run_log: tuple[Path, dict]) -> None:
-    log, _ = run_log
-    # forked from the session's zygote (the run above is the fresh interpreter a user starts)
-    out = run_command([sys.executable, "-m", "rda.cli", "replay", str(log)], RUN_TIMEOUT_S)
-    assert out.returncode == 0, out.stdout[-2000:]
-    assert "bit-exact" in out.stdout

@@ -13,6 +13,11 @@ offline loop the runs are compared with (``OUT/references.npz``, used in the gue
 the same code); the guest reads the Python installation, the venv and the checkout through
 their own cached, read-only mounts (the out folder stays writable).
 
+After the runs, the checks that need only what they left (each run's candump log and record:
+frame rates, E2E of every frame, completeness, the log summaries, the replay of ``rda run``'s
+log) run here on the host, from ``tests/hil/logs`` (``OUT/report-logs.xml``,
+``OUT/pytest-logs.log``); either phase failing fails the tier.
+
 When the VM cannot be had, CI (``CI=true``) fails with the reason; on a developer's machine
 the tier is skipped with one line, and the exit status is 0.
 """
@@ -22,6 +27,7 @@ from __future__ import annotations
 import argparse
 import os
 import shlex
+import shutil
 import sys
 import time
 from collections.abc import Callable, Mapping, Sequence
@@ -36,6 +42,8 @@ from tools.hil.precompute import precompute_references
 
 CHANNEL = "vcan0"
 TEST_DIR = "tests/hil"
+#: the checks of the runs' artefacts, run on the host after the runs (never in the guest)
+LOG_TEST_DIR = "tests/hil/logs"
 DEFAULT_TIMEOUT_S = 1800.0  # CI's whole run has 90 min; a cold prepare + boot takes minutes
 NO_TESTS_COLLECTED = 5  # pytest.ExitCode.NO_TESTS_COLLECTED
 _GUEST_PATH = "/usr/local/sbin:/usr/local/bin:/usr/sbin:/usr/bin:/sbin:/bin"
@@ -52,12 +60,12 @@ class Probes:
     run_on_host: Callable[..., int] = hil_vm.run_streamed
     #: (assets, command, rwdirs, timeout_s, cwd, env, log_path) -> exit status
     run_in_vm: Callable[..., int] = hil_vm.run_in_vm
+    #: (argv, cwd, env, timeout_s, log_path) -> exit status: the artefacts' checks, on the host
+    run_log_checks: Callable[..., int] = hil_vm.run_streamed
     #: (root, collect_args) -> (seconds, problem or None): the guest's bytecode, on the host
     warm_bytecode: Callable[[Path, Sequence[str]], tuple[float, str | None]] = warm_bytecode
     #: (root, out) -> (seconds, problem or None): the runs' offline references, on the host
-    precompute_references: Callable[[Path, Path], tuple[float, str | None]] = (
-        precompute_references
-    )
+    precompute_references: Callable[[Path, Path], tuple[float, str | None]] = precompute_references
 
 
 def add_subparser(subparsers: Any) -> None:
@@ -71,7 +79,8 @@ def add_subparser(subparsers: Any) -> None:
         "--out",
         type=Path,
         default=Path("out/hil"),
-        help="folder for report.xml, pytest.log, candump logs and plots (default: %(default)s)",
+        help="folder for report.xml, pytest.log (the runs), report-logs.xml, pytest-logs.log"
+        " (their logs' checks), candump logs and plots (default: %(default)s)",
     )
     parser.add_argument(
         "--cache",
@@ -138,8 +147,19 @@ def collect_args() -> list[str]:
     """What the tier's pytest collects, for :func:`tools.hil.bytecode.warm_bytecode`."""
     # no cache: the guest's root is read-only. No hypothesis plugin: no HIL test uses it, and
     # its import cost each of the guest's three pytest processes ~3 s (the collection 23 s ->
-    # 16.5 s, measured in the guest)
-    return ["-m", "hil", TEST_DIR, "-p", "no:cacheprovider", "-p", "no:hypothesispytest"]
+    # 16.5 s, measured in the guest). Not the artefacts' checks: they run on the host after
+    return [
+        "-m", "hil", TEST_DIR, "--ignore", LOG_TEST_DIR,
+        "-p", "no:cacheprovider", "-p", "no:hypothesispytest",
+    ]  # fmt: skip
+
+
+def log_checks_argv(out: Path, extra: Sequence[str]) -> list[str]:
+    """pytest on the checks of the runs' artefacts in ``out`` (``tests/hil/logs``), here."""
+    return [
+        sys.executable, "-m", "pytest", "-m", "hil", LOG_TEST_DIR, "-p", "no:cacheprovider",
+        "-v", "--junitxml", str(out / "report-logs.xml"), *extra,
+    ]  # fmt: skip
 
 
 def host_channels(probes: Probes, wanted: int) -> list[str]:
@@ -168,6 +188,8 @@ def execute(args: argparse.Namespace, probes: Probes, environ: Mapping[str, str]
     out = args.out.expanduser().resolve()
     out.mkdir(parents=True, exist_ok=True)
     log_path = out / "pytest.log"
+    # the runs' records of an earlier tier run must never be checked as this one's
+    shutil.rmtree(out / "runs", ignore_errors=True)
     root = repo_root()
     env = {"RDA_HIL_OUT": str(out), "RDA_HIL_REQUIRE_VCAN": "1"}
     if ci:
@@ -222,12 +244,42 @@ def execute(args: argparse.Namespace, probes: Probes, environ: Mapping[str, str]
     if rc == NO_TESTS_COLLECTED:
         print(f"HIL tier failed: pytest ran no test (exit 5) from {TEST_DIR}",
               file=sys.stderr)  # fmt: skip
+    else:  # also after a failure: what the runs that did finish left is still checked
+        left_s = args.timeout - (time.monotonic() - started)
+        logs_rc = _check_logs(probes, out, extra, root, environ, left_s)
+        rc = rc or logs_rc
     wall = time.monotonic() - started
     print(f"hil: pytest exit {rc} on the {where}; wall time {wall:.1f} s", flush=True)
     for path in plot_logs(out):
         print(f"hil: plotted {path} (on this host)", flush=True)
-    print(f"hil: artefacts in {out} (report.xml, pytest.log, candump/, plots/)", flush=True)
+    print(f"hil: artefacts in {out} (report.xml, report-logs.xml, pytest.log, candump/, "
+          "runs/, plots/)", flush=True)  # fmt: skip
     return rc
+
+
+def _check_logs(
+    probes: Probes,
+    out: Path,
+    extra: Sequence[str],
+    root: Path,
+    environ: Mapping[str, str],
+    timeout_s: float,
+) -> int:
+    """The checks of the runs' artefacts (``tests/hil/logs``), on this host, after the runs:
+    decoding each log again costs seconds of the guest's emulated CPUs and 0.1 s here. Their
+    exit status; 0 when ``extra`` (a ``-k``) selected none of them."""
+    if timeout_s <= 0:
+        print("HIL tier failed: no time left for the checks of the logs", file=sys.stderr)
+        return 1
+    started = time.monotonic()
+    env = {**environ, "RDA_HIL_ARTEFACTS": str(out)}
+    rc = probes.run_log_checks(
+        log_checks_argv(out, extra), cwd=root, env=env, timeout_s=timeout_s,
+        log_path=out / "pytest-logs.log",
+    )  # fmt: skip
+    print(f"hil: the logs' checks on this host ({LOG_TEST_DIR}): pytest exit {rc} in "
+          f"{time.monotonic() - started:.1f} s", flush=True)  # fmt: skip
+    return 0 if rc == NO_TESTS_COLLECTED else rc
 
 
 #: the tier's candump logs that get a Fig. 10-style plot (the clean run and the restart)
