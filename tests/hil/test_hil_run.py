@@ -11,6 +11,7 @@ import json
 import subprocess
 import sys
 from pathlib import Path
+from typing import Any
 
 import pytest
 
@@ -30,7 +31,7 @@ def rda(*args: str) -> subprocess.CompletedProcess[str]:
 
 
 @pytest.fixture(scope="module")
-def run_log(vcan_required: str, hil_out: Path) -> tuple[Path, dict]:
+def run_log(vcan_required: str, hil_out: Path) -> tuple[Path, dict[str, Any]]:
     """Expected: exit 0, socketcan chosen by auto, the car on the road, every frame logged."""
     log = hil_out / "candump" / "rda-run-fig9.log"
     log.parent.mkdir(parents=True, exist_ok=True)
@@ -45,7 +46,7 @@ def run_log(vcan_required: str, hil_out: Path) -> tuple[Path, dict]:
     return log, json.loads(summary.read_text())
 
 
-def test_rda_run_on_vcan0_keeps_the_car_on_the_road(run_log: tuple[Path, dict]) -> None:
+def test_rda_run_on_vcan0_keeps_the_car_on_the_road(run_log: tuple[Path, dict[str, Any]]) -> None:
     _, s = run_log
     assert s["transport"] == "socketcan"
     assert s["departed"] is False
