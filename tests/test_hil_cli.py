@@ -648,3 +648,15 @@ def test_a_run_without_its_record_fails_its_checks(tmp_path: Path) -> None:
     )  # fmt: skip
     assert done.returncode == 1, done.stdout[-2000:]
     assert "no record of the run 'fig9'" in done.stdout
+
+
+def test_a_hang_in_the_checks_of_the_logs_fails_with_one_line(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    checks = Recorder(exc=hil_vm.HilTimeoutError("pytest ran longer than 5 s and was stopped"))
+    probes = vm_probes(prepare=lambda _: fake_assets(tmp_path), run_in_vm=Recorder(rc=0),
+                       run_log_checks=checks)  # fmt: skip
+    assert hil.execute(parse("--out", str(tmp_path)), probes, {}) == 1
+    err = capsys.readouterr().err
+    assert "HIL tier failed: the checks of the logs: pytest ran longer" in err
+    assert "Traceback" not in err

@@ -253,8 +253,9 @@ def run_nodes(
 def log_caught_up(dump: Candump, channel: str) -> None:
     """Return once candump has written every frame sent so far (it flushes each line).
 
-    SIGINT makes candump drop what is still queued in its socket, and it writes slowly to
-    the shared folder; so one more marker goes out, and candump stops only once it is logged.
+    SIGINT makes candump drop what is still queued in its socket, and in the slow guest it
+    can lag behind the nodes; so one more marker goes out, and candump stops only once it has
+    logged it (in its live file, :attr:`Candump.live_path`).
     """
     tag = b"logged"
     cansend(channel, can.Message(arbitration_id=MARKER_ID, is_extended_id=False, data=tag))

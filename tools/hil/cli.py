@@ -273,10 +273,14 @@ def _check_logs(
         return 1
     started = time.monotonic()
     env = {**environ, "RDA_HIL_ARTEFACTS": str(out)}
-    rc = probes.run_log_checks(
-        log_checks_argv(out, extra), cwd=root, env=env, timeout_s=timeout_s,
-        log_path=out / "pytest-logs.log",
-    )  # fmt: skip
+    try:
+        rc = probes.run_log_checks(
+            log_checks_argv(out, extra), cwd=root, env=env, timeout_s=timeout_s,
+            log_path=out / "pytest-logs.log",
+        )  # fmt: skip
+    except hil_vm.HilTimeoutError as exc:
+        print(f"HIL tier failed: the checks of the logs: {exc}", file=sys.stderr)
+        return 1
     print(f"hil: the logs' checks on this host ({LOG_TEST_DIR}): pytest exit {rc} in "
           f"{time.monotonic() - started:.1f} s", flush=True)  # fmt: skip
     return 0 if rc == NO_TESTS_COLLECTED else rc
