@@ -9,9 +9,9 @@ the compiled copy, each time in a fresh interpreter, it times ``rda bench``'s ow
 measurements: the gateway's cycle (``measure_cycle``) and both nodes' work per lock-step
 period (``measure_lockstep_floor``). It prints both and their ratios.
 
-So that a speed-up is not bought with different behaviour, each side also runs the fig10
-lock step of ``measure_lockstep_floor`` with its corrections recorded, and the two must be
-equal bit for bit (exit status 1 otherwise).
+So that a speed-up is not bought with different behaviour, each side also runs that fig10
+lock step (``rda.bench.lockstep_without_bus``) with the gateway's answers recorded, and the
+two must be equal bit for bit (exit status 1 otherwise).
 
 Nothing in the checkout changes. Why the project does not compile them (yet) is in the
 README, Performance.
@@ -46,36 +46,16 @@ PROBE = """
 import hashlib, json, warnings
 warnings.simplefilter("ignore")
 import gateway.inputs
-from rda.bench import measure_cycle, measure_lockstep_floor
-from dbc.codec import Codec
-from gateway.node import build_gateway
-from timing.clock import FakeClock
-from vehicle_sim.node import build_vehicle
-from rda.bench import NullBus
+from rda.bench import lockstep_without_bus, measure_cycle, measure_lockstep_floor
 
-def corrections(periods):
-    codec, bus = Codec.default(), NullBus()
-    gateway = build_gateway(bus, codec, clock=FakeClock(), clock_mode="sync")
-    car = build_vehicle(bus, codec, clock=FakeClock(), clock_mode="sync")
-    sim, pending, out = car.sim, [], hashlib.sha256()
-    for _ in range(periods):
-        k, command = sim.k, None
-        for msg in car.frames_for(sim.measure(), k):
-            for answer in gateway.on_sync_stream(msg, pending) or ():
-                out.update(bytes(answer.data))
-                answered, value = car.on_frame(answer, expect_cycle=k)
-                if answered:
-                    command = value
-        sim.advance(command)
-    bus.shutdown()
-    return out.hexdigest()
-
+answers = hashlib.sha256()
+lockstep_without_bus(1500, lambda msg: answers.update(bytes(msg.data)))
 cycle = measure_cycle(3000)
 floor = measure_lockstep_floor(1500, round_trips=10)
 print(json.dumps({
     "compiled": gateway.inputs.__file__.endswith(".so"),
     "cycle_us_p50": cycle["cycle_us_p50"], "codec_floor_us_p50": cycle["codec_floor_us_p50"],
-    "nodes_us_per_period": floor["nodes_us_per_period"], "answers_sha256": corrections(1500),
+    "nodes_us_per_period": floor["nodes_us_per_period"], "answers_sha256": answers.hexdigest(),
 }))
 """
 
@@ -103,7 +83,10 @@ def compiled_copy(into: Path) -> Path:
 def measure(tree: Path) -> dict[str, float | str | bool]:
     done = subprocess.run([sys.executable, "-c", PROBE], cwd=tempfile.gettempdir(),
                           env={"PYTHONPATH": str(tree), "PATH": "/usr/bin:/bin"},
-                          capture_output=True, text=True, check=True)  # fmt: skip
+                          capture_output=True, text=True)  # fmt: skip
+    if done.returncode != 0:
+        last = (done.stderr.strip().splitlines() or ["(no output)"])[-1]
+        sys.exit(f"the measurement in {tree} failed: {last}")
     result: dict[str, float | str | bool] = json.loads(done.stdout.strip().splitlines()[-1])
     return result
 

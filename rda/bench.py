@@ -69,6 +69,7 @@ __all__ = [
     "BenchConfig",
     "FeedBus",
     "NullBus",
+    "lockstep_without_bus",
     "measure_cycle",
     "measure_lateness",
     "measure_law",
@@ -346,10 +347,8 @@ def measure_lockstep_floor(periods: int, round_trips: int = 2000) -> dict[str, f
     """What a lock-step period costs at least, in this process: the two nodes' own work, and
     one hand-off between two threads.
 
-    ``nodes_us_per_period``: the car and the gateway of fig10 in lock step with no bus at all,
-    in one thread (the car's frames of period ``k`` and its SimSync go straight into
-    :meth:`GatewayNode.on_sync_stream`, whose answer goes straight into the car's
-    ``on_frame``): every encode, decode, E2E and SecOC check, the law and the plant.
+    ``nodes_us_per_period``: a period of :func:`lockstep_without_bus`, every encode, decode,
+    E2E and SecOC check, the law and the plant.
     ``sync_inprocess_ceiling``: the period over that, the speed-up a lock step could reach
     here if its bus cost nothing. ``thread_round_trip_us``: one ``queue.Queue`` ping-pong
     between two threads, what a lock step with a thread per node pays several times a period
@@ -357,36 +356,13 @@ def measure_lockstep_floor(periods: int, round_trips: int = 2000) -> dict[str, f
     """
     import queue
 
-    from dbc.codec import Codec, GatewayMode
-    from gateway.node import build_gateway
-    from timing.clock import FakeClock
-    from vehicle_sim.node import build_vehicle
+    from dbc.codec import GatewayMode
 
-    codec = Codec.default()
-    bus = NullBus()
-    try:
-        gateway = build_gateway(bus, codec, clock=FakeClock(), clock_mode="sync")
-        car = build_vehicle(bus, codec, clock=FakeClock(), clock_mode="sync")
-        sim = car.sim
-        pending: list[can.Message] = []
-        answers = 0
-        perf = time.perf_counter_ns
-        t0 = perf()
-        for _ in range(periods):
-            k = sim.k
-            command = None
-            for msg in car.frames_for(sim.measure(), k):
-                for answer in gateway.on_sync_stream(msg, pending) or ():
-                    answered, value = car.on_frame(answer, expect_cycle=k)
-                    if answered:
-                        command = value
-                        answers += 1
-            sim.advance(command)
-        nodes_us = (perf() - t0) / periods / 1000.0
-    finally:
-        bus.shutdown()
+    loop_s, answers, gateway = lockstep_without_bus(periods)
+    nodes_us = loop_s / periods * 1e6
     assert answers == periods, f"the gateway answered {answers} of {periods} periods"
     assert gateway.mode_cycles[GatewayMode.ACTIVE] > 0, "the floor must exercise the law"
+    perf = time.perf_counter_ns
     ping: queue.Queue[int] = queue.Queue()
     pong: queue.Queue[int] = queue.Queue()
 
@@ -408,6 +384,46 @@ def measure_lockstep_floor(periods: int, round_trips: int = 2000) -> dict[str, f
         "thread_round_trip_us": round_trip_us,
         "sync_inprocess_ceiling": period_us / nodes_us,
     }
+
+
+def lockstep_without_bus(
+    periods: int, on_answer: Callable[[can.Message], None] | None = None
+) -> tuple[float, int, Any]:
+    """fig10's car and gateway in lock step in one thread, with no bus at all: the car's
+    frames of period ``k`` and its SimSync go straight into
+    :meth:`GatewayNode.on_sync_stream`, whose answers (each also given to ``on_answer``) go
+    straight into the car's ``on_frame``. Returns the loop's seconds, the periods the gateway
+    answered, and the gateway."""
+    from dbc.codec import Codec
+    from gateway.node import build_gateway
+    from timing.clock import FakeClock
+    from vehicle_sim.node import build_vehicle
+
+    codec = Codec.default()
+    bus = NullBus()
+    try:
+        gateway = build_gateway(bus, codec, clock=FakeClock(), clock_mode="sync")
+        car = build_vehicle(bus, codec, clock=FakeClock(), clock_mode="sync")
+        sim = car.sim
+        pending: list[can.Message] = []
+        answers = 0
+        t0 = time.perf_counter_ns()
+        for _ in range(periods):
+            k = sim.k
+            command = None
+            for msg in car.frames_for(sim.measure(), k):
+                for answer in gateway.on_sync_stream(msg, pending) or ():
+                    if on_answer is not None:
+                        on_answer(answer)
+                    answered, value = car.on_frame(answer, expect_cycle=k)
+                    if answered:
+                        command = value
+                        answers += 1
+            sim.advance(command)
+        loop_s = (time.perf_counter_ns() - t0) / 1e9
+    finally:
+        bus.shutdown()
+    return loop_s, answers, gateway
 
 
 def measure_node_start(runs: int) -> float:
