@@ -118,7 +118,9 @@ class GatewayNode(CanNode):
     duration_s
         Stop after this much node time (None: run until the stop event).
     recv_timeout_s
-        How long one blocking ``recv`` waits in sync mode before the stop event is checked.
+        How long one blocking ``recv`` waits in sync mode before the stop event is checked:
+        how long a SIGTERM may wait for the gateway's last words (a signal handler only sets
+        the event; the interrupted ``recv`` goes on waiting).
     inputs
         The input latches (a default :class:`GatewayInputs` of ``codec``).
     stop_fade_s
@@ -138,7 +140,7 @@ class GatewayNode(CanNode):
         status_gap: int | None = None,
         clock_mode: ClockMode = "wall",
         duration_s: float | None = None,
-        recv_timeout_s: float = 0.05,
+        recv_timeout_s: float = 0.01,
         inputs: GatewayInputs | None = None,
         secoc: SecOCSender | None = None,
         freshness_file: FreshnessFile | None = None,

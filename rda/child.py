@@ -12,9 +12,11 @@ import collections
 import contextlib
 import ctypes
 import os
+import select
 import signal
 import subprocess
 import sys
+import time
 from collections.abc import Callable, Sequence
 from typing import IO, TYPE_CHECKING, Protocol
 
@@ -42,16 +44,45 @@ def collect_lines(stream: IO[bytes], lines: collections.deque[str]) -> None:
             lines.append(raw.decode(errors="replace").rstrip())
 
 
+def wait_any(procs: Sequence[ChildProcess], timeout_s: float) -> bool:
+    """Wait until one of ``procs`` has exited or ``timeout_s`` has passed; whether one has.
+    Nothing is reaped: ``poll`` or ``wait`` then gives the status.
+
+    The kernel wakes the wait the moment a child exits (a pidfd per child, Linux 5.3+),
+    where :meth:`subprocess.Popen.wait` polls with sleeps of up to 50 ms. Where there are no
+    pidfds it polls every millisecond.
+    """
+    if any(proc.poll() is not None for proc in procs):
+        return True
+    fds: list[int] = []
+    try:
+        for proc in procs:
+            fds.append(os.pidfd_open(proc.pid))
+    except (AttributeError, OSError):  # no pidfd here
+        for fd in fds:
+            os.close(fd)
+        deadline_s = time.monotonic() + timeout_s
+        while not any(proc.poll() is not None for proc in procs):
+            if time.monotonic() >= deadline_s:
+                return False
+            time.sleep(0.001)
+        return True
+    try:
+        readable, _, _ = select.select(fds, [], [], max(0.0, timeout_s))
+        return bool(readable)
+    finally:
+        for fd in fds:
+            os.close(fd)
+
+
 def terminate(proc: ChildProcess, timeout_s: float) -> None:
     """SIGTERM the process group of ``proc``, wait, then SIGKILL it; reap it either way."""
     try:
         if proc.poll() is None:
             signal_group(proc, signal.SIGTERM)
-            try:
-                proc.wait(timeout=timeout_s)
-            except subprocess.TimeoutExpired:
+            if not wait_any([proc], timeout_s):
                 signal_group(proc, signal.SIGKILL)
-                proc.wait()
+            proc.wait()
     except BaseException:  # interrupted while waiting: do not leave it running
         signal_group(proc, signal.SIGKILL)
         proc.wait()

@@ -36,7 +36,7 @@ import can
 
 from busnode.bus import Transport, TransportRequest, choose_transport, shutdown_bus
 from rda.attacker import Attacker
-from rda.child import ChildProcess, collect_lines, signal_group, spawn, terminate
+from rda.child import ChildProcess, collect_lines, signal_group, spawn, terminate, wait_any
 from rda.faults import FaultPlan
 from rda.lifecycle import InProcessLifecycle, ProcessLifecycle
 from rda.remote_hub import RemoteHub
@@ -99,7 +99,8 @@ def bus_logger(
     """Write every frame on ``bus`` to ``log_path`` (python-can picks the format by suffix),
     naming ``channel`` in formats that record one (candump's ``vcan0``, ``hub0``, ...)."""
     with log_writer(log_path, channel) as writer:
-        notifier = can.Notifier(bus, [writer, listener], timeout=0.05)
+        # recv's timeout bounds how long stop() waits for the notifier's thread
+        notifier = can.Notifier(bus, [writer, listener], timeout=0.01)
         try:
             yield notifier
         finally:
@@ -407,18 +408,22 @@ def _run_processes(
                 )
             )
         try:
+            # The car first: it is listening by the time the gateway's first hello goes out,
+            # rather than waiting for the next one (a tenth of a second later).
+            v_argv = node_argv("vehicle", config.plan, bus_args, tmp / "v.json")
+            vehicle = _spawn("vehicle", v_argv, zygote)
+            children.append(vehicle)
             argv = node_argv("gateway", config.plan, bus_args, tmp / "g0.json")
             gateway = _spawn("gateway", argv, zygote)
             children.append(gateway)
             gateways.append(gateway)
-            v_argv = node_argv("vehicle", config.plan, bus_args, tmp / "v.json")
-            vehicle = _spawn("vehicle", v_argv, zygote)
-            children.append(vehicle)
             while vehicle.proc.poll() is None:
                 current = gateways[-1]
                 if current.proc.poll() is not None and current.proc.pid not in killed:
                     _fail(current)
-                time.sleep(0.05)
+                # woken the moment one exits; a restart changes gateways[-1] meanwhile
+                alive = current.proc.pid not in killed
+                wait_any([vehicle.proc, current.proc] if alive else [vehicle.proc], 0.05)
             if vehicle.proc.returncode != 0:
                 _fail(vehicle)
             current = gateways[-1]

@@ -240,7 +240,7 @@ class RemoteHub:
                     f"remote hub did not accept connections on {self.host}:{self.port} within "
                     f"{self.startup_timeout_s:g} s: {self.output_tail()}"
                 )
-            time.sleep(0.05)
+            time.sleep(0.005)
         # Listening is not serving: one client proves the hub can open its bus for clients.
         try:
             probe = can.Bus(**self.bus_kwargs, ignore_config=True)

@@ -65,6 +65,7 @@ import io
 import json
 import os
 import runpy
+import select
 import signal
 import socket
 import subprocess
@@ -81,10 +82,11 @@ from typing import IO, Any, Final, TextIO
 __all__ = ["NODE_PRELOAD", "Zygote", "ZygoteChild", "ZygoteError", "enabled"]
 
 #: what the nodes ``rda run`` and the HIL tests start import (measured with ``-X importtime``),
-#: and the remote hub (``python -m can_remote``)
+#: and the remote hub (``python -m can_remote``), whose modules come first: ``rda run`` asks
+#: for the hub at once, and the zygote serves it as soon as they are in
 NODE_PRELOAD: Final = (
-    "numpy", "numpy.random", "can", "cantools", "can.interfaces.socketcan", "can_remote",
-    "can_remote.client", "can_remote.server", "encodings.idna", "busnode.bus", "busnode.cli",
+    "can", "can_remote", "can_remote.server", "can_remote.client", "encodings.idna",
+    "numpy", "numpy.random", "cantools", "can.interfaces.socketcan", "busnode.bus", "busnode.cli",
     "dbc.codec",
     "gateway.cli", "gateway.node", "vehicle_sim.cli", "vehicle_sim.node", "rda.cli",
     "rda.commands.gateway", "rda.commands.vehicle", "rda.commands.run", "rda.commands.simulate",
@@ -388,14 +390,19 @@ def _zygote_main(sock: socket.socket, caller: int, prctl: Any, preload: list[str
     _blank_inherited_fds(keep={2, sock.fileno()})
     os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
     os.environ.setdefault("OMP_NUM_THREADS", "1")
-    for name in preload:  # a module that fails to import is the node's to report
-        with contextlib.suppress(Exception):
-            __import__(name)
     atexit._clear()  # the caller's exit callbacks are not the nodes'
     if "logging" in sys.modules:  # ...but a fresh process that imported logging flushes it
         import logging
 
         atexit.register(logging.shutdown)
+    for name in preload:  # a module that fails to import is the node's to report
+        with contextlib.suppress(Exception):
+            __import__(name)
+        # A request that came meanwhile (the hub's, first) is served now: its child imports
+        # what the preload has not reached yet itself.
+        while select.select([sock], [], [], 0.0)[0]:
+            if not _serve_one(sock, caller, prctl):
+                return
     # Everything the zygote holds (the caller's heap, the preloaded modules) out of the nodes'
     # garbage collections: a full collection would walk all of it in every node, and write
     # each object's GC header, copying every page of it (copy-on-write); under the HIL tier's
@@ -403,26 +410,33 @@ def _zygote_main(sock: socket.socket, caller: int, prctl: Any, preload: list[str
     gc.collect()
     gc.freeze()
     sock.settimeout(None)
-    while True:
-        try:
-            data, fds, _, _ = socket.recv_fds(sock, _MAX_REQUEST, 3)
-        except OSError:
-            return
-        if not data:
-            return  # the caller closed the socket
-        reply: dict[str, Any]
-        try:
-            request = json.loads(data)
-            if request.get("ping"):
-                reply = {"pong": True}
-            else:
-                reply = {"pid": _fork_node(request, fds, sock, caller, prctl)}
-        except Exception as exc:
-            reply = {"error": f"{type(exc).__name__}: {exc}"}
-        finally:
-            for fd in fds:
-                os.close(fd)
-        sock.sendall(json.dumps(reply).encode())
+    while _serve_one(sock, caller, prctl):
+        pass
+
+
+def _serve_one(sock: socket.socket, caller: int, prctl: Any) -> bool:
+    """Read one request and answer it (a pong, or fork the node); False when the caller has
+    closed the socket."""
+    try:
+        data, fds, _, _ = socket.recv_fds(sock, _MAX_REQUEST, 3)
+    except OSError:
+        return False
+    if not data:
+        return False  # the caller closed the socket
+    reply: dict[str, Any]
+    try:
+        request = json.loads(data)
+        if request.get("ping"):
+            reply = {"pong": True}
+        else:
+            reply = {"pid": _fork_node(request, fds, sock, caller, prctl)}
+    except Exception as exc:
+        reply = {"error": f"{type(exc).__name__}: {exc}"}
+    finally:
+        for fd in fds:
+            os.close(fd)
+    sock.sendall(json.dumps(reply).encode())
+    return True
 
 
 def _blank_inherited_fds(keep: set[int]) -> None:

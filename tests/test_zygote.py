@@ -203,6 +203,49 @@ def _gone(pid: int) -> bool:
     return False
 
 
+def test_a_request_during_the_preload_is_served_before_the_rest_of_it(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """``rda run`` asks for the hub the moment the zygote starts: it is forked as soon as the
+    module being imported is in, not after the whole preload, and still runs as it should."""
+    go = tmp_path / "go"
+    (tmp_path / "rda_test_gate.py").write_text(
+        "import os, time\n"
+        f"while not os.path.exists({str(go)!r}):  # opened once the request is on its way\n"
+        "    time.sleep(0.001)\n"
+    )
+    (tmp_path / "rda_test_after.py").write_text("")
+    monkeypatch.syspath_prepend(str(tmp_path))  # the zygote is a fork: it has this path
+    _alone()
+    z = Zygote.start(["rda_test_gate", "rda_test_after", TARGET])
+    assert z is not None
+    import rda.zygote as zygote_module
+
+    real_send_fds = zygote_module.socket.send_fds
+
+    def send_then_open_the_gate(*args: Any) -> int:
+        sent = real_send_fds(*args)
+        go.touch()  # the request is in the zygote's socket before its import of the gate ends
+        return sent
+
+    monkeypatch.setattr(zygote_module.socket, "send_fds", send_then_open_the_gate)
+    try:
+        child, out = _forked(z, target("modules", "rda_test_gate", "rda_test_after"))
+        with out:
+            text = out.read().decode()
+        assert child.wait(timeout=HANG_S) == 0, text
+        assert json.loads(text) == {"rda_test_gate": True, "rda_test_after": False}
+        monkeypatch.setattr(zygote_module.socket, "send_fds", real_send_fds)
+        # The zygote then goes on with its preload, and later nodes have all of it.
+        later, out = _forked(z, target("modules", "rda_test_gate", "rda_test_after"))
+        with out:
+            text = out.read().decode()
+        assert later.wait(timeout=HANG_S) == 0, text
+        assert json.loads(text) == {"rda_test_gate": True, "rda_test_after": True}
+    finally:
+        z.close()
+
+
 def test_killing_the_parent_leaves_nothing_behind() -> None:
     """A parent with a zygote and a node from it is SIGKILLed: both die with it."""
     parent = subprocess.Popen(target("spawn"), stdout=subprocess.PIPE, cwd=ROOT, env=_env(),

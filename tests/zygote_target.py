@@ -6,6 +6,7 @@
 ``ready``        print "ready", then sleep until signalled (SIGINT: KeyboardInterrupt)
 ``warn``         a UserWarning and a logged warning (to stderr, as a fresh interpreter shows them)
 ``where``        print the working directory, RDA_ZYGOTE_PROBE and the process group as JSON
+``modules M...`` print, as JSON, which of the modules M are imported already
 ``spawn``        (a parent) start a zygote and a ``ready`` node from it, print both pids,
                  then sleep until killed
 """
@@ -46,6 +47,9 @@ def main(argv: list[str]) -> int:
             "cwd": os.getcwd(), "probe": os.environ.get("RDA_ZYGOTE_PROBE"),
             "pid": os.getpid(), "pgid": os.getpgid(0), "argv": sys.argv,
         }))  # fmt: skip
+        return 0
+    if what == "modules":
+        print(json.dumps({name: name in sys.modules for name in argv[1:]}))
         return 0
     if what == "spawn":
         from rda.zygote import Zygote
