@@ -1,6 +1,6 @@
 """Waiting for children (:mod:`rda.child`): ``wait_any`` wakes when a child exits, keeps
 its exit status for ``wait``, and times out while they run; ``terminate`` escalates and
-always reaps.
+always reaps. (A zygote's node: ``tests/test_zygote.py``.)
 
 No timing is asserted: timeouts only bound a hang (:data:`HANG_S`) or are the behaviour
 under test (a child that sleeps for minutes has not exited after a short wait).
@@ -17,8 +17,7 @@ from collections.abc import Iterator
 import pytest
 
 from rda import child as child_module
-from rda.child import ChildProcess, terminate, wait_any
-from rda.zygote import Zygote
+from rda.child import terminate, wait_any
 
 pytestmark = pytest.mark.skipif(not sys.platform.startswith("linux"), reason="Linux only")
 
@@ -77,17 +76,6 @@ def test_wait_any_on_an_exited_child_returns_at_once(waits: str) -> None:
     done = python("pass")
     assert done.wait(timeout=HANG_S) == 0
     assert wait_any([done], HANG_S)  # reaped already: poll says so
-
-
-def test_wait_any_on_a_zygote_child(waits: str) -> None:
-    z = Zygote.start(["tests.zygote_target"])
-    assert z is not None, "Zygote.start returned None (RDA_ZYGOTE=0 set, or a thread runs?)"
-    try:
-        node: ChildProcess = z.spawn([sys.executable, "-m", "tests.zygote_target", "exit", "5"])
-        assert wait_any([node], HANG_S)
-        assert node.wait(timeout=HANG_S) == 5
-    finally:
-        z.close()
 
 
 def test_terminate_reaps_a_child_that_obeys_sigterm(waits: str) -> None:

@@ -22,7 +22,7 @@ from typing import Any
 
 import pytest
 
-from rda.child import spawn
+from rda.child import spawn, wait_any
 from rda.orchestrate import RunConfig, run
 from rda.wiring import NodePlan
 from rda.zygote import Zygote, ZygoteChild, ZygoteError
@@ -136,6 +136,15 @@ def test_wait_timeout_and_command_line(zygote: Zygote) -> None:
         assert b"\0-m\0tests.zygote_target\0ready\0" in cmdline
         os.killpg(child.pid, signal.SIGTERM)
         assert child.wait(HANG_S) == -signal.SIGTERM
+
+
+def test_wait_any_wakes_when_a_node_exits(zygote: Zygote) -> None:
+    """:func:`rda.child.wait_any` (what ``rda run`` waits on) works for forked nodes: the
+    node's exit wakes it, and its status is still there for ``wait``."""
+    node, out = _forked(zygote, target("exit", "5"))
+    out.close()
+    assert wait_any([node], HANG_S)
+    assert node.wait(timeout=HANG_S) == 5
 
 
 def test_warnings_and_logging_reach_stderr_as_in_a_fresh_interpreter(zygote: Zygote) -> None:
