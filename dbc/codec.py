@@ -25,6 +25,7 @@ import can
 import cantools.database.can as cantools_can
 
 from dbc import e2e
+from dbc.can_frame import CanFrame
 from dbc.frames import (
     ActuatorState,
     ActuatorStatus,
@@ -489,7 +490,7 @@ class Codec:
             signals[name] = 0
         payload = bytearray(spec.encode_signals(signals, scaling=True, strict=False))
         e2e.protect(payload, spec.data_ids, spec.e2e_length)
-        return can.Message(
+        return CanFrame(  # a can.Message, cheaper to copy on python-can's virtual bus
             arbitration_id=spec.frame_id, data=payload, is_extended_id=False, dlc=spec.length
         )
 
