@@ -121,7 +121,12 @@ def parent_death_signal(parent_pid: int) -> Callable[[], None] | None:
 
 
 def start(
-    argv: Sequence[str], stdout: int, stderr: int, zygote: Zygote | None = None
+    argv: Sequence[str],
+    stdout: int,
+    stderr: int,
+    zygote: Zygote | None = None,
+    *,
+    early: bool = False,
 ) -> ChildProcess:
     """Start ``argv`` in its own process group, its output on the descriptors ``stdout`` and
     ``stderr`` (the caller keeps and closes its own), stdin ``/dev/null``, the environment this
@@ -129,14 +134,16 @@ def start(
 
     With a ``zygote``, and ``argv`` of the form it runs (``[sys.executable, "-m", MODULE,
     ...]``), the child is forked from it; otherwise, or if the zygote fails, it is a fresh
-    interpreter (:class:`subprocess.Popen`).
+    interpreter (:class:`subprocess.Popen`). ``early``: see :meth:`rda.zygote.Zygote.spawn`.
     """
     env = {**os.environ, "PYTHONUNBUFFERED": "1"}
     if zygote is not None:
         from rda.zygote import ZygoteError
 
         with contextlib.suppress(ValueError, ZygoteError):
-            return zygote.spawn(argv, stdin=None, stdout=stdout, stderr=stderr, env=env)
+            return zygote.spawn(
+                argv, stdin=None, stdout=stdout, stderr=stderr, env=env, early=early
+            )
     return subprocess.Popen(
         list(argv),
         stdin=subprocess.DEVNULL,
@@ -148,11 +155,13 @@ def start(
     )
 
 
-def spawn(argv: Sequence[str], zygote: Zygote | None = None) -> ChildProcess:
+def spawn(
+    argv: Sequence[str], zygote: Zygote | None = None, *, early: bool = False
+) -> ChildProcess:
     """:func:`start` with stdout and stderr together on a pipe, readable as ``.stdout``."""
     read_fd, write_fd = os.pipe()
     try:
-        child = start(argv, write_fd, write_fd, zygote)
+        child = start(argv, write_fd, write_fd, zygote, early=early)
     except BaseException:
         os.close(read_fd)
         raise

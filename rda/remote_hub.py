@@ -211,7 +211,7 @@ class RemoteHub:
         ]  # fmt: skip
         self._output.clear()
         try:
-            proc = spawn(command, self.zygote)
+            proc = spawn(command, self.zygote, early=True)  # needs only can_remote
         except OSError as exc:
             raise StartupError(f"remote hub: cannot run {self.python}: {_one_line(exc)}") from exc
         self._proc = proc

@@ -83,7 +83,7 @@ __all__ = ["NODE_PRELOAD", "Zygote", "ZygoteChild", "ZygoteError", "enabled"]
 
 #: what the nodes ``rda run`` and the HIL tests start import (measured with ``-X importtime``),
 #: and the remote hub (``python -m can_remote``), whose modules come first: ``rda run`` asks
-#: for the hub at once, and the zygote serves it as soon as they are in
+#: for the hub at once, and the zygote forks it as soon as they are in (``spawn(early=True)``)
 NODE_PRELOAD: Final = (
     "can", "can_remote", "can_remote.server", "can_remote.client", "encodings.idna",
     "numpy", "numpy.random", "cantools", "can.interfaces.socketcan", "busnode.bus", "busnode.cli",
@@ -289,13 +289,17 @@ class Zygote:
         stderr: int | None = None,
         env: Mapping[str, str] | None = None,
         cwd: str | os.PathLike[str] | None = None,
+        early: bool = False,
     ) -> ZygoteChild:
         """Fork a node running ``argv`` = ``[sys.executable, "-m", MODULE, *args]``.
 
         ``stdin``, ``stdout``, ``stderr``: file descriptors the node gets as 0, 1, 2 (None:
         ``/dev/null``); the caller keeps its own copies. ``env`` and ``cwd`` default to this
-        process's, now. Raises ValueError for any other form of ``argv`` and
-        :class:`ZygoteError` when the zygote cannot start it.
+        process's, now. ``early``: fork it as soon as the preload module being imported is
+        in, rather than after the whole preload; the node then imports the rest it needs
+        itself (``rda run``'s hub, whose modules come first in :data:`NODE_PRELOAD`). Raises
+        ValueError for any other form of ``argv`` and :class:`ZygoteError` when the zygote
+        cannot start it.
         """
         module, args = supported_argv(argv)
         request = {
@@ -304,6 +308,7 @@ class Zygote:
             "env": dict(os.environ if env is None else env),
             "cwd": os.fspath(cwd) if cwd is not None else os.getcwd(),
             "given": [fd is not None for fd in (stdin, stdout, stderr)],
+            "early": early,
         }
         fds = [fd for fd in (stdin, stdout, stderr) if fd is not None]
         reply = self._ask(request, fds)
@@ -395,14 +400,21 @@ def _zygote_main(sock: socket.socket, caller: int, prctl: Any, preload: list[str
         import logging
 
         atexit.register(logging.shutdown)
+    deferred: tuple[bytes, list[int]] | None = None
     for name in preload:  # a module that fails to import is the node's to report
         with contextlib.suppress(Exception):
             __import__(name)
-        # A request that came meanwhile (the hub's, first) is served now: its child imports
-        # what the preload has not reached yet itself.
-        while select.select([sock], [], [], 0.0)[0]:
-            if not _serve_one(sock, caller, prctl):
+        # A request marked early (the hub's, whose modules come first) is served as soon as
+        # they are in; any other waits for the whole preload (and the freeze below). The
+        # caller waits for each answer, so nothing comes after a deferred request.
+        if deferred is None and select.select([sock], [], [], 0.0)[0]:
+            received = _receive(sock)
+            if received is None:
                 return
+            if _early(received[0]):
+                _answer(sock, *received, caller, prctl)
+            else:
+                deferred = received
     # Everything the zygote holds (the caller's heap, the preloaded modules) out of the nodes'
     # garbage collections: a full collection would walk all of it in every node, and write
     # each object's GC header, copying every page of it (copy-on-write); under the HIL tier's
@@ -410,19 +422,34 @@ def _zygote_main(sock: socket.socket, caller: int, prctl: Any, preload: list[str
     gc.collect()
     gc.freeze()
     sock.settimeout(None)
-    while _serve_one(sock, caller, prctl):
-        pass
+    if deferred is not None:
+        _answer(sock, *deferred, caller, prctl)
+    while (received := _receive(sock)) is not None:
+        _answer(sock, *received, caller, prctl)
 
 
-def _serve_one(sock: socket.socket, caller: int, prctl: Any) -> bool:
-    """Read one request and answer it (a pong, or fork the node); False when the caller has
-    closed the socket."""
+def _receive(sock: socket.socket) -> tuple[bytes, list[int]] | None:
+    """One request and the descriptors that came with it; None once the caller has closed the
+    socket."""
     try:
         data, fds, _, _ = socket.recv_fds(sock, _MAX_REQUEST, 3)
     except OSError:
+        return None
+    return (data, fds) if data else None
+
+
+def _early(data: bytes) -> bool:
+    try:
+        request = json.loads(data)
+    except ValueError:
         return False
-    if not data:
-        return False  # the caller closed the socket
+    return isinstance(request, dict) and request.get("early") is True
+
+
+def _answer(
+    sock: socket.socket, data: bytes, fds: list[int], caller: int, prctl: Any
+) -> None:
+    """Answer one request: a pong, or the pid of the node forked for it, or the error."""
     reply: dict[str, Any]
     try:
         request = json.loads(data)
@@ -436,7 +463,6 @@ def _serve_one(sock: socket.socket, caller: int, prctl: Any) -> bool:
         for fd in fds:
             os.close(fd)
     sock.sendall(json.dumps(reply).encode())
-    return True
 
 
 def _blank_inherited_fds(keep: set[int]) -> None:

@@ -212,11 +212,13 @@ def _gone(pid: int) -> bool:
     return False
 
 
-def test_a_request_during_the_preload_is_served_before_the_rest_of_it(
-    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+@pytest.mark.parametrize("early", [True, False], ids=["early", "normal"])
+def test_an_early_request_is_served_before_the_rest_of_the_preload(
+    early: bool, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
 ) -> None:
-    """``rda run`` asks for the hub the moment the zygote starts: it is forked as soon as the
-    module being imported is in, not after the whole preload, and still runs as it should."""
+    """``rda run`` asks for the hub the moment the zygote starts: an early request is forked
+    as soon as the module being imported is in, not after the whole preload, and runs as it
+    should; any other request (a node's) still waits for all of it."""
     go = tmp_path / "go"
     (tmp_path / "rda_test_gate.py").write_text(
         "import os, time\n"
@@ -238,15 +240,21 @@ def test_a_request_during_the_preload_is_served_before_the_rest_of_it(
         return sent
 
     monkeypatch.setattr(zygote_module.socket, "send_fds", send_then_open_the_gate)
+    modules = target("modules", "rda_test_gate", "rda_test_after")
     try:
-        child, out = _forked(z, target("modules", "rda_test_gate", "rda_test_after"))
-        with out:
+        read_fd, write_fd = os.pipe()
+        try:
+            child = z.spawn(modules, stdout=write_fd, stderr=write_fd, env=_env(), cwd=ROOT,
+                            early=early)  # fmt: skip
+        finally:
+            os.close(write_fd)
+        with os.fdopen(read_fd, "rb") as out:
             text = out.read().decode()
         assert child.wait(timeout=HANG_S) == 0, text
-        assert json.loads(text) == {"rda_test_gate": True, "rda_test_after": False}
+        assert json.loads(text) == {"rda_test_gate": True, "rda_test_after": not early}
         monkeypatch.setattr(zygote_module.socket, "send_fds", real_send_fds)
-        # The zygote then goes on with its preload, and later nodes have all of it.
-        later, out = _forked(z, target("modules", "rda_test_gate", "rda_test_after"))
+        # The zygote goes on with its preload either way, and later nodes have all of it.
+        later, out = _forked(z, modules)
         with out:
             text = out.read().decode()
         assert later.wait(timeout=HANG_S) == 0, text
@@ -369,8 +377,8 @@ def test_rda_run_is_the_same_with_and_without_the_zygote(
     kinds: list[str] = []
     real_spawn = spawn  # rda.child's, which rda.orchestrate calls
 
-    def recording_spawn(argv: Any, zygote: Any = None) -> Any:
-        proc = real_spawn(argv, zygote)
+    def recording_spawn(argv: Any, zygote: Any = None, *, early: bool = False) -> Any:
+        proc = real_spawn(argv, zygote, early=early)
         kinds.append(type(proc).__name__)
         return proc
 
