@@ -390,12 +390,12 @@ def lockstep_without_bus(
     periods: int, on_answer: Callable[[can.Message], None] | None = None
 ) -> tuple[float, int, Any]:
     """fig10's car and gateway in lock step in one thread, with no bus at all: the car's
-    frames of period ``k`` and its SimSync go straight into
-    :meth:`GatewayNode.on_sync_stream`, whose answers (each also given to ``on_answer``) go
-    straight into the car's ``on_frame``. Returns the loop's seconds, the periods the gateway
-    answered, and the gateway."""
+    frames of period ``k`` that the gateway's receive filter passes, and its SimSync, go
+    straight into :meth:`GatewayNode.on_sync_stream`, whose answers (each also given to
+    ``on_answer``) go straight into the car's ``on_frame``. Returns the loop's seconds, the
+    periods the gateway answered, and the gateway."""
     from dbc.codec import Codec
-    from gateway.node import build_gateway
+    from gateway.node import build_gateway, gateway_receive_ids
     from timing.clock import FakeClock
     from vehicle_sim.node import build_vehicle
 
@@ -407,11 +407,14 @@ def lockstep_without_bus(
         sim = car.sim
         pending: list[can.Message] = []
         answers = 0
+        reads = frozenset(gateway_receive_ids(codec))  # what a bus would hand it
         t0 = time.perf_counter_ns()
         for _ in range(periods):
             k = sim.k
             command = None
             for msg in car.frames_for(sim.measure(), k):
+                if msg.arbitration_id not in reads:
+                    continue
                 for answer in gateway.on_sync_stream(msg, pending) or ():
                     if on_answer is not None:
                         on_answer(answer)
