@@ -231,7 +231,9 @@ class Zygote:
     Start it with :meth:`start` (None: start fresh interpreters instead), start nodes with
     :meth:`spawn`, and :meth:`close` it (or use it as a context manager). Spawning is
     thread-safe; the nodes outlive :meth:`close` and are waited for as children of this
-    process.
+    process. A spawn waits until the preload is done, unless it asks to be ``early``: then
+    it is forked between two of the preload's imports (the remote hub, which needs only
+    python-can-remote, first in :data:`NODE_PRELOAD`).
     """
 
     def __init__(self, pid: int, sock: socket.socket, prctl: Any) -> None:
