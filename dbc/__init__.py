@@ -6,3 +6,7 @@
 * :mod:`dbc.e2e`: the E2E CRC, alive counter and receiver check;
 * :mod:`dbc.lockstep`: the lock-step protocol (``docs/protocol.md`` writes it out).
 """
+
+from rda_base.compiled import install as _install_compiled
+
+_install_compiled()  # before any module of the package: the mypyc build, if it is current

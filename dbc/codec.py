@@ -372,10 +372,11 @@ class _Spec:
             choices = {int(k): str(v) for k, v in (signals[name].choices or {}).items()}
             if choices != {member.value: member.name for member in enum_type}:
                 raise DbcError(f"expected VAL_ of {name} to match {enum_type.__name__}")
+        unlimited = {self.crc_signal, self.counter_signal}.union(self.secoc_signals)
         self.limits = tuple(
             (name, float(s.minimum), float(s.maximum))
             for name, s in signals.items()
-            if name not in (self.crc_signal, self.counter_signal, *self.secoc_signals)
+            if name not in unlimited
             and s.minimum is not None
             and s.maximum is not None
         )

@@ -291,8 +291,9 @@ def transition_table_markdown(transitions: tuple[Transition, ...] = TRANSITIONS)
     return "\n".join(lines)
 
 
-if __doc__ is not None:
-    __doc__ = __doc__.replace("TRANSITION_TABLE", transition_table_markdown())
+_doc = globals().get("__doc__")  # None under ``python -OO``, and in the mypyc build
+if isinstance(_doc, str):
+    __doc__ = _doc.replace("TRANSITION_TABLE", transition_table_markdown())
 
 
 # --- the step ----------------------------------------------------------------------------

@@ -58,6 +58,7 @@ from typing import TYPE_CHECKING, Any
 
 import can
 
+import rda_base.compiled
 from timing import GATEWAY_PERIOD_S
 
 if TYPE_CHECKING:
@@ -578,5 +579,7 @@ def run_bench(
         "start_runs": config.start_runs,
         "date_utc": time.strftime("%Y-%m-%d %H:%M", time.gmtime()),
         "python": sys.version.split()[0],
+        #: "compiled" (the mypyc build ran), or why the sources ran (rda_base.compiled)
+        "compiled": rda_base.compiled.STATUS,
     }
     return out

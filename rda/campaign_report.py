@@ -9,6 +9,7 @@ about ``3 / n``.
 
 from __future__ import annotations
 
+import dataclasses
 import shlex
 from typing import Any
 
@@ -46,7 +47,7 @@ def replay_command(scenario: str, method: str, case: VehicleCase) -> str:
     for name in PLANT_NAMES:
         args += ["--param", f"{name}={getattr(p, name)!r}"]
     chain = case.sensors
-    for name, value in vars(chain).items():
+    for name, value in dataclasses.asdict(chain).items():
         if value != getattr(DEFAULT_CHAIN, name) or name in ("camera_latency_s", "camera_noise_m"):
             args += ["--sensor", f"{name}={value!r}"]
     if case.driver_gain != 1.0:
@@ -142,7 +143,7 @@ def summarize_campaign(res: CampaignResult) -> dict[str, Any]:
             **{k: list(TABLE1_RANGES[k]) for k in PLANT_NAMES},
             **{k: list(v) for k, v in CAMPAIGN_RANGES.items()},
         },
-        "base_sensors": vars(res.base_chain),
+        "base_sensors": dataclasses.asdict(res.base_chain),
         "confidence": CONFIDENCE,
         "runs": runs,
         "worst": worst,

@@ -19,6 +19,7 @@ the timeouts only bound how long a broken run hangs.
 
 from __future__ import annotations
 
+import dataclasses
 import threading
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
@@ -137,7 +138,8 @@ def run_lockstep(
         buses.append(bus)
         return bus
 
-    chain = () if sensors is None else tuple(f"{k}={v!r}" for k, v in vars(sensors).items())
+    settings = {} if sensors is None else dataclasses.asdict(sensors)
+    chain = tuple(f"{k}={v!r}" for k, v in settings.items())
     plan = NodePlan(
         scenario=scenario, method=method, clock="sync", duration_s=duration_s,
         sync_timeout_s=SYNC_TIMEOUT_S, gateway_wait_s=HANG_TIMEOUT_S, sensors=chain,

@@ -5,11 +5,13 @@ from __future__ import annotations
 
 import json
 import math
+import os
 
 import numpy as np
 import pytest
 
 from rda.bench import KEYS, NullBus, measure_cycle, percentile
+from rda_base.compiled import BUILD_DIR, ENV, ROOT, _check
 from tests.cli_util import assert_usage_error, rda
 
 QUICK = ("bench", "--quick", "--cycles", "300")
@@ -107,12 +109,19 @@ def test_the_wall_clock_loop_ran_the_law(figures: dict) -> None:
     assert m["active_cycles"] > 0
 
 
+def test_the_figures_say_whether_the_compiled_modules_ran(figures: dict) -> None:
+    off = os.environ.get(ENV) == "0"
+    expected = f"off ({ENV}=0)" if off else _check(BUILD_DIR, ROOT)[0]
+    assert figures["measured"]["compiled"] == expected
+
+
 def test_the_table_names_every_key() -> None:
     out = rda(*QUICK, "--sync-runs", "1", timeout=300)
     assert out.returncode == 0, out.stderr
     for key in KEYS:
         assert key in out.stdout, key
     assert "UTC" in out.stdout
+    assert "node modules: " in out.stdout
 
 
 def test_the_cycle_exercises_the_law_and_hands_frames_to_a_bus() -> None:

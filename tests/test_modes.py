@@ -3,7 +3,11 @@ counting, and random input sequences that never make the output jump."""
 
 from __future__ import annotations
 
+import json
 import math
+import os
+import subprocess
+import sys
 from dataclasses import replace
 from typing import Final
 
@@ -74,9 +78,25 @@ def test_every_mode_has_a_fallback_row() -> None:
 
 
 def test_the_docstring_carries_the_generated_table() -> None:
-    assert modes.__doc__ is not None
-    assert transition_table_markdown() in modes.__doc__
-    assert "TRANSITION_TABLE" not in modes.__doc__
+    """In the sources, which ``help()`` reads; a mypyc-compiled module keeps no docstring, so
+    this looks at the interpreted module in a fresh interpreter."""
+    probe = (
+        "import json, gateway.modes as m; "
+        "print(json.dumps([m.__file__, m.__doc__, m.transition_table_markdown()]))"
+    )
+    done = subprocess.run(
+        [sys.executable, "-c", probe],
+        env={**os.environ, "RDA_COMPILED": "0"},
+        capture_output=True,
+        text=True,
+        check=True,
+    )
+    path, doc, table = json.loads(done.stdout)
+    assert path.endswith("modes.py")
+    assert doc is not None
+    assert table == transition_table_markdown()
+    assert table in doc
+    assert "TRANSITION_TABLE" not in doc
 
 
 def test_codes_fit_their_dbc_signals() -> None:

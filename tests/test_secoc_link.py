@@ -10,6 +10,7 @@ reproduces every byte, MACs included.
 from __future__ import annotations
 
 import threading
+import time
 import uuid
 from collections.abc import Sequence
 from pathlib import Path
@@ -61,6 +62,7 @@ class Attacker:
         self.recorded: can.Message | None = None
         self.forged = 0
         self.replayed = 0
+        self.sent_at: list[float] = []  #: time.monotonic() of each attack frame
         self.log: list[can.Message] = []
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._run, daemon=True)
@@ -87,9 +89,11 @@ class Attacker:
             forged = can.Message(arbitration_id=CORRECTION_ID, data=data, is_extended_id=False)
             self.bus.send(forged)
             self.forged += 1
+            self.sent_at.append(time.monotonic())
             if self.recorded is not None:
                 self.bus.send(self.recorded)
                 self.replayed += 1
+                self.sent_at.append(time.monotonic())
 
     def stop(self) -> None:
         self._stop.set()
@@ -108,6 +112,7 @@ def test_forged_and_replayed_corrections_are_never_applied() -> None:
         thread = threading.Thread(target=gateway.run, args=(stop,))
         thread.start()
         vehicle.run(threading.Event())
+        vehicle_done = time.monotonic()
         stop.set()
         thread.join(timeout=30)
         attacker.stop()
@@ -122,9 +127,13 @@ def test_forged_and_replayed_corrections_are_never_applied() -> None:
     # every correction the actuator read was classified; only the genuine ones were accepted
     assert stats["received"]["GatewayCorrection"] == sum(secoc.values())
     assert secoc["ok"] in (genuine, genuine + 1)  # + the last words, if read in time
-    # the attack frames of the last cycles may come after the actuator stopped reading
+    # the attack frames of the last cycles may come after the actuator stopped reading, and
+    # the attacker's thread may lag the lock step by many cycles on a busy machine: those
+    # sent before the car stopped, less the last few cycles', were all read and refused
     sent = attacker.forged + attacker.replayed
-    assert sent - 8 <= rejected <= sent
+    assert len(attacker.sent_at) == sent
+    before_end = sum(1 for t in attacker.sent_at if t < vehicle_done)
+    assert before_end - 8 <= rejected <= sent
     # a forgery that came after the genuine frame of its cycle is refused as REPLAYED, one
     # that came first fails its MAC
     assert secoc["auth_failed"] + secoc["replayed"] == rejected and secoc["auth_failed"] > 0

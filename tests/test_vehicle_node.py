@@ -22,6 +22,7 @@ from dbc.codec import (
     ActuatorStatus,
     CameraLane,
     Codec,
+    Faults,
     Frame,
     GatewayCorrection,
     GatewayMode,
@@ -69,7 +70,7 @@ class ScriptedGateway:
         self.thread = threading.Thread(target=self._run, name="scripted-gateway")
 
     def __enter__(self) -> ScriptedGateway:
-        self.bus.send(CODEC.encode(GatewayStatus(GatewayMode.STANDBY, 0, 0, 0.0), 0))  # type: ignore[arg-type]
+        self.bus.send(CODEC.encode(GatewayStatus(GatewayMode.STANDBY, Faults(0), 0, 0.0), 0))
         self.thread.start()
         return self
 

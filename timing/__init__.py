@@ -7,5 +7,9 @@ the bank loader are checked against it by tests).
 
 from typing import Final
 
+from rda_base.compiled import install as _install_compiled
+
+_install_compiled()  # before any module of the package: the mypyc build, if it is current
+
 #: the gateway's control period [s]: 100 Hz
 GATEWAY_PERIOD_S: Final = 0.01

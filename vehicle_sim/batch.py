@@ -69,7 +69,7 @@ class BatchActuator:
         max_angle_rad: FloatArray,
         max_rate_rad_s: FloatArray,
         dt_s: float,
-        timeout_s: float = ActuatorConfig.timeout_s,
+        timeout_s: float = ActuatorConfig().timeout_s,
     ) -> None:
         self.latency = np.asarray(latency_periods, dtype=np.intp)
         self.n = self.latency.size

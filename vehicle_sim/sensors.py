@@ -137,7 +137,7 @@ def periods(value_s: float, dt_s: float, what: str) -> int:
 
 def add_sensor_argument(parser: Any) -> None:
     """``--sensor NAME=VALUE``, shared by ``rda simulate``, ``rda vehicle`` and ``rda run``."""
-    names = ", ".join(f"{k}={v:g}" for k, v in vars(DEFAULT_CHAIN).items())
+    names = ", ".join(f"{k}={v:g}" for k, v in dataclasses.asdict(DEFAULT_CHAIN).items())
     parser.add_argument(
         "--sensor",
         action="append",

@@ -135,7 +135,8 @@ def format_table(figures: dict[str, Any]) -> str:
         f"({m['date_utc']} UTC, Python {m['python']}; {m['cycles']} cycles in process; "
         f"wall-clock loop {m['cycles_seconds']:g} s ({m['cycles_run']} cycles of "
         f"{m['cycles_expected']}, {m['overruns']} overruns), bare loop {m['bare_seconds']:g} s; "
-        f"lock step {m['sync_scenario']} x{m['sync_runs']}; {m['start_runs']} start-ups)"
+        f"lock step {m['sync_scenario']} x{m['sync_runs']}; {m['start_runs']} start-ups; "
+        f"node modules: {m['compiled']})"
     )
     return "\n".join(lines)
 

@@ -29,6 +29,8 @@ from pathlib import Path
 import numpy as np
 from numpy.typing import NDArray
 
+from rda_base import compiled
+
 __all__ = ["FILE_NAME", "SCENARIOS", "Reference", "compute", "load", "stored_files", "write"]
 
 FILE_NAME = "references.npz"
@@ -67,6 +69,8 @@ def _project_sources(root: Path) -> list[str]:
         path = getattr(module, "__file__", None)
         if not path or module.__name__.split(".")[0] not in _PACKAGES:
             continue
+        if module.__name__ in compiled.MODULES:  # the source, whether it runs compiled or not
+            path = str(compiled.source_path(module.__name__))
         try:
             files.add(Path(path).resolve().relative_to(root).as_posix())
         except ValueError:  # a package of the same name from elsewhere
