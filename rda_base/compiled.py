@@ -25,7 +25,6 @@ from __future__ import annotations
 import copyreg
 import dataclasses
 import hashlib
-import importlib.abc
 import importlib.machinery
 import importlib.util
 import json
@@ -110,7 +109,7 @@ def _picklable(module: ModuleType) -> None:
             copyreg.pickle(value, _reduce_dataclass)
 
 
-class _ExtensionFinder(importlib.abc.MetaPathFinder):
+class _ExtensionFinder:  # a meta path finder (importlib.abc would import ~9 ms more)
     """Finds the listed modules (and the build's shared library) in their extension files.
 
     A compiled class keeps its fields in slots of its own, so pickle and :mod:`copy` restore
