@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import os
 import socket
 import struct
 import subprocess
@@ -125,3 +126,19 @@ def test_kernel_receive_filter_passes_only_the_filtered_id(
 
     logged = [as_tuple(m) for m in can.LogReader(candump.stop())]
     assert logged == [as_tuple(m) for m in sent]
+
+
+def test_the_guest_runs_the_node_modules_the_host_asked_for() -> None:
+    """``make hil`` sets ``RDA_COMPILED=1`` and the runner passes it on: the guest, which
+    shares the checkout, loads the host's mypyc build (``rda_base/compiled.py``); without
+    the variable, the build is used exactly when it is current."""
+    import gateway.node  # noqa: F401  (decides for this process)
+    from rda_base import compiled
+
+    wanted, status = os.environ.get(compiled.ENV), compiled.STATUS
+    if wanted == "1":
+        assert status == "compiled"
+    elif wanted == "0":
+        assert status == f"off ({compiled.ENV}=0)"
+    else:
+        assert status == compiled._check(compiled.BUILD_DIR, compiled.ROOT)[0]

@@ -194,6 +194,8 @@ def execute(args: argparse.Namespace, probes: Probes, environ: Mapping[str, str]
     env = {"RDA_HIL_OUT": str(out), "RDA_HIL_REQUIRE_VCAN": "1"}
     if ci:
         env["CI"] = environ.get("CI", "true")
+    if "RDA_COMPILED" in environ:  # the compiled node modules, or not (rda_base/compiled.py)
+        env["RDA_COMPILED"] = environ["RDA_COMPILED"]
     started = time.monotonic()
 
     try:
