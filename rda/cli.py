@@ -31,6 +31,13 @@ def build_parser(only: str | None = None) -> argparse.ArgumentParser:
             "robust H-infinity controller (Alirezaei et al., IFAC 2011), a vehicle simulator, "
             "and the tools to design, simulate, run, log and replay them."
         ),
+        epilog=(
+            "environment: RDA_SECOC_KEY or RDA_SECOC_KEY_FILE, the SecOC key (else the public "
+            "development key, with a warning); RDA_COMPILED=0 runs the node modules from their "
+            "sources instead of the mypyc build that 'make compiled' leaves in build/mypyc "
+            "(used only while it matches them); RDA_ZYGOTE=0 starts every node process fresh "
+            "instead of forking it from a preloaded one."
+        ),
     )
     parser.add_argument("--debug", action="store_true", help="show a full traceback on errors")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND", required=True)

@@ -174,3 +174,13 @@ def test_compiled_frozen_dataclasses_pickle_and_copy() -> None:
     status, path, same = json.loads(fresh(PICKLES))
     assert status == "compiled" and path.endswith(".so")
     assert same == [True] * 5
+
+
+def test_rda_help_names_the_switch() -> None:
+    from tests.cli_util import rda
+
+    out = rda("--help", timeout=120)
+    assert out.returncode == 0, out.stderr
+    text = " ".join(out.stdout.split())
+    assert "RDA_COMPILED=0 runs the node modules from their sources" in text
+    assert "make compiled" in text
