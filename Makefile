@@ -21,13 +21,15 @@ $(STAMP): pyproject.toml
 
 setup: $(STAMP) $(COMPILED)
 
-# mypyc needs a C compiler and Python's headers: installed with apt-get when missing
+# mypyc needs a C compiler and Python's headers: installed with apt-get when missing. A build
+# that fails is not fatal here (the '-'): the sources run instead. `make unit` sets
+# RDA_COMPILED=1, so there tests/test_compiled.py fails without a current build.
 $(COMPILED): $(STAMP) $(NODE_SRC)
-	@command -v gcc >/dev/null 2>&1 || { apt-get update -qq && apt-get install -y -qq gcc; }
-	@$(BIN)/python -c 'import pathlib, sys, sysconfig; \
+	-@command -v gcc >/dev/null 2>&1 || { apt-get update -qq && apt-get install -y -qq gcc; }
+	-@$(BIN)/python -c 'import pathlib, sys, sysconfig; \
 	    sys.exit(not pathlib.Path(sysconfig.get_path("include"), "Python.h").exists())' \
 	    || { apt-get update -qq && apt-get install -y -qq python3-dev; }
-	$(BIN)/python -m tools.compile
+	-$(BIN)/python -m tools.compile
 
 compiled: $(COMPILED)
 

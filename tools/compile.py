@@ -58,7 +58,10 @@ def build(out: Path = BUILD_DIR) -> dict[str, object]:
         )
         if done.returncode != 0:
             tail = (done.stdout + done.stderr).strip().splitlines()[-5:]
-            raise SystemExit("mypyc failed:\n  " + "\n  ".join(tail))
+            raise SystemExit(
+                "mypyc failed; the node modules will run from their sources:\n  "
+                + "\n  ".join(tail)
+            )
         files: dict[str, str] = {}
         for so in sorted(lib.rglob("*.so")):
             rel = so.relative_to(lib)
