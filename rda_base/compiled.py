@@ -4,10 +4,10 @@
 ships with mypy, into ``build/mypyc/`` beside the checkout, and writes ``manifest.json``
 there: the interpreter the extensions are for, and the SHA-256 of every source they were
 compiled from. The sources stay the one implementation; the extensions are a faster way to
-run them (the gateway's cycle ~1.7 times faster, the README's Performance has the figures).
+run them (the gateway's cycle about twice as fast; the README's Performance has the figures).
 
-:func:`install` runs in the ``__init__`` of :mod:`dbc`, :mod:`gateway` and
-:mod:`vehicle_sim`, before any of their modules is imported. It puts a finder first on
+:func:`install` runs in the ``__init__`` of :mod:`dbc`, :mod:`gateway`, :mod:`vehicle_sim`
+and :mod:`timing`, before any of their modules is imported. It puts a finder first on
 :data:`sys.meta_path` that loads each listed module from its extension, but only when all of
 these hold; otherwise nothing changes and every module runs from its source:
 
