@@ -27,7 +27,7 @@ class LawOps(Protocol):
     def value(self, v: Any, n: int) -> Any:
         """An input as the law's value type (a float, or an array of ``n``)."""
 
-    def full(self, fill: float, n: int) -> Any:
+    def full(self, fill: float | bool, n: int) -> Any:
         """``fill`` for every vehicle (a bool gives a mask)."""
 
     def sat(self, v: Any, limit: float) -> Any:
@@ -70,7 +70,7 @@ class _One:
     def value(self, v: Any, n: int) -> float:
         return float(v)
 
-    def full(self, fill: float, n: int) -> float:
+    def full(self, fill: float | bool, n: int) -> float | bool:
         return fill
 
     def sat(self, v: float, limit: float) -> float:
@@ -117,7 +117,7 @@ class _Many:
         # ``indirect``), and a caller may write into those after the step
         return np.array(np.broadcast_to(np.asarray(v, dtype=np.float64), (n,)))
 
-    def full(self, fill: float, n: int) -> Any:
+    def full(self, fill: float | bool, n: int) -> Any:
         return np.full(n, fill)
 
     def sat(self, v: np.ndarray, limit: float) -> Any:

@@ -49,11 +49,11 @@ __all__ = [
     "source_hashes",
 ]
 
-#: the node modules mypyc compiles: the gateway's input path, ECU, modes, limits and node, the
-#: E2E and SecOC helpers, and the car's node and simulator. Not ``dbc.codec`` (a mypyc internal
-#: error) nor the control law (its values are floats for one car and arrays for a batch).
-#: Not the car's sensor chain and driver: campaigns pickle their frozen dataclasses, which a
-#: compiled class cannot unpickle (its frozen ``__setattr__`` refuses the state).
+#: the node modules mypyc compiles: the codec and E2E, SecOC, the rate keeper; the gateway's
+#: input path, ECU, modes, limits, node, control law and controller bank; the car's node,
+#: simulator, plants, actuator, driver and sensor chain. Not the node base (mypyc refuses the
+#: car node's override of its ``bus`` property). Campaigns pickle the sensor chain's and the
+#: driver's frozen dataclasses: see :class:`_ExtensionFinder`.
 MODULES: Final = (
     "dbc.codec", "dbc.frames", "dbc.lockstep", "dbc.e2e", "dbc.e2e_state", "dbc.secoc",
     "timing.ratekeeper",
@@ -61,6 +61,7 @@ MODULES: Final = (
     "gateway.ecu", "gateway.limits", "gateway.node",
     "vehicle_sim.node", "vehicle_sim.publisher", "vehicle_sim.simulator",
     "vehicle_sim.actuator", "vehicle_sim.driver", "vehicle_sim.sensors",
+    "gateway.control_law", "gateway.law_ops", "gateway.controller", "vehicle_sim.plant",
 )  # fmt: skip
 
 ROOT: Final = Path(__file__).resolve().parents[1]  #: the checkout the sources are in
