@@ -25,7 +25,7 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from rda_base.compiled import BUILD_DIR, ENV, _check  # noqa: E402
+from rda_base.compiled import BUILD_DIR, ENV, check_build  # noqa: E402
 
 #: one measurement in a fresh interpreter; prints one JSON line
 PROBE = """
@@ -65,7 +65,7 @@ def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0] if __doc__ else None)
     parser.add_argument("--rounds", type=int, default=2, help="alternations (default: 2)")
     args = parser.parse_args()
-    status = _check(BUILD_DIR, ROOT)[0]
+    status = check_build(BUILD_DIR, ROOT)[0]
     if status != "compiled":
         print(f"error: no current build ({status}); run `make compiled` first", file=sys.stderr)
         return 2

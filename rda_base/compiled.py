@@ -44,6 +44,7 @@ __all__ = [
     "ROOT",
     "STATUS",
     "CompiledBuildWarning",
+    "check_build",
     "install",
     "interpreter_tag",
     "source_hashes",
@@ -155,8 +156,9 @@ class _ExtensionLoader(importlib.machinery.ExtensionFileLoader):
         self.finder.loaded()
 
 
-def _check(build_dir: Path, root: Path) -> tuple[str, dict[str, Path]]:
-    """(status, the extension file of each module to load from one)."""
+def check_build(build_dir: Path, root: Path) -> tuple[str, dict[str, Path]]:
+    """The build in ``build_dir`` against the sources under ``root``: ``("compiled", the
+    extension file of each module)`` if it can be used, else ``(why not, {})``."""
     manifest_path = build_dir / MANIFEST
     if not manifest_path.is_file():
         return "not built (make compiled)", {}
@@ -194,7 +196,7 @@ def install(build_dir: Path = BUILD_DIR, root: Path = ROOT) -> str:
     if wanted == "0":
         STATUS = f"off ({ENV}=0)"
         return STATUS
-    status, files = _check(build_dir, root)
+    status, files = check_build(build_dir, root)
     if files:
         sys.meta_path.insert(0, _ExtensionFinder(files))
     elif wanted == "1":

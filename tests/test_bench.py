@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 
 from rda.bench import KEYS, NullBus, measure_cycle, percentile
-from rda_base.compiled import BUILD_DIR, ENV, ROOT, _check
+from rda_base.compiled import BUILD_DIR, ENV, ROOT, check_build
 from tests.cli_util import assert_usage_error, rda
 
 QUICK = ("bench", "--quick", "--cycles", "300")
@@ -111,7 +111,7 @@ def test_the_wall_clock_loop_ran_the_law(figures: dict) -> None:
 
 def test_the_figures_say_whether_the_compiled_modules_ran(figures: dict) -> None:
     off = os.environ.get(ENV) == "0"
-    expected = f"off ({ENV}=0)" if off else _check(BUILD_DIR, ROOT)[0]
+    expected = f"off ({ENV}=0)" if off else check_build(BUILD_DIR, ROOT)[0]
     assert figures["measured"]["compiled"] == expected
 
 

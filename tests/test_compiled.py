@@ -17,12 +17,12 @@ from pathlib import Path
 import pytest
 
 from rda_base import compiled
-from rda_base.compiled import BUILD_DIR, MODULES, ROOT, _check, interpreter_tag, source_hashes
+from rda_base.compiled import BUILD_DIR, MODULES, ROOT, check_build, interpreter_tag, source_hashes
 
-BUILT = _check(BUILD_DIR, ROOT)[0] == "compiled"
+BUILT = check_build(BUILD_DIR, ROOT)[0] == "compiled"
 needs_build = pytest.mark.skipif(
     not BUILT and os.environ.get(compiled.ENV) != "1",
-    reason=f"no current mypyc build ({_check(BUILD_DIR, ROOT)[0]}): make compiled",
+    reason=f"no current mypyc build ({check_build(BUILD_DIR, ROOT)[0]}): make compiled",
 )
 
 
@@ -65,7 +65,7 @@ def fake_build(tmp_path: Path, **changes: object) -> tuple[Path, Path]:
 
 def test_a_build_of_these_sources_is_used(tmp_path: Path) -> None:
     build, root = fake_build(tmp_path)
-    status, files = _check(build, root)
+    status, files = check_build(build, root)
     assert status == "compiled"
     assert files == {"dbc.e2e": build / "dbc" / "e2e.so"}
 
@@ -74,25 +74,25 @@ def test_one_edited_source_disables_the_whole_build(tmp_path: Path) -> None:
     build, root = fake_build(tmp_path)
     source = compiled.source_path("gateway.modes", root)
     source.write_text(source.read_text() + "\n# edited\n")
-    status, files = _check(build, root)
+    status, files = check_build(build, root)
     assert files == {}
     assert status.startswith("stale: gateway.modes changed")
 
 
 def test_no_build_and_a_foreign_build_are_not_used(tmp_path: Path) -> None:
-    assert _check(tmp_path / "nothing", ROOT) == ("not built (make compiled)", {})
+    assert check_build(tmp_path / "nothing", ROOT) == ("not built (make compiled)", {})
     build, root = fake_build(tmp_path, interpreter="cpython-39-linux-x86_64")
-    status, files = _check(build, root)
+    status, files = check_build(build, root)
     assert files == {} and status.startswith("built for cpython-39-linux-x86_64")
     (build / "manifest.json").write_text("{not json")
-    status, files = _check(build, root)
+    status, files = check_build(build, root)
     assert files == {} and status.startswith("unreadable manifest")
 
 
 def test_a_missing_extension_is_an_incomplete_build(tmp_path: Path) -> None:
     build, root = fake_build(tmp_path)
     (build / "dbc" / "e2e.so").unlink()
-    status, files = _check(build, root)
+    status, files = check_build(build, root)
     assert files == {} and status.startswith("incomplete build")
 
 

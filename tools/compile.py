@@ -98,9 +98,7 @@ def main(argv: list[str] | None = None) -> int:
         print("error: mypyc needs a C compiler: apt-get install gcc python3-dev", file=sys.stderr)
         return 2
     t0 = time.monotonic()
-    manifest = build(args.out)
-    files = manifest["files"]
-    assert isinstance(files, dict)
+    build(args.out)
     print(f"compiled {len(MODULES)} modules into {args.out} in {time.monotonic() - t0:.0f} s")
     return 0
 

@@ -141,4 +141,4 @@ def test_the_guest_runs_the_node_modules_the_host_asked_for() -> None:
     elif wanted == "0":
         assert status == f"off ({compiled.ENV}=0)"
     else:
-        assert status == compiled._check(compiled.BUILD_DIR, compiled.ROOT)[0]
+        assert status == compiled.check_build(compiled.BUILD_DIR, compiled.ROOT)[0]
