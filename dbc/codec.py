@@ -88,7 +88,7 @@ _FAULT_SIGNALS: Final = tuple(
 Signals: TypeAlias = dict[str, float]
 
 
-@dataclass(frozen=True, slots=True)
+@dataclass(frozen=True, slots=True, init=False)
 class Decoded:
     """One received frame of a known identifier.
 
@@ -102,6 +102,20 @@ class Decoded:
     counter: int | None
     crc_ok: bool
     length_ok: bool
+
+    def __init__(  # written out, as the frames' (dbc.frames)
+        self,
+        frame_type: type[Frame],
+        frame: Frame | None,
+        counter: int | None,
+        crc_ok: bool,
+        length_ok: bool,
+    ) -> None:
+        object.__setattr__(self, "frame_type", frame_type)
+        object.__setattr__(self, "frame", frame)
+        object.__setattr__(self, "counter", counter)
+        object.__setattr__(self, "crc_ok", crc_ok)
+        object.__setattr__(self, "length_ok", length_ok)
 
     @property
     def ok(self) -> bool:

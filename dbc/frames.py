@@ -2,6 +2,11 @@
 
 Pure data: no encoding here (that is :mod:`dbc.codec`), so any module can name a frame
 without pulling in cantools.
+
+Each frame is a frozen dataclass with its ``__init__`` written out (``init=False``): the
+dataclass's generated one is interpreted Python even in the compiled build, ~0.3-0.5 us a
+frame, where mypyc turns this one's ``object.__setattr__`` calls into slot stores (~25 ns).
+``tests/test_value_classes.py`` checks every written-out ``__init__`` against its fields.
 """
 
 from __future__ import annotations
@@ -67,15 +72,19 @@ class Faults(IntFlag):
     SPEED_NOT_CERTIFIED = 1 << 7  #: the speed is outside the range the controller is certified for
 
 
-@dataclass(frozen=True, slots=True)
+@dataclass(frozen=True, slots=True, init=False)
 class SteeringAngle:
     """Driver's front-wheel angle (SAS, 10 ms)."""
 
     delta_driver_rad: float
     valid: bool = True
 
+    def __init__(self, delta_driver_rad: float, valid: bool = True) -> None:
+        object.__setattr__(self, "delta_driver_rad", delta_driver_rad)
+        object.__setattr__(self, "valid", valid)
 
-@dataclass(frozen=True, slots=True)
+
+@dataclass(frozen=True, slots=True, init=False)
 class CameraLane:
     """Lane offset y_la at the look-ahead distance (camera, 40 ms)."""
 
@@ -86,16 +95,34 @@ class CameraLane:
     #: exposure to transmission [s] (the camera's latency; 1 ms resolution, at most 0.255 s)
     age_s: float = 0.0
 
+    def __init__(
+        self,
+        y_la_m: float,
+        look_ahead_m: float,
+        quality: int = 3,
+        valid: bool = True,
+        age_s: float = 0.0,
+    ) -> None:
+        object.__setattr__(self, "y_la_m", y_la_m)
+        object.__setattr__(self, "look_ahead_m", look_ahead_m)
+        object.__setattr__(self, "quality", quality)
+        object.__setattr__(self, "valid", valid)
+        object.__setattr__(self, "age_s", age_s)
 
-@dataclass(frozen=True, slots=True)
+
+@dataclass(frozen=True, slots=True, init=False)
 class VehicleSpeed:
     """Vehicle longitudinal speed (VCU, 20 ms)."""
 
     speed_mps: float
     valid: bool = True
 
+    def __init__(self, speed_mps: float, valid: bool = True) -> None:
+        object.__setattr__(self, "speed_mps", speed_mps)
+        object.__setattr__(self, "valid", valid)
 
-@dataclass(frozen=True, slots=True)
+
+@dataclass(frozen=True, slots=True, init=False)
 class ActuatorStatus:
     """Correction angle the steering actuator applies, and its state (10 ms)."""
 
@@ -104,8 +131,20 @@ class ActuatorStatus:
     saturated: bool = False
     rate_limited: bool = False
 
+    def __init__(
+        self,
+        delta_applied_rad: float,
+        state: ActuatorState,
+        saturated: bool = False,
+        rate_limited: bool = False,
+    ) -> None:
+        object.__setattr__(self, "delta_applied_rad", delta_applied_rad)
+        object.__setattr__(self, "state", state)
+        object.__setattr__(self, "saturated", saturated)
+        object.__setattr__(self, "rate_limited", rate_limited)
 
-@dataclass(frozen=True, slots=True)
+
+@dataclass(frozen=True, slots=True, init=False)
 class GatewayCorrection:
     """Correction angle command from the gateway (10 ms)."""
 
@@ -115,13 +154,18 @@ class GatewayCorrection:
     #: for the next cycle's. Protocol bookkeeping, not part of the command: not compared.
     sync_cycle: int = field(default=0, compare=False)
 
+    def __init__(self, delta_correction_rad: float, active: bool, sync_cycle: int = 0) -> None:
+        object.__setattr__(self, "delta_correction_rad", delta_correction_rad)
+        object.__setattr__(self, "active", active)
+        object.__setattr__(self, "sync_cycle", sync_cycle)
+
 
 #: what an authentic correction with ``GWC_Active = 0`` asks of the actuator: no correction, to
 #: be reached at the actuator's own rate (the gateway releases the wheel; not a timeout)
 RELEASE_RAD: Final = 0.0
 
 
-@dataclass(frozen=True, slots=True)
+@dataclass(frozen=True, slots=True, init=False)
 class GatewayStatus:
     """Gateway mode, faults and the DDE estimate y_la_d_hat (100 ms)."""
 
@@ -131,15 +175,32 @@ class GatewayStatus:
     y_la_desired_est_m: float
     reason: ModeReason = ModeReason.NONE
 
+    def __init__(
+        self,
+        mode: GatewayMode,
+        faults: Faults,
+        overrun_count: int,
+        y_la_desired_est_m: float,
+        reason: ModeReason = ModeReason.NONE,
+    ) -> None:
+        object.__setattr__(self, "mode", mode)
+        object.__setattr__(self, "faults", faults)
+        object.__setattr__(self, "overrun_count", overrun_count)
+        object.__setattr__(self, "y_la_desired_est_m", y_la_desired_est_m)
+        object.__setattr__(self, "reason", reason)
 
-@dataclass(frozen=True, slots=True)
+
+@dataclass(frozen=True, slots=True, init=False)
 class SimSync:
     """Lock-step cycle marker from the simulator (one per gateway period)."""
 
     cycle: int
 
+    def __init__(self, cycle: int) -> None:
+        object.__setattr__(self, "cycle", cycle)
 
-@dataclass(frozen=True, slots=True)
+
+@dataclass(frozen=True, slots=True, init=False)
 class SimTruth:
     """Ground truth from the simulator (every period), for test benches and summaries only.
 
@@ -148,6 +209,10 @@ class SimTruth:
 
     y_cg_m: float  #: true lateral offset of the centre of gravity
     y_la_desired_true_m: float  #: the shadow plant's y_la: the driver's true desired path
+
+    def __init__(self, y_cg_m: float, y_la_desired_true_m: float) -> None:
+        object.__setattr__(self, "y_cg_m", y_cg_m)
+        object.__setattr__(self, "y_la_desired_true_m", y_la_desired_true_m)
 
 
 Frame: TypeAlias = (

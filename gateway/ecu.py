@@ -37,7 +37,7 @@ from gateway.plausibility import InputStatus
 __all__ = ["CycleOutput", "GatewayEcu"]
 
 
-@dataclass(slots=True)  # made every cycle on the hot path: not frozen (that costs ~1 us)
+@dataclass(slots=True, init=False)  # made every cycle: not frozen, __init__ written out
 class CycleOutput:
     """One cycle's decision, and what it was made from (for logs, traces and tests)."""
 
@@ -50,6 +50,26 @@ class CycleOutput:
     law_ran: bool
     #: the speed the limits were taken at: the latched speed if VALID, else NaN (the strictest)
     limit_speed_mps: float
+
+    def __init__(  # written out, as the frames' (dbc.frames)
+        self,
+        mode: GatewayMode,
+        reason: ModeReason,
+        correction_rad: float,
+        active: bool,
+        request_rad: float,
+        limited: bool,
+        law_ran: bool,
+        limit_speed_mps: float,
+    ) -> None:
+        self.mode = mode
+        self.reason = reason
+        self.correction_rad = correction_rad
+        self.active = active
+        self.request_rad = request_rad
+        self.limited = limited
+        self.law_ran = law_ran
+        self.limit_speed_mps = limit_speed_mps
 
 
 class GatewayEcu:

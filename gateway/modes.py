@@ -115,7 +115,7 @@ class ModeConfig:
 DEFAULT_MODE_CONFIG: Final = ModeConfig()
 
 
-@dataclass(slots=True)  # made every cycle: not frozen (frozen costs ~1 us per object here)
+@dataclass(slots=True, init=False)  # made every cycle: not frozen, __init__ written out
 class ModeInputs:
     """What the mode machine is told each cycle."""
 
@@ -128,8 +128,28 @@ class ModeInputs:
     command_rad: float = 0.0  #: the law's request (used in ACTIVE only)
     internal_fault: bool = False  #: the node's own monitors (overruns, bank, config)
 
+    def __init__(  # written out, as the frames' (dbc.frames)
+        self,
+        enabled: bool = True,
+        camera: InputStatus = InputStatus.VALID,
+        speed: InputStatus = InputStatus.VALID,
+        steering: InputStatus = InputStatus.VALID,
+        actuator: InputStatus = InputStatus.VALID,
+        speed_mps: float = 25.0,
+        command_rad: float = 0.0,
+        internal_fault: bool = False,
+    ) -> None:
+        self.enabled = enabled
+        self.camera = camera
+        self.speed = speed
+        self.steering = steering
+        self.actuator = actuator
+        self.speed_mps = speed_mps
+        self.command_rad = command_rad
+        self.internal_fault = internal_fault
 
-@dataclass(frozen=True, slots=True)
+
+@dataclass(frozen=True, slots=True, init=False)
 class ModeState:
     """What the machine remembers between cycles."""
 
@@ -139,8 +159,22 @@ class ModeState:
     valid_cycles: int = 0  #: consecutive cycles with every input VALID and speed certified
     output_rad: float = 0.0  #: the correction sent last cycle
 
+    def __init__(  # written out, as the frames' (dbc.frames)
+        self,
+        mode: Mode = Mode.OFF,
+        reason: Reason = Reason.DISABLED,
+        cycles_in_mode: int = 0,
+        valid_cycles: int = 0,
+        output_rad: float = 0.0,
+    ) -> None:
+        object.__setattr__(self, "mode", mode)
+        object.__setattr__(self, "reason", reason)
+        object.__setattr__(self, "cycles_in_mode", cycles_in_mode)
+        object.__setattr__(self, "valid_cycles", valid_cycles)
+        object.__setattr__(self, "output_rad", output_rad)
 
-@dataclass(slots=True)  # made every cycle: not frozen, as ModeInputs
+
+@dataclass(slots=True, init=False)  # made every cycle: as ModeInputs
 class ModeOutput:
     """What one cycle decides."""
 
@@ -150,6 +184,22 @@ class ModeOutput:
     active: bool  #: GWC_Active: ACTIVE, or a fade still under way
     reset_law: bool  #: reset the DDE and controller states now (entering ACTIVE)
     limited: bool  #: the output differs from the request (0 outside ACTIVE)
+
+    def __init__(  # written out, as the frames' (dbc.frames)
+        self,
+        mode: Mode,
+        reason: Reason,
+        correction_rad: float,
+        active: bool,
+        reset_law: bool,
+        limited: bool,
+    ) -> None:
+        self.mode = mode
+        self.reason = reason
+        self.correction_rad = correction_rad
+        self.active = active
+        self.reset_law = reset_law
+        self.limited = limited
 
 
 # --- the table ---------------------------------------------------------------------------
@@ -167,7 +217,7 @@ _INPUT_REASON: Final[dict[tuple[str, InputStatus], Reason]] = {
 }
 
 
-@dataclass(slots=True)  # internal, made every cycle: not frozen (that costs ~1 us)
+@dataclass(slots=True, init=False)  # internal, made every cycle: as ModeInputs
 class _Cycle:
     """The facts of one cycle the guards look at."""
 
@@ -177,6 +227,22 @@ class _Cycle:
     input_reason: Reason | None  #: the first input that is not VALID, None if all are
     certified: bool  #: speed inside the certified range (with hysteresis out of PASSIVE)
     valid_cycles: int  #: including this cycle
+
+    def __init__(  # written out, as the frames' (dbc.frames)
+        self,
+        state: ModeState,
+        inputs: ModeInputs,
+        config: ModeConfig,
+        input_reason: Reason | None,
+        certified: bool,
+        valid_cycles: int,
+    ) -> None:
+        self.state = state
+        self.inputs = inputs
+        self.config = config
+        self.input_reason = input_reason
+        self.certified = certified
+        self.valid_cycles = valid_cycles
 
 
 class Guard(Enum):

@@ -28,12 +28,20 @@ class ActuatorConfig:
     timeout_s: float = 0.05  #: no valid command for this long -> zero correction
 
 
-@dataclass
+@dataclass(init=False)
 class ActuatorOutput:
     delta_applied_rad: float
     mode: ActuatorMode
     saturated: bool
     rate_limited: bool
+
+    def __init__(  # written out, as the frames' (dbc.frames)
+        self, delta_applied_rad: float, mode: ActuatorMode, saturated: bool, rate_limited: bool
+    ) -> None:
+        self.delta_applied_rad = delta_applied_rad
+        self.mode = mode
+        self.saturated = saturated
+        self.rate_limited = rate_limited
 
 
 class Actuator:

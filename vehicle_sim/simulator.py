@@ -24,7 +24,7 @@ FloatArray = NDArray[np.float64]
 PLANT_DT_S = 1e-3  #: plant integration step [s] (1 kHz)
 
 
-@dataclass
+@dataclass(init=False)
 class Measurements:
     """What the car's sensors report at the start of a gateway period."""
 
@@ -36,6 +36,26 @@ class Measurements:
     speed_mps: float
     delta_applied_rad: float  #: the actuator's correction over the last period
     actuator: ActuatorOutput
+
+    def __init__(  # written out, as the frames' (dbc.frames)
+        self,
+        t_s: float,
+        delta_driver_rad: float,
+        y_la_m: float,
+        camera_new: bool,
+        camera_age_s: float,
+        speed_mps: float,
+        delta_applied_rad: float,
+        actuator: ActuatorOutput,
+    ) -> None:
+        self.t_s = t_s
+        self.delta_driver_rad = delta_driver_rad
+        self.y_la_m = y_la_m
+        self.camera_new = camera_new
+        self.camera_age_s = camera_age_s
+        self.speed_mps = speed_mps
+        self.delta_applied_rad = delta_applied_rad
+        self.actuator = actuator
 
 
 class VehicleSimulator:
