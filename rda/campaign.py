@@ -27,9 +27,11 @@ import contextlib
 import dataclasses
 import math
 import os
+import signal
+import threading
 import time
 from collections.abc import Callable, Iterable, Iterator, Sequence
-from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
+from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -277,29 +279,58 @@ def _reduce(result: CampaignResult, r: ChunkResult) -> None:
 
 
 def _ignore_sigint() -> None:
-    import signal
-
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # the parent decides what Ctrl-C means
 
 
+#: how often the local runner looks whether Ctrl-C was pressed while it waits for chunks [s]
+INTERRUPT_POLL_S = 0.05
+
+
+@contextlib.contextmanager
+def sigint_as_event() -> Iterator[threading.Event]:
+    """While inside, Ctrl-C (SIGINT) sets the event instead of raising KeyboardInterrupt.
+
+    A KeyboardInterrupt may land anywhere in the main thread, also inside
+    :func:`concurrent.futures.wait` while it takes its futures' locks one by one (CPython
+    3.11's ``_AcquireFutures``, plain Python): the locks taken so far are never released, the
+    pool's thread blocks on the next of those futures to finish, and the pool's shutdown
+    waits for ever. With the event, the runner raises KeyboardInterrupt itself, outside the
+    library. Outside the main thread, where no handler can be set, it changes nothing.
+    """
+    event = threading.Event()
+    if threading.current_thread() is not threading.main_thread():
+        yield event
+        return
+    previous = signal.signal(signal.SIGINT, lambda signum, frame: event.set())
+    try:
+        yield event
+    finally:
+        signal.signal(signal.SIGINT, previous)
+
+
 def _local_results(tasks: Iterable[Task], workers: int) -> Iterator[ChunkResult]:
-    """Chunks on ``workers`` processes, yielded as they finish. Closing the generator (on
-    Ctrl-C) cancels what has not started and waits for the chunks that are running."""
+    """Chunks on ``workers`` processes, yielded as they finish. Ctrl-C, or closing the
+    generator, cancels what has not started and waits for the chunks that are running; the
+    generator then raises KeyboardInterrupt (on Ctrl-C), as the one-process loop does."""
     tasks = list(tasks)
     if workers == 1 or len(tasks) == 1:
         for t in tasks:
             yield run_chunk(t)
         return
-    pool = ProcessPoolExecutor(max_workers=workers, initializer=_ignore_sigint)
-    pending: set[Future[ChunkResult]] = set()
-    try:
-        pending = {pool.submit(run_chunk, t) for t in tasks}
-        while pending:
-            finished, pending = wait(pending, return_when=FIRST_COMPLETED)
-            for f in finished:
-                yield f.result()
-    finally:
-        pool.shutdown(wait=True, cancel_futures=True)
+    with sigint_as_event() as interrupted:  # also a second Ctrl-C while the pool shuts down
+        pool = ProcessPoolExecutor(max_workers=workers, initializer=_ignore_sigint)
+        try:
+            pending = {pool.submit(run_chunk, t) for t in tasks}
+            while pending and not interrupted.is_set():
+                finished, pending = wait(
+                    pending, timeout=INTERRUPT_POLL_S, return_when=FIRST_COMPLETED
+                )
+                for f in finished:
+                    yield f.result()
+        finally:
+            pool.shutdown(wait=True, cancel_futures=True)
+    if interrupted.is_set():
+        raise KeyboardInterrupt
 
 
 def _dask_results(tasks: Iterable[Task], address: str) -> Iterator[ChunkResult]:

@@ -3,17 +3,22 @@ Dask against local, Ctrl-C, and bad input."""
 
 from __future__ import annotations
 
+import concurrent.futures
 import json
+import os
 import shlex
 import signal
 import subprocess
 import sys
+import time
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pytest
 
-from rda.campaign import CAMPAIGN_RANGES, run_campaign, sample_cases
+import rda.campaign as campaign_module
+from rda.campaign import CAMPAIGN_RANGES, make_tasks, run_campaign, sample_cases, sigint_as_event
 from rda.campaign_report import clopper_pearson_upper, summarize_campaign
 from tests.cli_util import assert_usage_error, rda
 from vehicle_model.params import TABLE1_RANGES, table1_corners
@@ -151,6 +156,51 @@ def test_ctrl_c_reports_what_was_done(tmp_path: Path) -> None:
     assert 0 < done < 20000 and done % 100 == 0
     assert rep["runs"][0]["departure_rate_upper_95"] <= 1.0
     assert rep["worst"]["replay"].startswith("rda simulate --scenario fig10")
+
+
+def test_ctrl_c_inside_the_pools_wait_is_not_raised_there(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    """Ctrl-C pressed while the local runner is inside ``concurrent.futures.wait``: raised
+    there, it can leave some of the futures' locks taken, and the pool's shutdown then hangs
+    (it did once in the suite). The runner takes it as an event and raises KeyboardInterrupt
+    itself once the pool is shut down, having yielded only chunks that finished."""
+    real_wait = concurrent.futures.wait
+    calls: list[int] = []
+    raised_in_wait: list[int] = []
+
+    def wait_with_ctrl_c(*args: Any, **kwargs: Any) -> Any:
+        calls.append(1)
+        try:
+            if len(calls) == 2:
+                os.kill(os.getpid(), signal.SIGINT)
+            return real_wait(*args, **kwargs)
+        except KeyboardInterrupt:
+            raised_in_wait.append(1)
+            raise
+
+    monkeypatch.setattr(campaign_module, "wait", wait_with_ctrl_c)
+    tasks = make_tasks(sample_cases(6, 0), ["fig2"], ["proposed"], 1)
+    before = signal.getsignal(signal.SIGINT)
+    got = []
+    with pytest.raises(KeyboardInterrupt):
+        for chunk in campaign_module._local_results(tasks, 2):
+            got.append(chunk.start)
+    assert not raised_in_wait
+    assert len(got) < len(tasks) and len(set(got)) == len(got)
+    assert signal.getsignal(signal.SIGINT) is before
+
+
+def test_sigint_as_event_sets_it_and_puts_the_handler_back() -> None:
+    before = signal.getsignal(signal.SIGINT)
+    with sigint_as_event() as interrupted:
+        assert not interrupted.is_set()
+        os.kill(os.getpid(), signal.SIGINT)
+        assert interrupted.wait(5.0)
+    assert signal.getsignal(signal.SIGINT) is before
+    with pytest.raises(KeyboardInterrupt):  # as before: Python's own handler raises
+        os.kill(os.getpid(), signal.SIGINT)
+        time.sleep(1.0)
 
 
 @pytest.mark.parametrize(

@@ -8,14 +8,11 @@ from __future__ import annotations
 import dataclasses
 import importlib
 import inspect
-import os
-import subprocess
-import sys
 
 import pytest
 
-from rda_base import compiled
-from rda_base.compiled import MODULES, ROOT
+from rda_base.compiled import MODULES
+from tests.test_compiled import fresh
 
 #: the classes made on the hot path (``rda bench``'s cycle and lock step); each must be found
 HOT: frozenset[str] = frozenset(
@@ -100,17 +97,7 @@ def test_a_written_out_init_is_the_one_dataclasses_would_generate() -> None:
         "    check(cls)\n"
         "    print(name)\n"
     )
-    env = {**os.environ, compiled.ENV: "0"}
-    done = subprocess.run(
-        [sys.executable, "-W", "ignore", "-c", code],
-        cwd=ROOT,
-        env=env,
-        capture_output=True,
-        text=True,
-        timeout=120,
-    )
-    assert done.returncode == 0, done.stderr
-    assert set(done.stdout.split()) >= HOT
+    assert set(fresh(code, compiled_env="0").split()) >= HOT
 
 
 def test_the_frames_keep_what_users_rely_on() -> None:
