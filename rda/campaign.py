@@ -234,6 +234,7 @@ def run_campaign(
                 progress(done, total)
     except KeyboardInterrupt:
         result.interrupted = True
+    finally:  # also on any other error: the pool shut down, Ctrl-C's handler put back
         _close(runner)
     result.wall_s = time.perf_counter() - wall0
     return result
@@ -262,7 +263,8 @@ def _check_chain(chain: SensorChain) -> None:
 
 
 def _close(runner: Iterator[ChunkResult]) -> None:
-    """Stop a runner after Ctrl-C, keeping the chunks that were already reduced."""
+    """Stop a runner (after Ctrl-C, an error, or its end: then it does nothing), keeping the
+    chunks that were already reduced."""
     close = getattr(runner, "close", None)
     if close is not None:
         with contextlib.suppress(KeyboardInterrupt):  # a second Ctrl-C while chunks finish

@@ -191,6 +191,18 @@ def test_ctrl_c_inside_the_pools_wait_is_not_raised_there(
     assert signal.getsignal(signal.SIGINT) is before
 
 
+def test_an_error_while_chunks_run_shuts_the_pool_and_puts_ctrl_c_back() -> None:
+    def progress(done: int, total: int) -> None:
+        raise RuntimeError("the progress display broke")
+
+    before = signal.getsignal(signal.SIGINT)
+    with pytest.raises(RuntimeError, match="progress display") as error:
+        run_campaign(6, ["fig2"], ["proposed"], workers=2, chunk=1, progress=progress)
+    # while the error and its traceback live (as a caller's handler keeps them), not when
+    # the runner happens to be collected
+    assert error.tb is not None and signal.getsignal(signal.SIGINT) is before
+
+
 def test_sigint_as_event_sets_it_and_puts_the_handler_back() -> None:
     before = signal.getsignal(signal.SIGINT)
     with sigint_as_event() as interrupted:
