@@ -112,8 +112,11 @@ def write_stats(path: Path | None, stats: dict[str, Any]) -> None:
 
 
 @contextlib.contextmanager
-def stop_on_signals(stop: threading.Event) -> Iterator[None]:
-    """SIGINT and SIGTERM set ``stop`` (the node then shuts down cleanly) while inside.
+def stop_on_signals(
+    stop: threading.Event, signals: Sequence[signal.Signals] = (signal.SIGINT, signal.SIGTERM)
+) -> Iterator[None]:
+    """``signals`` set ``stop`` while inside, instead of raising or ending the process (a node
+    then shuts down cleanly; ``rda campaign`` stops its pool at a point of its choosing).
 
     Only the main thread can install handlers; elsewhere this does nothing.
     """
@@ -124,7 +127,7 @@ def stop_on_signals(stop: threading.Event) -> Iterator[None]:
     def handler(signum: int, frame: FrameType | None) -> None:
         stop.set()
 
-    previous = {sig: signal.signal(sig, handler) for sig in (signal.SIGINT, signal.SIGTERM)}
+    previous = {sig: signal.signal(sig, handler) for sig in signals}
     try:
         yield
     finally:

@@ -38,6 +38,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
+from busnode.cli import stop_on_signals
 from gateway.control_law import Method
 from rda.batch import METRICS, simulate_batch
 from rda_base.errors import TransportError, UsageError
@@ -288,38 +289,26 @@ def _ignore_sigint() -> None:
 INTERRUPT_POLL_S = 0.05
 
 
-@contextlib.contextmanager
-def sigint_as_event() -> Iterator[threading.Event]:
-    """While inside, Ctrl-C (SIGINT) sets the event instead of raising KeyboardInterrupt.
-
-    A KeyboardInterrupt may land anywhere in the main thread, also inside
-    :func:`concurrent.futures.wait` while it takes its futures' locks one by one (CPython
-    3.11's ``_AcquireFutures``, plain Python): the locks taken so far are never released, the
-    pool's thread blocks on the next of those futures to finish, and the pool's shutdown
-    waits for ever. With the event, the runner raises KeyboardInterrupt itself, outside the
-    library. Outside the main thread, where no handler can be set, it changes nothing.
-    """
-    event = threading.Event()
-    if threading.current_thread() is not threading.main_thread():
-        yield event
-        return
-    previous = signal.signal(signal.SIGINT, lambda signum, frame: event.set())
-    try:
-        yield event
-    finally:
-        signal.signal(signal.SIGINT, previous)
-
-
 def _local_results(tasks: Iterable[Task], workers: int) -> Iterator[ChunkResult]:
     """Chunks on ``workers`` processes, yielded as they finish. Ctrl-C, or closing the
     generator, cancels what has not started and waits for the chunks that are running; the
-    generator then raises KeyboardInterrupt (on Ctrl-C), as the one-process loop does."""
+    generator then raises KeyboardInterrupt (on Ctrl-C), as the one-process loop does.
+
+    While the pool runs, Ctrl-C only sets an event (:func:`busnode.cli.stop_on_signals`): a
+    KeyboardInterrupt may land anywhere in the main thread, also inside
+    :func:`concurrent.futures.wait` while it takes its futures' locks one by one (CPython
+    3.11's ``_AcquireFutures``, plain Python). The locks taken so far are then never
+    released, the pool's thread blocks on the next of those futures to finish, and the
+    pool's shutdown waits for ever. With the event, the runner raises it itself, outside the
+    library.
+    """
     tasks = list(tasks)
     if workers == 1 or len(tasks) == 1:
         for t in tasks:
             yield run_chunk(t)
         return
-    with sigint_as_event() as interrupted:  # also a second Ctrl-C while the pool shuts down
+    interrupted = threading.Event()
+    with stop_on_signals(interrupted, [signal.SIGINT]):  # also a 2nd Ctrl-C during shutdown
         pool = ProcessPoolExecutor(max_workers=workers, initializer=_ignore_sigint)
         try:
             pending = {pool.submit(run_chunk, t) for t in tasks}

@@ -10,6 +10,7 @@ import shlex
 import signal
 import subprocess
 import sys
+import threading
 import time
 from pathlib import Path
 from typing import Any
@@ -18,7 +19,8 @@ import numpy as np
 import pytest
 
 import rda.campaign as campaign_module
-from rda.campaign import CAMPAIGN_RANGES, make_tasks, run_campaign, sample_cases, sigint_as_event
+from busnode.cli import stop_on_signals
+from rda.campaign import CAMPAIGN_RANGES, make_tasks, run_campaign, sample_cases
 from rda.campaign_report import clopper_pearson_upper, summarize_campaign
 from tests.cli_util import assert_usage_error, rda
 from vehicle_model.params import TABLE1_RANGES, table1_corners
@@ -203,10 +205,13 @@ def test_an_error_while_chunks_run_shuts_the_pool_and_puts_ctrl_c_back() -> None
     assert error.tb is not None and signal.getsignal(signal.SIGINT) is before
 
 
-def test_sigint_as_event_sets_it_and_puts_the_handler_back() -> None:
+def test_ctrl_c_as_an_event_sets_it_and_puts_the_handler_back() -> None:
+    """What the local runner uses (:func:`busnode.cli.stop_on_signals`, SIGINT alone)."""
     before = signal.getsignal(signal.SIGINT)
-    with sigint_as_event() as interrupted:
+    interrupted = threading.Event()
+    with stop_on_signals(interrupted, [signal.SIGINT]):
         assert not interrupted.is_set()
+        assert signal.getsignal(signal.SIGTERM) is signal.SIG_DFL  # left as it was
         os.kill(os.getpid(), signal.SIGINT)
         assert interrupted.wait(5.0)
     assert signal.getsignal(signal.SIGINT) is before
