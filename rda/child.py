@@ -8,7 +8,6 @@ when given one, and the helpers here take either kind of child (:class:`ChildPro
 
 from __future__ import annotations
 
-import collections
 import contextlib
 import ctypes
 import os
@@ -38,7 +37,13 @@ class ChildProcess(Protocol):
     def wait(self, timeout: float | None = None) -> int: ...
 
 
-def collect_lines(stream: IO[bytes], lines: collections.deque[str]) -> None:
+class LineSink(Protocol):
+    """Where :func:`collect_lines` puts each line (a ``deque``, say)."""
+
+    def append(self, line: str, /) -> None: ...
+
+
+def collect_lines(stream: IO[bytes], lines: LineSink) -> None:
     with contextlib.suppress(ValueError, OSError):  # the pipe was closed by stop()
         for raw in iter(stream.readline, b""):
             lines.append(raw.decode(errors="replace").rstrip())

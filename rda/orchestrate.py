@@ -38,6 +38,7 @@ from busnode.bus import Transport, TransportRequest, choose_transport, shutdown_
 from rda.attacker import Attacker
 from rda.child import ChildProcess, collect_lines, signal_group, spawn, terminate, wait_any
 from rda.faults import FaultPlan
+from rda.hub_logger import log_writer
 from rda.lifecycle import InProcessLifecycle, ProcessLifecycle
 from rda.remote_hub import RemoteHub
 from rda.wiring import NodePlan, build_nodes, build_plan_gateway, node_argv
@@ -86,10 +87,14 @@ class ProgressListener(can.Listener):
         self.frames += 1
         if msg.arbitration_id == self.sync_id:
             self.sync_frames += 1
+        self.report_count(self.sync_frames)
+
+    def report_count(self, sync_frames: int) -> None:
+        """Report ``sync_frames`` SimSyncs (counted here or by a logging hub), once a second."""
         now = time.monotonic()
         if self.report is not None and now - self._last_report >= 1.0:
             self._last_report = now
-            self.report(self.sync_frames)
+            self.report(sync_frames)
 
 
 @contextlib.contextmanager
@@ -105,18 +110,6 @@ def bus_logger(
             yield notifier
         finally:
             notifier.stop()
-
-
-@contextlib.contextmanager
-def log_writer(log_path: Path, channel: str) -> Iterator[can.Listener]:
-    """python-can's writer for ``log_path`` (the format by its suffix), stopped at the end."""
-    log_path.parent.mkdir(parents=True, exist_ok=True)
-    kwargs = {"channel": channel} if log_path.suffix == ".log" else {}
-    writer = can.Logger(str(log_path), **kwargs)
-    try:
-        yield writer
-    finally:
-        writer.stop()
 
 
 def _await_logged(
@@ -369,21 +362,28 @@ def _run_processes(
         zygote = Zygote.start(NODE_PRELOAD)  # first: the hub and the logger start threads
         if zygote is not None:
             stack.callback(zygote.close)  # last: after every child has been stopped
+        listener = ProgressListener(sync_id, report)
+        hub: RemoteHub | None = None
         if transport == "remote":
-            hub = stack.enter_context(RemoteHub(zygote=zygote))
+            # The hub writes the log itself: a logging client would cost the hub a relay of
+            # every frame, and the lock step ~40 % of its speed (rda/hub_logger.py).
+            hub = stack.enter_context(
+                RemoteHub(zygote=zygote, log_path=config.log_path, count_id=sync_id)
+            )
             bus_kwargs: dict[str, Any] = dict(hub.bus_kwargs)
         else:
             bus_kwargs = {"interface": "socketcan", "channel": config.channel}
         bus_args = ["--interface", bus_kwargs["interface"], "--channel", str(bus_kwargs["channel"])]
-        log_bus = open_bus(bus_kwargs)
-        stack.callback(shutdown_bus, log_bus)
         tmp = Path(stack.enter_context(tempfile.TemporaryDirectory(prefix="rda-run-")))
-        listener = ProgressListener(sync_id, report)
-        log_channel = config.channel if transport == "socketcan" else "hub0"
-        notifier = stack.enter_context(
-            bus_logger(log_bus, config.log_path, listener, log_channel)
-        )
-        stack.enter_context(_attacking(attacker, lambda: _own_bus(stack, bus_kwargs)))
+        # The run's own clients, closed before the hub is stopped (it waits for them).
+        clients = stack.enter_context(contextlib.ExitStack())
+        notifier: can.Notifier | None = None
+        if hub is None:
+            log_bus = _own_bus(clients, bus_kwargs)
+            notifier = clients.enter_context(
+                bus_logger(log_bus, config.log_path, listener, config.channel)
+            )
+        clients.enter_context(_attacking(attacker, lambda: _own_bus(clients, bus_kwargs)))
 
         children: list[_Child] = []
         gateways: list[_Child] = []  # the gateway processes, the running one last
@@ -402,11 +402,16 @@ def _run_processes(
         faults = config.faults
         if faults.kill_s is not None:
             codec = Codec.default()
-            notifier.add_listener(
-                ProcessLifecycle(
-                    faults.kill_s, faults.restart_s, codec, GATEWAY_PERIOD_S, kill, restart
-                )
+            lifecycle = ProcessLifecycle(
+                faults.kill_s, faults.restart_s, codec, GATEWAY_PERIOD_S, kill, restart
             )
+            if notifier is None:  # the hub logs: the lifecycle needs only the SimSyncs
+                sync_bus = open_bus(bus_kwargs, receive_ids=[sync_id])
+                clients.callback(shutdown_bus, sync_bus)
+                notifier = can.Notifier(sync_bus, [lifecycle], timeout=0.01)
+                clients.callback(notifier.stop)
+            else:
+                notifier.add_listener(lifecycle)
         try:
             # The car first: it is listening by the time the gateway's first hello goes out,
             # rather than waiting for the next one (a tenth of a second later).
@@ -424,6 +429,8 @@ def _run_processes(
                 # woken the moment one exits; a restart changes gateways[-1] meanwhile
                 alive = current.proc.pid not in killed
                 wait_any([vehicle.proc, current.proc] if alive else [vehicle.proc], 0.05)
+                if hub is not None:
+                    listener.report_count(hub.logged_counted)
             if vehicle.proc.returncode != 0:
                 _fail(vehicle)
             current = gateways[-1]
@@ -431,14 +438,22 @@ def _run_processes(
                 terminate(current.proc, 10.0)  # SIGTERM: a last zero correction and status OFF
                 if current.proc.returncode != 0:
                     _fail(current)
-            _await_logged(listener, _reported_sent(tmp, len(gateways), killed, attacker))
+            if hub is None:
+                _await_logged(listener, _reported_sent(tmp, len(gateways), killed, attacker))
         finally:
             for child in children:
                 terminate(child.proc, 5.0)
+        clients.close()
+        frames = listener.frames
+        if hub is not None:
+            hub.stop()  # the log is complete once every client has gone: then it is closed
+            if not hub.log_closed:
+                raise StartupError(f"remote hub: the log was not closed: {hub.output_tail()}")
+            frames = hub.logged_frames
         reports = [tmp / f"g{i}.json" for i in range(len(gateways))]
         g = _merged_gateway_stats([json.loads(p.read_text()) for p in reports if p.exists()])
         v = json.loads((tmp / "v.json").read_text())
-        return g, v, listener.frames
+        return g, v, frames
 
 
 def _reported_sent(

@@ -45,13 +45,15 @@ import threading
 import time
 import uuid
 import weakref
+from pathlib import Path
 from types import TracebackType
-from typing import TYPE_CHECKING, Any
+from typing import IO, TYPE_CHECKING, Any
 
 import can
 
 from busnode.bus import LOOPBACK, _one_line, shutdown_bus
 from rda.child import ChildProcess, collect_lines, spawn, terminate
+from rda.hub_logger import LINE_PREFIX
 from rda_base.errors import StartupError, UsageError
 
 if TYPE_CHECKING:
@@ -104,18 +106,35 @@ class RemoteHub:
         stop_timeout_s: float = 3.0,
         python: str | None = None,
         zygote: Zygote | None = None,
+        log_path: Path | None = None,
+        log_channel: str = "hub0",
+        count_id: int | None = None,
     ) -> None:
         if port is not None and not 0 < port < 65536:
             raise UsageError(f"expected a TCP port in [1, 65535], but got {port}")
+        if log_path is not None and interface != "virtual":
+            raise UsageError(f"a hub writes its own log only on 'virtual', not {interface!r}")
         self.host = LOOPBACK
         self.requested_port = port
         self.port: int | None = port
         self.interface = interface
         self.channel = channel or f"rda-hub-{uuid.uuid4().hex[:12]}"
         self.startup_timeout_s = startup_timeout_s
-        self.stop_timeout_s = stop_timeout_s
+        #: with ``log_path``: how long, after SIGTERM, clients still connected get to close
+        #: before the hub closes the log; it then has ``stop_timeout_s`` more to exit
+        self.drain_timeout_s = 2.0
+        self.stop_timeout_s = stop_timeout_s + (self.drain_timeout_s if log_path else 0.0)
         self.python = python or sys.executable
         self.zygote = zygote
+        self.log_path = log_path
+        self.log_channel = log_channel
+        self.count_id = count_id
+        #: with ``log_path``: frames the hub has logged, and how many had ``count_id``; final
+        #: once :meth:`stop` has returned (the hub reports them as it goes, and last on exit)
+        self.logged_frames = 0
+        self.logged_counted = 0
+        #: whether the hub reported its counts on exit: the log is closed and complete
+        self.log_closed = False
         #: process id of the hub last started (kept after it stopped, for checks)
         self.pid: int | None = None
         self._proc: ChildProcess | None = None
@@ -204,12 +223,24 @@ class RemoteHub:
         return " | ".join(text)[-600:] or "(no output)"
 
     def _spawn(self) -> None:
-        command = [
-            self.python, "-m", "can_remote",
-            "-i", self.interface, "-c", self.channel,
-            "-H", self.host, "-p", str(self.port),
-        ]  # fmt: skip
+        if self.log_path is None:
+            command = [
+                self.python, "-m", "can_remote",
+                "-i", self.interface, "-c", self.channel,
+                "-H", self.host, "-p", str(self.port),
+            ]  # fmt: skip
+        else:  # the same server, with the log written inside it (rda/hub_logger.py)
+            command = [
+                self.python, "-m", "rda.hub_logger",
+                "--channel", self.channel, "--port", str(self.port),
+                "--log", str(self.log_path), "--log-channel", self.log_channel,
+                "--drain-timeout", f"{self.drain_timeout_s:g}",
+            ]  # fmt: skip
+            if self.count_id is not None:
+                command += ["--count-id", str(self.count_id)]
         self._output.clear()
+        self.logged_frames = self.logged_counted = 0
+        self.log_closed = False
         try:
             proc = spawn(command, self.zygote, early=True)  # needs only can_remote
         except OSError as exc:
@@ -219,10 +250,14 @@ class RemoteHub:
         self._finalizer = weakref.finalize(self, terminate, proc, self.stop_timeout_s)
         assert proc.stdout is not None
         self._reader = threading.Thread(
-            target=collect_lines, args=(proc.stdout, self._output), daemon=True,
+            target=self._collect, args=(proc.stdout,), daemon=True,
             name=f"remote-hub-{proc.pid}-output",
         )  # fmt: skip
         self._reader.start()
+
+    def _collect(self, stream: IO[bytes]) -> None:
+        """The hub's output: its log's counts into :attr:`logged_frames`, the rest kept."""
+        collect_lines(stream, _CountLines(self))
 
     def _wait_until_serving(self) -> None:
         assert self._proc is not None and self.port is not None
@@ -248,6 +283,23 @@ class RemoteHub:
             message = f"remote hub on {self.url} refused a client: {_one_line(exc)}"
             raise StartupError(message) from exc
         shutdown_bus(probe)
+
+
+class _CountLines:
+    """Where :func:`rda.child.collect_lines` puts a logging hub's lines: counts are parsed,
+    every other line kept as the hub's output."""
+
+    def __init__(self, hub: RemoteHub) -> None:
+        self._hub = hub
+
+    def append(self, line: str) -> None:
+        hub = self._hub
+        if line.startswith(LINE_PREFIX):
+            frames, counted, *closed = line[len(LINE_PREFIX) :].split()
+            hub.logged_frames, hub.logged_counted = int(frames), int(counted)
+            hub.log_closed = closed == ["closed"]
+        else:
+            hub._output.append(line)
 
 
 def _free_port(host: str) -> int:

@@ -86,6 +86,7 @@ __all__ = ["NODE_PRELOAD", "Zygote", "ZygoteChild", "ZygoteError", "enabled"]
 #: for the hub at once, and the zygote forks it as soon as they are in (``spawn(early=True)``)
 NODE_PRELOAD: Final = (
     "can", "can_remote", "can_remote.server", "can_remote.client", "encodings.idna",
+    "rda.hub_logger",
     "numpy", "numpy.random", "cantools", "can.interfaces.socketcan", "busnode.bus", "busnode.cli",
     "dbc.codec",
     "gateway.cli", "gateway.node", "vehicle_sim.cli", "vehicle_sim.node", "rda.cli",

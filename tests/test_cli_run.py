@@ -31,7 +31,8 @@ def rda_processes() -> set[int]:
             cmd = (entry / "cmdline").read_bytes().replace(b"\0", b" ")
         except OSError:
             continue
-        if b"can_remote" in cmd or b"rda.cli gateway" in cmd or b"rda.cli vehicle" in cmd:
+        if any(name in cmd for name in (b"can_remote", b"rda.hub_logger", b"rda.cli gateway",
+                                        b"rda.cli vehicle")):
             pids.add(int(entry.name))
     return pids
 

@@ -1,0 +1,179 @@
+"""python-can-remote's hub with the run's log written inside it.
+
+``python -m rda.hub_logger --channel CH --port P --log PATH`` serves the bus exactly as
+``python -m can_remote -i virtual -c CH -H 127.0.0.1 -p P`` does (it runs python-can-remote's
+own :class:`can_remote.server.RemoteServer`, unchanged), and also joins the hub's ``virtual``
+channel itself, writing every frame to ``PATH`` with python-can's :class:`can.Logger`.
+
+Why: a logger that joins as a client costs the hub a relay thread, a WebSocket write and a
+wake-up for every frame of the run, and fig10 in lock step ran ~40 % slower with one (8-9×
+real time against 12-13× without; see the README's Performance). Inside the hub, the log is
+one more receiver of the ``virtual`` channel, drained every :data:`POLL_S` rather than woken
+for each frame, so the relay threads that carry the lock step are rarely kept from the GIL.
+The frames, their order and their timestamps are the ones a client would log: the hub's
+``virtual`` channel hands every participant the same copy, stamped once when it was sent.
+
+Lines on stdout, for :class:`rda.remote_hub.RemoteHub`:
+
+``rda-hub-log: FRAMES COUNTED``
+    every :data:`REPORT_S` while frames arrive: the frames logged so far, and how many of them
+    had the ID of ``--count-id`` (the run's SimSync: its simulated time);
+``rda-hub-log: FRAMES COUNTED closed``
+    last, once the log is closed: the whole log.
+
+SIGTERM (or SIGINT) ends it: it stops accepting clients, waits until every client that was
+connected has gone (each one's frames are then all on the channel, since a client's frames
+reach the hub before its close does), up to ``--drain-timeout``, logs what is queued, closes
+the log and exits 0.
+"""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+import signal
+import sys
+import threading
+import time
+from collections.abc import Iterator, Sequence
+from pathlib import Path
+from typing import Any, Final
+
+import can
+
+from busnode.bus import LOOPBACK
+from busnode.cli import stop_on_signals
+
+__all__ = ["LINE_PREFIX", "POLL_S", "REPORT_S", "log_writer", "main", "serve"]
+
+POLL_S: Final = 0.02  #: how often the log drains the channel [s]
+REPORT_S: Final = 0.25  #: how often the counts are printed while frames arrive [s]
+LINE_PREFIX: Final = "rda-hub-log:"
+#: how often the server's accept loop looks whether it is to stop: what a stop waits for it
+SHUTDOWN_POLL_S: Final = 0.01
+
+
+class _Counts:
+    def __init__(self, count_id: int | None) -> None:
+        self.count_id = count_id
+        self.frames = 0
+        self.counted = 0
+
+    def line(self, closed: bool = False) -> str:
+        return f"{LINE_PREFIX} {self.frames} {self.counted}" + (" closed" if closed else "")
+
+
+def _drain(bus: can.BusABC, writer: can.Listener, counts: _Counts) -> int:
+    """Log every frame queued on ``bus``; how many there were."""
+    n = 0
+    while (msg := bus.recv(timeout=0.0)) is not None:
+        msg.channel = None  # the log's channel name, as for a client (the channel is internal)
+        writer.on_message_received(msg)
+        n += 1
+        if msg.arbitration_id == counts.count_id:
+            counts.counted += 1
+    counts.frames += n
+    return n
+
+
+def _receiving(server: Any) -> int:
+    """Clients whose frames may still come: python-can-remote's protocol object of each is
+    in ``server.clients`` and ``running`` until its receive loop has read the close."""
+    return sum(1 for protocol in list(server.clients) if getattr(protocol, "running", False))
+
+
+@contextlib.contextmanager
+def log_writer(log_path: Path, channel: str) -> Iterator[can.Listener]:
+    """python-can's writer for ``log_path`` (the format by its suffix), stopped at the end."""
+    log_path.parent.mkdir(parents=True, exist_ok=True)
+    kwargs = {"channel": channel} if log_path.suffix == ".log" else {}
+    writer = can.Logger(str(log_path), **kwargs)
+    try:
+        yield writer
+    finally:
+        writer.stop()
+
+
+def serve(
+    channel: str,
+    port: int,
+    log_path: Path,
+    log_channel: str,
+    count_id: int | None,
+    drain_timeout_s: float,
+    interface: str = "virtual",
+) -> int:
+    """Serve the hub and log it until SIGTERM/SIGINT; the exit status."""
+    from can_remote.server import RemoteServer
+
+    stop = threading.Event()
+    counts = _Counts(count_id)
+    # The log's receiver joins the channel before any client can, so it misses nothing.
+    log_bus = can.Bus(interface=interface, channel=channel, receive_own_messages=False)
+    try:
+        with (
+            stop_on_signals(stop, (signal.SIGTERM, signal.SIGINT)),
+            log_writer(log_path, log_channel) as writer,
+        ):
+            server = RemoteServer(LOOPBACK, port, channel=channel, bustype=interface)
+            thread = threading.Thread(
+                target=server.serve_forever, args=(SHUTDOWN_POLL_S,), name="hub", daemon=True
+            )
+            thread.start()
+            reported = (0, 0)
+            next_report_s = 0.0
+            while not stop.is_set():
+                _drain(log_bus, writer, counts)
+                now_s = time.monotonic()
+                if (counts.frames, counts.counted) != reported and now_s >= next_report_s:
+                    reported = (counts.frames, counts.counted)
+                    next_report_s = now_s + REPORT_S
+                    print(counts.line(), flush=True)
+                stop.wait(POLL_S)
+            server.shutdown()  # no new clients; those connected go on until they close
+            thread.join()
+            deadline_s = time.monotonic() + drain_timeout_s
+            while _receiving(server) and time.monotonic() < deadline_s:
+                _drain(log_bus, writer, counts)
+                time.sleep(POLL_S)
+            _drain(log_bus, writer, counts)
+            server.server_close()
+    finally:
+        log_bus.shutdown()
+    print(counts.line(closed=True), flush=True)
+    return 0
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(
+        prog="python -m rda.hub_logger",
+        description="python-can-remote's hub on 127.0.0.1, which also writes every frame on "
+        "its bus to a log (python-can's formats, by the file's suffix).",
+    )
+    parser.add_argument("--channel", required=True, help="the hub's virtual channel")
+    parser.add_argument("--port", type=int, required=True, help="TCP port on 127.0.0.1")
+    parser.add_argument("--log", type=Path, required=True, metavar="PATH")
+    parser.add_argument(
+        "--log-channel", default="hub0", help="channel name the log records (default hub0)"
+    )
+    parser.add_argument(
+        "--count-id", type=lambda s: int(s, 0), default=None, metavar="ID",
+        help="also count the frames with this arbitration ID (the run's SimSync)",
+    )  # fmt: skip
+    parser.add_argument(
+        "--drain-timeout", type=float, default=2.0, metavar="S",
+        help="after SIGTERM, how long connected clients get to close (default 2 s)",
+    )  # fmt: skip
+    args = parser.parse_args(argv)
+    try:
+        return serve(
+            args.channel, args.port, args.log, args.log_channel, args.count_id,
+            args.drain_timeout,
+        )  # fmt: skip
+    except OSError as exc:  # the port taken, the log not writable
+        print(f"rda hub: error: {exc}", file=sys.stderr, flush=True)
+        return 2
+
+
+if __name__ == "__main__":
+    sys.exit(main())
