@@ -22,7 +22,13 @@ Figures (all from this process unless said):
     same deadlines, one after the other in the same run.
 ``cycles_in_60_s``
     Cycles the wall-clock gateway ran in 60 s of its clock (6000 when it never drifts nor
-    skips); ``cycles_seconds`` says how long it ran, if not 60 (then the key is null).
+    skips); ``cycles_seconds`` says how long it ran, if not 60 (then the key is null). A
+    deadline that has passed is skipped, never caught up (:class:`RateKeeper`), so cycles
+    plus ``measured.overruns`` is 6000 when the grid does not drift; the overruns are told
+    apart by cause (``overruns_woken_late``: the process was woken later than its work took,
+    the machine's doing; ``overruns_work``: the cycle's own work ran long), beside the
+    largest lateness of either loop (``lateness_us_max``, ``bare_loop_lateness_us_max``) and
+    the bare loop's own skips (``bare_loop_overruns``).
 ``sync_speedup_inprocess``, ``sync_speedup_two_process``
     Simulated over wall time of a lock-step run (:func:`rda.orchestrate.run`): both nodes in
     this process on ``virtual``, and as two processes over the remote hub.
@@ -247,20 +253,42 @@ def _time_codec_floor(
 
 
 class _RecordingClock:
-    """The monotonic clock, recording how late each ``sleep_until`` returned."""
+    """The monotonic clock, recording each ``sleep_until``: when it was called (the cycle's
+    work done), the deadline, and how late it returned."""
 
     def __init__(self) -> None:
         from timing.clock import MonotonicClock
 
         self._clock = MonotonicClock()
         self.lateness_s: list[float] = []
+        self.called_s: list[float] = []
+        self.deadlines_s: list[float] = []
 
     def monotonic(self) -> float:
         return time.monotonic()
 
     def sleep_until(self, deadline_s: float) -> None:
+        self.called_s.append(time.monotonic())
+        self.deadlines_s.append(deadline_s)
         self._clock.sleep_until(deadline_s)
         self.lateness_s.append(time.monotonic() - deadline_s)
+
+    def skips_by_cause(self, period_s: float) -> tuple[int, int]:
+        """Deadlines the loop skipped: (after a wake-up that came later than the cycle's work
+        took, after work that took longer than its wake-up was late). The first is the
+        machine's doing (the process was not run), the second the loop's own."""
+        woken_late = overran = 0
+        for i in range(1, len(self.deadlines_s)):
+            missed = round((self.deadlines_s[i] - self.deadlines_s[i - 1]) / period_s) - 1
+            if missed <= 0:
+                continue
+            woke_s = self.deadlines_s[i - 1] + self.lateness_s[i - 1]
+            work_s = self.called_s[i] - woke_s
+            if self.lateness_s[i - 1] >= work_s:
+                woken_late += missed
+            else:
+                overran += missed
+        return woken_late, overran
 
 
 class FeedBus(NullBus):
@@ -314,11 +342,17 @@ def measure_lateness(
     gateway_lateness = clock.lateness_s
     p99 = percentile(gateway_lateness, 99) * 1e6
     bare_p99 = percentile(bare.lateness_s, 99) * 1e6
+    woken_late, overran = clock.skips_by_cause(node.period_s)
     return {
         "lateness_us_p99": p99,
         "bare_loop_lateness_us_p99": bare_p99,
         "cycles": node.cycles,
         "overruns": node.overruns,
+        "overruns_woken_late": woken_late,
+        "overruns_work": overran,
+        "lateness_us_max": max(gateway_lateness) * 1e6,
+        "bare_loop_lateness_us_max": max(bare.lateness_s) * 1e6,
+        "bare_loop_overruns": keeper.overruns,
         "active_cycles": node.mode_cycles[GatewayMode.ACTIVE],
     }
 
@@ -571,6 +605,13 @@ def run_bench(
         "cycles_run": late["cycles"],
         "cycles_expected": round(config.cycles_seconds / GATEWAY_PERIOD_S),
         "overruns": late["overruns"],
+        #: the overruns after a wake-up later than the cycle's work (the machine's), and
+        #: after work longer than that (the gateway's own)
+        "overruns_woken_late": late["overruns_woken_late"],
+        "overruns_work": late["overruns_work"],
+        "lateness_us_max": late["lateness_us_max"],
+        "bare_loop_lateness_us_max": late["bare_loop_lateness_us_max"],
+        "bare_loop_overruns": late["bare_loop_overruns"],
         "active_cycles": late["active_cycles"],
         "bare_seconds": config.bare_seconds,
         "sync_scenario": config.sync_scenario,

@@ -155,3 +155,23 @@ def test_percentile_is_numpys_linear_percentile() -> None:
 )
 def test_bad_options_are_one_line(args: list[str], needle: str) -> None:
     assert_usage_error(rda("bench", *args, timeout=60), needle)
+
+
+def test_skipped_deadlines_are_told_apart_by_cause() -> None:
+    from rda.bench import _RecordingClock
+
+    clock = _RecordingClock()
+    # cycle 1 on time; woken 25 ms late, work 0.2 ms: two deadlines gone (the machine's);
+    # on time, work 15 ms: one gone (the loop's own)
+    clock.deadlines_s = [0.01, 0.02, 0.05, 0.07]
+    clock.lateness_s = [0.0, 0.025, 0.0, 0.0]
+    clock.called_s = [0.0, 0.0102, 0.0452, 0.065]
+    assert clock.skips_by_cause(0.01) == (2, 1)
+
+
+def test_the_overruns_causes_add_up(figures: dict) -> None:
+    m = figures["measured"]
+    assert m["overruns_woken_late"] + m["overruns_work"] == m["overruns"]
+    assert m["lateness_us_max"] >= figures["lateness_us_p99"]
+    assert m["bare_loop_lateness_us_max"] >= figures["bare_loop_lateness_us_p99"]
+    assert m["bare_loop_overruns"] >= 0

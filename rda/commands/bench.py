@@ -134,7 +134,10 @@ def format_table(figures: dict[str, Any]) -> str:
     lines.append(
         f"({m['date_utc']} UTC, Python {m['python']}; {m['cycles']} cycles in process; "
         f"wall-clock loop {m['cycles_seconds']:g} s ({m['cycles_run']} cycles of "
-        f"{m['cycles_expected']}, {m['overruns']} overruns), bare loop {m['bare_seconds']:g} s; "
+        f"{m['cycles_expected']}, {m['overruns']} overruns: {m['overruns_woken_late']} woken "
+        f"late, {m['overruns_work']} from the work; latest wake-up "
+        f"{m['lateness_us_max'] / 1000:.3g} ms), bare loop {m['bare_seconds']:g} s (latest "
+        f"{m['bare_loop_lateness_us_max'] / 1000:.3g} ms, {m['bare_loop_overruns']} overruns); "
         f"lock step {m['sync_scenario']} x{m['sync_runs']}; {m['start_runs']} start-ups; "
         f"node modules: {m['compiled']})"
     )
