@@ -3,8 +3,10 @@
 ``make compiled`` (``python -m tools.compile``) compiles :data:`MODULES` with mypyc, which
 ships with mypy, into ``build/mypyc/`` beside the checkout, and writes ``manifest.json``
 there: the interpreter the extensions are for, and the SHA-256 of every source they were
-compiled from. The sources stay the one implementation; the extensions are a faster way to
-run them (the gateway's cycle about twice as fast; the README's Performance has the figures).
+compiled from. A wheel (``pip install .``, ``setup.py``) carries the same build in
+``rda_base/mypyc/``, used where there is no checkout's build (:func:`default_build_dir`).
+The sources stay the one implementation; the extensions are a faster way to run them (the
+gateway's cycle about twice as fast; the README's Performance has the figures).
 
 :func:`install` runs in the ``__init__`` of :mod:`dbc`, :mod:`gateway`, :mod:`vehicle_sim`
 and :mod:`timing`, before any of their modules is imported. It puts a finder first on
@@ -41,10 +43,13 @@ __all__ = [
     "BUILD_DIR",
     "ENV",
     "MODULES",
+    "PACKAGED_DIR",
+    "PACKAGED_DIR_NAME",
     "ROOT",
     "STATUS",
     "CompiledBuildWarning",
     "check_build",
+    "default_build_dir",
     "install",
     "interpreter_tag",
     "source_hashes",
@@ -67,6 +72,9 @@ MODULES: Final = (
 
 ROOT: Final = Path(__file__).resolve().parents[1]  #: the checkout the sources are in
 BUILD_DIR: Final = ROOT / "build" / "mypyc"
+#: where a wheel carries its build (``setup.py``), inside this package of an installed copy
+PACKAGED_DIR_NAME: Final = "mypyc"
+PACKAGED_DIR: Final = Path(__file__).resolve().parent / PACKAGED_DIR_NAME
 ENV: Final = "RDA_COMPILED"
 MANIFEST: Final = "manifest.json"
 
@@ -184,14 +192,25 @@ def check_build(build_dir: Path, root: Path) -> tuple[str, dict[str, Path]]:
     return "compiled", files
 
 
-def install(build_dir: Path = BUILD_DIR, root: Path = ROOT) -> str:
-    """Load the listed modules from a build of exactly their sources, if there is one.
+def default_build_dir() -> Path:
+    """The checkout's ``build/mypyc/``, or, where there is none, the build an installed
+    wheel carries (``rda_base/mypyc/``)."""
+    if not (BUILD_DIR / MANIFEST).is_file() and (PACKAGED_DIR / MANIFEST).is_file():
+        return PACKAGED_DIR
+    return BUILD_DIR
+
+
+def install(build_dir: Path | None = None, root: Path = ROOT) -> str:
+    """Load the listed modules from a build of exactly their sources, if there is one
+    (in ``build_dir``; by default :func:`default_build_dir`).
 
     Idempotent: the first call decides for the whole process. Returns :data:`STATUS`.
     """
     global STATUS
     if STATUS != "not checked":
         return STATUS
+    if build_dir is None:
+        build_dir = default_build_dir()
     wanted = os.environ.get(ENV, "")
     if wanted == "0":
         STATUS = f"off ({ENV}=0)"

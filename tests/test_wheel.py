@@ -73,6 +73,41 @@ def test_the_code_comes_from_the_wheel(installed: Path, tmp_path: Path) -> None:
     assert tools.returncode != 0, "the HIL provisioner must not ship in the wheel"
 
 
+def test_the_wheel_runs_its_compiled_node_modules(installed: Path, tmp_path: Path) -> None:
+    """setup.py compiles the node modules into the wheel where it can (a C compiler and
+    Python.h here), and the installed copy then loads them from there; RDA_COMPILED=0 still
+    runs its sources."""
+    from tools.compile import compiler_missing
+
+    probe = (
+        "import dbc.codec, gateway.node, rda_base.compiled as c; "
+        "print(c.STATUS); print(dbc.codec.__file__); print(gateway.node.__file__)"
+    )
+    dropped = ("PYTHONPATH", "VIRTUAL_ENV", "RDA_COMPILED")
+    env = {k: v for k, v in os.environ.items() if k not in dropped}
+
+    def status(**extra: str) -> list[str]:
+        out = subprocess.run(
+            [str(installed / "python"), "-c", probe], cwd=tmp_path, env={**env, **extra},
+            capture_output=True, text=True, timeout=120,
+        )  # fmt: skip
+        assert out.returncode == 0, out.stderr
+        return out.stdout.splitlines()
+
+    packaged = str(installed.parent / "lib")
+    if compiler_missing():  # no compiler where the wheel was built: it holds the sources only
+        assert status()[0].startswith("not built"), status()
+    else:
+        state, *files = status()
+        assert state == "compiled"
+        for file in files:
+            assert file.startswith(packaged) and "/rda_base/mypyc/" in file, file
+            assert file.endswith(".so"), file
+    state, *files = status(RDA_COMPILED="0")
+    assert state == "off (RDA_COMPILED=0)"
+    assert all(file.endswith(".py") for file in files), files
+
+
 def test_simulate_compare_fig10(installed: Path, tmp_path: Path) -> None:
     out = run(installed, tmp_path, "simulate", "--compare", "fig10", "--plot", "c.png")
     assert out.returncode == 0, out.stderr

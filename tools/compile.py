@@ -18,6 +18,7 @@ import json
 import shutil
 import subprocess
 import sys
+import sysconfig
 import tempfile
 import time
 from pathlib import Path
@@ -38,6 +39,15 @@ setup(
     script_args=["build_ext", "--build-lib", sys.argv[2], "--build-temp", sys.argv[3]],
 )
 """
+
+
+def compiler_missing() -> str | None:
+    """Why mypyc cannot build here (no C compiler, or no ``Python.h``), or None."""
+    if shutil.which("gcc") is None and shutil.which("cc") is None:
+        return "mypyc needs a C compiler: apt-get install gcc python3-dev"
+    if not (Path(sysconfig.get_path("include")) / "Python.h").is_file():
+        return "mypyc needs Python's headers (Python.h): apt-get install python3-dev"
+    return None
 
 
 def build(out: Path = BUILD_DIR) -> dict[str, object]:
@@ -94,8 +104,9 @@ def main(argv: list[str] | None = None) -> int:
     )
     parser.add_argument("--out", type=Path, default=BUILD_DIR, help=f"default: {BUILD_DIR}")
     args = parser.parse_args(argv)
-    if shutil.which("gcc") is None and shutil.which("cc") is None:
-        print("error: mypyc needs a C compiler: apt-get install gcc python3-dev", file=sys.stderr)
+    why = compiler_missing()
+    if why:
+        print(f"error: {why}", file=sys.stderr)
         return 2
     t0 = time.monotonic()
     build(args.out)

@@ -1,0 +1,58 @@
+"""The wheel carries the nodes' hot modules compiled with mypyc, when they can be built here.
+
+Everything else about the package is in ``pyproject.toml``. ``build_py`` runs as usual, then
+compiles :data:`rda_base.compiled.MODULES` with ``tools.compile`` (the same build as
+``make compiled``) into the wheel's ``rda_base/mypyc/``, where an installed copy's
+``rda_base.compiled.install`` finds it. It needs a C compiler and Python's headers; without
+them, or with ``RDA_COMPILED=0`` set for the build, the wheel holds the sources alone (they
+run as they do in a checkout without ``make compiled``), and the build says why. An
+editable install (``make setup``) compiles nothing here: ``make compiled`` builds into the
+checkout's ``build/mypyc/``.
+"""
+
+from __future__ import annotations
+
+import os
+import shutil
+import sys
+from pathlib import Path
+from typing import Any
+
+from setuptools import Distribution, setup
+from setuptools.command.build_py import build_py
+
+HERE = Path(__file__).resolve().parent
+PACKAGED = "mypyc"  #: rda_base.compiled.PACKAGED_DIR_NAME (not imported: the build's own)
+
+
+class BuildPyCompiled(build_py):  # type: ignore[misc]  # setuptools ships no types here
+    def run(self) -> None:
+        super().run()
+        out = Path(self.build_lib) / "rda_base" / PACKAGED
+        shutil.rmtree(out, ignore_errors=True)  # never a build left from an earlier wheel
+        if getattr(self, "editable_mode", False) or os.environ.get("RDA_COMPILED") == "0":
+            return
+        sys.path.insert(0, str(HERE))
+        try:
+            from tools.compile import build, compiler_missing
+
+            why = compiler_missing()
+            if why:
+                raise SystemExit(why)
+            build(out)
+        except (Exception, SystemExit) as exc:  # never fatal: the sources run instead
+            print(f"warning: node modules not compiled ({exc}); the sources will run",
+                  file=sys.stderr)  # fmt: skip
+        finally:
+            sys.path.remove(str(HERE))
+
+
+class PlatformDistribution(Distribution):  # type: ignore[misc]
+    """A wheel that may hold extension modules is tagged for this interpreter and platform."""
+
+    def has_ext_modules(self) -> bool:
+        return os.environ.get("RDA_COMPILED") != "0"
+
+
+options: dict[str, Any] = {"cmdclass": {"build_py": BuildPyCompiled}}
+setup(distclass=PlatformDistribution, **options)
