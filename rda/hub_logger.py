@@ -6,10 +6,10 @@ own :class:`can_remote.server.RemoteServer`, unchanged), and also joins the hub'
 channel itself, writing every frame to ``PATH`` with python-can's :class:`can.Logger`.
 
 Why: a logger that joins as a client costs the hub a relay thread, a WebSocket write and a
-wake-up for every frame of the run, and fig10 in lock step ran ~40 % slower with one (8-9×
-real time against 12-13× without; see the README's Performance). Inside the hub, the log is
-one more receiver of the ``virtual`` channel, drained every :data:`POLL_S` rather than woken
-for each frame, so the relay threads that carry the lock step are rarely kept from the GIL.
+wake-up for every frame of the run. fig10 in lock step ran at 8.1-8.9× real time with one,
+9.0-10.4× with the log written here, and 11.3-13.0× with no log at all (alternating runs;
+the README's Performance). Inside the hub, the log is one more receiver of the ``virtual``
+channel, drained every :data:`POLL_S` rather than woken for each frame.
 The frames, their order and their timestamps are the ones a client would log: the hub's
 ``virtual`` channel hands every participant the same copy, stamped once when it was sent.
 

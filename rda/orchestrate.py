@@ -366,7 +366,7 @@ def _run_processes(
         hub: RemoteHub | None = None
         if transport == "remote":
             # The hub writes the log itself: a logging client would cost the hub a relay of
-            # every frame, and the lock step ~40 % of its speed (rda/hub_logger.py).
+            # every frame (fig10: 8.7x real time with one, 10x this way; rda/hub_logger.py).
             hub = stack.enter_context(
                 RemoteHub(zygote=zygote, log_path=config.log_path, count_id=sync_id)
             )
