@@ -177,3 +177,29 @@ def test_corrupt_log_and_bad_dbc(tmp_path: Path) -> None:
     log = tmp_path / "ok.log"
     log.write_text("(1.0) vcan0 100#0000000000000000\n")
     assert_usage_error(rda("report", str(log), "--dbc", str(dbc)), "bad.dbc")
+
+
+@pytest.mark.parametrize("transport", ["virtual", "remote"])
+def test_a_log_python_can_cannot_write_and_read_is_one_line_before_anything_starts(
+    tmp_path: Path, transport: str
+) -> None:
+    before = rda_processes()
+    bad = str(tmp_path / "r.xyz")
+    out = rda("run", "--transport", transport, "--duration", "0.1", "--log", bad)
+    assert_usage_error(out, "--log", "r.xyz", ".blf", ".log", "but got .xyz")
+    (tmp_path / "file").write_text("")
+    out = rda("run", "--transport", transport, "--duration", "0.1",
+              "--log", str(tmp_path / "file" / "r.log"))  # fmt: skip
+    assert_usage_error(out, "--log", "cannot write it")
+    assert rda_processes() <= before
+    assert not (tmp_path / "r.xyz").exists()
+
+
+def test_a_compressed_log_is_written_and_read_back(tmp_path: Path) -> None:
+    log = tmp_path / "new" / "r.log.gz"
+    out = rda("run", "--transport", "virtual", "--scenario", "fig9", "--duration", "0.5",
+              "--log", str(log), "--summary-json", str(tmp_path / "s.json"))  # fmt: skip
+    assert out.returncode == 0, out.stderr
+    summary = json.loads((tmp_path / "s.json").read_text())
+    assert summary["frames_per_id"]["0x500 SimSync"] == 50
+    assert len(list(can.LogReader(str(log)))) == summary["frames"]

@@ -69,7 +69,8 @@ def add_subparser(sub: Any) -> None:
         "--log",
         type=Path,
         default=Path("out/run.log"),
-        help="candump log to write (default out/run.log; .asc/.blf also work)",
+        help="the bus log to write (default out/run.log, candump); python-can picks the "
+        "format by the suffix: .log .asc .blf .csv .db .mf4 .trc, optionally .gz",
     )
     p.add_argument("--summary-json", type=Path, help="write the summary as JSON")
     p.add_argument("--plot", type=Path, help="write a Fig. 10-style PNG decoded from the log")
@@ -111,6 +112,7 @@ def run(args: argparse.Namespace) -> int:
         periods(value_s, 0.01, what)  # the nodes' period: fail before anything starts
     if args.duration is not None and not args.duration > 0:
         raise UsageError(f"--duration must be > 0 s, got {args.duration}")
+    check_log_path(args.log)
     faults = parse_faults(args.inject)
     if faults and args.clock != "sync":
         raise FaultSpecError("--inject needs --clock sync (fault windows are in simulated time)")
@@ -125,6 +127,33 @@ def run(args: argparse.Namespace) -> int:
         plan = fault_plan(plan, faults, args.transport, Path(tmp))
         config = RunConfig(plan, args.transport, args.channel, args.log, faults)
         return _run(args, config, total)
+
+
+def check_log_path(path: Path) -> None:
+    """``--log``: a format python-can both writes and reads back (the run reads its log for
+    the summary), in a place this process can write; before anything starts."""
+    from can.io.logger import MESSAGE_WRITERS
+    from can.io.player import MESSAGE_READERS
+
+    from rda_base.errors import UsageError
+
+    suffixes = [x.lower() for x in path.suffixes]
+    fmt = suffixes[-2] if len(suffixes) >= 2 and suffixes[-1] == ".gz" else path.suffix.lower()
+    formats = sorted(set(MESSAGE_WRITERS) & set(MESSAGE_READERS))
+    if fmt not in formats:
+        raise UsageError(
+            f"--log {path}: expected a file ending in {', '.join(formats)} (optionally .gz), "
+            f"but got {fmt or 'no suffix'}"
+        )
+    existed = path.exists()
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        with path.open("ab"):  # appends nothing: only proves the file can be written
+            pass
+    except OSError as exc:
+        raise UsageError(f"--log {path}: cannot write it: {exc.strerror or exc}") from exc
+    if not existed:
+        path.unlink()
 
 
 def fault_plan(plan: NodePlan, faults: FaultPlan, transport: str, tmp: Path) -> NodePlan:
