@@ -231,6 +231,10 @@ def test_ctrl_c_as_an_event_sets_it_and_puts_the_handler_back() -> None:
         (["--workers", "0"], "--workers must be >= 1"),
         (["--chunk", "0"], "--chunk must be >= 1"),
         (["--scheduler", "tcp://127.0.0.1:9"], "cannot reach the Dask scheduler"),
+        # before the campaign runs, not after it (once a traceback at the end)
+        (["--summary-json", "/proc/no-such-folder/s.json"], "--summary-json"),
+        (["--plot", "/proc/no-such-folder"], "--plot /proc/no-such-folder: cannot write in it"),
+        (["--plot", "/proc/version"], "expected a folder, but it is a file"),
     ],
 )
 def test_bad_input_is_one_line_and_status_2(args: list[str], needle: str) -> None:

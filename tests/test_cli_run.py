@@ -203,3 +203,30 @@ def test_a_compressed_log_is_written_and_read_back(tmp_path: Path) -> None:
     summary = json.loads((tmp_path / "s.json").read_text())
     assert summary["frames_per_id"]["0x500 SimSync"] == 50
     assert len(list(can.LogReader(str(log)))) == summary["frames"]
+
+
+@pytest.mark.parametrize(
+    "command",
+    [
+        ("run", "--transport", "virtual", "--duration", "0.1"),
+        ("simulate", "--scenario", "fig9", "--duration", "0.1"),
+        ("report", "LOG"),
+    ],
+    ids=["run", "simulate", "report"],
+)
+def test_an_output_that_cannot_be_written_is_one_line_before_the_work(
+    tmp_path: Path, command: tuple[str, ...], fig10_log: tuple
+) -> None:
+    """--plot in a format matplotlib does not write, --summary-json or --csv where no file
+    can be: exit 2 and one line, before the run or the simulation (once a traceback after
+    it)."""
+    args = [str(fig10_log[0]) if a == "LOG" else a for a in command]
+    (tmp_path / "file").write_text("")
+    out = rda(*args, "--plot", str(tmp_path / "p.xyz"))
+    assert_usage_error(out, "--plot", "p.xyz", ".png", ".svg", "but got .xyz")
+    out = rda(*args, "--summary-json", str(tmp_path / "file" / "s.json"))
+    assert_usage_error(out, "--summary-json", "cannot write it")
+    if command[0] != "run":
+        out = rda(*args, "--csv", str(tmp_path))
+        assert_usage_error(out, "--csv", "it is a folder")
+    assert not (tmp_path / "p.xyz").exists()

@@ -83,10 +83,13 @@ def add_subparser(sub: Any) -> None:
 def run(args: argparse.Namespace) -> int:
     from rda.campaign import run_campaign
     from rda.campaign_report import format_report, summarize_campaign
+    from rda.outputs import check_output_folder, check_outputs
     from vehicle_sim.sensors import parse_sensor
 
     chain = parse_sensor(args.sensor)
     scenarios, methods = _names(args.scenario), _names(args.method)
+    check_outputs(summary_json=args.summary_json)  # before the campaign, not after it
+    check_output_folder("--plot", args.plot)
     with _Progress(not args.no_progress) as update:
         res = run_campaign(
             args.n, scenarios, methods, args.seed, chain, args.workers, args.scheduler,

@@ -55,7 +55,9 @@ def format_log_summary(s: dict[str, Any]) -> str:
 
 def run(args: argparse.Namespace) -> int:
     from rda.logs import log_summary
+    from rda.outputs import check_outputs
 
+    check_outputs(csv=args.csv, summary_json=args.summary_json, plot=args.plot)
     trace, summary = log_summary(args.log, args.dbc)
     print(format_log_summary(summary))
     if args.csv:

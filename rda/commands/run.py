@@ -96,6 +96,7 @@ def run(args: argparse.Namespace) -> int:
     from rda.commands.simulate import parse_params
     from rda.faults import parse_faults
     from rda.orchestrate import RunConfig
+    from rda.outputs import check_outputs
     from rda.wiring import NodePlan
     from rda_base.errors import FaultSpecError, UsageError
     from vehicle_sim.scenarios import get_scenario
@@ -112,7 +113,7 @@ def run(args: argparse.Namespace) -> int:
         periods(value_s, 0.01, what)  # the nodes' period: fail before anything starts
     if args.duration is not None and not args.duration > 0:
         raise UsageError(f"--duration must be > 0 s, got {args.duration}")
-    check_log_path(args.log)
+    check_outputs(log=args.log, summary_json=args.summary_json, plot=args.plot)
     faults = parse_faults(args.inject)
     if faults and args.clock != "sync":
         raise FaultSpecError("--inject needs --clock sync (fault windows are in simulated time)")
@@ -127,33 +128,6 @@ def run(args: argparse.Namespace) -> int:
         plan = fault_plan(plan, faults, args.transport, Path(tmp))
         config = RunConfig(plan, args.transport, args.channel, args.log, faults)
         return _run(args, config, total)
-
-
-def check_log_path(path: Path) -> None:
-    """``--log``: a format python-can both writes and reads back (the run reads its log for
-    the summary), in a place this process can write; before anything starts."""
-    from can.io.logger import MESSAGE_WRITERS
-    from can.io.player import MESSAGE_READERS
-
-    from rda_base.errors import UsageError
-
-    suffixes = [x.lower() for x in path.suffixes]
-    fmt = suffixes[-2] if len(suffixes) >= 2 and suffixes[-1] == ".gz" else path.suffix.lower()
-    formats = sorted(set(MESSAGE_WRITERS) & set(MESSAGE_READERS))
-    if fmt not in formats:
-        raise UsageError(
-            f"--log {path}: expected a file ending in {', '.join(formats)} (optionally .gz), "
-            f"but got {fmt or 'no suffix'}"
-        )
-    existed = path.exists()
-    try:
-        path.parent.mkdir(parents=True, exist_ok=True)
-        with path.open("ab"):  # appends nothing: only proves the file can be written
-            pass
-    except OSError as exc:
-        raise UsageError(f"--log {path}: cannot write it: {exc.strerror or exc}") from exc
-    if not existed:
-        path.unlink()
 
 
 def fault_plan(plan: NodePlan, faults: FaultPlan, transport: str, tmp: Path) -> NodePlan:

@@ -107,10 +107,12 @@ def run(args: argparse.Namespace) -> int:
             tag = "dangerous" if sc.dangerous else "safe"
             print(f"{name:<{width}}  {sc.duration_s:4g} s  {tag:9}  {sc.summary}")
         return 0
+    from rda.outputs import check_outputs
     from vehicle_sim.sensors import parse_sensor
 
     params = parse_params(args.param)
     sensors = parse_sensor(args.sensor)
+    check_outputs(csv=args.csv, summary_json=args.summary_json, plot=args.plot)
     bank = load_bank(args.controller)
     if args.profile:
         scenario = profile_scenario(load_profile(args.profile), args.duration)
@@ -180,3 +182,4 @@ def format_summary(s: dict[str, Any]) -> str:
         f"|delta_C| before that {s['correction_before_first_unsafe_rad'] * deg:.4f} deg; "
         f"acting for {s['intervention_time_s']:.2f} s; wall time {s['wall_time_s'] * 1e3:.0f} ms"
     )
+

@@ -1,0 +1,112 @@
+"""The files a command writes (``--log``, ``--csv``, ``--summary-json``, ``--plot``), checked
+before it starts: a format the writer knows, in a place this process can write.
+
+A run or a simulation that fails only when it writes its results wastes the run and ends in
+a traceback; here a bad path is a :class:`rda_base.errors.UsageError` (one line, exit 2)
+before anything starts.
+"""
+
+from __future__ import annotations
+
+import tempfile
+from collections.abc import Sequence
+from pathlib import Path
+
+from rda_base.errors import UsageError
+
+__all__ = [
+    "check_output_file", "check_output_folder", "check_outputs", "log_formats", "plot_formats",
+]
+
+
+def log_formats(gzipped: bool = False) -> list[str]:
+    """The suffixes python-can both writes and reads back (a run reads its log); with
+    ``gzipped``, those it can also write through gzip (its file-based writers)."""
+    from can.io.generic import BinaryIOMessageWriter, TextIOMessageWriter
+    from can.io.logger import MESSAGE_WRITERS
+    from can.io.player import MESSAGE_READERS
+
+    streams = (BinaryIOMessageWriter, TextIOMessageWriter)
+    return sorted(
+        suffix
+        for suffix, writer in MESSAGE_WRITERS.items()
+        if suffix in MESSAGE_READERS and (not gzipped or issubclass(writer, streams))
+    )
+
+
+def plot_formats() -> list[str]:
+    """The suffixes matplotlib's ``savefig`` writes."""
+    from matplotlib.backend_bases import FigureCanvasBase
+
+    return sorted(f".{ext}" for ext in FigureCanvasBase.get_supported_filetypes())
+
+
+def _format_of(path: Path, compressed: bool) -> str:
+    suffixes = [s.lower() for s in path.suffixes]
+    if compressed and len(suffixes) >= 2 and suffixes[-1] == ".gz":
+        return suffixes[-2]
+    return path.suffix.lower()
+
+
+def check_output_file(
+    option: str,
+    path: Path | None,
+    formats: Sequence[str] | None = None,
+    *,
+    compressed: bool = False,
+) -> None:
+    """Raise a :class:`UsageError` unless ``path`` (``None``: not asked for) ends in one of
+    ``formats`` (any suffix if None; ``compressed``: optionally followed by ``.gz``) and can
+    be written. Missing folders are made; the file itself is left as it was."""
+    if path is None:
+        return
+    if formats is not None:
+        fmt = _format_of(path, compressed)
+        if fmt not in formats:
+            gz = " (optionally .gz)" if compressed else ""
+            raise UsageError(
+                f"{option} {path}: expected a file ending in {', '.join(formats)}{gz}, "
+                f"but got {fmt or 'no suffix'}"
+            )
+    if path.is_dir():
+        raise UsageError(f"{option} {path}: expected a file, but it is a folder")
+    existed = path.exists()
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        with path.open("ab"):  # appends nothing: only proves the file can be written
+            pass
+    except OSError as exc:
+        raise UsageError(f"{option} {path}: cannot write it: {exc.strerror or exc}") from exc
+    if not existed:
+        path.unlink()
+
+
+def check_output_folder(option: str, path: Path | None) -> None:
+    """Raise a :class:`UsageError` unless files can be written in the folder ``path`` (None:
+    not asked for); it is made if missing."""
+    if path is None:
+        return
+    if path.exists() and not path.is_dir():
+        raise UsageError(f"{option} {path}: expected a folder, but it is a file")
+    try:
+        path.mkdir(parents=True, exist_ok=True)
+        with tempfile.TemporaryFile(dir=path):
+            pass
+    except OSError as exc:
+        raise UsageError(f"{option} {path}: cannot write in it: {exc.strerror or exc}") from exc
+
+
+def check_outputs(
+    *,
+    log: Path | None = None,
+    csv: Path | None = None,
+    summary_json: Path | None = None,
+    plot: Path | None = None,
+) -> None:
+    """A command's ``--log``, ``--csv``, ``--summary-json`` and ``--plot`` (those given)."""
+    if log is not None:
+        gzipped = log.suffix.lower() == ".gz"
+        check_output_file("--log", log, log_formats(gzipped), compressed=True)
+    check_output_file("--csv", csv)
+    check_output_file("--summary-json", summary_json)
+    check_output_file("--plot", plot, plot_formats() if plot else None)

@@ -1,0 +1,54 @@
+"""rda/outputs.py: an output path is checked before the work, and the check leaves no trace."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+
+from rda.outputs import check_output_file, check_output_folder, log_formats
+from rda_base.errors import UsageError
+
+
+def test_the_check_leaves_an_existing_file_as_it_was_and_creates_none(tmp_path: Path) -> None:
+    old = tmp_path / "old.log"
+    old.write_text("kept\n")
+    check_output_file("--log", old, log_formats())
+    assert old.read_text() == "kept\n"
+    new = tmp_path / "deeper" / "new.log"
+    check_output_file("--log", new, log_formats())
+    assert not new.exists() and new.parent.is_dir()  # the folder is made, the file is not
+
+
+@pytest.mark.parametrize(
+    ("name", "compressed", "ok"),
+    [("r.log", False, True), ("r.LOG", False, True), ("r.log.gz", True, True),
+     ("r.log.gz", False, False), ("r.gz", True, False), ("r", False, False)],
+)  # fmt: skip
+def test_formats_are_read_from_the_suffix(
+    tmp_path: Path, name: str, compressed: bool, ok: bool
+) -> None:
+    path = tmp_path / name
+    if ok:
+        check_output_file("--log", path, log_formats(), compressed=compressed)
+    else:
+        with pytest.raises(UsageError, match="expected a file ending in"):
+            check_output_file("--log", path, log_formats(), compressed=compressed)
+
+
+def test_a_folder_is_not_a_file_and_a_file_is_not_a_folder(tmp_path: Path) -> None:
+    with pytest.raises(UsageError, match="it is a folder"):
+        check_output_file("--csv", tmp_path)
+    (tmp_path / "f").write_text("")
+    with pytest.raises(UsageError, match="it is a file"):
+        check_output_folder("--plot", tmp_path / "f")
+    check_output_folder("--plot", tmp_path / "plots")
+    assert (tmp_path / "plots").is_dir() and not any((tmp_path / "plots").iterdir())
+
+
+def test_a_gzipped_log_is_only_of_a_format_python_can_gzips(tmp_path: Path) -> None:
+    from rda.outputs import check_outputs
+
+    check_outputs(log=tmp_path / "r.log.gz")
+    with pytest.raises(UsageError, match="expected a file ending in"):
+        check_outputs(log=tmp_path / "r.db.gz")  # SQLite: python-can cannot gzip it
