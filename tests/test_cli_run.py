@@ -230,3 +230,36 @@ def test_an_output_that_cannot_be_written_is_one_line_before_the_work(
         out = rda(*args, "--csv", str(tmp_path))
         assert_usage_error(out, "--csv", "it is a folder")
     assert not (tmp_path / "p.xyz").exists()
+
+
+def test_ctrl_c_of_a_run_over_the_hub_keeps_a_whole_log(tmp_path: Path) -> None:
+    """The hub writes the log: Ctrl-C of `rda run` stops the nodes, then the hub, which
+    closes the log with everything on the bus, the gateway's last words included."""
+    import signal
+
+    from dbc.codec import Codec, GatewayMode, GatewayStatus
+
+    log = tmp_path / "r.log"
+    before = rda_processes()
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "rda.cli", "run", "--transport", "remote", "--clock", "wall",
+         "--scenario", "fig10", "--log", str(log)],
+        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+        preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL),
+    )  # fmt: skip
+    try:
+        assert proc.stderr is not None
+        for line in proc.stderr:  # progress: "  ..   1.02 / 15 s elapsed (wall clock)"
+            if "elapsed" in line and float(line.split()[1]) >= 1.0:
+                break
+        proc.send_signal(signal.SIGINT)
+        _, err = proc.communicate(timeout=60)
+    finally:
+        proc.kill()
+    assert proc.returncode == 130 and "Traceback" not in err, err
+    codec = Codec.default()
+    decoded = [codec.decode(m) for m in can.LogReader(str(log))]
+    statuses = [d.frame for d in decoded if d is not None and d.frame_type is GatewayStatus]
+    assert len(decoded) > 300 and all(d is not None and d.crc_ok for d in decoded)
+    assert statuses[-1].mode is GatewayMode.OFF  # the gateway's last words are in the log
+    assert rda_processes() <= before
