@@ -83,6 +83,16 @@ class RemoteHub:
     zygote
         Fork the hub from this :class:`rda.zygote.Zygote` (no interpreter start-up); None, or
         another ``python``: a fresh interpreter.
+    log_path
+        Have the hub write every frame on its bus to this log itself
+        (``python -m rda.hub_logger``, python-can's format by the suffix): no logging client
+        needed. Its counts are in :attr:`logged_frames`; after :meth:`stop`, with
+        :attr:`log_closed` True, the log is complete. ``virtual`` only.
+    log_channel
+        The channel name the log records (candump's ``hub0``).
+    count_id
+        The hub also counts the frames of this arbitration ID (:attr:`logged_counted`; a
+        run's SimSync, for its progress).
 
     Examples
     --------
