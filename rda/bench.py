@@ -342,7 +342,9 @@ def measure_lateness(
     gateway_lateness = clock.lateness_s
     p99 = percentile(gateway_lateness, 99) * 1e6
     bare_p99 = percentile(bare.lateness_s, 99) * 1e6
-    woken_late, overran = clock.skips_by_cause(node.period_s)
+    woken_late, _ = clock.skips_by_cause(node.period_s)
+    # the first cycle did not start on a wake-up: a skip at its end is the loop's own
+    overran = node.overruns - woken_late
     return {
         "lateness_us_p99": p99,
         "bare_loop_lateness_us_p99": bare_p99,

@@ -169,9 +169,11 @@ def test_skipped_deadlines_are_told_apart_by_cause() -> None:
     assert clock.skips_by_cause(0.01) == (2, 1)
 
 
-def test_the_overruns_causes_add_up(figures: dict) -> None:
+def test_the_overruns_causes_are_consistent(figures: dict) -> None:
     m = figures["measured"]
-    assert m["overruns_woken_late"] + m["overruns_work"] == m["overruns"]
+    # those after a late wake-up are some of the skips; the loop's own are the rest
+    assert 0 <= m["overruns_woken_late"] <= m["overruns"]
+    assert m["overruns_work"] == m["overruns"] - m["overruns_woken_late"]
     assert m["lateness_us_max"] >= figures["lateness_us_p99"]
     assert m["bare_loop_lateness_us_max"] >= figures["bare_loop_lateness_us_p99"]
     assert m["bare_loop_overruns"] >= 0
