@@ -28,9 +28,17 @@ def installed(tmp_path_factory: pytest.TempPathFactory) -> Path:
     """The bin folder of a fresh venv holding only the built wheel (plus lent dependencies)."""
     base = tmp_path_factory.mktemp("wheel")
     dist = base / "dist"
+    # Built as a user builds it: by the pip of a venv that has nothing else. This one's
+    # packages stay out of the build, which sees only its declared requirements (mypyc
+    # finds the libraries it compiles against in the interpreter's site, so a build by this
+    # environment's pip would see numpy and python-can whether they are declared or not).
+    builder = base / "builder"
+    venv.EnvBuilder(with_pip=True).create(builder)
+    env = {k: v for k, v in os.environ.items() if k not in ("PYTHONPATH", "VIRTUAL_ENV")}
     subprocess.run(
-        [sys.executable, "-m", "pip", "wheel", str(ROOT), "--no-deps", "-q", "-w", str(dist)],
-        check=True, capture_output=True, text=True, timeout=600,
+        [str(builder / "bin" / "python"), "-m", "pip", "wheel", str(ROOT), "--no-deps", "-q",
+         "-w", str(dist)],
+        check=True, capture_output=True, text=True, timeout=900, env=env,
     )  # fmt: skip
     (wheel,) = dist.glob("rda_gateway-*.whl")
     env_dir = base / "venv"
