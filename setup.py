@@ -22,18 +22,19 @@ from setuptools import Distribution, setup
 from setuptools.command.build_py import build_py
 
 HERE = Path(__file__).resolve().parent
-PACKAGED = "mypyc"  #: rda_base.compiled.PACKAGED_DIR_NAME (not imported: the build's own)
 
 
 class BuildPyCompiled(build_py):  # type: ignore[misc]  # setuptools ships no types here
     def run(self) -> None:
         super().run()
-        out = Path(self.build_lib) / "rda_base" / PACKAGED
-        shutil.rmtree(out, ignore_errors=True)  # never a build left from an earlier wheel
-        if getattr(self, "editable_mode", False) or os.environ.get("RDA_COMPILED") == "0":
-            return
         sys.path.insert(0, str(HERE))
         try:
+            from rda_base.compiled import PACKAGED_DIR_NAME
+
+            out = Path(self.build_lib) / "rda_base" / PACKAGED_DIR_NAME
+            shutil.rmtree(out, ignore_errors=True)  # never a build left from an earlier wheel
+            if getattr(self, "editable_mode", False) or os.environ.get("RDA_COMPILED") == "0":
+                return
             from tools.compile import build, compiler_missing
 
             why = compiler_missing()

@@ -273,22 +273,17 @@ class _RecordingClock:
         self._clock.sleep_until(deadline_s)
         self.lateness_s.append(time.monotonic() - deadline_s)
 
-    def skips_by_cause(self, period_s: float) -> tuple[int, int]:
-        """Deadlines the loop skipped: (after a wake-up that came later than the cycle's work
-        took, after work that took longer than its wake-up was late). The first is the
-        machine's doing (the process was not run), the second the loop's own."""
-        woken_late = overran = 0
+    def skips_woken_late(self, period_s: float) -> int:
+        """Deadlines the loop skipped after a wake-up that came later than the cycle's work
+        then took: the machine's doing (the process was not run). The other skips are the
+        loop's own."""
+        woken_late = 0
         for i in range(1, len(self.deadlines_s)):
             missed = round((self.deadlines_s[i] - self.deadlines_s[i - 1]) / period_s) - 1
-            if missed <= 0:
-                continue
             woke_s = self.deadlines_s[i - 1] + self.lateness_s[i - 1]
-            work_s = self.called_s[i] - woke_s
-            if self.lateness_s[i - 1] >= work_s:
+            if missed > 0 and self.lateness_s[i - 1] >= self.called_s[i] - woke_s:
                 woken_late += missed
-            else:
-                overran += missed
-        return woken_late, overran
+        return woken_late
 
 
 class FeedBus(NullBus):
@@ -342,8 +337,8 @@ def measure_lateness(
     gateway_lateness = clock.lateness_s
     p99 = percentile(gateway_lateness, 99) * 1e6
     bare_p99 = percentile(bare.lateness_s, 99) * 1e6
-    woken_late, _ = clock.skips_by_cause(node.period_s)
-    # the first cycle did not start on a wake-up: a skip at its end is the loop's own
+    woken_late = clock.skips_woken_late(node.period_s)
+    # the rest, a skip at the end of the first cycle (not begun on a wake-up) included
     overran = node.overruns - woken_late
     return {
         "lateness_us_p99": p99,

@@ -35,7 +35,7 @@ import signal
 import sys
 import threading
 import time
-from collections.abc import Iterator, Sequence
+from collections.abc import Callable, Iterator, Sequence
 from pathlib import Path
 from typing import Any, Final
 
@@ -44,7 +44,10 @@ import can
 from busnode.bus import LOOPBACK
 from busnode.cli import stop_on_signals
 
-__all__ = ["LINE_PREFIX", "POLL_S", "REPORT_S", "log_writer", "main", "serve"]
+__all__ = [
+    "LINE_PREFIX", "POLL_S", "REPORT_S", "ProgressListener", "count_line", "log_writer", "main",
+    "serve",
+]
 
 POLL_S: Final = 0.02  #: how often the log drains the channel [s]
 REPORT_S: Final = 0.25  #: how often the counts are printed while frames arrive [s]
@@ -53,27 +56,41 @@ LINE_PREFIX: Final = "rda-hub-log:"
 SHUTDOWN_POLL_S: Final = 0.01
 
 
-class _Counts:
-    def __init__(self, count_id: int | None) -> None:
-        self.count_id = count_id
+class ProgressListener(can.Listener):
+    """Counts frames, and reports simulated time from the SimSync frames (or wall time)."""
+
+    def __init__(self, sync_id: int | None, report: Callable[[int], None] | None) -> None:
+        self.sync_id = sync_id
+        self.report = report
         self.frames = 0
-        self.counted = 0
+        self.sync_frames = 0
+        self._last_report = time.monotonic()
 
-    def line(self, closed: bool = False) -> str:
-        return f"{LINE_PREFIX} {self.frames} {self.counted}" + (" closed" if closed else "")
+    def on_message_received(self, msg: can.Message) -> None:
+        self.frames += 1
+        if msg.arbitration_id == self.sync_id:
+            self.sync_frames += 1
+        self.report_count(self.sync_frames)
+
+    def report_count(self, sync_frames: int) -> None:
+        """Report ``sync_frames`` SimSyncs (counted here or by a logging hub), once a second."""
+        now = time.monotonic()
+        if self.report is not None and now - self._last_report >= 1.0:
+            self._last_report = now
+            self.report(sync_frames)
 
 
-def _drain(bus: can.BusABC, writer: can.Listener, counts: _Counts) -> int:
-    """Log every frame queued on ``bus``; how many there were."""
-    n = 0
+def count_line(counts: ProgressListener, closed: bool = False) -> str:
+    """The line that reports the log's counts (:class:`rda.remote_hub.RemoteHub` reads it)."""
+    return f"{LINE_PREFIX} {counts.frames} {counts.sync_frames}" + (" closed" if closed else "")
+
+
+def _drain(bus: can.BusABC, writer: can.Listener, counts: ProgressListener) -> None:
+    """Log and count every frame queued on ``bus``."""
     while (msg := bus.recv(timeout=0.0)) is not None:
         msg.channel = None  # the log's channel name, as for a client (the channel is internal)
         writer.on_message_received(msg)
-        n += 1
-        if msg.arbitration_id == counts.count_id:
-            counts.counted += 1
-    counts.frames += n
-    return n
+        counts.on_message_received(msg)
 
 
 def _receiving(server: Any) -> int:
@@ -107,7 +124,7 @@ def serve(
     from can_remote.server import RemoteServer
 
     stop = threading.Event()
-    counts = _Counts(count_id)
+    counts = ProgressListener(count_id, None)
     # The log's receiver joins the channel before any client can, so it misses nothing.
     log_bus = can.Bus(interface=interface, channel=channel, receive_own_messages=False)
     try:
@@ -125,10 +142,10 @@ def serve(
             while not stop.is_set():
                 _drain(log_bus, writer, counts)
                 now_s = time.monotonic()
-                if (counts.frames, counts.counted) != reported and now_s >= next_report_s:
-                    reported = (counts.frames, counts.counted)
+                if (counts.frames, counts.sync_frames) != reported and now_s >= next_report_s:
+                    reported = (counts.frames, counts.sync_frames)
                     next_report_s = now_s + REPORT_S
-                    print(counts.line(), flush=True)
+                    print(count_line(counts), flush=True)
                 stop.wait(POLL_S)
             server.shutdown()  # no new clients; those connected go on until they close
             thread.join()
@@ -140,7 +157,7 @@ def serve(
             server.server_close()
     finally:
         log_bus.shutdown()
-    print(counts.line(closed=True), flush=True)
+    print(count_line(counts, closed=True), flush=True)
     return 0
 
 

@@ -38,7 +38,7 @@ from busnode.bus import Transport, TransportRequest, choose_transport, shutdown_
 from rda.attacker import Attacker
 from rda.child import ChildProcess, collect_lines, signal_group, spawn, terminate, wait_any
 from rda.faults import FaultPlan
-from rda.hub_logger import log_writer
+from rda.hub_logger import ProgressListener, log_writer
 from rda.lifecycle import InProcessLifecycle, ProcessLifecycle
 from rda.remote_hub import RemoteHub
 from rda.wiring import NodePlan, build_nodes, build_plan_gateway, node_argv
@@ -71,30 +71,6 @@ class RunResult:
     #: frames the attacker sent per fault spec (spoof, replay, flood), and per ID
     attacker_sent: dict[str, int] = field(default_factory=dict)
     attacker_sent_ids: dict[int, int] = field(default_factory=dict)
-
-
-class ProgressListener(can.Listener):
-    """Counts frames, and reports simulated time from the SimSync frames (or wall time)."""
-
-    def __init__(self, sync_id: int, report: Callable[[int], None] | None) -> None:
-        self.sync_id = sync_id
-        self.report = report
-        self.frames = 0
-        self.sync_frames = 0
-        self._last_report = time.monotonic()
-
-    def on_message_received(self, msg: can.Message) -> None:
-        self.frames += 1
-        if msg.arbitration_id == self.sync_id:
-            self.sync_frames += 1
-        self.report_count(self.sync_frames)
-
-    def report_count(self, sync_frames: int) -> None:
-        """Report ``sync_frames`` SimSyncs (counted here or by a logging hub), once a second."""
-        now = time.monotonic()
-        if self.report is not None and now - self._last_report >= 1.0:
-            self._last_report = now
-            self.report(sync_frames)
 
 
 @contextlib.contextmanager

@@ -166,7 +166,7 @@ def test_skipped_deadlines_are_told_apart_by_cause() -> None:
     clock.deadlines_s = [0.01, 0.02, 0.05, 0.07]
     clock.lateness_s = [0.0, 0.025, 0.0, 0.0]
     clock.called_s = [0.0, 0.0102, 0.0452, 0.065]
-    assert clock.skips_by_cause(0.01) == (2, 1)
+    assert clock.skips_woken_late(0.01) == 2  # of the three skipped
 
 
 def test_the_overruns_causes_are_consistent(figures: dict) -> None:

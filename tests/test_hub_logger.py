@@ -127,13 +127,13 @@ def test_a_hub_writes_its_own_log_only_on_virtual(tmp_path: Path) -> None:
 
 
 def test_the_count_line_parses_as_it_is_written() -> None:
-    counts = hub_logger._Counts(SYNC_ID)
-    counts.frames, counts.counted = 12, 3
+    counts = hub_logger.ProgressListener(SYNC_ID, None)
+    counts.frames, counts.sync_frames = 12, 3
     hub = RemoteHub(log_path=Path("unused.log"))
     sink = _CountLines(hub)
-    sink.append(counts.line())
+    sink.append(hub_logger.count_line(counts))
     assert (hub.logged_frames, hub.logged_counted, hub.log_closed) == (12, 3, False)
     sink.append("some other output")
-    sink.append(counts.line(closed=True))
+    sink.append(hub_logger.count_line(counts, closed=True))
     assert hub.log_closed
     assert hub.output_tail() == "some other output"
