@@ -219,9 +219,9 @@ def _run_in_process(
         return proxy
 
     try:
-        log_bus = raw_bus(None)
         if lifecycle is None and attacker is None and config.plan.clock == "sync":
-            return _run_in_one_thread(config, codec, sync_id, report, raw_bus, log_bus)
+            return _run_in_one_thread(config, codec, sync_id, report, raw_bus)
+        log_bus = raw_bus(None)
         gateway, vehicle = build_nodes(config.plan, bus_for, codec)
         restart_bus = lifecycle.restart_bus(raw_bus(gateway_ids)) if lifecycle else None
         if restart_bus is not None:
@@ -268,25 +268,26 @@ def _run_in_one_thread(
     sync_id: int,
     report: Callable[[int], None],
     raw_bus: Callable[[Sequence[int] | None], can.BusABC],
-    log_bus: can.BusABC,
 ) -> tuple[dict[str, Any], dict[str, Any], int]:
-    """The plain lock step in process: the gateway and the logger run whenever the car
-    waits (:mod:`rda.inprocess`), no thread hand-offs."""
+    """The plain lock step in process: the gateway runs whenever the car waits, and the log
+    is written as frames are sent (:mod:`rda.inprocess`), no thread hand-offs."""
     from gateway.node import gateway_receive_ids
-    from rda.inprocess import OneThreadLockStep, PumpedBus
+    from rda.inprocess import OneThreadLockStep
 
     gateway_ids = gateway_receive_ids(codec)
     listener = ProgressListener(sync_id, report)
     with log_writer(config.log_path, "virtual0") as writer:
-        stepper = OneThreadLockStep(gateway_ids, log_bus, [writer, listener])
+        stepper = OneThreadLockStep(gateway_ids, [writer, listener])
 
-        pumped: list[can.BusABC] = []
+        wrappers: list[can.BusABC] = []
 
         def bus_for(ids: Sequence[int] | None) -> can.BusABC:
             if ids is not None and list(ids) == gateway_ids:
-                return raw_bus(None)  # the stepper applies the gateway's receive filter
-            pumped.append(PumpedBus(raw_bus(ids), stepper.pump))
-            return pumped[-1]
+                bus: can.BusABC = stepper.gateway_bus(raw_bus(None))  # the stepper filters
+            else:
+                bus = stepper.car_bus(raw_bus(ids))
+            wrappers.append(bus)
+            return bus
 
         try:
             gateway, vehicle = build_nodes(config.plan, bus_for, codec)
@@ -295,10 +296,12 @@ def _run_in_one_thread(
                 vehicle.run(threading.Event())
             finally:  # also on Ctrl-C: the gateway's last words, and the log complete
                 stepper.finish()
-            _await_logged(listener, _sent(gateway.sent, vehicle.sent))
         finally:
-            for bus in pumped:
+            for bus in wrappers:
                 bus.shutdown()
+        sent = _sent(gateway.sent, vehicle.sent)
+        if sent != listener.frames:  # each frame is logged as it is sent: never
+            raise RuntimeError(f"the log holds {listener.frames} frames of the {sent} sent")
     return _merged_gateway_stats([gateway.stats()]), vehicle.stats(), listener.frames
 
 

@@ -22,6 +22,9 @@ from vehicle_sim.sensors import DEFAULT_CHAIN, SensorChain, periods
 
 FloatArray = NDArray[np.float64]
 PLANT_DT_S = 1e-3  #: plant integration step [s] (1 kHz)
+#: periods whose driver and road samples are computed at once: numpy's cost per call, not per
+#: sample, was ~4 us of the car's ~33 us a period; the samples are the same either way
+INPUT_BLOCK_PERIODS = 100
 
 
 @dataclass(init=False)
@@ -117,10 +120,27 @@ class VehicleSimulator:
         self._measured: Measurements | None = None
         self.max_abs_y_cg_m = abs(self.car.y_cg_m)
         self._t_sub: FloatArray = np.arange(self.sub, dtype=float) * self.plant_dt_s
+        self._block = -1  #: which block of INPUT_BLOCK_PERIODS periods the samples are of
+        self._driver_block: FloatArray = np.zeros((0, self.sub))
+        self._road_block: FloatArray = np.zeros((0, self.sub))
 
     @property
     def t_s(self) -> float:
         return self.k * self.dt_s
+
+    def period_inputs(self, k: int) -> tuple[FloatArray, FloatArray]:
+        """The driver's angle and the road's curvature at each plant step of period ``k``,
+        at ``k * dt_s + j * plant_dt_s`` (``j < sub``): the driver and the road are functions
+        of time alone, so they are sampled a block of periods at a time, on the same times."""
+        block = k // INPUT_BLOCK_PERIODS
+        if block != self._block:
+            ks = np.arange(block * INPUT_BLOCK_PERIODS, (block + 1) * INPUT_BLOCK_PERIODS)
+            t: FloatArray = (ks * self.dt_s)[:, None] + self._t_sub[None, :]
+            self._driver_block = self.scenario.driver(t)
+            self._road_block = self.scenario.road.curvature_at(t)
+            self._block = block
+        i = k - block * INPUT_BLOCK_PERIODS
+        return self._driver_block[i], self._road_block[i]
 
     def _camera_sample(self, y_la_m: float) -> float:
         noise = self.sensors.camera_noise_m
@@ -143,7 +163,7 @@ class VehicleSimulator:
         out = self.actuator.output
         self._measured = Measurements(
             t_s=self.t_s,
-            delta_driver_rad=float(self.scenario.driver(np.array([self.t_s]))[0]),
+            delta_driver_rad=float(self.period_inputs(k)[0][0]),  # at t_s itself
             y_la_m=self._camera_y,
             camera_new=camera_new,
             camera_age_s=age_s,
@@ -157,9 +177,7 @@ class VehicleSimulator:
         """Apply this period's correction command (None: none arrived) and integrate one
         gateway period of the truth and shadow plants."""
         out = self.actuator.step(command_rad)
-        t: FloatArray = self._t_sub + self.t_s
-        delta_d = self.scenario.driver(t)
-        w = self.scenario.road.curvature_at(t)
+        delta_d, w = self.period_inputs(self.k)
         dc = out.delta_applied_rad
         if self._linear is not None:
             self.max_abs_y_cg_m = max(self.max_abs_y_cg_m, self._linear.advance(delta_d, w, dc))
