@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import threading
 import time
+from pathlib import Path
 
 import can
 
@@ -49,3 +50,35 @@ def test_a_count_never_reached_falls_back_to_quiet() -> None:
 def test_frames_sent_are_summed_over_every_participant() -> None:
     assert _sent({"SimSync": 3, "CameraLane": 2}, {"GatewayCorrection": 4}, {}) == 9
     assert _sent({"SimSync": 3}, None) is None  # a killed gateway wrote no counts
+
+
+def test_every_in_process_log_names_the_channel_virtual0_and_the_hub_hub0(
+    tmp_path: Path,
+) -> None:
+    """The in-process runs' ``virtual`` channel has an internal name (``rda-run-...``); the
+    log names ``virtual0`` instead, whether it is written as frames are sent (the one-thread
+    lock step) or by a receiver (a run that kills the gateway: threads). The hub's log names
+    ``hub0``. Each line is a received frame, in time order."""
+    from rda.commands.run import fault_plan
+    from rda.faults import FaultPlan, parse_faults
+    from rda.orchestrate import RunConfig, run
+    from rda.wiring import NodePlan
+
+    plan = NodePlan(scenario="fig10", duration_s=1.0)
+    kill = parse_faults(["gateway-kill@0.5-0.6"])
+    runs = {
+        "one-thread": ("virtual", FaultPlan(), "virtual0"),
+        "threads": ("virtual", kill, "virtual0"),
+        "hub": ("remote", FaultPlan(), "hub0"),
+    }
+    for name, (transport, faults, channel) in runs.items():
+        log = tmp_path / f"{name}.log"
+        with_faults = fault_plan(plan, faults, transport, tmp_path)  # as rda run makes it
+        result = run(RunConfig(with_faults, transport, log_path=log, faults=faults))  # type: ignore[arg-type]
+        lines = log.read_text().splitlines()
+        assert len(lines) == result.frames_logged > 500, name
+        fields = [line.split() for line in lines]
+        assert {f[1] for f in fields} == {channel}, name
+        assert {f[3] for f in fields} == {"R"}, name
+        stamps = [float(f[0].strip("()")) for f in fields]
+        assert stamps == sorted(stamps), name
