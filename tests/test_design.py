@@ -186,10 +186,15 @@ def test_packaged_banks_are_up_to_date(
         assert [got.u_lo_mps, got.u_hi_mps] == want["speed_band_mps"]
         assert got.gamma == pytest.approx(want["gamma"], rel=1e-6)
         dt = want["discrete"]["dt"]
+        # The synthesis (slycot's Riccati solvers on LAPACK/BLAS) is not bit-reproducible
+        # across CPUs: on an AVX-512 EPYC (2026-12-24) the fresh banks' responses differed from
+        # the packaged ones by up to 2.2e-5, relative, at 1e-3 rad/s (1e-6 and 2e-5 failed).
+        # Changing W_u's gain of 30 by 0.1 % moves the 15-20 m/s band's response by 9.2e-4,
+        # by 0.01 %, 9.1e-5: 1e-4 catches a change of the design of ~0.01 % or more.
         np.testing.assert_allclose(
             freq_response(got.discrete.to_json(), dt, omega),
             freq_response(want["discrete"], dt, omega),
-            rtol=1e-6,
+            rtol=1e-4,
         )
 
 
