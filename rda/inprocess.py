@@ -15,8 +15,8 @@ for its hellos before the first sync), and sends its answer.
 The log is written as each frame is sent (:class:`TappedBus`), not by one more receiver on the
 channel. In one thread the order in which frames are sent is the order in which every
 receiver gets them, so the log holds the same frames in the same order; a receiver would have
-cost each frame one more copy, a queue and a ``recv`` (~15 us a period: ``rda bench``'s
-``sync_speedup_inprocess`` went from ~88x to ~100x). Each logged frame is a copy stamped as
+cost each frame one more copy, a queue and a ``recv``: fig10 in one process ran at ~87x real
+time with it and ~95x without (2026-12-24, paired). Each logged frame is a copy stamped as
 python-can's ``virtual`` bus stamps what it delivers: the time it was sent, received.
 
 So the frames, their order on the bus and every node's code are those of the threaded run;
