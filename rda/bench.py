@@ -39,6 +39,8 @@ Figures (all from this process unless said):
 ``node_start_s``
     From spawning ``rda gateway --clock sync`` on a hub until its first GatewayStatus hello
     arrives: the whole start-up (interpreter, imports, DBC, controller bank, bus).
+``also``: ``cycle_pieces_us``, ``codec_floor_pieces_us``
+    The cycle by piece, and the floor's decodes and encodes (:func:`measure_cycle_pieces`).
 ``also``: ``nodes_us_per_period``, ``thread_round_trip_us``, ``sync_inprocess_ceiling``
     The floor under a lock-step period (:func:`measure_lockstep_floor`).
 ``also``: ``node_start_forked_s``, ``zygote_preload_s``
@@ -60,7 +62,7 @@ import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING, Any, Literal
 
 import can
 
@@ -78,6 +80,7 @@ __all__ = [
     "NullBus",
     "lockstep_without_bus",
     "measure_cycle",
+    "measure_cycle_pieces",
     "measure_lateness",
     "measure_law",
     "measure_lockstep_floor",
@@ -222,9 +225,14 @@ def _time_cycles(node: Any, pre: list[list[can.Message]], cycles: int) -> list[f
 
 
 def _time_codec_floor(
-    codec: Any, pre: list[list[can.Message]], cycles: int, status_every: int
+    codec: Any,
+    pre: list[list[can.Message]],
+    cycles: int,
+    status_every: int,
+    part: Literal["both", "decode", "encode"] = "both",
 ) -> list[float]:
-    """The cantools floor: the cycle's decodes and encodes on the same payloads, alone."""
+    """The cantools floor: the cycle's decodes and encodes on the same payloads, alone (or
+    only the decodes, or only the encodes)."""
     from dbc.codec import GatewayCorrection, GatewayStatus
 
     perf = time.perf_counter_ns
@@ -241,15 +249,79 @@ def _time_codec_floor(
     for i in range(cycles + warmup):
         payloads = [bytes(m.data) for m in pre[i % 1024]]
         t0 = perf()
-        for decode, payload in zip(decoders, payloads, strict=True):
-            decode(payload, decode_choices=False)
-        corr.encode(corr_signals, scaling=True, strict=False)
-        if i % status_every == 0:
-            status.encode(status_signals, scaling=True, strict=False)
+        if part != "encode":
+            for decode, payload in zip(decoders, payloads, strict=True):
+                decode(payload, decode_choices=False)
+        if part != "decode":
+            corr.encode(corr_signals, scaling=True, strict=False)
+            if i % status_every == 0:
+                status.encode(status_signals, scaling=True, strict=False)
         dt = perf() - t0
         if i >= warmup:
             floor.append(dt / 1000.0)
     return floor
+
+
+def measure_cycle_pieces(cycles: int) -> dict[str, dict[str, float]]:
+    """The cycle of :func:`measure_cycle` by piece, each timed alone on its own gateway (the
+    median of ``cycles`` [us]), to say where the cycle's time beyond the codec floor goes.
+
+    ``cycle_pieces_us``: ``decode`` (the four :meth:`Codec.decode`: cantools, the E2E CRC,
+    the frame), ``latch`` (the four :meth:`GatewayInputs.update`: the E2E state machines and
+    the plausibility checks), ``ecu`` (:meth:`GatewayEcu.cycle`: freshness, the law, the mode
+    machine and the limits), ``encode`` (the correction's :meth:`Codec.encode`, and the
+    status's every ``status_every``-th cycle, averaged), ``secoc`` (the correction's MAC).
+    What they leave of ``cycle_us_p50`` is the node's bookkeeping and the hand-off to the bus.
+    ``codec_floor_pieces_us``: the floor's ``decode`` and ``encode`` alone, as
+    ``codec_floor_us_p50`` times them.
+    """
+    from dbc.codec import Codec, Faults, GatewayCorrection, GatewayStatus
+    from dbc.e2e import Counter
+    from dbc.secoc import AUTHENTIC_LENGTH
+    from gateway.node import build_gateway
+    from timing.clock import FakeClock
+
+    codec = Codec.default()
+    pre = _input_frames(codec, 1024)
+    bus = NullBus()
+    try:
+        node = build_gateway(bus, codec, clock=FakeClock())
+    finally:
+        bus.shutdown()
+    perf = time.perf_counter_ns
+    warmup = min(200, cycles)
+    names = ("decode", "latch", "ecu", "encode", "secoc")
+    took: dict[str, list[float]] = {name: [] for name in names}
+    counter, status_counter = Counter(), Counter()
+    for i in range(cycles + warmup):
+        t_s = i * node.period_s
+        t0 = perf()
+        decoded = [codec.decode(msg) for msg in pre[i % 1024]]
+        t1 = perf()
+        for d in decoded:
+            if d is not None:
+                node.inputs.update(d, t_s)
+        t2 = perf()
+        out = node.ecu.cycle(t_s)
+        t3 = perf()
+        msg = codec.encode(GatewayCorrection(out.correction_rad, out.active, 0), counter.next())
+        if i % node.status_every == 0:
+            status = GatewayStatus(out.mode, Faults(0), 0, 0.0, out.reason)
+            codec.encode(status, status_counter.next())
+        t4 = perf()
+        node.secoc.secure(msg.data[:AUTHENTIC_LENGTH])
+        t5 = perf()
+        if i >= warmup:
+            for name, dt in zip(names, (t1 - t0, t2 - t1, t3 - t2, t4 - t3, t5 - t4), strict=True):
+                took[name].append(dt / 1000.0)
+    floor = {
+        part: statistics.median(_time_codec_floor(codec, pre, cycles, node.status_every, part))
+        for part in ("decode", "encode")
+    }
+    return {
+        "cycle_pieces_us": {name: statistics.median(took[name]) for name in names},
+        "codec_floor_pieces_us": floor,
+    }
 
 
 class _RecordingClock:
@@ -557,8 +629,10 @@ def run_bench(
     say(f"gateway cycle in process, {config.cycles} cycles")
     out.update(measure_cycle(config.cycles))
     out["cycle_over_codec_floor"] = out["cycle_us_p50"] / out["codec_floor_us_p50"]
+    say("the cycle by piece, each alone")
+    also: dict[str, Any] = dict(measure_cycle_pieces(config.cycles))
     say("control law alone, scalar and 10 000 vehicles batched")
-    also: dict[str, Any] = dict(measure_law(config.cycles))
+    also.update(measure_law(config.cycles))
     say("lock-step floor: both nodes' work with no bus, and one thread hand-off")
     also.update(measure_lockstep_floor(config.floor_periods))
     late = measure_lateness(config.cycles_seconds, config.bare_seconds, say)

@@ -46,6 +46,16 @@ def test_the_lock_step_ceiling_is_the_period_over_the_nodes_work(figures: dict) 
     assert also["sync_inprocess_ceiling"] == pytest.approx(10_000.0 / also["nodes_us_per_period"])
 
 
+def test_the_cycle_is_timed_by_piece_and_the_floor_by_its_decodes_and_encodes(
+    figures: dict,
+) -> None:
+    pieces, floor = figures["also"]["cycle_pieces_us"], figures["also"]["codec_floor_pieces_us"]
+    assert set(pieces) == {"decode", "latch", "ecu", "encode", "secoc"}
+    assert set(floor) == {"decode", "encode"}
+    for value in (*pieces.values(), *floor.values()):
+        assert isinstance(value, float) and math.isfinite(value) and value > 0
+
+
 def test_the_ratios_are_the_ratios_of_the_figures(figures: dict) -> None:
     assert figures["cycle_over_codec_floor"] == pytest.approx(
         figures["cycle_us_p50"] / figures["codec_floor_us_p50"]
@@ -122,6 +132,7 @@ def test_the_table_names_every_key() -> None:
         assert key in out.stdout, key
     assert "UTC" in out.stdout
     assert "node modules: " in out.stdout
+    assert "also: the cycle by piece" in out.stdout and "SecOC" in out.stdout
 
 
 def test_the_cycle_exercises_the_law_and_hands_frames_to_a_bus() -> None:

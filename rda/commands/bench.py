@@ -121,6 +121,14 @@ def format_table(figures: dict[str, Any]) -> str:
     vwidth = max(len(r[1]) for r in rows if r[2]) if rows else 0
     lines = [f"{k:<{width}}  {v:<{vwidth}}  {t}".rstrip() for k, v, t in rows]
     also = figures["also"]
+    piece, floor = also["cycle_pieces_us"], also["codec_floor_pieces_us"]
+    rest = figures["cycle_us_p50"] - sum(piece.values())
+    lines.append(
+        f"also: the cycle by piece (us, each timed alone): decode {piece['decode']:.3g} "
+        f"(cantools {floor['decode']:.3g}), latches {piece['latch']:.3g}, ECU "
+        f"{piece['ecu']:.3g}, encode {piece['encode']:.3g} (cantools {floor['encode']:.3g}), "
+        f"SecOC {piece['secoc']:.3g}; the rest (bookkeeping, send) {rest:.2g}"
+    )
     lines.append(
         f"also: control law step {also['law_step_us']:.3g} us scalar, "
         f"{also['law_batch_ns_per_vehicle']:.3g} ns per vehicle batched (10 000)"
