@@ -34,6 +34,7 @@ from typing import TYPE_CHECKING, Any
 import can
 
 from busnode.bus import receive_filters
+from dbc.can_frame import CanFrame
 
 if TYPE_CHECKING:
     from gateway.node import GatewayNode
@@ -133,7 +134,9 @@ class OneThreadLockStep:
 
     def log(self, msg: can.Message) -> None:
         """Hand a copy of the frame just sent to every listener."""
-        logged = deepcopy(msg)
+        # the codec's frames copy themselves directly: copy.deepcopy's own machinery (its memo,
+        # its keep-alive list) cost as much again
+        logged = msg.__deepcopy__(None) if isinstance(msg, CanFrame) else deepcopy(msg)
         logged.timestamp = time.time()  # as python-can's virtual bus stamps a delivered frame
         logged.channel = None
         logged.is_rx = True
