@@ -123,3 +123,32 @@ def test_actuator_latency_delays_the_command() -> None:
     applied = [sim.advance(0.01).delta_applied_rad for _ in range(6)]
     assert applied[:3] == [0.0, 0.0, 0.0]
     assert applied[3] > 0.0
+
+
+@pytest.mark.parametrize("name", ["lane-change", "curve-drift"])
+def test_the_driver_and_road_sampled_in_blocks_are_those_of_each_plant_step(name: str) -> None:
+    """The car samples its driver and road a block of periods at a time; each period's
+    samples are bit for bit the driver's and the road's at ``k * dt + j * plant_dt``, as
+    sampled one period at a time, across a block's edge, for a scaled driver too; and the
+    sensors report the driver's angle at the period's start."""
+    from dataclasses import replace
+
+    from vehicle_sim.driver import ScaledDriver
+    from vehicle_sim.simulator import INPUT_BLOCK_PERIODS
+
+    base = SCENARIOS[name]
+    scenario = replace(base, driver=ScaledDriver(base.driver, gain=1.1, time_scale=0.93))
+    sim = VehicleSimulator(scenario, NOMINAL, DT)
+    t_sub = np.arange(sim.sub, dtype=float) * sim.plant_dt_s
+    edge = INPUT_BLOCK_PERIODS
+    ks = [0, 1, edge - 1, edge, edge + 1, 3 * edge + 17, 250, 5]  # and back to an earlier one
+    for k in ks:
+        driver, road = sim.period_inputs(k)
+        t = t_sub + k * DT
+        assert np.array_equal(driver, scenario.driver(t)), k
+        assert np.array_equal(road, scenario.road.curvature_at(t)), k
+    assert np.any(sim.period_inputs(250)[0] != 0.0)  # the lane change steers by then
+    for _ in range(edge + 3):
+        measured = sim.measure()
+        assert measured.delta_driver_rad == float(scenario.driver(np.array([sim.t_s]))[0])
+        sim.advance(None)
