@@ -58,13 +58,16 @@ def test_the_hubs_log_is_the_log_a_logging_client_writes(tmp_path: Path) -> None
     with RemoteHub(log_path=hub_log, count_id=SYNC_ID) as hub:
         client = open_bus(hub.bus_kwargs)
         writer = can.Logger(str(client_log), channel="hub0")
-        notifier = can.Notifier(client, [writer], timeout=0.01)
+        client_count = hub_logger.ProgressListener(None, None)
+        notifier = can.Notifier(client, [writer, client_count], timeout=0.01)
         sender, receiver = open_bus(hub.bus_kwargs), open_bus(hub.bus_kwargs)
         try:
             for msg in sent:
                 sender.send(msg)
             got = [receiver.recv(WAIT_S) for _ in sent]  # the hub relays as it logs
             wait_for(lambda: hub.logged_frames == len(sent), "the hub's running count")
+            # the logging client gets them through a relay of its own: it may still be behind
+            wait_for(lambda: client_count.frames == len(sent), "the logging client")
         finally:
             for bus in (sender, receiver):
                 shutdown_bus(bus)
