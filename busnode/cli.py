@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import argparse
 import contextlib
+import errno
 import json
 import signal
 import sys
@@ -16,11 +17,16 @@ import warnings
 from collections.abc import Callable, Iterator, Sequence
 from pathlib import Path
 from types import FrameType
-from typing import Any, NoReturn
+from typing import Any, Final, NoReturn
 
 from rda_base.errors import RdaError, UsageError
 
 CLOCKS = ("wall", "sync")
+#: what the machine answers when an output cannot be stored (checked paths, later refused):
+#: a full disk or quota, a read-only or failing file system, a file too large
+NO_ROOM_ERRNOS: Final = frozenset(
+    (errno.ENOSPC, errno.EDQUOT, errno.EROFS, errno.EIO, errno.EFBIG)
+)
 
 
 class ArgumentParser(argparse.ArgumentParser):
@@ -50,6 +56,14 @@ def dispatch(parser: argparse.ArgumentParser, argv: Sequence[str] | None, prog: 
     except BrokenPipeError:  # e.g. `rda report LOG | head`: the reader has gone, not an error
         sys.stderr.close()
         return 0
+    except OSError as exc:
+        if exc.errno not in NO_ROOM_ERRNOS:  # anything else may be a bug: its traceback
+            raise
+        if getattr(args, "debug", False):
+            traceback.print_exc()
+        where = f": {exc.filename}" if exc.filename else ""
+        print(f"{prog}: error: cannot write an output{where}: {exc.strerror}", file=sys.stderr)
+        return 2
 
 
 

@@ -19,7 +19,9 @@ Lines on stdout, for :class:`rda.remote_hub.RemoteHub`:
     every :data:`REPORT_S` while frames arrive: the frames logged so far, and how many of them
     had the ID of ``--count-id`` (the run's SimSync: its simulated time);
 ``rda-hub-log: FRAMES COUNTED closed``
-    last, once the log is closed: the whole log.
+    last, once the log is closed: the whole log;
+``rda-hub-log: error: MESSAGE``
+    right before it, when the log could not be written (the hub served the bus anyway).
 
 SIGTERM (or SIGINT) ends it: it stops accepting clients, waits until every client that was
 connected has gone (each one's frames are then all on the channel, since a client's frames
@@ -43,10 +45,11 @@ import can
 
 from busnode.bus import LOOPBACK
 from busnode.cli import stop_on_signals
+from rda_base.errors import OutputError
 
 __all__ = [
-    "LINE_PREFIX", "POLL_S", "REPORT_S", "ProgressListener", "count_line", "log_writer", "main",
-    "serve",
+    "LINE_PREFIX", "POLL_S", "REPORT_S", "GuardedWriter", "ProgressListener", "count_line",
+    "describe_log_error", "log_writer", "main", "serve",
 ]
 
 POLL_S: Final = 0.02  #: how often the log drains the channel [s]
@@ -99,16 +102,57 @@ def _receiving(server: Any) -> int:
     return sum(1 for protocol in list(server.clients) if getattr(protocol, "running", False))
 
 
+class GuardedWriter(can.Listener):
+    """python-can's writer for one log, which never raises while frames arrive: the first
+    ``OSError`` (a full disk, a failing file system) is kept in :attr:`error`, and frames after
+    it are counted in :attr:`lost` instead. Whoever feeds it (a bus's send, a notifier's
+    thread, the hub's drain) goes on; :func:`log_writer` reports the error at the end."""
+
+    def __init__(self, writer: can.Listener) -> None:
+        self.writer = writer
+        self.error: OSError | None = None
+        self.lost = 0  #: frames not written once the error came
+
+    def on_message_received(self, msg: can.Message) -> None:
+        if self.error is None:
+            try:
+                self.writer.on_message_received(msg)
+                return
+            except OSError as exc:
+                self.error = exc
+        self.lost += 1
+
+    def stop(self) -> None:
+        try:
+            self.writer.stop()
+        except OSError as exc:  # the last of the buffer, flushed on close
+            self.error = self.error or exc
+
+
+def describe_log_error(log_path: Path, exc: OSError) -> str:
+    """One line for a log that could not be written."""
+    reason = exc.strerror or str(exc) or type(exc).__name__
+    return f"cannot write the log {log_path}: {reason}; it is incomplete"
+
+
 @contextlib.contextmanager
-def log_writer(log_path: Path, channel: str) -> Iterator[can.Listener]:
-    """python-can's writer for ``log_path`` (the format by its suffix), stopped at the end."""
+def log_writer(log_path: Path, channel: str) -> Iterator[GuardedWriter]:
+    """python-can's writer for ``log_path`` (the format by its suffix), stopped at the end.
+
+    Raises :class:`OutputError` at the end when the log could not be written, unless
+    another exception (Ctrl-C) is already on its way.
+    """
     log_path.parent.mkdir(parents=True, exist_ok=True)
     kwargs = {"channel": channel} if log_path.suffix == ".log" else {}
-    writer = can.Logger(str(log_path), **kwargs)
+    writer = GuardedWriter(can.Logger(str(log_path), **kwargs))
     try:
         yield writer
-    finally:
+    except BaseException:
         writer.stop()
+        raise
+    writer.stop()
+    if writer.error is not None:
+        raise OutputError(describe_log_error(log_path, writer.error))
 
 
 def serve(
@@ -120,7 +164,11 @@ def serve(
     drain_timeout_s: float,
     interface: str = "virtual",
 ) -> int:
-    """Serve the hub and log it until SIGTERM/SIGINT; the exit status."""
+    """Serve the hub and log it until SIGTERM/SIGINT; the exit status.
+
+    A log that cannot be written (a full disk) does not stop the hub: the bus goes on, and
+    at the end ``rda-hub-log: error: ...`` says what happened, before the closing counts.
+    """
     from can_remote.server import RemoteServer
 
     stop = threading.Event()
@@ -155,10 +203,15 @@ def serve(
                 time.sleep(POLL_S)
             _drain(log_bus, writer, counts)
             server.server_close()
+    except OutputError as exc:
+        print(f"{LINE_PREFIX} error: {exc}", flush=True)
+        status = 1
+    else:
+        status = 0
     finally:
         log_bus.shutdown()
     print(count_line(counts, closed=True), flush=True)
-    return 0
+    return status
 
 
 def main(argv: Sequence[str] | None = None) -> int:

@@ -43,7 +43,7 @@ from rda.lifecycle import InProcessLifecycle, ProcessLifecycle
 from rda.remote_hub import RemoteHub
 from rda.wiring import NodePlan, build_nodes, build_plan_gateway, node_argv
 from rda.zygote import NODE_PRELOAD, Zygote
-from rda_base.errors import StartupError, UsageError
+from rda_base.errors import OutputError, StartupError, UsageError
 from timing import GATEWAY_PERIOD_S
 
 
@@ -438,6 +438,8 @@ def _run_processes(
         frames = listener.frames
         if hub is not None:
             hub.stop()  # the log is complete once every client has gone: then it is closed
+            if hub.log_error is not None:
+                raise OutputError(f"remote hub: {hub.log_error}")
             if not hub.log_closed:
                 raise StartupError(f"remote hub: the log was not closed: {hub.output_tail()}")
             frames = hub.logged_frames

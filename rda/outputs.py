@@ -8,14 +8,16 @@ before anything starts.
 
 from __future__ import annotations
 
+import contextlib
 import tempfile
-from collections.abc import Sequence
+from collections.abc import Iterator, Sequence
 from pathlib import Path
 
-from rda_base.errors import UsageError
+from rda_base.errors import OutputError, UsageError
 
 __all__ = [
     "check_output_file", "check_output_folder", "check_outputs", "log_formats", "plot_formats",
+    "write_json", "writing",
 ]
 
 
@@ -110,3 +112,26 @@ def check_outputs(
     check_output_file("--csv", csv)
     check_output_file("--summary-json", summary_json)
     check_output_file("--plot", plot, plot_formats() if plot else None)
+
+
+@contextlib.contextmanager
+def writing(option: str, path: Path) -> Iterator[None]:
+    """Around the writing of ``option``'s ``path``: what the machine will not store (a full
+    disk, a read-only or failing file system) becomes an :class:`OutputError` that names it.
+    Any other ``OSError`` keeps its traceback."""
+    from busnode.cli import NO_ROOM_ERRNOS
+
+    try:
+        yield
+    except OSError as exc:
+        if exc.errno not in NO_ROOM_ERRNOS:
+            raise
+        raise OutputError(f"{option} {path}: cannot write it: {exc.strerror}") from exc
+
+
+def write_json(option: str, path: Path, value: object) -> None:
+    """Write ``value`` as indented JSON to ``path``, the file of ``option`` (:func:`writing`)."""
+    import json
+
+    with writing(option, path):
+        path.write_text(json.dumps(value, indent=1) + "\n")

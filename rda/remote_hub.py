@@ -87,7 +87,8 @@ class RemoteHub:
         Have the hub write every frame on its bus to this log itself
         (``python -m rda.hub_logger``, python-can's format by the suffix): no logging client
         needed. Its counts are in :attr:`logged_frames`; after :meth:`stop`, with
-        :attr:`log_closed` True, the log is complete. ``virtual`` only.
+        :attr:`log_closed` True and no :attr:`log_error`, the log is complete. ``virtual``
+        only.
     log_channel
         The channel name the log records (candump's ``hub0``).
     count_id
@@ -145,6 +146,8 @@ class RemoteHub:
         self.logged_counted = 0
         #: whether the hub reported its counts on exit: the log is closed and complete
         self.log_closed = False
+        #: why the hub could not write its log (one line; the bus was served anyway), or None
+        self.log_error: str | None = None
         #: process id of the hub last started (kept after it stopped, for checks)
         self.pid: int | None = None
         self._proc: ChildProcess | None = None
@@ -251,6 +254,7 @@ class RemoteHub:
         self._output.clear()
         self.logged_frames = self.logged_counted = 0
         self.log_closed = False
+        self.log_error = None
         try:
             proc = spawn(command, self.zygote, early=True)  # needs only can_remote
         except OSError as exc:
@@ -304,7 +308,9 @@ class _CountLines:
 
     def append(self, line: str) -> None:
         hub = self._hub
-        if line.startswith(LINE_PREFIX):
+        if line.startswith(f"{LINE_PREFIX} error:"):
+            hub.log_error = line[len(f"{LINE_PREFIX} error:") :].strip()
+        elif line.startswith(LINE_PREFIX):
             frames, counted, *closed = line[len(LINE_PREFIX) :].split()
             hub.logged_frames, hub.logged_counted = int(frames), int(counted)
             hub.log_closed = closed == ["closed"]

@@ -60,3 +60,9 @@ class StartupError(RdaError, RuntimeError):
 
 class FaultSpecError(UsageError):
     """An ``--inject`` fault specification that cannot be parsed or makes no sense."""
+
+
+class OutputError(RdaError, RuntimeError):
+    """An output (a log, a CSV, a summary, a plot) that could not be written while the command
+    ran: a full disk, a read-only or failing file system. The paths themselves are checked
+    before the work (``rda.outputs``); this is what the machine refused later."""

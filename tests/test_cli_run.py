@@ -263,3 +263,28 @@ def test_ctrl_c_of_a_run_over_the_hub_keeps_a_whole_log(tmp_path: Path) -> None:
     assert len(decoded) > 300 and all(d is not None and d.crc_ok for d in decoded)
     assert statuses[-1].mode is GatewayMode.OFF  # the gateway's last words are in the log
     assert rda_processes() <= before
+
+
+@pytest.mark.parametrize(
+    "how",
+    [
+        ["--transport", "virtual"],  # one thread: the log is written as frames are sent
+        ["--transport", "virtual", "--inject", "gateway-kill@1.0-1.2"],  # threads: a receiver
+        ["--transport", "remote"],  # the hub writes it
+    ],
+)
+def test_a_log_the_disk_refuses_mid_run_is_one_line_and_leaves_no_process(
+    tmp_path: Path, how: list[str], monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """The log's path passes the checks before the run (a file that can be opened), but the
+    disk refuses what is written (``/dev/full``: ENOSPC), later, while the nodes run. The
+    run goes on and ends; then one line says the log is incomplete, exit status 2, with no
+    traceback and no misleading "bus lost" (the hub kept serving the bus)."""
+    monkeypatch.setenv("RDA_SECOC_KEY", "00112233445566778899aabbccddeeff")  # no key warning
+    full = tmp_path / "full.log"
+    full.symlink_to("/dev/full")
+    before = rda_processes()
+    out = rda("run", *how, "--scenario", "fig10", "--duration", "2", "--log", str(full))
+    assert_usage_error(out, "cannot write the log", str(full), "No space left on device")
+    assert "bus lost" not in out.stderr
+    assert rda_processes() <= before

@@ -10,6 +10,7 @@ bound how long a broken test hangs.
 from __future__ import annotations
 
 import os
+import re
 import subprocess
 import sys
 import time
@@ -21,7 +22,7 @@ import pytest
 from busnode.bus import open_bus, shutdown_bus
 from rda import hub_logger
 from rda.remote_hub import RemoteHub, _CountLines
-from rda_base.errors import StartupError, UsageError
+from rda_base.errors import OutputError, StartupError, UsageError
 
 REPO = Path(__file__).resolve().parents[1]
 WAIT_S = 20.0  # only bounds a hang
@@ -140,3 +141,70 @@ def test_the_count_line_parses_as_it_is_written() -> None:
     sink.append(hub_logger.count_line(counts, closed=True))
     assert hub.log_closed
     assert hub.output_tail() == "some other output"
+
+
+def test_a_log_the_disk_refuses_leaves_the_bus_served_and_says_so(tmp_path: Path) -> None:
+    """The hub's log on a disk that refuses its bytes (``/dev/full``): every frame still
+    reaches the other client, the hub counts them all, and says why the log is incomplete;
+    it exits, closed, as always."""
+    full = tmp_path / "full.log"
+    full.symlink_to("/dev/full")
+    sent = frames(2000)  # several buffers' worth: the writes fail while the hub runs
+    with RemoteHub(log_path=full, count_id=SYNC_ID) as hub:
+        sender, receiver = open_bus(hub.bus_kwargs), open_bus(hub.bus_kwargs)
+        try:
+            for msg in sent:
+                sender.send(msg)
+            got = [receiver.recv(WAIT_S) for _ in sent]
+            wait_for(lambda: hub.logged_frames == len(sent), "the hub's running count")
+        finally:
+            for bus in (sender, receiver):
+                shutdown_bus(bus)
+    assert [bytes(m.data) for m in got if m is not None] == [bytes(m.data) for m in sent]
+    assert hub.log_closed and hub.logged_frames == len(sent)
+    assert hub.log_error is not None
+    assert f"cannot write the log {full}: No space left on device" in hub.log_error
+    assert hub.pid is not None
+    with pytest.raises(ProcessLookupError):
+        os.kill(hub.pid, 0)
+
+
+class _FailingWriter(can.Listener):
+    """A writer whose disk fills up at its third frame, and whose close fails too."""
+
+    def __init__(self) -> None:
+        self.written = 0
+
+    def on_message_received(self, msg: can.Message) -> None:
+        if self.written == 2:
+            raise OSError(28, "No space left on device")
+        self.written += 1
+
+    def stop(self) -> None:
+        raise OSError(28, "No space left on device")
+
+
+def test_the_guarded_writer_keeps_the_first_error_and_counts_what_it_lost() -> None:
+    failing = _FailingWriter()
+    guarded = hub_logger.GuardedWriter(failing)
+    for msg in frames(5):
+        guarded.on_message_received(msg)  # never raises: the feeder is a bus or a thread
+    assert failing.written == 2 and guarded.lost == 3
+    first = guarded.error
+    guarded.stop()
+    assert guarded.error is first  # the first error is the one reported
+
+
+def test_log_writer_reports_a_refused_log_at_the_end_but_lets_ctrl_c_through(
+    tmp_path: Path,
+) -> None:
+    full = tmp_path / "full.log"
+    full.symlink_to("/dev/full")
+    refused = rf"cannot write the log {re.escape(str(full))}: No space left on device"
+    with pytest.raises(OutputError, match=refused), hub_logger.log_writer(full, "x") as writer:
+        for msg in frames(2000):
+            writer.on_message_received(msg)
+    with pytest.raises(KeyboardInterrupt), hub_logger.log_writer(full, "x") as writer:
+        for msg in frames(2000):
+            writer.on_message_received(msg)
+        raise KeyboardInterrupt

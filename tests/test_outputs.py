@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import os
 from pathlib import Path
 
 import pytest
@@ -52,3 +53,57 @@ def test_a_gzipped_log_is_only_of_a_format_python_can_gzips(tmp_path: Path) -> N
     check_outputs(log=tmp_path / "r.log.gz")
     with pytest.raises(UsageError, match="expected a file ending in"):
         check_outputs(log=tmp_path / "r.db.gz")  # SQLite: python-can cannot gzip it
+
+
+@pytest.mark.parametrize(
+    ("command", "option", "name"),
+    [
+        (["simulate", "--scenario", "fig10"], "--csv", "s.csv"),
+        (["simulate", "--scenario", "fig10"], "--plot", "s.png"),
+        (["simulate", "--scenario", "fig10"], "--summary-json", "s.json"),
+        (["run", "--transport", "virtual", "--scenario", "fig9", "--duration", "1"],
+         "--summary-json", "r.json"),
+    ],
+)  # fmt: skip
+def test_an_output_the_disk_refuses_after_the_work_is_one_line_naming_it(
+    tmp_path: Path, command: list[str], option: str, name: str, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """A path that passes the checks, on a disk that refuses the bytes (``/dev/full``)."""
+    from tests.cli_util import assert_usage_error, rda
+
+    monkeypatch.setenv("RDA_SECOC_KEY", "00112233445566778899aabbccddeeff")  # no key warning
+
+    full = tmp_path / name
+    full.symlink_to("/dev/full")
+    extra = ["--log", str(tmp_path / "r.log")] if command[0] == "run" else []
+    out = rda(*command, *extra, option, str(full))
+    assert_usage_error(out, option, str(full), "cannot write it", "No space left on device")
+
+
+def test_only_what_the_machine_refuses_to_store_is_turned_into_one_line(
+    capsys: pytest.CaptureFixture[str],
+) -> None:
+    """busnode.cli.dispatch: ENOSPC, EROFS, ... from anywhere in a command are one line and
+    status 2 (--debug: the traceback too); any other OSError keeps its traceback."""
+    import argparse
+    import errno
+
+    from busnode.cli import dispatch
+
+    def raising(code: int) -> argparse.ArgumentParser:
+        parser = argparse.ArgumentParser(prog="x")
+        parser.add_argument("--debug", action="store_true")
+
+        def func(_: argparse.Namespace) -> int:
+            raise OSError(code, os.strerror(code), "/some/out.csv")
+
+        parser.set_defaults(func=func)
+        return parser
+
+    assert dispatch(raising(errno.ENOSPC), [], "x") == 2
+    err = capsys.readouterr().err
+    assert err == "x: error: cannot write an output: /some/out.csv: No space left on device\n"
+    assert dispatch(raising(errno.EROFS), ["--debug"], "x") == 2
+    assert "Traceback" in capsys.readouterr().err
+    with pytest.raises(FileNotFoundError):
+        dispatch(raising(errno.ENOENT), [], "x")

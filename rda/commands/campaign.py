@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import argparse
-import json
 import math
 import sys
 import textwrap
@@ -83,7 +82,7 @@ def add_subparser(sub: Any) -> None:
 def run(args: argparse.Namespace) -> int:
     from rda.campaign import run_campaign
     from rda.campaign_report import format_report, summarize_campaign
-    from rda.outputs import check_output_folder, check_outputs
+    from rda.outputs import check_output_folder, check_outputs, write_json, writing
     from vehicle_sim.sensors import parse_sensor
 
     chain = parse_sensor(args.sensor)
@@ -99,12 +98,14 @@ def run(args: argparse.Namespace) -> int:
     print(format_report(rep))
     if args.summary_json:
         args.summary_json.parent.mkdir(parents=True, exist_ok=True)
-        args.summary_json.write_text(json.dumps(rep, indent=1) + "\n")
+        write_json("--summary-json", args.summary_json, rep)
         print(f"summary written to {args.summary_json}")
     if args.plot:
         from rda.campaign_plots import plot_campaign
 
-        for path in plot_campaign(res, args.plot):
+        with writing("--plot", args.plot):
+            written = plot_campaign(res, args.plot)
+        for path in written:
             print(f"plot written to {path}")
     return 130 if res.interrupted else 0
 

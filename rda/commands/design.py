@@ -87,6 +87,7 @@ def run(args: argparse.Namespace) -> int:
         ) from exc
     from controller_design.design import design
     from controller_design.sampled_loop import LoopTiming
+    from rda.outputs import write_json, writing
     from vehicle_model.params import NOMINAL, TABLE1_RANGES
     from vehicle_sim.sensors import parse_sensor, periods
 
@@ -122,11 +123,12 @@ def run(args: argparse.Namespace) -> int:
         from rda.design_plots import write_design_plots
 
         args.plot.mkdir(parents=True, exist_ok=True)
-        written = write_design_plots(report, args.plot)
+        with writing("--plot", args.plot):
+            written = write_design_plots(report, args.plot)
     if args.export:
-        args.export.write_text(json.dumps(report.export(speed), indent=1) + "\n")
+        write_json("--export", args.export, report.export(speed))
     if args.bank:
-        args.bank.write_text(json.dumps(report.bank(), indent=1) + "\n")
+        write_json("--bank", args.bank, report.bank())
     if args.json:
         print(json.dumps(summary))
     else:

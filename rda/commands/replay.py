@@ -158,6 +158,7 @@ def run(args: argparse.Namespace) -> int:
         if any(m.arbitration_id == sync_id for m in frames):
             return _bit_exact_single(args, codec, frames)
     from rda.open_loop import ReplayOptions
+    from rda.outputs import writing
     from rda.replay_jobs import LogJob, replay_many, write_outputs
 
     jobs = [LogJob.from_path(p) for p in args.log]
@@ -185,6 +186,7 @@ def run(args: argparse.Namespace) -> int:
             if wall_options:
                 print("  (a lock-step log: --out and --compare are for wall-clock logs)")
         elif args.out is not None:
-            log_path, csv_path = write_outputs(result, args.out, codec)
+            with writing("--out", args.out):
+                log_path, csv_path = write_outputs(result, args.out, codec)
             print(f"  wrote {log_path} and {csv_path}")
     return status

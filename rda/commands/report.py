@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import argparse
-import json
 from pathlib import Path
 from typing import Any
 
@@ -55,18 +54,20 @@ def format_log_summary(s: dict[str, Any]) -> str:
 
 def run(args: argparse.Namespace) -> int:
     from rda.logs import log_summary
-    from rda.outputs import check_outputs
+    from rda.outputs import check_outputs, write_json, writing
 
     check_outputs(csv=args.csv, summary_json=args.summary_json, plot=args.plot)
     trace, summary = log_summary(args.log, args.dbc)
     print(format_log_summary(summary))
     if args.csv:
-        trace.write_csv(args.csv)
+        with writing("--csv", args.csv):
+            trace.write_csv(args.csv)
     if args.summary_json:
-        args.summary_json.write_text(json.dumps(summary, indent=1) + "\n")
+        write_json("--summary-json", args.summary_json, summary)
     if args.plot:
         from rda.plots import plot_traces
 
-        plot_traces({"bus": trace}, args.plot, title=f"decoded from {args.log.name}")
+        with writing("--plot", args.plot):
+            plot_traces({"bus": trace}, args.plot, title=f"decoded from {args.log.name}")
         print(f"plot written to {args.plot}")
     return 0

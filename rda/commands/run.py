@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import argparse
-import json
 import sys
 import tempfile
 import textwrap
@@ -145,6 +144,7 @@ def _run(args: argparse.Namespace, config: Any, total: float) -> int:
     from rda.commands.report import format_log_summary
     from rda.logs import decode_frames, frames_summary, read_log
     from rda.orchestrate import run as run_nodes
+    from rda.outputs import write_json, writing
 
     what = "simulated" if args.clock == "sync" else "elapsed (wall clock)"
 
@@ -200,13 +200,14 @@ def _run(args: argparse.Namespace, config: Any, total: float) -> int:
         print(format_fault_summary(summary["faults"]))
     if args.summary_json:
         args.summary_json.parent.mkdir(parents=True, exist_ok=True)
-        args.summary_json.write_text(json.dumps(summary, indent=1) + "\n")
+        write_json("--summary-json", args.summary_json, summary)
     if args.plot:
         from rda.plots import plot_traces
 
         args.plot.parent.mkdir(parents=True, exist_ok=True)
         where = describe_transport(result.transport, args.channel)
         title = f"{args.scenario}: {where}, from the log"
-        plot_traces({f"{args.method} (bus)": trace}, args.plot, title=title)
+        with writing("--plot", args.plot):
+            plot_traces({f"{args.method} (bus)": trace}, args.plot, title=title)
         print(f"plot written to {args.plot}")
     return 0

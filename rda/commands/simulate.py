@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import argparse
-import json
 import textwrap
 from pathlib import Path
 from typing import Any
@@ -107,7 +106,7 @@ def run(args: argparse.Namespace) -> int:
             tag = "dangerous" if sc.dangerous else "safe"
             print(f"{name:<{width}}  {sc.duration_s:4g} s  {tag:9}  {sc.summary}")
         return 0
-    from rda.outputs import check_outputs
+    from rda.outputs import check_outputs, write_json, writing
     from vehicle_sim.sensors import parse_sensor
 
     params = parse_params(args.param)
@@ -142,19 +141,21 @@ def run(args: argparse.Namespace) -> int:
         print(format_summary(res.summary))
     main = results[methods[0]]
     if args.csv:
-        main.trace.write_csv(args.csv)
+        with writing("--csv", args.csv):
+            main.trace.write_csv(args.csv)
     if args.summary_json:
         payload = {m: r.summary for m, r in results.items()} if args.compare else main.summary
-        args.summary_json.write_text(json.dumps(payload, indent=1) + "\n")
+        write_json("--summary-json", args.summary_json, payload)
     if args.plot:
         from rda.plots import plot_traces
 
         labels = {m: (f"{m}, {bank.variant}" if m in methods else m) for m in results}
-        plot_traces(
-            {labels[m]: r.trace for m, r in results.items()},
-            args.plot,
-            title=f"{scenario.name}: {scenario.summary}\n{format_chain(sensors)}",
-        )
+        with writing("--plot", args.plot):
+            plot_traces(
+                {labels[m]: r.trace for m, r in results.items()},
+                args.plot,
+                title=f"{scenario.name}: {scenario.summary}\n{format_chain(sensors)}",
+            )
         print(f"plot written to {args.plot}")
     return 0
 
