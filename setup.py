@@ -49,10 +49,21 @@ class BuildPyCompiled(build_py):  # type: ignore[misc]  # setuptools ships no ty
 
 
 class PlatformDistribution(Distribution):  # type: ignore[misc]
-    """A wheel that may hold extension modules is tagged for this interpreter and platform."""
+    """A wheel that will hold extension modules is tagged for this interpreter and platform;
+    one that cannot (``RDA_COMPILED=0``, no C compiler or ``Python.h`` here) is pure
+    (``py3-none-any``). The tag is chosen before ``build_py`` runs: a compile that fails
+    later, for another reason, leaves a platform-tagged wheel of sources."""
 
     def has_ext_modules(self) -> bool:
-        return os.environ.get("RDA_COMPILED") != "0"
+        if os.environ.get("RDA_COMPILED") == "0":
+            return False
+        sys.path.insert(0, str(HERE))
+        try:
+            from tools.compile import compiler_missing
+
+            return compiler_missing() is None
+        finally:
+            sys.path.remove(str(HERE))
 
 
 options: dict[str, Any] = {"cmdclass": {"build_py": BuildPyCompiled}}

@@ -169,7 +169,13 @@ def check_build(build_dir: Path, root: Path) -> tuple[str, dict[str, Path]]:
     extension file of each module)`` if it can be used, else ``(why not, {})``."""
     manifest_path = build_dir / MANIFEST
     if not manifest_path.is_file():
-        return "not built (make compiled)", {}
+        if (root / "Makefile").is_file():  # a checkout
+            return "not built (make compiled)", {}
+        return (
+            "not built (a wheel of the sources: built without a C compiler or Python.h, "
+            "or with RDA_COMPILED=0)",
+            {},
+        )
     try:
         manifest = json.loads(manifest_path.read_text())
         built: dict[str, str] = manifest["sources"]

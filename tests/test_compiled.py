@@ -81,6 +81,9 @@ def test_one_edited_source_disables_the_whole_build(tmp_path: Path) -> None:
 
 def test_no_build_and_a_foreign_build_are_not_used(tmp_path: Path) -> None:
     assert check_build(tmp_path / "nothing", ROOT) == ("not built (make compiled)", {})
+    # an installed copy has no Makefile to run: it says what its wheel was built without
+    status, files = check_build(tmp_path / "nothing", tmp_path)
+    assert status.startswith("not built (a wheel of the sources") and files == {}
     build, root = fake_build(tmp_path, interpreter="cpython-39-linux-x86_64")
     status, files = check_build(build, root)
     assert files == {} and status.startswith("built for cpython-39-linux-x86_64")

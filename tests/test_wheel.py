@@ -23,23 +23,33 @@ ROOT = Path(__file__).resolve().parents[1]
 
 
 @pytest.fixture(scope="module")
-def installed(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    """The bin folder of a fresh venv holding only the built wheel (plus lent dependencies)."""
-    base = tmp_path_factory.mktemp("wheel")
-    dist = base / "dist"
-    # Built as a user builds it: by the pip of a venv that has nothing else. This one's
-    # packages stay out of the build, which sees only its declared requirements (mypyc
-    # finds the libraries it compiles against in the interpreter's site, so a build by this
-    # environment's pip would see numpy and python-can whether they are declared or not).
-    builder = base / "builder"
+def builder(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """The python of a venv that has nothing but pip: a wheel is built as a user builds it.
+    This environment's packages stay out of the build, which sees only its declared
+    requirements (mypyc finds the libraries it compiles against in the interpreter's site,
+    so a build by this environment's pip would see numpy and python-can whether they are
+    declared or not)."""
+    builder = tmp_path_factory.mktemp("builder") / "venv"
     venv.EnvBuilder(with_pip=True).create(builder)
+    return builder / "bin" / "python"
+
+
+def build_wheel(builder: Path, out: Path, **env_changes: str) -> Path:
     env = {k: v for k, v in os.environ.items() if k not in ("PYTHONPATH", "VIRTUAL_ENV")}
+    env.update(env_changes)
     subprocess.run(
-        [str(builder / "bin" / "python"), "-m", "pip", "wheel", str(ROOT), "--no-deps", "-q",
-         "-w", str(dist)],
+        [str(builder), "-m", "pip", "wheel", str(ROOT), "--no-deps", "-q", "-w", str(out)],
         check=True, capture_output=True, text=True, timeout=900, env=env,
     )  # fmt: skip
-    (wheel,) = dist.glob("rda_gateway-*.whl")
+    (wheel,) = out.glob("rda_gateway-*.whl")
+    return wheel
+
+
+@pytest.fixture(scope="module")
+def installed(tmp_path_factory: pytest.TempPathFactory, builder: Path) -> Path:
+    """The bin folder of a fresh venv holding only the built wheel (plus lent dependencies)."""
+    base = tmp_path_factory.mktemp("wheel")
+    wheel = build_wheel(builder, base / "dist")
     env_dir = base / "venv"
     venv.EnvBuilder(with_pip=False).create(env_dir)
     purelib = Path(
@@ -146,3 +156,28 @@ def test_hil_outside_a_checkout_says_so(installed: Path, tmp_path: Path) -> None
     assert out.returncode == 2
     lines = [ln for ln in out.stderr.splitlines() if ln.strip()]
     assert len(lines) == 1 and "checkout" in lines[0], out.stderr
+
+
+def test_a_wheel_built_without_a_c_compiler_is_pure_and_says_so(
+    builder: Path, tmp_path: Path
+) -> None:
+    """No compiler on the builder's PATH (an empty folder): the build warns, the wheel holds
+    no extension module and is tagged for any platform (py3-none-any), and its copy says
+    why it runs the sources."""
+    import zipfile
+
+    empty = tmp_path / "no-compiler"
+    empty.mkdir()
+    wheel = build_wheel(builder, tmp_path / "dist", PATH=str(empty))
+    assert wheel.name.endswith("-py3-none-any.whl"), wheel.name
+    with zipfile.ZipFile(wheel) as whl:
+        names = whl.namelist()
+    assert "rda_base/compiled.py" in names
+    assert not [n for n in names if n.endswith(".so") or "/mypyc/" in n]
+    from rda_base.compiled import check_build
+
+    unpacked = tmp_path / "unpacked"
+    with zipfile.ZipFile(wheel) as whl:
+        whl.extractall(unpacked)
+    status, _ = check_build(unpacked / "rda_base" / "mypyc", unpacked)
+    assert "built without a C compiler" in status
