@@ -49,7 +49,7 @@ from rda_base.errors import OutputError
 
 __all__ = [
     "LINE_PREFIX", "POLL_S", "REPORT_S", "GuardedWriter", "ProgressListener", "count_line",
-    "describe_log_error", "log_writer", "main", "serve",
+    "log_writer", "main", "serve",
 ]
 
 POLL_S: Final = 0.02  #: how often the log drains the channel [s]
@@ -91,7 +91,6 @@ def count_line(counts: ProgressListener, closed: bool = False) -> str:
 def _drain(bus: can.BusABC, writer: can.Listener, counts: ProgressListener) -> None:
     """Log and count every frame queued on ``bus``."""
     while (msg := bus.recv(timeout=0.0)) is not None:
-        msg.channel = None  # the log's channel name, as for a client (the channel is internal)
         writer.on_message_received(msg)
         counts.on_message_received(msg)
 
@@ -104,9 +103,14 @@ def _receiving(server: Any) -> int:
 
 class GuardedWriter(can.Listener):
     """python-can's writer for one log, which never raises while frames arrive: the first
-    ``OSError`` (a full disk, a failing file system) is kept in :attr:`error`, and frames after
-    it are counted in :attr:`lost` instead. Whoever feeds it (a bus's send, a notifier's
-    thread, the hub's drain) goes on; :func:`log_writer` reports the error at the end."""
+    ``OSError`` (a full disk, a failing file system) is kept in :attr:`error`, and the frames
+    from it on are counted in :attr:`lost` instead. Whoever feeds it (a bus's send, a
+    notifier's thread, the hub's drain) goes on; :func:`log_writer` reports the error at the
+    end.
+
+    Every frame is written under the log's own channel name (``log_writer``'s ``channel``:
+    ``virtual0``, ``hub0``, ``vcan0``), never the bus's: a ``virtual`` bus stamps its internal
+    one (``rda-run-1a2b3c4d``) on what it delivers."""
 
     def __init__(self, writer: can.Listener) -> None:
         self.writer = writer
@@ -114,6 +118,7 @@ class GuardedWriter(can.Listener):
         self.lost = 0  #: frames not written once the error came
 
     def on_message_received(self, msg: can.Message) -> None:
+        msg.channel = None  # the writer's own channel name
         if self.error is None:
             try:
                 self.writer.on_message_received(msg)
@@ -129,10 +134,12 @@ class GuardedWriter(can.Listener):
             self.error = self.error or exc
 
 
-def describe_log_error(log_path: Path, exc: OSError) -> str:
+def _describe_log_error(log_path: Path, writer: GuardedWriter) -> str:
     """One line for a log that could not be written."""
-    reason = exc.strerror or str(exc) or type(exc).__name__
-    return f"cannot write the log {log_path}: {reason}; it is incomplete"
+    exc = writer.error
+    reason = (exc.strerror or str(exc) or type(exc).__name__) if exc else "unknown"
+    missing = f" (at least {writer.lost} frames missing)" if writer.lost else ""
+    return f"cannot write the log {log_path}: {reason}; it is incomplete{missing}"
 
 
 @contextlib.contextmanager
@@ -152,7 +159,7 @@ def log_writer(log_path: Path, channel: str) -> Iterator[GuardedWriter]:
         raise
     writer.stop()
     if writer.error is not None:
-        raise OutputError(describe_log_error(log_path, writer.error))
+        raise OutputError(_describe_log_error(log_path, writer))
 
 
 def serve(

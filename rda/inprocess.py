@@ -98,8 +98,7 @@ class OneThreadLockStep:
         is opened without one, so that an empty queue, not a filtered frame, ends a pump.
     listeners
         What every frame sent by either node goes to, in the order sent (the log writer, a
-        progress listener): a copy stamped with the time it was sent, marked received, with no
-        channel (the writer names its own).
+        progress listener): a copy stamped with the time it was sent, marked received.
     """
 
     def __init__(
@@ -138,7 +137,6 @@ class OneThreadLockStep:
         # its keep-alive list) cost as much again
         logged = msg.__deepcopy__(None) if isinstance(msg, CanFrame) else deepcopy(msg)
         logged.timestamp = time.time()  # as python-can's virtual bus stamps a delivered frame
-        logged.channel = None
         logged.is_rx = True
         for listener in self._listeners:
             listener.on_message_received(logged)

@@ -73,18 +73,6 @@ class RunResult:
     attacker_sent_ids: dict[int, int] = field(default_factory=dict)
 
 
-class _Unchannelled(can.Listener):
-    """Hands frames on without the bus's own channel, so that the writer names its own (a
-    ``virtual`` bus names its internal channel), as the hub's log and the one-thread run do."""
-
-    def __init__(self, writer: can.Listener) -> None:
-        self.writer = writer
-
-    def on_message_received(self, msg: can.Message) -> None:
-        msg.channel = None
-        self.writer.on_message_received(msg)
-
-
 @contextlib.contextmanager
 def bus_logger(
     bus: can.BusABC, log_path: Path, listener: can.Listener, channel: str
@@ -93,7 +81,7 @@ def bus_logger(
     naming ``channel`` in formats that record one (candump's ``vcan0``, ``virtual0``, ...)."""
     with log_writer(log_path, channel) as writer:
         # recv's timeout bounds how long stop() waits for the notifier's thread
-        notifier = can.Notifier(bus, [_Unchannelled(writer), listener], timeout=0.01)
+        notifier = can.Notifier(bus, [writer, listener], timeout=0.01)
         try:
             yield notifier
         finally:

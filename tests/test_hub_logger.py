@@ -164,6 +164,7 @@ def test_a_log_the_disk_refuses_leaves_the_bus_served_and_says_so(tmp_path: Path
     assert hub.log_closed and hub.logged_frames == len(sent)
     assert hub.log_error is not None
     assert f"cannot write the log {full}: No space left on device" in hub.log_error
+    assert "frames missing" in hub.log_error  # how much, at least
     assert hub.pid is not None
     with pytest.raises(ProcessLookupError):
         os.kill(hub.pid, 0)
