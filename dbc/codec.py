@@ -171,10 +171,17 @@ def _actuator_to(f: ActuatorStatus) -> Signals:
     }
 
 
+# By code: an IntEnum's own lookup, ActuatorState(code), is a Python call of ~0.4 us
+_ACTUATOR_STATES: Final = {int(state): state for state in ActuatorState}
+
+
 def _actuator_from(s: Mapping[str, float]) -> ActuatorStatus:
+    state = _ACTUATOR_STATES.get(int(s["EPS_State"]))
+    if state is None:
+        raise ValueError(f"{s['EPS_State']} is not a valid ActuatorState")
     return ActuatorStatus(
         s["EPS_AppliedAngle"] * _RAD_PER_DEG,
-        ActuatorState(int(s["EPS_State"])),
+        state,
         s["EPS_Saturated"] == 1,
         s["EPS_RateLimited"] == 1,
     )

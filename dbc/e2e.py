@@ -49,19 +49,23 @@ def parse_data_id_list(text: str) -> tuple[int, ...]:
     return data_ids
 
 
-def crc(payload: bytes | bytearray, data_id: int) -> int:
-    """Profile 2 CRC of a whole payload (byte 0, the CRC itself, is excluded).
+def crc(payload: bytes | bytearray, data_id: int, length: int | None = None) -> int:
+    """Profile 2 CRC of a payload (byte 0, the CRC itself, is excluded), or of its first
+    ``length`` bytes.
 
     CRC-8H2F over bytes 1.. and then the Data ID, as AUTOSAR's E2E Profile 2 defines it,
-    computed by the autosar-e2e package's C implementation (about 0.3 us a frame, against
+    computed by the autosar-e2e package's C implementation (about 0.1 us a frame, against
     about 5 us for cantools' pure-Python ``compute_profile2_crc``; the tests check the two
     agree).
     """
     if len(payload) < 2:
         raise ValueError(f"expected a payload of at least 2 bytes, but got {len(payload)}")
-    # One call over bytes 1.. and the Data ID: the same CRC as chaining two calls, at half
-    # the cost (two C calls and two copies were 0.8 us a frame; tests check against cantools)
-    return calculate_crc8_h2f(bytes(payload[1:]) + bytes((data_id,)))
+    # One C call over bytes 1.. and the Data ID's byte, made once: half the cost of chaining
+    # two calls, and of building the byte each time (tests check the CRC against cantools)
+    return calculate_crc8_h2f(bytes(payload[1:length]) + _ONE_BYTE[data_id])
+
+
+_ONE_BYTE: Final = tuple(bytes((i,)) for i in range(256))
 
 
 def protect(payload: bytearray, data_ids: Sequence[int], length: int | None = None) -> None:
@@ -70,8 +74,7 @@ def protect(payload: bytearray, data_ids: Sequence[int], length: int | None = No
     ``length``: the CRC covers bytes 1..length-1 only (a SecOC-secured frame, whose E2E-protected
     authentic PDU is its first ``length`` bytes); the whole payload if None.
     """
-    covered = payload if length is None else payload[:length]
-    payload[CRC_BYTE] = crc(covered, data_ids[payload[COUNTER_BYTE] & COUNTER_MASK])
+    payload[CRC_BYTE] = crc(payload, data_ids[payload[COUNTER_BYTE] & COUNTER_MASK], length)
 
 
 def counter_of(payload: bytes | bytearray) -> int:
@@ -82,8 +85,7 @@ def counter_of(payload: bytes | bytearray) -> int:
 def crc_ok(payload: bytes | bytearray, data_ids: Sequence[int], length: int | None = None) -> bool:
     """True if byte 0 holds the CRC for this payload (its first ``length`` bytes, if given)
     and its counter's Data ID."""
-    covered = payload if length is None else payload[:length]
-    return crc(covered, data_ids[counter_of(payload)]) == payload[CRC_BYTE]
+    return crc(payload, data_ids[counter_of(payload)], length) == payload[CRC_BYTE]
 
 
 class Counter:

@@ -58,10 +58,8 @@ CRC_ERROR and LENGTH_ERROR -> ERROR, NO_NEW_DATA -> NONEWDATA.
 
 from __future__ import annotations
 
-from collections import deque
 from dataclasses import dataclass, fields
 from enum import IntEnum
-from itertools import islice
 from typing import Final
 
 from dbc.e2e import E2EStatus
@@ -192,12 +190,29 @@ class E2EStateMachine:
     ['VALID', 'VALID', 'INVALID']
     """
 
-    __slots__ = ("_window", "config", "error_count", "ok_count", "state")
+    __slots__ = (
+        "_codes",
+        "_errors",
+        "_full",
+        "_held",
+        "_largest",
+        "_oks",
+        "config",
+        "error_count",
+        "ok_count",
+        "state",
+    )
 
     def __init__(self, config: E2EStateMachineConfig = DEFAULT_SM_CONFIG) -> None:
         self.config = config
         largest = max(config.window_size_init, config.window_size_valid, config.window_size_invalid)
-        self._window: deque[ProfileStatus] = deque(maxlen=largest)
+        # The window as bits, newest at bit 0: one bit a status in ``_oks`` (it was OK) and
+        # ``_errors`` (it was ERROR), so a count is a popcount; and three bits a status in
+        # ``_codes`` (its ProfileStatus), for :attr:`window`. ``_held``: how many it holds.
+        self._largest = largest
+        self._full = (1 << largest) - 1
+        self._held = 0
+        self._oks = self._errors = self._codes = 0
         self.state = SMState.NODATA
         self.ok_count = 0  #: OKs in the current window after the last check
         self.error_count = 0  #: ERRORs in the current window after the last check
@@ -217,12 +232,13 @@ class E2EStateMachine:
     @property
     def window(self) -> tuple[ProfileStatus, ...]:
         """The statuses the current state's window holds, oldest first."""
-        size = self.config.window_size(self.state)
-        return tuple(self._window)[-size:]
+        size = min(self.config.window_size(self.state), self._held)
+        codes = self._codes
+        return tuple(ProfileStatus((codes >> 3 * i) & 7) for i in reversed(range(size)))
 
     def reset(self) -> None:
         """``E2E_SMCheckInit``: empty window, NODATA."""
-        self._window.clear()
+        self._keep(0)
         self.ok_count = self.error_count = 0
         self.state = SMState.NODATA
 
@@ -265,23 +281,27 @@ class E2EStateMachine:
 
     def _add(self, status: ProfileStatus, size: int) -> None:
         """``E2E_SMAddStatus``: push, then count over the current state's window."""
-        window = self._window
-        window.append(status)
-        ok = errors = 0
-        for s in islice(reversed(window), size):
-            if s is ProfileStatus.OK:
-                ok += 1
-            elif s is ProfileStatus.ERROR:
-                errors += 1
-        self.ok_count, self.error_count = ok, errors
+        full = self._full
+        self._oks = ((self._oks << 1) | (status is ProfileStatus.OK)) & full
+        self._errors = ((self._errors << 1) | (status is ProfileStatus.ERROR)) & full
+        self._codes = ((self._codes << 3) | status) & ((1 << 3 * self._largest) - 1)
+        self._held = min(self._held + 1, self._largest)
+        window = (1 << size) - 1
+        self.ok_count = (self._oks & window).bit_count()
+        self.error_count = (self._errors & window).bit_count()
+
+    def _keep(self, newest: int) -> None:
+        """Drop all but the ``newest`` statuses of the window."""
+        if self._held > newest:
+            self._held = newest
+            self._oks &= (1 << newest) - 1
+            self._errors &= (1 << newest) - 1
+            self._codes &= (1 << 3 * newest) - 1
 
     def _enter(self, new: SMState) -> None:
-        window = self._window
         if new is SMState.INVALID and self.config.clear_to_invalid:
-            window.clear()
+            self._keep(0)
             self.ok_count = self.error_count = 0
         else:  # E2E_SMClearRemainingStatus: keep only what the old window held
-            keep = self.config.window_size(self.state)
-            while len(window) > keep:
-                window.popleft()
+            self._keep(self.config.window_size(self.state))
         self.state = new

@@ -63,6 +63,7 @@ from gateway.plausibility import (
     check_camera,
     check_speed,
     check_steering,
+    plausible,
 )
 from gateway.stuck_camera import StuckCameraCheck
 
@@ -113,6 +114,7 @@ class InputState:
         "invalid_data",
         "last_error_s",
         "last_failures",
+        "plausible",
         "received_s",
         "receiver",
         "sm",
@@ -145,6 +147,8 @@ class InputState:
         self.implausible = 0
         #: what the last E2E-good frame failed (``Failures.NONE``: nothing)
         self.last_failures = Failures.NONE
+        #: ``last_failures.usable()``, kept: asked of every input every cycle
+        self.plausible = True
         self.value: Frame | None = None  #: the latest valid value
         self.received_s = -math.inf  #: when ``value`` was received
         self.usable = False  #: did the last E2E-good frame carry valid data?
@@ -159,6 +163,7 @@ class InputState:
         self.usable = False
         self.last_error_s = -math.inf
         self.last_failures = Failures.NONE
+        self.plausible = True
 
     def age_s(self, now_s: float) -> float:
         """Age of the latched value (inf before the first one)."""
@@ -192,7 +197,7 @@ class InputState:
         IMPLAUSIBLE until a plausible one comes; anything else unusable is MISSING."""
         if not self.sm.valid:
             return InputStatus.MISSING
-        if self.last_failures and not self.last_failures.usable():  # IntFlag ops cost ~1 us
+        if not self.plausible:
             return InputStatus.IMPLAUSIBLE
         return InputStatus.VALID if self.fresh(now_s) else InputStatus.MISSING
 
@@ -276,7 +281,8 @@ class GatewayInputs:
             return status
         failures = self._plausibility(frame, state, t_s)
         state.last_failures = failures
-        if failures.usable():
+        state.plausible = plausible(failures)
+        if state.plausible:
             state.value = frame
             state.received_s = t_s
             # a speed outside the certified range is still a true speed: the mode machine

@@ -63,6 +63,7 @@ __all__ = [
     "check_steering",
     "input_status",
     "max_y_la_jump_m",
+    "plausible",
     "speed_certified",
 ]
 
@@ -90,7 +91,7 @@ class Failures(IntFlag):
 
     def usable(self) -> bool:
         """The value may be used (a speed outside the certified range is still a speed)."""
-        return not int(self) & _UNUSABLE  # plain ints: IntFlag's & and ~ cost ~1 us each
+        return plausible(self)
 
     def certified(self) -> bool:
         """The value may be used *and* is inside the controller's certified conditions."""
@@ -98,6 +99,12 @@ class Failures(IntFlag):
 
 
 _UNUSABLE: Final = ~int(Failures.SPEED_NOT_CERTIFIED)
+
+
+def plausible(failures: int) -> bool:
+    """:meth:`Failures.usable` on the plain int: IntFlag's ``&``, ``~`` and even its methods
+    are Python calls, ~0.1-1 us each, and the gateway asks this of every frame."""
+    return not failures & _UNUSABLE
 
 
 class InputStatus(IntEnum):
@@ -118,7 +125,7 @@ def input_status(e2e_valid: bool, fresh: bool, failures: Failures) -> InputStatu
     """
     if not (e2e_valid and fresh):
         return InputStatus.MISSING
-    return InputStatus.VALID if failures.usable() else InputStatus.IMPLAUSIBLE
+    return InputStatus.VALID if plausible(failures) else InputStatus.IMPLAUSIBLE
 
 
 @dataclass(frozen=True, slots=True)

@@ -174,3 +174,28 @@ def test_crc_agrees_with_cantools_reference_implementation() -> None:
         payload = bytes(rng.randrange(256) for _ in range(8))
         data_id = rng.randrange(256)
         assert crc(payload, data_id) == compute_profile2_crc(payload, data_id)
+
+
+@pytest.mark.parametrize("length", [None, 4, 8])
+@pytest.mark.parametrize("as_bytes", [False, True])
+def test_protect_and_check_agree_with_cantools(length: int | None, as_bytes: bool) -> None:
+    """protect() and crc_ok() (autosar-e2e's profile 2 in C) write and accept exactly the CRC
+    cantools computes over the covered bytes, with the Data ID the counter picks; a flipped
+    covered data bit fails, and bytes beyond ``length`` are not covered."""
+    import random
+
+    rng = random.Random(11)
+    for _ in range(500):
+        ids = [rng.randrange(256) for _ in range(16)]
+        data_ids = bytes(ids) if as_bytes else tuple(ids)
+        payload = bytearray(rng.randrange(256) for _ in range(8))
+        dbc.e2e.protect(payload, data_ids, length)
+        covered = bytes(payload[: length or 8])
+        assert payload[0] == compute_profile2_crc(covered, ids[payload[1] & 0x0F])
+        assert dbc.e2e.crc_ok(payload, data_ids, length)
+        if length is not None and length < 8:
+            payload[length] ^= 0x01
+            assert dbc.e2e.crc_ok(payload, data_ids, length)
+        bit = rng.randrange(16, 8 * (length or 8))  # a data bit: CRC-8 finds every one
+        payload[bit // 8] ^= 1 << (bit % 8)
+        assert not dbc.e2e.crc_ok(payload, data_ids, length)
