@@ -21,7 +21,9 @@ Run the road-departure avoidance gateway (Alirezaei et al., IFAC 2011) as a CAN 
 SteeringAngle, CameraLane, VehicleSpeed and ActuatorStatus (E2E-checked, with timeouts of 3 DBC
 cycle times), runs the Driver Decision Estimator and the H-infinity controller every 10 ms, and
 sends GatewayCorrection every cycle and GatewayStatus every 10th. A stale or invalid input makes
-it DEGRADED: zero correction, active=0, controller reset.
+it DEGRADED: the correction fades to zero at the rate limit. With --clock wall, more than 20 of
+the last 100 cycles skipped (missed deadlines) is an internal fault: FAULT, latched until it is
+switched off (--deadline-fault).
 
 --clock wall runs on the monotonic clock. --clock sync runs one cycle per SimSync frame of
 `rda vehicle --clock sync` (lock step, simulation time) and announces itself with GatewayStatus
@@ -84,8 +86,34 @@ def configure(parser: argparse.ArgumentParser) -> None:
         help="keep the SecOC freshness counter in PATH, so a restarted gateway resumes above "
         "every value it sent and the actuator accepts it (default: start at 0)",
     )
+    parser.add_argument(
+        "--deadline-fault",
+        type=_deadline_fault,
+        metavar="M/W",
+        default=None,
+        help="--clock wall: more than M of the last W cycles skipped is an internal fault "
+        "(FAULT; default 20/100: one stall of up to 200 ms is none)",
+    )
     add_node_arguments(parser)
     parser.set_defaults(func=run, command="gateway")
+
+
+def _deadline_fault(text: str) -> tuple[int, int]:
+    """``M/W`` -> (M, W), checked as :class:`gateway.deadlines.DeadlineMonitor` checks them."""
+    from gateway.deadlines import DeadlineMonitor
+
+    m, _, w = text.partition("/")
+    try:
+        max_missed, window = int(m), int(w)
+    except ValueError:
+        raise argparse.ArgumentTypeError(
+            f"expected M/W, two whole numbers (say 20/100), but got {text!r}"
+        ) from None
+    try:
+        DeadlineMonitor(window, max_missed)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected 0 <= M < W, but got {text!r}") from None
+    return max_missed, window
 
 
 def run(args: argparse.Namespace) -> int:
@@ -102,13 +130,14 @@ def run(args: argparse.Namespace) -> int:
             bus, codec, method=args.method, controller=args.controller,
             clock_mode=args.clock, duration_s=args.duration,
             key_file=args.secoc_key_file, freshness_file=args.freshness_file,
+            deadline_fault=args.deadline_fault,
         )  # fmt: skip
 
     def describe(stats: dict[str, Any]) -> str:
         modes = {k: v for k, v in stats["mode_cycles"].items() if v}
         return (
-            f"{stats['cycles']} cycles, modes {modes}, overruns {stats['overruns']}, "
-            f"sent {stats['sent']}"
+            f"{stats['cycles']} cycles, modes {modes}, overruns {stats['overruns']} "
+            f"({stats['deadlines']['fault_cycles']} cycles in deadline fault), sent {stats['sent']}"
         )
 
     return run_node("rda gateway", args, gateway_receive_ids(codec), make_node, describe)

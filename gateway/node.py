@@ -18,7 +18,8 @@ Clocks (``clock_mode``):
 ``wall``
     :meth:`GatewayNode.run_wall`: a :class:`timing.ratekeeper.RateKeeper` on absolute
     deadlines. Each cycle drains the bus (``recv(timeout=0)``), runs, sends. A missed deadline
-    is skipped and counted (never a burst), and shows in GatewayStatus.
+    is skipped and counted (never a burst), and shows in GatewayStatus. More than 20 cycles
+    skipped within 100 (:mod:`gateway.deadlines`) are an internal fault: FAULT, latched.
 ``sync``
     :meth:`GatewayNode.run_sync`, lock step with the vehicle simulator. The simulator sends the
     inputs of cycle ``k`` and then ``SimSync(cycle=k)``; on that sync the gateway latches the
@@ -64,6 +65,7 @@ from dbc.lockstep import wire_cycle
 from dbc.secoc import AUTHENTIC_LENGTH, Authenticator, SecOCSender, load_key
 from gateway.control_law import ControlLaw
 from gateway.controller import ControllerBank
+from gateway.deadlines import DeadlineMonitor
 from gateway.ecu import GatewayEcu
 from gateway.inputs import INPUT_TYPES, GatewayInputs
 from gateway.modes import DEFAULT_MODE_CONFIG, ModeConfig
@@ -126,6 +128,9 @@ class GatewayNode(CanNode):
     stop_fade_s
         Wall mode, stopped by the event: how long the gateway may fade its correction out
         before it releases the wheel [s]. 0 releases at once.
+    deadlines
+        Wall mode: the supervision of the cycle's deadlines (:mod:`gateway.deadlines`), whose
+        fault is the mode machine's internal fault. A default :class:`DeadlineMonitor`.
     """
 
     def __init__(
@@ -146,6 +151,7 @@ class GatewayNode(CanNode):
         freshness_file: FreshnessFile | None = None,
         mode_config: ModeConfig = DEFAULT_MODE_CONFIG,
         stop_fade_s: float = 2.0,
+        deadlines: DeadlineMonitor | None = None,
     ) -> None:
         period = law.dt_s if period_s is None else period_s
         if not (math.isfinite(period) and period > 0):
@@ -186,6 +192,8 @@ class GatewayNode(CanNode):
         self.inputs = inputs or GatewayInputs(codec)
         #: inputs -> law -> mode machine -> limits: what the offline loop runs too
         self.ecu = GatewayEcu(law, self.inputs, mode_config)
+        #: wall mode: too many skipped cycles are an internal fault (FAULT, latched)
+        self.deadlines = deadlines or DeadlineMonitor()
         #: signs every GatewayCorrection (SecOC); the key comes from the environment if None
         self.secoc = secoc or SecOCSender(Authenticator(load_key()))
         self._freshness_file = freshness_file
@@ -203,6 +211,7 @@ class GatewayNode(CanNode):
         self.max_abs_correction_rad = 0.0
         self.cycles = 0
         self.overruns = 0
+        self.deadline_fault_cycles = 0  #: cycles run with the deadline supervision's fault
         self.last_correction_rad = 0.0
         self.unknown_received = 0
         self.sync_counts: dict[E2EStatus, int] = dict.fromkeys(E2EStatus, 0)
@@ -240,7 +249,9 @@ class GatewayNode(CanNode):
         does. ``enabled=False`` is the
         driver's (or the ignition's) switch off: the mode machine goes OFF and fades out.
         """
-        out = self.ecu.cycle(now_s, enabled=enabled)
+        deadline_fault = self.deadlines.faulted
+        self.deadline_fault_cycles += deadline_fault
+        out = self.ecu.cycle(now_s, enabled=enabled, internal_fault=deadline_fault)
         mode, correction = out.mode, out.correction_rad
         self.mode = mode
         self.reason = out.reason
@@ -340,14 +351,19 @@ class GatewayNode(CanNode):
                 self.send(self.cycle(now_s))
                 if self.bus_lost is not None:
                     return
-                keeper.wait()
-                self.overruns = keeper.overruns
+                self._wait(keeper)
             if stop.is_set():
                 now_s = self._fade_out(keeper, now_s)
         except self.recv_lost_errors as exc:
             self.lost(exc)
         finally:
             self._finish(now_s)
+
+    def _wait(self, keeper: RateKeeper) -> None:
+        """Until the next deadline; what it skipped goes to the deadline supervision."""
+        keeper.wait()
+        self.overruns = keeper.overruns
+        self.deadlines.record(keeper.missed)
 
     def _fade_out(self, keeper: RateKeeper, now_s: float) -> float:
         """Stopped while correcting: cycle switched off until the output is zero (at most
@@ -364,8 +380,7 @@ class GatewayNode(CanNode):
             self.fade_cycles += 1
             if self.bus_lost is not None:
                 break
-            keeper.wait()
-            self.overruns = keeper.overruns
+            self._wait(keeper)
             last = self.ecu.last
         return now_s
 
@@ -502,6 +517,11 @@ class GatewayNode(CanNode):
             "correcting_cycles": self.correcting_cycles,
             "max_abs_correction_rad": self.max_abs_correction_rad,
             "overruns": self.overruns,
+            "deadlines": {  # the supervision (gateway.deadlines) and the cycles in its fault
+                "max_missed": self.deadlines.max_missed,
+                "window_cycles": self.deadlines.window_cycles,
+                "fault_cycles": self.deadline_fault_cycles,
+            },
             "fade_cycles": self.fade_cycles,
             "spontaneous_statuses": self.spontaneous_statuses,
             **self.bus_stats(),
@@ -543,11 +563,14 @@ def build_gateway(
     duration_s: float | None = None,
     key_file: str | Path | None = None,
     freshness_file: str | Path | None = None,
+    deadline_fault: tuple[int, int] | None = None,
 ) -> GatewayNode:
     """The gateway as ``rda gateway``, ``rda run`` and the tests build it: the law of
     ``method`` on the controller bank ``controller`` (:func:`checked_bank`), signing its
     corrections with the SecOC key of ``key_file`` (else the environment's, see
-    :func:`dbc.secoc.load_key`), its freshness kept in ``freshness_file`` if given.
+    :func:`dbc.secoc.load_key`), its freshness kept in ``freshness_file`` if given; its
+    deadline supervision more than ``M`` skipped of ``W`` cycles for ``deadline_fault=(M, W)``
+    (:mod:`gateway.deadlines`'s default if None).
     """
     from gateway.control_law import LawConfig, Method
     from timing.clock import MonotonicClock
@@ -557,4 +580,5 @@ def build_gateway(
         bus, codec, law, clock or MonotonicClock(), clock_mode=clock_mode, duration_s=duration_s,
         secoc=SecOCSender(Authenticator(load_key(key_file))),
         freshness_file=FreshnessFile(freshness_file) if freshness_file else None,
+        deadlines=DeadlineMonitor(deadline_fault[1], deadline_fault[0]) if deadline_fault else None,
     )  # fmt: skip

@@ -64,7 +64,7 @@ MODULES: Final = (
     "dbc.codec", "dbc.frames", "dbc.lockstep", "dbc.e2e", "dbc.e2e_state", "dbc.secoc",
     "timing.ratekeeper",
     "gateway.inputs", "gateway.plausibility", "gateway.stuck_camera", "gateway.modes",
-    "gateway.ecu", "gateway.limits", "gateway.node",
+    "gateway.ecu", "gateway.limits", "gateway.node", "gateway.deadlines",
     "vehicle_sim.node", "vehicle_sim.publisher", "vehicle_sim.simulator",
     "vehicle_sim.actuator", "vehicle_sim.driver", "vehicle_sim.sensors",
     "gateway.control_law", "gateway.law_ops", "gateway.controller", "vehicle_sim.plant",

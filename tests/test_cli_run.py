@@ -6,6 +6,7 @@ import json
 import os
 import subprocess
 import sys
+import uuid
 from pathlib import Path
 
 import can
@@ -151,10 +152,25 @@ def test_failed_start_of_a_node_is_one_line_and_leaves_no_orphans(tmp_path: Path
         (["report", "/nonexistent/run.log"], ["does not exist"]),
         (["replay", "/nonexistent/run.log"], ["does not exist"]),
         (["run", "--scenario", "nope"], ["unknown scenario"]),
+        (["gateway", "--deadline-fault", "20"], ["--deadline-fault", "M/W", "'20'"]),
+        (["gateway", "--deadline-fault", "100/100"], ["--deadline-fault", "0 <= M < W"]),
     ],
 )
 def test_bad_input_is_one_line_exit_2(args: list[str], needles: list[str]) -> None:
     assert_usage_error(rda(*args, timeout=60), *needles)
+
+
+def test_the_gateways_deadline_supervision_is_set_from_the_command_line(tmp_path: Path) -> None:
+    stats = tmp_path / "gateway.json"
+    out = rda(
+        "gateway", "--deadline-fault", "3/10", "--duration", "0.05", "--interface", "virtual",
+        "--channel", f"rda-{uuid.uuid4().hex[:8]}", "--stats-json", str(stats), timeout=60,
+    )  # fmt: skip
+    assert out.returncode == 0, out.stderr
+    assert json.loads(stats.read_text())["deadlines"] == {
+        "max_missed": 3, "window_cycles": 10, "fault_cycles": 0
+    }  # fmt: skip
+    assert "cycles in deadline fault" in out.stderr + out.stdout
 
 
 def test_gateway_without_any_bus_configuration(tmp_path: Path) -> None:

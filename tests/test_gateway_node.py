@@ -519,6 +519,66 @@ def test_wall_mode_counts_overruns_and_never_bursts(
     assert statuses[-1].faults & Faults.OVERRUN
 
 
+def test_wall_mode_overrunning_for_good_is_an_internal_fault(
+    buses: tuple[can.BusABC, can.BusABC],
+) -> None:
+    """Every cycle skipping two deadlines (as above) is two in three of the grid lost: after
+    the eleventh such wait more than 20 of the last 100 cycles are skipped, and from the next
+    cycle the deadline supervision keeps the mode machine in FAULT (INTERNAL_FAULT), latched,
+    and GatewayStatus says so."""
+    gateway_bus, test_bus = buses
+    clock = FakeClock(work_s=lambda: 0.025)
+    node = GatewayNode(gateway_bus, CODEC, law(), clock, duration_s=0.6)
+    node.run(threading.Event())
+    statuses = [f for f in drain(test_bus) if isinstance(f, GatewayStatus)]
+    modes = [(s.mode, s.reason) for s in statuses[:-1]]
+    assert (GatewayMode.FAULT, ModeReason.INTERNAL_FAULT) in modes
+    first = modes.index((GatewayMode.FAULT, ModeReason.INTERNAL_FAULT))
+    assert set(modes[first:]) == {(GatewayMode.FAULT, ModeReason.INTERNAL_FAULT)}  # latched
+    assert node.cycles == 20  # at 0, 35, 65, ..., 575 ms
+    assert node.mode_cycles[GatewayMode.FAULT] == node.cycles - 12
+    assert node.stats()["deadlines"] == {
+        "max_missed": 20, "window_cycles": 100, "fault_cycles": node.cycles - 12
+    }  # fmt: skip
+    assert statuses[-1].mode is GatewayMode.OFF
+
+
+def test_a_gateway_on_time_has_no_deadline_fault(buses: tuple[can.BusABC, can.BusABC]) -> None:
+    gateway_bus, _ = buses
+    clock = FakeClock(work_s=lambda: 0.009)  # 90 % of the period: late never
+    node = GatewayNode(gateway_bus, CODEC, law(), clock, duration_s=2.0)
+    node.run(threading.Event())
+    assert node.overruns == 0 and node.stats()["deadlines"]["fault_cycles"] == 0
+    assert node.mode_cycles[GatewayMode.FAULT] == 0
+
+
+def test_a_deadline_fault_fades_an_active_correction_out() -> None:
+    """ACTIVE and correcting, then one stall of 25 cycles: the next cycle is FAULT, and the
+    correction fades at the rate limit (never a jump to zero), GWC_Active held until it is 0.
+    FAULT stays after the stall has left the window, until the gateway is switched off."""
+    node = GatewayNode(None, CODEC, law(), FakeClock())
+    send = Sender()
+    frames = inputs_at(y_la_m=6.0)
+    t_s = correcting(node, send, frames, 60)
+    before = node.last_correction_rad
+    assert node.mode is GatewayMode.ACTIVE and abs(before) > 0.5 * RAD_PER_DEG
+    node.deadlines.record(25)
+    outputs = [before]
+    for _ in range(200):
+        feed(node, send, t_s, frames)
+        (correction, *_) = [decode(m) for m in node.cycle(t_s)]
+        assert isinstance(correction, GatewayCorrection)
+        assert node.mode is GatewayMode.FAULT and node.reason is ModeReason.INTERNAL_FAULT
+        outputs.append(node.last_correction_rad)
+        assert correction.active is (node.last_correction_rad != 0.0)
+        node.deadlines.record(0)  # on time again
+        t_s += PERIOD_S
+    steps = [abs(b - a) for a, b in itertools.pairwise(outputs)]
+    assert max(steps) <= max_rate_rad_s(25.0) * PERIOD_S * (1 + 1e-9)
+    assert outputs[-1] == 0.0
+    assert not node.deadlines.faulted  # the stall left the window; FAULT stays, latched
+
+
 def test_wall_mode_drains_the_bus_and_latches_at_the_clock_time(
     buses: tuple[can.BusABC, can.BusABC],
 ) -> None:
