@@ -306,3 +306,78 @@ def test_more_nonewdata_than_the_window_capacity_change_nothing(lead: list[Profi
         b.ok_count,
         b.error_count,
     )
+
+
+class _ListMachine:
+    """E2E_SMCheck written out with a list as its window: the specification the machine's
+    bit-packed window (``_oks``, ``_errors``, ``_codes``) has to agree with."""
+
+    def __init__(self, config: E2EStateMachineConfig) -> None:
+        self.config = config
+        self.window: list[ProfileStatus] = []
+        self.state = SMState.NODATA
+        self.ok_count = self.error_count = 0
+
+    def check(self, status: ProfileStatus) -> SMState:
+        c = self.config
+        if self.state is SMState.NODATA:
+            if status not in (ERR, NND):
+                self._enter(SMState.INIT)
+            return self.state
+        self.window.append(status)
+        recent = self.window[-c.window_size(self.state) :]
+        ok, errors = recent.count(OK), recent.count(ERR)
+        self.ok_count, self.error_count = ok, errors
+        if self.state is SMState.INIT:
+            if errors <= c.max_error_state_init and ok >= c.min_ok_state_init:
+                self._enter(SMState.VALID)
+            elif errors > c.max_error_state_init:
+                self._enter(SMState.INVALID)
+        elif self.state is SMState.VALID:
+            if not (errors <= c.max_error_state_valid and ok >= c.min_ok_state_valid):
+                self._enter(SMState.INVALID)
+        elif errors <= c.max_error_state_invalid and ok >= c.min_ok_state_invalid:
+            self._enter(SMState.VALID)
+        return self.state
+
+    def _enter(self, new: SMState) -> None:
+        if new is SMState.INVALID and self.config.clear_to_invalid:
+            self.window.clear()
+            self.ok_count = self.error_count = 0
+        else:
+            keep = self.config.window_size(self.state)
+            self.window = self.window[-keep:] if keep else []
+        self.state = new
+
+
+@st.composite
+def _configs(draw: st.DrawFn) -> E2EStateMachineConfig:
+    """Any configuration AUTOSAR's constraints allow (windows up to 12)."""
+    sizes = {s: draw(st.integers(1, 12)) for s in ("init", "valid", "invalid")}
+    valid_ok = draw(st.integers(1, min(sizes.values())))  # MinOkStateValid <= the others
+    fields: dict[str, int | bool] = {"clear_to_invalid": draw(st.booleans())}
+    for state, size in sizes.items():
+        fields[f"window_size_{state}"] = size
+        fields[f"min_ok_state_{state}"] = (
+            valid_ok if state == "valid" else draw(st.integers(valid_ok, size))
+        )
+        fields[f"max_error_state_{state}"] = draw(st.integers(0, size))
+    return E2EStateMachineConfig(**fields)  # type: ignore[arg-type]
+
+
+@settings(max_examples=300, deadline=None)
+@given(_configs(), st.lists(st.sampled_from(RECEPTIONS), max_size=80), st.data())
+def test_the_bit_window_is_the_window_written_out(
+    config: E2EStateMachineConfig, statuses: list[ProfileStatus], data: st.DataObject
+) -> None:
+    """Any valid configuration, any receptions, resets between them: the same states, counts
+    and window as the machine with its window as a plain list."""
+    sm, spec = E2EStateMachine(config), _ListMachine(config)
+    for status in statuses:
+        if data.draw(st.integers(0, 30)) == 0:
+            sm.reset()
+            spec = _ListMachine(config)
+        assert sm.check(status) is spec.check(status)
+        assert (sm.ok_count, sm.error_count) == (spec.ok_count, spec.error_count)
+        held = spec.window[-config.window_size(spec.state) :] if spec.window else []
+        assert sm.window == tuple(held)
