@@ -49,12 +49,16 @@ def parse_data_id_list(text: str) -> tuple[int, ...]:
     return data_ids
 
 
+#: each Data ID as the one byte the CRC ends with, made once
+_ONE_BYTE: Final = tuple(bytes((i,)) for i in range(256))
+
+
 def crc(payload: bytes | bytearray, data_id: int, length: int | None = None) -> int:
     """Profile 2 CRC of a payload (byte 0, the CRC itself, is excluded), or of its first
     ``length`` bytes.
 
     CRC-8H2F over bytes 1.. and then the Data ID, as AUTOSAR's E2E Profile 2 defines it,
-    computed by the autosar-e2e package's C implementation (about 0.1 us a frame, against
+    computed by the autosar-e2e package's C implementation (about 0.2 us a frame, against
     about 5 us for cantools' pure-Python ``compute_profile2_crc``; the tests check the two
     agree).
     """
@@ -63,9 +67,6 @@ def crc(payload: bytes | bytearray, data_id: int, length: int | None = None) -> 
     # One C call over bytes 1.. and the Data ID's byte, made once: half the cost of chaining
     # two calls, and of building the byte each time (tests check the CRC against cantools)
     return calculate_crc8_h2f(bytes(payload[1:length]) + _ONE_BYTE[data_id])
-
-
-_ONE_BYTE: Final = tuple(bytes((i,)) for i in range(256))
 
 
 def protect(payload: bytearray, data_ids: Sequence[int], length: int | None = None) -> None:

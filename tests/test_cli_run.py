@@ -167,9 +167,10 @@ def test_the_gateways_deadline_supervision_is_set_from_the_command_line(tmp_path
         "--channel", f"rda-{uuid.uuid4().hex[:8]}", "--stats-json", str(stats), timeout=60,
     )  # fmt: skip
     assert out.returncode == 0, out.stderr
-    assert json.loads(stats.read_text())["deadlines"] == {
-        "max_missed": 3, "window_cycles": 10, "fault_cycles": 0
-    }  # fmt: skip
+    deadlines = json.loads(stats.read_text())["deadlines"]
+    # the settings, not the count: a real-time run on a loaded machine may skip cycles
+    assert (deadlines["max_missed"], deadlines["window_cycles"]) == (3, 10)
+    assert isinstance(deadlines["fault_cycles"], int)
     assert "cycles in deadline fault" in out.stderr + out.stdout
 
 
