@@ -22,8 +22,8 @@ SteeringAngle, CameraLane, VehicleSpeed and ActuatorStatus (E2E-checked, with ti
 cycle times), runs the Driver Decision Estimator and the H-infinity controller every 10 ms, and
 sends GatewayCorrection every cycle and GatewayStatus every 10th. A stale or invalid input makes
 it DEGRADED: the correction fades to zero at the rate limit. With --clock wall, more than 20 of
-the last 100 cycles skipped (missed deadlines) is an internal fault: FAULT, latched until it is
-switched off (--deadline-fault).
+the last 100 cycles skipped (missed deadlines) is an internal fault: FAULT until they have left
+the window, then a restart through INIT (--deadline-fault).
 
 --clock wall runs on the monotonic clock. --clock sync runs one cycle per SimSync frame of
 `rda vehicle --clock sync` (lock step, simulation time) and announces itself with GatewayStatus

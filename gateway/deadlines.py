@@ -6,7 +6,9 @@ period (``controller_design/sampled_loop.py``). A gateway that overruns now and 
 cycle, and the actuator holds the last correction 10 ms longer. One that keeps overrunning (an
 overloaded CPU, a priority inversion) runs another loop than the certified one, its
 corrections at irregular intervals: its internal fault takes the mode machine to FAULT
-(``INTERNAL_FAULT``), which fades the correction out and latches until switched off.
+(``INTERNAL_FAULT``), which fades the correction out. Once the skipped cycles have left the
+window the fault heals, and the mode machine restarts the gateway as a watchdog's reset
+would: through INIT and STANDBY, re-armed (``gateway/modes.py``).
 
 :class:`DeadlineMonitor` is told, after each wait of the node's
 :class:`timing.ratekeeper.RateKeeper`, how many deadlines that wait found already past (the
@@ -15,7 +17,8 @@ cycles it skipped). It reports a fault while more than ``max_missed`` of the las
 never tells it anything.
 
 Pure logic: no clock. The defaults (:data:`WINDOW_CYCLES`, :data:`MAX_MISSED`) allow one
-stall of up to 200 ms, or one cycle in five lost for a whole second, before the fault.
+stall of up to 200 ms (the safety concept's fault-tolerant time, ``docs/safety.md``), or one
+cycle in five lost for a whole second, before the fault.
 """
 
 from __future__ import annotations

@@ -251,6 +251,7 @@ class Guard(Enum):
     DISABLED = "not enabled"
     ENABLED = "enabled"
     INTERNAL_FAULT = "internal fault reported"
+    INTERNAL_FAULT_CLEARED = "the internal fault that caused it no longer reported"
     LAW_NOT_FINITE = "the law's request is NaN or infinite"
     INPUT_NOT_VALID = "an input not VALID"
     INPUTS_VALID = "every input VALID"
@@ -266,6 +267,9 @@ _GUARDS: Final[dict[Guard, Callable[[_Cycle], bool]]] = {
     Guard.DISABLED: lambda c: not c.inputs.enabled,
     Guard.ENABLED: lambda c: c.inputs.enabled,
     Guard.INTERNAL_FAULT: lambda c: c.inputs.internal_fault,
+    Guard.INTERNAL_FAULT_CLEARED: lambda c: (
+        c.state.reason is Reason.INTERNAL_FAULT and not c.inputs.internal_fault
+    ),
     Guard.LAW_NOT_FINITE: lambda c: not math.isfinite(c.inputs.command_rad),
     Guard.INPUT_NOT_VALID: lambda c: c.input_reason is not None,
     Guard.INPUTS_VALID: lambda c: c.input_reason is None,
@@ -310,6 +314,9 @@ TRANSITIONS: Final[tuple[Transition, ...]] = (
     _row("*-OFF", G.DISABLED, M.OFF, R.DISABLED),
     _row("OFF", G.ENABLED, M.INIT, R.STARTING),
     _row("OFF", G.ALWAYS, None, R.DISABLED),
+    # a node monitor's fault that heals (the deadline supervision's) restarts the gateway, as a
+    # watchdog's reset would: through INIT and STANDBY, re-armed
+    _row("FAULT", G.INTERNAL_FAULT_CLEARED, M.INIT, R.STARTING),
     _row("FAULT", G.ALWAYS, None, None),  # latched: the reason that caused it stays
     _row("*-OFF,FAULT", G.INTERNAL_FAULT, M.FAULT, R.INTERNAL_FAULT),
     _row("ACTIVE", G.LAW_NOT_FINITE, M.FAULT, R.LAW_NOT_FINITE),
@@ -539,6 +546,7 @@ class _BatchCycle:
     """:class:`_Cycle` for ``n`` vehicles (``input_reason`` 0 where every input is VALID)."""
 
     mode: IntArray
+    reason: IntArray
     inputs: BatchModeInputs
     config: ModeConfig
     input_reason: IntArray
@@ -553,6 +561,9 @@ _BATCH_GUARDS: Final[dict[Guard, Callable[[_BatchCycle], BoolArray]]] = {
     Guard.DISABLED: lambda c: ~c.inputs.enabled,
     Guard.ENABLED: lambda c: c.inputs.enabled,
     Guard.INTERNAL_FAULT: lambda c: c.inputs.internal_fault,
+    Guard.INTERNAL_FAULT_CLEARED: lambda c: (
+        (c.reason == int(Reason.INTERNAL_FAULT)) & ~c.inputs.internal_fault
+    ),
     Guard.LAW_NOT_FINITE: lambda c: ~np.isfinite(c.inputs.command_rad),
     Guard.INPUT_NOT_VALID: lambda c: c.input_reason != 0,
     Guard.INPUTS_VALID: lambda c: c.input_reason == 0,
@@ -621,8 +632,8 @@ class BatchModeMachine:
         all_good = (input_reason == 0) & certified & inputs.enabled & ~inputs.internal_fault
         valid_cycles = np.where(all_good, self.valid_cycles + 1, 0)
         cycle = _BatchCycle(
-            self.mode, inputs, cfg, input_reason, certified, valid_cycles, self.cycles_in_mode,
-            self.output_rad,
+            self.mode, self.reason, inputs, cfg, input_reason, certified, valid_cycles,
+            self.cycles_in_mode, self.output_rad,
         )  # fmt: skip
         chosen = np.full(self.n, -1, dtype=np.int64)
         for index, transition in enumerate(TRANSITIONS):

@@ -19,7 +19,8 @@ Clocks (``clock_mode``):
     :meth:`GatewayNode.run_wall`: a :class:`timing.ratekeeper.RateKeeper` on absolute
     deadlines. Each cycle drains the bus (``recv(timeout=0)``), runs, sends. A missed deadline
     is skipped and counted (never a burst), and shows in GatewayStatus. More than 20 cycles
-    skipped within 100 (:mod:`gateway.deadlines`) are an internal fault: FAULT, latched.
+    skipped within 100 (:mod:`gateway.deadlines`) are an internal fault: FAULT until they have
+    left the window, then a restart through INIT.
 ``sync``
     :meth:`GatewayNode.run_sync`, lock step with the vehicle simulator. The simulator sends the
     inputs of cycle ``k`` and then ``SimSync(cycle=k)``; on that sync the gateway latches the
@@ -192,7 +193,7 @@ class GatewayNode(CanNode):
         self.inputs = inputs or GatewayInputs(codec)
         #: inputs -> law -> mode machine -> limits: what the offline loop runs too
         self.ecu = GatewayEcu(law, self.inputs, mode_config)
-        #: wall mode: too many skipped cycles are an internal fault (FAULT, latched)
+        #: wall mode: too many skipped cycles are an internal fault (FAULT while they last)
         self.deadlines = deadlines or DeadlineMonitor()
         #: signs every GatewayCorrection (SecOC); the key comes from the environment if None
         self.secoc = secoc or SecOCSender(Authenticator(load_key()))

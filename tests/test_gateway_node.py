@@ -524,8 +524,8 @@ def test_wall_mode_overrunning_for_good_is_an_internal_fault(
 ) -> None:
     """Every cycle skipping two deadlines (as above) is two in three of the grid lost: after
     the eleventh such wait more than 20 of the last 100 cycles are skipped, and from the next
-    cycle the deadline supervision keeps the mode machine in FAULT (INTERNAL_FAULT), latched,
-    and GatewayStatus says so."""
+    cycle on the deadline supervision keeps the mode machine in FAULT (INTERNAL_FAULT) while
+    the overload lasts, and GatewayStatus says so."""
     gateway_bus, test_bus = buses
     clock = FakeClock(work_s=lambda: 0.025)
     node = GatewayNode(gateway_bus, CODEC, law(), clock, duration_s=0.6)
@@ -534,7 +534,7 @@ def test_wall_mode_overrunning_for_good_is_an_internal_fault(
     modes = [(s.mode, s.reason) for s in statuses[:-1]]
     assert (GatewayMode.FAULT, ModeReason.INTERNAL_FAULT) in modes
     first = modes.index((GatewayMode.FAULT, ModeReason.INTERNAL_FAULT))
-    assert set(modes[first:]) == {(GatewayMode.FAULT, ModeReason.INTERNAL_FAULT)}  # latched
+    assert set(modes[first:]) == {(GatewayMode.FAULT, ModeReason.INTERNAL_FAULT)}
     assert node.cycles == 20  # at 0, 35, 65, ..., 575 ms
     assert node.mode_cycles[GatewayMode.FAULT] == node.cycles - 12
     assert node.stats()["deadlines"] == {
@@ -552,10 +552,11 @@ def test_a_gateway_on_time_has_no_deadline_fault(buses: tuple[can.BusABC, can.Bu
     assert node.mode_cycles[GatewayMode.FAULT] == 0
 
 
-def test_a_deadline_fault_fades_an_active_correction_out() -> None:
+def test_a_deadline_fault_fades_an_active_correction_out_then_the_gateway_restarts() -> None:
     """ACTIVE and correcting, then one stall of 25 cycles: the next cycle is FAULT, and the
     correction fades at the rate limit (never a jump to zero), GWC_Active held until it is 0.
-    FAULT stays after the stall has left the window, until the gateway is switched off."""
+    On time again, once the stall has left the window (80 waits on, when 20 of its cycles are
+    left in it), the gateway restarts: INIT, STANDBY, and ACTIVE again with the law reset."""
     node = GatewayNode(None, CODEC, law(), FakeClock())
     send = Sender()
     frames = inputs_at(y_la_m=6.0)
@@ -564,19 +565,26 @@ def test_a_deadline_fault_fades_an_active_correction_out() -> None:
     assert node.mode is GatewayMode.ACTIVE and abs(before) > 0.5 * RAD_PER_DEG
     node.deadlines.record(25)
     outputs = [before]
+    modes = []
     for _ in range(200):
         feed(node, send, t_s, frames)
+        faulted = node.deadlines.faulted
         (correction, *_) = [decode(m) for m in node.cycle(t_s)]
         assert isinstance(correction, GatewayCorrection)
-        assert node.mode is GatewayMode.FAULT and node.reason is ModeReason.INTERNAL_FAULT
+        if faulted:
+            assert node.mode is GatewayMode.FAULT and node.reason is ModeReason.INTERNAL_FAULT
+            assert correction.active is (node.last_correction_rad != 0.0)
         outputs.append(node.last_correction_rad)
-        assert correction.active is (node.last_correction_rad != 0.0)
+        modes.append(node.mode)
         node.deadlines.record(0)  # on time again
         t_s += PERIOD_S
     steps = [abs(b - a) for a, b in itertools.pairwise(outputs)]
     assert max(steps) <= max_rate_rad_s(25.0) * PERIOD_S * (1 + 1e-9)
-    assert outputs[-1] == 0.0
-    assert not node.deadlines.faulted  # the stall left the window; FAULT stays, latched
+    faulted_cycles = modes.index(GatewayMode.INIT)
+    assert faulted_cycles == 80 and set(modes[:faulted_cycles]) == {GatewayMode.FAULT}
+    assert outputs[faulted_cycles] == 0.0  # faded out long before
+    assert modes[faulted_cycles + 1] is GatewayMode.STANDBY and modes[-1] is GatewayMode.ACTIVE
+    assert node.stats()["deadlines"]["fault_cycles"] == faulted_cycles
 
 
 def test_wall_mode_drains_the_bus_and_latches_at_the_clock_time(

@@ -114,80 +114,94 @@ ROW_CASES: list[tuple[int, ModeState, ModeInputs, Mode, Reason]] = [
     (3, state(Mode.OFF), replace(GOOD, enabled=False), Mode.OFF, Reason.DISABLED),
     (
         4,
+        state(Mode.FAULT, reason=Reason.INTERNAL_FAULT),
+        GOOD,
+        Mode.INIT,
+        Reason.STARTING,
+    ),
+    (
+        5,
+        state(Mode.FAULT, reason=Reason.INTERNAL_FAULT),
+        replace(GOOD, internal_fault=True),
+        Mode.FAULT,
+        Reason.INTERNAL_FAULT,
+    ),
+    (
+        5,
         state(Mode.FAULT, reason=Reason.INIT_TIMEOUT),
         GOOD,
         Mode.FAULT,
         Reason.INIT_TIMEOUT,
     ),
-    (5, state(Mode.ACTIVE), replace(GOOD, internal_fault=True), Mode.FAULT, Reason.INTERNAL_FAULT),
-    (5, state(Mode.INIT), replace(GOOD, internal_fault=True), Mode.FAULT, Reason.INTERNAL_FAULT),
-    (6, state(Mode.ACTIVE), replace(GOOD, command_rad=math.nan), Mode.FAULT, Reason.LAW_NOT_FINITE),
-    (7, state(Mode.INIT), GOOD, Mode.STANDBY, Reason.ARMING),
+    (6, state(Mode.ACTIVE), replace(GOOD, internal_fault=True), Mode.FAULT, Reason.INTERNAL_FAULT),
+    (6, state(Mode.INIT), replace(GOOD, internal_fault=True), Mode.FAULT, Reason.INTERNAL_FAULT),
+    (7, state(Mode.ACTIVE), replace(GOOD, command_rad=math.nan), Mode.FAULT, Reason.LAW_NOT_FINITE),
+    (8, state(Mode.INIT), GOOD, Mode.STANDBY, Reason.ARMING),
     (
-        8,
+        9,
         state(Mode.INIT, cycles_in_mode=CFG.init_timeout_cycles - 1),
         replace(GOOD, camera=MISSING),
         Mode.FAULT,
         Reason.INIT_TIMEOUT,
     ),
-    (9, state(Mode.INIT), replace(GOOD, camera=MISSING), Mode.INIT, Reason.CAMERA_MISSING),
-    (10, state(Mode.ACTIVE), replace(GOOD, camera=MISSING), Mode.DEGRADED, Reason.CAMERA_MISSING),
+    (10, state(Mode.INIT), replace(GOOD, camera=MISSING), Mode.INIT, Reason.CAMERA_MISSING),
+    (11, state(Mode.ACTIVE), replace(GOOD, camera=MISSING), Mode.DEGRADED, Reason.CAMERA_MISSING),
     (
-        10,
+        11,
         state(Mode.ACTIVE),
         replace(GOOD, actuator=IMPLAUSIBLE),
         Mode.DEGRADED,
         Reason.ACTUATOR_IMPLAUSIBLE,
     ),
     (
-        11,
+        12,
         state(Mode.ACTIVE),
         replace(GOOD, speed_mps=36.0),
         Mode.PASSIVE,
         Reason.SPEED_NOT_CERTIFIED,
     ),
-    (12, state(Mode.ACTIVE), GOOD, Mode.ACTIVE, Reason.NONE),
-    (13, state(Mode.STANDBY), replace(GOOD, speed=MISSING), Mode.STANDBY, Reason.SPEED_MISSING),
+    (13, state(Mode.ACTIVE), GOOD, Mode.ACTIVE, Reason.NONE),
+    (14, state(Mode.STANDBY), replace(GOOD, speed=MISSING), Mode.STANDBY, Reason.SPEED_MISSING),
     (
-        14,
+        15,
         state(Mode.STANDBY),
         replace(GOOD, speed_mps=14.0),
         Mode.PASSIVE,
         Reason.SPEED_NOT_CERTIFIED,
     ),
     (
-        15,
+        16,
         state(Mode.STANDBY, valid_cycles=CFG.arm_cycles - 1),
         GOOD,
         Mode.ACTIVE,
         Reason.NONE,
     ),
-    (16, state(Mode.STANDBY), GOOD, Mode.STANDBY, Reason.ARMING),
-    (17, state(Mode.DEGRADED), GOOD, Mode.STANDBY, Reason.ARMING),
+    (17, state(Mode.STANDBY), GOOD, Mode.STANDBY, Reason.ARMING),
+    (18, state(Mode.DEGRADED), GOOD, Mode.STANDBY, Reason.ARMING),
     (
-        18,
+        19,
         state(Mode.DEGRADED, cycles_in_mode=CFG.degraded_timeout_cycles - 1),
         replace(GOOD, steering=IMPLAUSIBLE),
         Mode.STANDBY,
         Reason.STEERING_IMPLAUSIBLE,
     ),
     (
-        19,
+        20,
         state(Mode.DEGRADED),
         replace(GOOD, steering=MISSING),
         Mode.DEGRADED,
         Reason.STEERING_MISSING,
     ),
     (
-        20,
+        21,
         state(Mode.PASSIVE),
         replace(GOOD, camera=IMPLAUSIBLE),
         Mode.STANDBY,
         Reason.CAMERA_IMPLAUSIBLE,
     ),
-    (21, state(Mode.PASSIVE), replace(GOOD, speed_mps=34.5), Mode.STANDBY, Reason.ARMING),
+    (22, state(Mode.PASSIVE), replace(GOOD, speed_mps=34.5), Mode.STANDBY, Reason.ARMING),
     (
-        22,
+        23,
         state(Mode.PASSIVE),
         replace(GOOD, speed_mps=34.6),
         Mode.PASSIVE,
@@ -308,11 +322,27 @@ def test_no_reentry_before_the_fade_is_complete() -> None:
 
 def test_fault_latches_until_switched_off() -> None:
     machine = active_machine()
-    machine.step(replace(GOOD, internal_fault=True))
+    machine.step(replace(GOOD, command_rad=math.nan))
     outputs = run(machine, GOOD, 500)
-    assert {(o.mode, o.reason) for o in outputs} == {(Mode.FAULT, Reason.INTERNAL_FAULT)}
+    assert {(o.mode, o.reason) for o in outputs} == {(Mode.FAULT, Reason.LAW_NOT_FINITE)}
     assert machine.step(replace(GOOD, enabled=False)).mode is Mode.OFF
     assert machine.step(GOOD).mode is Mode.INIT
+
+
+def test_an_internal_fault_holds_while_reported_then_restarts_through_init() -> None:
+    """A node monitor's fault (the deadline supervision's) is FAULT while the monitor reports
+    it, and once it heals the gateway restarts as after a watchdog's reset: INIT, STANDBY for
+    the arming cycles, then ACTIVE with the law reset on entry."""
+    machine = active_machine()
+    faulted = run(machine, replace(GOOD, internal_fault=True), 100)
+    assert {(o.mode, o.reason) for o in faulted} == {(Mode.FAULT, Reason.INTERNAL_FAULT)}
+    healed = run(machine, GOOD, CFG.arm_cycles + 5)
+    modes = [o.mode for o in healed]
+    assert (modes[0], healed[0].reason) == (Mode.INIT, Reason.STARTING)
+    assert modes[1] is Mode.STANDBY
+    first_active = modes.index(Mode.ACTIVE)
+    assert set(modes[1:first_active]) == {Mode.STANDBY} and healed[first_active].reset_law
+    assert all(o.correction_rad == 0.0 for o in healed[:first_active + 1])
 
 
 def test_init_times_out_into_fault() -> None:
