@@ -104,7 +104,7 @@ _UNUSABLE: Final = ~int(Failures.SPEED_NOT_CERTIFIED)
 def plausible(failures: int) -> bool:
     """:meth:`Failures.usable` on the plain int: IntFlag's ``&``, ``~`` and even its methods
     are Python calls, ~0.1-1 us each, and the gateway asks this of every frame."""
-    return not failures & _UNUSABLE
+    return not int(failures) & _UNUSABLE  # int(): a Failures' own & is one of those calls
 
 
 class InputStatus(IntEnum):
