@@ -16,6 +16,8 @@ from typing import Any
 
 import can
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from busnode.bus import open_bus, shutdown_bus
 from dbc.codec import (
@@ -37,6 +39,7 @@ from dbc.codec import (
 from dbc.e2e import Counter, E2EStatus
 from gateway.control_law import ControlLaw, LawConfig, Method
 from gateway.controller import load_bank
+from gateway.deadlines import DeadlineMonitor
 from gateway.inputs import TIMEOUT_CYCLES, GatewayInputs
 from gateway.limits import clamp, max_rate_rad_s
 from gateway.modes import DEFAULT_MODE_CONFIG
@@ -550,6 +553,33 @@ def test_a_gateway_on_time_has_no_deadline_fault(buses: tuple[can.BusABC, can.Bu
     node.run(threading.Event())
     assert node.overruns == 0 and node.stats()["deadlines"]["fault_cycles"] == 0
     assert node.mode_cycles[GatewayMode.FAULT] == 0
+
+
+@settings(max_examples=40, deadline=None)
+@given(st.lists(st.sampled_from([0.0, 0.004, 0.012, 0.025, 0.06, 0.3]), min_size=1, max_size=60))
+def test_wall_mode_is_in_fault_exactly_while_the_supervision_says_so(works: list[float]) -> None:
+    """Cycles of random lengths on the fake clock, no inputs (INIT, never its 3 s timeout):
+    the cycles run in FAULT are exactly those run while the supervision reported its fault,
+    and every FAULT on the bus names INTERNAL_FAULT."""
+    work = itertools.cycle(works)
+    channel = f"rda-{uuid.uuid4().hex[:8]}"
+    gateway_bus = can.Bus(interface="virtual", channel=channel)
+    test_bus = can.Bus(interface="virtual", channel=channel)
+    try:
+        node = GatewayNode(
+            gateway_bus, CODEC, law(), FakeClock(work_s=lambda: next(work)), duration_s=2.5
+        )
+        node.run(threading.Event())
+        statuses = [f for f in drain(test_bus) if isinstance(f, GatewayStatus)]
+    finally:
+        gateway_bus.shutdown()
+        test_bus.shutdown()
+    assert node.cycles < DEFAULT_MODE_CONFIG.init_timeout_cycles
+    assert node.mode_cycles[GatewayMode.FAULT] == node.stats()["deadlines"]["fault_cycles"]
+    faults = [s.reason for s in statuses if s.mode is GatewayMode.FAULT]
+    assert set(faults) <= {ModeReason.INTERNAL_FAULT}
+    if node.overruns <= DeadlineMonitor().max_missed:
+        assert node.mode_cycles[GatewayMode.FAULT] == 0
 
 
 def test_a_deadline_fault_fades_an_active_correction_out_then_the_gateway_restarts() -> None:
