@@ -86,19 +86,25 @@ def configure(parser: argparse.ArgumentParser) -> None:
         help="keep the SecOC freshness counter in PATH, so a restarted gateway resumes above "
         "every value it sent and the actuator accepts it (default: start at 0)",
     )
-    parser.add_argument(
-        "--deadline-fault",
-        type=_deadline_fault,
-        metavar="M/W",
-        default=None,
-        help="--clock wall: more than M of the last W cycles skipped is an internal fault "
-        "(FAULT; default 20/100: one stall of up to 200 ms is none)",
-    )
+    add_deadline_fault_argument(parser)
     add_node_arguments(parser)
     parser.set_defaults(func=run, command="gateway")
 
 
-def _deadline_fault(text: str) -> tuple[int, int]:
+def add_deadline_fault_argument(parser: argparse.ArgumentParser) -> None:
+    """``--deadline-fault M/W`` (``rda gateway`` and ``rda run``)."""
+    parser.add_argument(
+        "--deadline-fault",
+        type=parse_deadline_fault,
+        metavar="M/W",
+        default=None,
+        help="--clock wall: more than M of the last W cycles skipped is the gateway's internal "
+        "fault (FAULT until they leave the window; default 20/100: one stall of up to 200 ms "
+        "is none)",
+    )
+
+
+def parse_deadline_fault(text: str) -> tuple[int, int]:
     """``M/W`` -> (M, W), checked as :class:`gateway.deadlines.DeadlineMonitor` checks them."""
     from gateway.deadlines import DeadlineMonitor
 

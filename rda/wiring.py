@@ -49,6 +49,9 @@ class NodePlan:
     freshness_file: Path | None = None
     #: sensor faults the car injects (``--inject`` specs, :mod:`vehicle_sim.faults`)
     inject: tuple[str, ...] = ()
+    #: the gateway's deadline supervision, (M, W): more than M of W cycles skipped is a fault
+    #: (:mod:`gateway.deadlines`; None: its default)
+    deadline_fault: tuple[int, int] | None = None
 
 
 def build_plan_gateway(
@@ -58,6 +61,7 @@ def build_plan_gateway(
     return build_gateway(
         bus, codec, method=plan.method, controller=plan.controller, clock=clock,
         clock_mode=plan.clock, freshness_file=plan.freshness_file,
+        deadline_fault=plan.deadline_fault,
     )  # fmt: skip
 
 
@@ -98,6 +102,8 @@ def node_argv(
             argv += ["--controller", str(plan.controller)]
         if plan.freshness_file:
             argv += ["--freshness-file", str(plan.freshness_file)]
+        if plan.deadline_fault is not None:
+            argv += ["--deadline-fault", "{}/{}".format(*plan.deadline_fault)]
     else:
         argv += [
             "--scenario", plan.scenario, "--plant", plan.plant,

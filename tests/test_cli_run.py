@@ -174,6 +174,30 @@ def test_the_gateways_deadline_supervision_is_set_from_the_command_line(tmp_path
     assert "cycles in deadline fault" in out.stderr + out.stdout
 
 
+@pytest.mark.parametrize("transport", ["virtual", "remote"])
+def test_rda_run_hands_the_deadline_supervision_to_its_gateway(
+    tmp_path: Path, transport: str
+) -> None:
+    """In this process and as a process of its own (``node_argv``)."""
+    summary = tmp_path / "s.json"
+    out = rda(
+        "run", "--transport", transport, "--clock", "wall", "--scenario", "fig2",
+        "--duration", "0.3", "--deadline-fault", "3/10", "--log", str(tmp_path / "r.log"),
+        "--summary-json", str(summary), "--quiet", timeout=120,
+    )  # fmt: skip
+    assert out.returncode == 0, out.stderr
+    deadlines = json.loads(summary.read_text())["gateway_deadlines"]
+    assert (deadlines["max_missed"], deadlines["window_cycles"]) == (3, 10)
+
+
+def test_node_argv_passes_the_deadline_supervision_on() -> None:
+    from rda.wiring import NodePlan, node_argv
+
+    argv = node_argv("gateway", NodePlan(clock="wall", deadline_fault=(3, 10)), [])
+    assert argv[argv.index("--deadline-fault") + 1] == "3/10"
+    assert "--deadline-fault" not in node_argv("gateway", NodePlan(), [])
+
+
 def test_gateway_without_any_bus_configuration(tmp_path: Path) -> None:
     env = {k: v for k, v in os.environ.items() if not k.startswith("CAN_")}
     env["HOME"] = str(tmp_path)  # no ~/.canrc

@@ -26,6 +26,7 @@ def fault_help() -> str:
 
 
 def add_subparser(sub: Any) -> None:
+    from gateway.cli import add_deadline_fault_argument
     from vehicle_sim.sensors import add_sensor_argument
 
     p = sub.add_parser(
@@ -78,6 +79,7 @@ def add_subparser(sub: Any) -> None:
         help="inject a fault, KIND@START[-END][:KEY=VALUE,...] in simulated seconds; "
         "repeatable (kinds below). Lock step (--clock sync) only",
     )  # fmt: skip
+    add_deadline_fault_argument(p)
     p.add_argument("--quiet", action="store_true", help="no progress lines")
     p.set_defaults(func=run)
 
@@ -122,7 +124,7 @@ def run(args: argparse.Namespace) -> int:
             scenario=args.scenario, method=args.method, clock=args.clock,
             duration_s=args.duration, params=tuple(args.param), plant=args.plant,
             controller=args.controller, inject=faults.sensor_specs,
-            sensors=tuple(args.sensor),
+            sensors=tuple(args.sensor), deadline_fault=args.deadline_fault,
         )  # fmt: skip
         plan = fault_plan(plan, faults, args.transport, Path(tmp))
         config = RunConfig(plan, args.transport, args.channel, args.log, faults)
@@ -173,6 +175,7 @@ def _run(args: argparse.Namespace, config: Any, total: float) -> int:
         gateway_sent=result.gateway_stats.get("sent", {}),
         vehicle_sent=result.vehicle_stats.get("sent", {}),
         gateway_overruns=result.gateway_stats.get("overruns", 0),
+        gateway_deadlines=result.gateway_stats.get("deadlines", {}),
         vehicle_sync_timeouts=result.vehicle_stats.get("sync_timeouts", 0),
         gateway_mode_cycles=result.gateway_stats.get("mode_cycles", {}),
     )
