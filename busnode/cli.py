@@ -7,7 +7,6 @@ from __future__ import annotations
 
 import argparse
 import contextlib
-import errno
 import json
 import signal
 import sys
@@ -17,16 +16,11 @@ import warnings
 from collections.abc import Callable, Iterator, Sequence
 from pathlib import Path
 from types import FrameType
-from typing import Any, Final, NoReturn
+from typing import Any, NoReturn
 
-from rda_base.errors import RdaError, UsageError
+from rda_base.errors import NO_ROOM_ERRNOS, RdaError, UsageError
 
 CLOCKS = ("wall", "sync")
-#: what the machine answers when an output cannot be stored (checked paths, later refused):
-#: a full disk or quota, a read-only or failing file system, a file too large
-NO_ROOM_ERRNOS: Final = frozenset(
-    (errno.ENOSPC, errno.EDQUOT, errno.EROFS, errno.EIO, errno.EFBIG)
-)
 
 
 class ArgumentParser(argparse.ArgumentParser):

@@ -19,7 +19,7 @@ from dataclasses import dataclass
 from enum import IntEnum
 from importlib import resources
 from pathlib import Path
-from typing import Any, Final, TypeAlias
+from typing import Any, Final, TypeAlias, TypeVar
 
 import can
 import cantools.database.can as cantools_can
@@ -126,6 +126,28 @@ class Decoded:
 # --- SI frame <-> DBC signal values (degrees only here) -------------------------------------
 
 
+_E = TypeVar("_E", bound=IntEnum)
+
+
+def _by_code(enum_type: type[_E]) -> dict[int, _E]:
+    return {int(member): member for member in enum_type}
+
+
+# An enum signal's member by its code, from these: an IntEnum's own lookup, EnumType(code), is
+# a Python call of ~0.4 us
+_ACTUATOR_STATES: Final = _by_code(ActuatorState)
+_MODES: Final = _by_code(GatewayMode)
+_REASONS: Final = _by_code(ModeReason)
+
+
+def _member(members: Mapping[int, _E], code: float, enum_type: type[IntEnum]) -> _E:
+    """The member of ``code``; ValueError for a code the DBC does not define."""
+    member = members.get(int(code))
+    if member is None:
+        raise ValueError(f"{code} is not a valid {enum_type.__name__}")
+    return member
+
+
 def _steering_to(f: SteeringAngle) -> Signals:
     return {"SAS_AngleValid": f.valid, "SAS_FrontWheelAngle": f.delta_driver_rad * _DEG_PER_RAD}
 
@@ -171,17 +193,10 @@ def _actuator_to(f: ActuatorStatus) -> Signals:
     }
 
 
-# By code: an IntEnum's own lookup, ActuatorState(code), is a Python call of ~0.4 us
-_ACTUATOR_STATES: Final = {int(state): state for state in ActuatorState}
-
-
 def _actuator_from(s: Mapping[str, float]) -> ActuatorStatus:
-    state = _ACTUATOR_STATES.get(int(s["EPS_State"]))
-    if state is None:
-        raise ValueError(f"{s['EPS_State']} is not a valid ActuatorState")
     return ActuatorStatus(
         s["EPS_AppliedAngle"] * _RAD_PER_DEG,
-        state,
+        _member(_ACTUATOR_STATES, s["EPS_State"], ActuatorState),
         s["EPS_Saturated"] == 1,
         s["EPS_RateLimited"] == 1,
     )
@@ -214,11 +229,11 @@ def _status_to(f: GatewayStatus) -> Signals:
 def _status_from(s: Mapping[str, float]) -> GatewayStatus:
     faults = sum(bit for bit, name in _FAULT_SIGNALS if s[name])
     return GatewayStatus(
-        GatewayMode(int(s["GWS_Mode"])),
+        _member(_MODES, s["GWS_Mode"], GatewayMode),
         Faults(faults),
         int(s["GWS_OverrunCount"]),
         s["GWS_LaneOffsetDesEst"],
-        ModeReason(int(s["GWS_ModeReason"])),
+        _member(_REASONS, s["GWS_ModeReason"], ModeReason),
     )
 
 

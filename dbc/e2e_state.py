@@ -192,6 +192,7 @@ class E2EStateMachine:
 
     __slots__ = (
         "_codes",
+        "_codes_full",
         "_errors",
         "_full",
         "_held",
@@ -211,6 +212,7 @@ class E2EStateMachine:
         # ``_codes`` (its ProfileStatus), for :attr:`window`. ``_held``: how many it holds.
         self._largest = largest
         self._full = (1 << largest) - 1
+        self._codes_full = (1 << 3 * largest) - 1
         self._held = 0
         self._oks = self._errors = self._codes = 0
         self.state = SMState.NODATA
@@ -284,7 +286,7 @@ class E2EStateMachine:
         full = self._full
         self._oks = ((self._oks << 1) | (status is ProfileStatus.OK)) & full
         self._errors = ((self._errors << 1) | (status is ProfileStatus.ERROR)) & full
-        self._codes = ((self._codes << 3) | status) & ((1 << 3 * self._largest) - 1)
+        self._codes = ((self._codes << 3) | status) & self._codes_full
         self._held = min(self._held + 1, self._largest)
         window = (1 << size) - 1
         self.ok_count = (self._oks & window).bit_count()

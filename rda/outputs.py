@@ -13,7 +13,7 @@ import tempfile
 from collections.abc import Iterator, Sequence
 from pathlib import Path
 
-from rda_base.errors import OutputError, UsageError
+from rda_base.errors import NO_ROOM_ERRNOS, OutputError, UsageError
 
 __all__ = [
     "check_output_file", "check_output_folder", "check_outputs", "log_formats", "plot_formats",
@@ -119,8 +119,6 @@ def writing(option: str, path: Path) -> Iterator[None]:
     """Around the writing of ``option``'s ``path``: what the machine will not store (a full
     disk, a read-only or failing file system) becomes an :class:`OutputError` that names it.
     Any other ``OSError`` keeps its traceback."""
-    from busnode.cli import NO_ROOM_ERRNOS
-
     try:
         yield
     except OSError as exc:

@@ -15,6 +15,9 @@ Each error also subclasses the built-in it resembles, as python-control's do, so
 
 from __future__ import annotations
 
+import errno
+from typing import Final
+
 
 class RdaError(Exception):
     """Base class of every error this project raises on purpose. The message is one line
@@ -66,3 +69,10 @@ class OutputError(RdaError, RuntimeError):
     """An output (a log, a CSV, a summary, a plot) that could not be written while the command
     ran: a full disk, a read-only or failing file system. The paths themselves are checked
     before the work (``rda.outputs``); this is what the machine refused later."""
+
+
+#: what the machine answers when an output cannot be stored (checked paths, later refused):
+#: a full disk or quota, a read-only or failing file system, a file too large
+NO_ROOM_ERRNOS: Final = frozenset(
+    (errno.ENOSPC, errno.EDQUOT, errno.EROFS, errno.EIO, errno.EFBIG)
+)
