@@ -100,6 +100,37 @@ def add_node_arguments(parser: argparse.ArgumentParser) -> None:
     add_bus_arguments(parser, group_title="CAN bus (python-can's options)")
 
 
+def add_stall_argument(parser: argparse.ArgumentParser, flag: str, help_text: str) -> None:
+    """A repeatable ``FLAG START-END``: a window of an injected gateway stall, in simulated
+    seconds (``rda gateway --stall``, ``rda vehicle --gateway-stall``; the lock step's
+    :class:`dbc.lockstep.Stalls`)."""
+    parser.add_argument(
+        flag, type=parse_stall, action="append", default=[], metavar="START-END", help=help_text
+    )
+
+
+def parse_stall(text: str) -> tuple[float, float]:
+    """``START-END`` [s] -> ``(START, END)``, with ``0 <= START < END``."""
+    import math
+
+    start, dash, end = text.partition("-")
+    try:
+        window = (float(start), float(end))
+    except ValueError:
+        window = (math.nan, math.nan)
+    if not (dash and all(map(math.isfinite, window)) and 0 <= window[0] < window[1]):
+        raise argparse.ArgumentTypeError(
+            f"expected START-END in simulated seconds with 0 <= START < END (say 6.0-6.3), "
+            f"but got {text!r}"
+        )
+    return window
+
+
+def check_stalls(stalls: Sequence[tuple[float, float]], clock: str, flag: str) -> None:
+    if stalls and clock != "sync":
+        raise UsageError(f"{flag} needs --clock sync (its window is in simulated time)")
+
+
 def check_duration(duration_s: float | None) -> None:
     if duration_s is not None and not duration_s > 0:
         raise UsageError(f"expected --duration > 0 s, but got {duration_s:g}")

@@ -9,13 +9,17 @@ code needs of them is here:
 * :class:`AnswerPairing`: reading a frame stream in order, which correction answers which
   SimSync: the *first* correction after ``SimSync(k)`` is cycle ``k``'s answer; any further
   one before the next SimSync (the gateway's last words on shutdown, a second answer) is not.
+* :class:`Stalls`: an injected stall of the gateway (``rda run --inject gateway-stall``):
+  the cycles over which it neither reads nor answers, and the car does not wait for it.
 """
 
 from __future__ import annotations
 
+import math
+from collections.abc import Sequence
 from typing import Final
 
-__all__ = ["SYNC_CYCLE_MODULO", "AnswerPairing", "answers", "wire_cycle"]
+__all__ = ["SYNC_CYCLE_MODULO", "AnswerPairing", "Stalls", "answers", "wire_cycle"]
 
 #: GWC_SyncCycle is 8 bits: the answered cycle travels modulo 256
 SYNC_CYCLE_MODULO: Final = 256
@@ -64,3 +68,46 @@ class AnswerPairing:
             return None
         self._answered = True
         return self.cycle
+
+
+class Stalls:
+    """Windows ``[START, END)`` of simulated time over which the gateway is stalled, as the
+    lock step's cycles: cycle ``k`` is stalled when ``START <= k * period_s < END``.
+
+    Both nodes are told the same windows. The gateway reads and answers nothing in them, as a
+    process stopped (SIGSTOP) and continued would; the car sends its frames and SimSync as
+    always, but does not wait for answers it knows will not come.
+
+    >>> stalls = Stalls([(0.05, 0.08)], 0.01)
+    >>> [k for k in range(10) if stalls.holds(k)]
+    [5, 6, 7]
+
+    Raises
+    ------
+    ValueError
+        If a window is not ``0 <= START < END`` (both finite), or the period not > 0.
+    """
+
+    __slots__ = ("cycles", "windows_s")
+
+    def __init__(self, windows_s: Sequence[tuple[float, float]], period_s: float) -> None:
+        if not (math.isfinite(period_s) and period_s > 0):
+            raise ValueError(f"expected a period > 0 s, but got {period_s!r}")
+        for start_s, end_s in windows_s:
+            if not (math.isfinite(start_s) and math.isfinite(end_s) and 0 <= start_s < end_s):
+                raise ValueError(
+                    f"expected a stall window with 0 <= START < END, but got {start_s!r}-{end_s!r}"
+                )
+        self.windows_s = tuple((float(a), float(b)) for a, b in windows_s)
+        #: each window as ``(first, end)``: its cycles are ``first <= k < end``
+        self.cycles = tuple(
+            (math.ceil(a / period_s - 1e-9), math.ceil(b / period_s - 1e-9))
+            for a, b in self.windows_s
+        )
+
+    def __bool__(self) -> bool:
+        return bool(self.cycles)
+
+    def holds(self, cycle: int) -> bool:
+        """Whether ``cycle`` is stalled."""
+        return any(first <= cycle < end for first, end in self.cycles)

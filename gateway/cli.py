@@ -10,7 +10,9 @@ from typing import Any
 from busnode.cli import (
     CLOCKS,
     add_node_arguments,
+    add_stall_argument,
     check_duration,
+    check_stalls,
     check_stats_path,
     run_node,
     standalone_main,
@@ -87,6 +89,14 @@ def configure(parser: argparse.ArgumentParser) -> None:
         "every value it sent and the actuator accepts it (default: start at 0)",
     )
     add_deadline_fault_argument(parser)
+    add_stall_argument(
+        parser,
+        "--stall",
+        "--clock sync: stall over this window of simulated time, as a process stopped and "
+        "continued: read and answer nothing, then take what queued; the deadline supervision "
+        "counts the skipped cycles (fault injection: `rda run --inject gateway-stall`). "
+        "Repeatable",
+    )
     add_node_arguments(parser)
     parser.set_defaults(func=run, command="gateway")
 
@@ -98,9 +108,9 @@ def add_deadline_fault_argument(parser: argparse.ArgumentParser) -> None:
         type=parse_deadline_fault,
         metavar="M/W",
         default=None,
-        help="--clock wall: more than M of the last W cycles skipped is the gateway's internal "
-        "fault (FAULT until they leave the window; default 20/100: one stall of up to 200 ms "
-        "is none)",
+        help="more than M of the last W cycles skipped (--clock wall: missed deadlines; "
+        "--clock sync: an injected stall) is the gateway's internal fault (FAULT until they "
+        "leave the window; default 20/100: one stall of up to 200 ms is none)",
     )
 
 
@@ -128,6 +138,7 @@ def run(args: argparse.Namespace) -> int:
 
     check_duration(args.duration)
     check_stats_path(args.stats_json)
+    check_stalls(args.stall, args.clock, "--stall")
     codec = Codec.default()
     checked_bank(codec, args.controller)  # before the bus is opened
 
@@ -136,7 +147,7 @@ def run(args: argparse.Namespace) -> int:
             bus, codec, method=args.method, controller=args.controller,
             clock_mode=args.clock, duration_s=args.duration,
             key_file=args.secoc_key_file, freshness_file=args.freshness_file,
-            deadline_fault=args.deadline_fault,
+            deadline_fault=args.deadline_fault, stalls=args.stall,
         )  # fmt: skip
 
     def describe(stats: dict[str, Any]) -> str:

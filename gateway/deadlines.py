@@ -13,8 +13,9 @@ would: through INIT and STANDBY, re-armed (``gateway/modes.py``).
 :class:`DeadlineMonitor` is told, after each wait of the node's
 :class:`timing.ratekeeper.RateKeeper`, how many deadlines that wait found already past (the
 cycles it skipped). It reports a fault while more than ``max_missed`` of the last
-``window_cycles`` cycles of the grid were skipped. A lock-step gateway has no deadlines and
-never tells it anything.
+``window_cycles`` cycles of the grid were skipped. A lock-step gateway has no deadlines of
+its own: it tells the monitor the cycles of an injected stall (``rda run --inject
+gateway-stall``), so the same supervision can be tested deterministically, on every bus.
 
 Pure logic: no clock. The defaults (:data:`WINDOW_CYCLES`, :data:`MAX_MISSED`) allow one
 stall of up to 200 ms (the safety concept's fault-tolerant time, ``docs/safety.md``), or one

@@ -28,9 +28,10 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-from dbc.frames import GatewayMode, ModeReason
+from dbc.frames import ActuatorState, GatewayMode, ModeReason
 from gateway.control_law import ControlLaw
 from gateway.inputs import GatewayInputs
+from gateway.limits import ACTUATOR_TIMEOUT_S
 from gateway.modes import DEFAULT_MODE_CONFIG, ModeConfig, ModeInputs, ModeMachine, ModeOutput
 from gateway.plausibility import InputStatus
 
@@ -113,9 +114,19 @@ class GatewayEcu:
         return self.machine.state.reason
 
     def cycle(
-        self, now_s: float, *, enabled: bool = True, internal_fault: bool = False
+        self,
+        now_s: float,
+        *,
+        enabled: bool = True,
+        internal_fault: bool = False,
+        gap_s: float = 0.0,
     ) -> CycleOutput:
-        """One gateway period at node time ``now_s``, the inputs latched up to now."""
+        """One gateway period at node time ``now_s``, the inputs latched up to now.
+
+        ``gap_s``: the time since the gateway's previous command (its period, unless it
+        skipped cycles: a stall); longer than the actuator's timeout, the output rule starts
+        from the wheel the actuator reports (:mod:`gateway.modes`).
+        """
         inputs = self.inputs
         inputs.tick(now_s)
         camera_status, speed_status, steering_status, actuator_status = inputs.statuses(now_s)
@@ -146,6 +157,16 @@ class GatewayEcu:
             )
             law_ran = True
         speed_mps = speed.speed_mps if speed is not None else math.nan
+        # after a gap in the commands longer than the actuator's timeout, an actuator that says
+        # so has let go of the last output: the output rule starts from the wheel
+        wheel_rad: float | None = None
+        if (
+            gap_s > ACTUATOR_TIMEOUT_S
+            and actuator is not None
+            and actuator_status is valid
+            and actuator.state is ActuatorState.TIMEOUT_ZERO
+        ):
+            wheel_rad = actuator.delta_applied_rad
         out: ModeOutput = self.machine.step(
             ModeInputs(
                 enabled=enabled,
@@ -156,6 +177,7 @@ class GatewayEcu:
                 speed_mps=speed_mps,
                 command_rad=request,
                 internal_fault=internal_fault,
+                wheel_rad=wheel_rad,
             )
         )
         if out.reset_law:

@@ -299,10 +299,11 @@ class GatewayInputs:
             speed = self.speed
             previous = self.camera  # the last frame used: a rejected one never becomes it
             speed_mps = speed.speed_mps if speed is not None else math.nan
-            failures = check_camera(
-                frame, previous, max(0.0, t_s - state.received_s) if previous else 0.0,
-                speed_mps, self.plausibility,
-            )  # fmt: skip
+            # The jump bound over the time between the two measurements: at least the camera's
+            # cycle time, however close together the frames arrive (a backlog read at once,
+            # after the gateway was stalled, would otherwise be a string of jumps in no time)
+            dt_s = max(state.cycle_s, t_s - state.received_s) if previous else 0.0
+            failures = check_camera(frame, previous, dt_s, speed_mps, self.plausibility)
             if not failures and self.stuck_camera.check(
                 frame,
                 t_s - frame.age_s,

@@ -83,6 +83,7 @@ from vehicle_model.reduced import understeer_gradient
 __all__ = [
     "ACTUATOR_MAX_ANGLE_RAD",
     "ACTUATOR_MAX_RATE_RAD_S",
+    "ACTUATOR_TIMEOUT_S",
     "DEFAULT_LIMITS",
     "ISO_JERK_WINDOW_S",
     "ISO_LATERAL_ACCEL_MPS2",
@@ -114,6 +115,9 @@ ISO_JERK_WINDOW_S: Final = 0.5
 ACTUATOR_MAX_ANGLE_RAD: Final = 5.0 * RAD_PER_DEG
 #: the steering actuator's slew limit, front-wheel angle (vehicle_sim ActuatorConfig) [rad/s]
 ACTUATOR_MAX_RATE_RAD_S: Final = 40.0 * RAD_PER_DEG
+#: the steering actuator's command timeout (vehicle_sim ActuatorConfig): without a valid
+#: command for longer than this it ramps the correction to zero on its own (TIMEOUT_ZERO) [s]
+ACTUATOR_TIMEOUT_S: Final = 0.05
 
 
 class LimitsError(ValueError):

@@ -14,6 +14,15 @@ correction out at the ISO 11270 jerk budget ("shall be faded out smoothly", 5.4)
 starts from wherever the output is. ``GWC_Active`` (:attr:`ModeOutput.active`) stays 1 while a
 fade is under way, so the actuator follows the gateway's bounded fade, not its own.
 
+"Wherever the output is" is the gateway's last output while the actuator follows it. After a
+gap in the gateway's commands longer than the actuator's timeout (a stalled gateway), the
+actuator has dropped that output on its own, at its own rate, and reports what it applies now
+(ActuatorStatus TIMEOUT_ZERO; :attr:`ModeInputs.wheel_rad`, which :mod:`gateway.ecu` gives only
+then). The output rule then starts from the wheel, taken between zero and the last output (a
+report can shorten a fade, never lengthen or reverse one): a fade has nothing left to fade,
+and ACTIVE takes the wheel up again from where it is, at the rate limit, instead of
+re-applying at once what the actuator dropped.
+
 DEGRADED (an input lost or implausible while ACTIVE, e.g. a brief camera loss) **fades; it
 does not hold**. The hold already happens one layer below: an input stays usable for three of
 its cycle times after its last good frame (``gateway/inputs.py``: 120 ms for the camera) and
@@ -127,6 +136,9 @@ class ModeInputs:
     speed_mps: float = 25.0  #: the latest usable speed (ignored unless ``speed`` is VALID)
     command_rad: float = 0.0  #: the law's request (used in ACTIVE only)
     internal_fault: bool = False  #: the node's own monitors (overruns, bank, config)
+    #: the correction at the wheel after the actuator let go of the last output (its commands
+    #: timed out), which the output rule starts from; None: it follows (module docstring)
+    wheel_rad: float | None = None
 
     def __init__(  # written out, as the frames' (dbc.frames)
         self,
@@ -138,6 +150,7 @@ class ModeInputs:
         speed_mps: float = 25.0,
         command_rad: float = 0.0,
         internal_fault: bool = False,
+        wheel_rad: float | None = None,
     ) -> None:
         self.enabled = enabled
         self.camera = camera
@@ -147,6 +160,7 @@ class ModeInputs:
         self.speed_mps = speed_mps
         self.command_rad = command_rad
         self.internal_fault = internal_fault
+        self.wheel_rad = wheel_rad
 
 
 @dataclass(frozen=True, slots=True, init=False)
@@ -431,6 +445,13 @@ def transition_index(
     return _select(_cycle(state, inputs, config))
 
 
+def _toward_zero(wheel_rad: float, output_rad: float) -> float:
+    """The wheel, taken between zero and the last output (NaN: the last output)."""
+    if not math.isfinite(wheel_rad):
+        return output_rad
+    return min(max(wheel_rad, min(0.0, output_rad)), max(0.0, output_rad))
+
+
 def step(
     state: ModeState, inputs: ModeInputs, config: ModeConfig = DEFAULT_MODE_CONFIG
 ) -> tuple[ModeState, ModeOutput]:
@@ -455,16 +476,17 @@ def step(
         reason = input_reason if input_reason is not None else Reason.ARMING
     entering = target is not state.mode
 
-    # the output rule: clamp in ACTIVE, fade everywhere else and on the entering cycle
+    # the output rule: clamp in ACTIVE, fade everywhere else and on the entering cycle, from
+    # the last output, or from the wheel if the actuator stopped following it
     speed_for_limits = inputs.speed_mps if speed_ok else math.nan  # unknown: the strictest
     reset_law = entering and target is Mode.ACTIVE
+    wheel = inputs.wheel_rad
+    previous = state.output_rad if wheel is None else _toward_zero(wheel, state.output_rad)
     if target is Mode.ACTIVE and not reset_law:
         request = inputs.command_rad
-        correction, limited = clamp(
-            request, state.output_rad, speed_for_limits, config.dt_s, config.limits
-        )
+        correction, limited = clamp(request, previous, speed_for_limits, config.dt_s, config.limits)
     else:
-        correction = ramp_to_zero(state.output_rad, speed_for_limits, config.dt_s, config.limits)
+        correction = ramp_to_zero(previous, speed_for_limits, config.dt_s, config.limits)
         limited = correction != 0.0
     new_state = ModeState(
         mode=target,
@@ -539,6 +561,8 @@ class BatchModeInputs:
     speed_mps: FloatArray
     command_rad: FloatArray
     internal_fault: BoolArray
+    #: :attr:`ModeInputs.wheel_rad` per vehicle, NaN where not told; None: nowhere
+    wheel_rad: FloatArray | None = None
 
 
 @dataclass(frozen=True, slots=True)
@@ -654,7 +678,13 @@ class BatchModeMachine:
         use_request = to_active & ~entering
         speed = np.where(inputs.speed == int(InputStatus.VALID), inputs.speed_mps, np.nan)
         command = np.where(use_request, inputs.command_rad, 0.0)
-        correction, _ = self._limiter.clamp(command, self.output_rad, speed, cfg.dt_s)
+        previous = self.output_rad
+        wheel = inputs.wheel_rad
+        if wheel is not None:  # as _toward_zero, vehicle by vehicle
+            zero = np.zeros_like(previous)
+            taken = np.clip(wheel, np.minimum(zero, previous), np.maximum(zero, previous))
+            previous = np.where(np.isfinite(wheel), taken, previous)
+        correction, _ = self._limiter.clamp(command, previous, speed, cfg.dt_s)
         limited = np.where(use_request, correction != inputs.command_rad, correction != 0.0)
         self.cycles_in_mode = np.where(entering, 0, self.cycles_in_mode + 1)
         self.valid_cycles = valid_cycles

@@ -28,6 +28,9 @@ Clocks (``clock_mode``):
     ``now = k * period`` and sends its correction right away. Until the first sync arrives the
     gateway announces itself with a GatewayStatus every status cycle (100 ms on its clock), so a
     simulator can wait for it before cycle 0.
+    An injected stall (``stalls``, ``rda run --inject gateway-stall``) skips the cycles of
+    its window: the gateway reads and answers nothing, then takes what queued at the cycle it
+    resumes, and its deadline supervision counts the skipped cycles as the wall loop's would.
 
 On stop the gateway sends a last zero correction (``active=False``) and a GatewayStatus with
 mode OFF. Stopped by the event (SIGINT, SIGTERM) in wall mode while it corrects, it first
@@ -44,6 +47,7 @@ from __future__ import annotations
 
 import math
 import threading
+from collections.abc import Sequence
 from pathlib import Path
 from typing import Any, Final
 
@@ -62,7 +66,7 @@ from dbc.codec import (
 )
 from dbc.e2e import Counter, E2EReceiver, E2EStatus
 from dbc.freshness import FreshnessFile
-from dbc.lockstep import wire_cycle
+from dbc.lockstep import Stalls, wire_cycle
 from dbc.secoc import AUTHENTIC_LENGTH, Authenticator, SecOCSender, load_key
 from gateway.control_law import ControlLaw
 from gateway.controller import ControllerBank
@@ -130,8 +134,15 @@ class GatewayNode(CanNode):
         Wall mode, stopped by the event: how long the gateway may fade its correction out
         before it releases the wheel [s]. 0 releases at once.
     deadlines
-        Wall mode: the supervision of the cycle's deadlines (:mod:`gateway.deadlines`), whose
-        fault is the mode machine's internal fault. A default :class:`DeadlineMonitor`.
+        The supervision of the cycle's deadlines (:mod:`gateway.deadlines`), whose fault is
+        the mode machine's internal fault. A default :class:`DeadlineMonitor`. Wall mode tells
+        it the cycles each wait skipped; lock step, the cycles of an injected stall.
+    stalls
+        Lock step: windows ``[START, END)`` of simulated time [s] over which the gateway is
+        stalled (``rda run --inject gateway-stall``, :class:`dbc.lockstep.Stalls`), as a
+        process stopped and continued: it reads and sends nothing, then takes everything that
+        queued, latched at the time it resumes, and its deadline supervision is told the
+        cycles it skipped.
     """
 
     def __init__(
@@ -153,6 +164,7 @@ class GatewayNode(CanNode):
         mode_config: ModeConfig = DEFAULT_MODE_CONFIG,
         stop_fade_s: float = 2.0,
         deadlines: DeadlineMonitor | None = None,
+        stalls: Sequence[tuple[float, float]] = (),
     ) -> None:
         period = law.dt_s if period_s is None else period_s
         if not (math.isfinite(period) and period > 0):
@@ -171,6 +183,8 @@ class GatewayNode(CanNode):
             raise ValueError(f"expected a duration > 0 s, but got {duration_s!r}")
         if not (math.isfinite(stop_fade_s) and stop_fade_s >= 0):
             raise ValueError(f"expected stop_fade_s >= 0 s, but got {stop_fade_s!r}")
+        if stalls and clock_mode != "sync":
+            raise ValueError("expected stalls only in lock step (clock_mode 'sync')")
         names = {codec.frame_id(t): t.__name__ for t in (GatewayCorrection, GatewayStatus)}
         super().__init__(bus, names)
         self.codec = codec
@@ -195,6 +209,11 @@ class GatewayNode(CanNode):
         self.ecu = GatewayEcu(law, self.inputs, mode_config)
         #: wall mode: too many skipped cycles are an internal fault (FAULT while they last)
         self.deadlines = deadlines or DeadlineMonitor()
+        #: lock step: the injected stalls; the cycles skipped since the last cycle run (a wait
+        #: found them past, or a stall held them)
+        self.stalls = Stalls(stalls, period)
+        self.stalled_cycles = 0
+        self._skipped = 0
         #: signs every GatewayCorrection (SecOC); the key comes from the environment if None
         self.secoc = secoc or SecOCSender(Authenticator(load_key()))
         self._freshness_file = freshness_file
@@ -252,7 +271,9 @@ class GatewayNode(CanNode):
         """
         deadline_fault = self.deadlines.faulted
         self.deadline_fault_cycles += deadline_fault
-        out = self.ecu.cycle(now_s, enabled=enabled, internal_fault=deadline_fault)
+        gap_s = (self._skipped + 1) * self.period_s  # since the previous command
+        self._skipped = 0
+        out = self.ecu.cycle(now_s, enabled=enabled, internal_fault=deadline_fault, gap_s=gap_s)
         mode, correction = out.mode, out.correction_rad
         self.mode = mode
         self.reason = out.reason
@@ -365,6 +386,7 @@ class GatewayNode(CanNode):
         keeper.wait()
         self.overruns = keeper.overruns
         self.deadlines.record(keeper.missed)
+        self._skipped = keeper.missed  # the next cycle's gap since the previous command
 
     def _fade_out(self, keeper: RateKeeper, now_s: float) -> float:
         """Stopped while correcting: cycle switched off until the output is zero (at most
@@ -460,6 +482,13 @@ class GatewayNode(CanNode):
         k = self._accept_sync(msg)
         if k is None:
             return None
+        if self.stalls and self.stalls.holds(k):  # stopped: what came stays queued
+            self.stalled_cycles += 1
+            self._skipped += 1
+            return None
+        # the cycle before this one ran, then the stall's cycles were skipped (as RateKeeper's
+        # wait reports them on the wall clock); the cycle takes the gap into account
+        self.deadlines.record(self._skipped)
         now_s = k * self.period_s
         for early in pending:
             self.on_frame(early, now_s)
@@ -490,6 +519,8 @@ class GatewayNode(CanNode):
         if self.last_sync_cycle is not None and frame.cycle <= self.last_sync_cycle:
             # The simulator started over: forget the old run's inputs, modes and law state.
             self.ecu.reset()
+            self.deadlines.reset()
+            self._skipped = 0
         self.last_sync_cycle = frame.cycle
         return frame.cycle
 
@@ -522,6 +553,7 @@ class GatewayNode(CanNode):
                 "max_missed": self.deadlines.max_missed,
                 "window_cycles": self.deadlines.window_cycles,
                 "fault_cycles": self.deadline_fault_cycles,
+                "stalled_cycles": self.stalled_cycles,  # lock step: an injected stall's
             },
             "fade_cycles": self.fade_cycles,
             "spontaneous_statuses": self.spontaneous_statuses,
@@ -565,13 +597,15 @@ def build_gateway(
     key_file: str | Path | None = None,
     freshness_file: str | Path | None = None,
     deadline_fault: tuple[int, int] | None = None,
+    stalls: Sequence[tuple[float, float]] = (),
 ) -> GatewayNode:
     """The gateway as ``rda gateway``, ``rda run`` and the tests build it: the law of
     ``method`` on the controller bank ``controller`` (:func:`checked_bank`), signing its
     corrections with the SecOC key of ``key_file`` (else the environment's, see
     :func:`dbc.secoc.load_key`), its freshness kept in ``freshness_file`` if given; its
     deadline supervision more than ``M`` skipped of ``W`` cycles for ``deadline_fault=(M, W)``
-    (:mod:`gateway.deadlines`'s default if None).
+    (:mod:`gateway.deadlines`'s default if None); stalled over the windows ``stalls`` (lock
+    step, :class:`GatewayNode`).
     """
     from gateway.control_law import LawConfig, Method
     from timing.clock import MonotonicClock
@@ -582,4 +616,5 @@ def build_gateway(
         secoc=SecOCSender(Authenticator(load_key(key_file))),
         freshness_file=FreshnessFile(freshness_file) if freshness_file else None,
         deadlines=DeadlineMonitor(deadline_fault[1], deadline_fault[0]) if deadline_fault else None,
+        stalls=stalls,
     )  # fmt: skip

@@ -11,11 +11,14 @@ Who does what:
   (:data:`ATTACKER_KINDS`, :mod:`rda.attacker`);
 * the gateway's process (:data:`LIFECYCLE_KINDS`): killed and restarted by the orchestrator
   (:mod:`rda.lifecycle`). ``gateway-kill@T1-T2`` is ``gateway-kill@T1`` plus
-  ``gateway-restart@T2``.
+  ``gateway-restart@T2``. ``gateway-stall@T1-T2`` is given to both nodes
+  (:attr:`FaultPlan.stalls_s`, :class:`dbc.lockstep.Stalls`): the gateway stops over the
+  window as a process stopped and continued, and the car does not wait for its answers there.
 """
 
 from __future__ import annotations
 
+import itertools
 import math
 import textwrap
 from collections.abc import Sequence
@@ -60,6 +63,13 @@ LIFECYCLE_KINDS: Final[dict[str, tuple[str, dict[str, str]]]] = {
         "a new gateway process starts at START, its SecOC freshness kept in a file",
         {},
     ),
+    "gateway-stall": (
+        "the gateway stops over [START, END) and then goes on, as a process stopped (SIGSTOP) "
+        "and continued: it reads and sends nothing, then takes what queued; its deadline "
+        "supervision sees the skipped cycles (more than 20 of 100: FAULT, then a restart "
+        "through INIT once they have left the window). Needs END",
+        {},
+    ),
 }
 ALL_KINDS: Final = {**SENSOR_KINDS, **ATTACKER_KINDS, **LIFECYCLE_KINDS}
 
@@ -73,6 +83,7 @@ class FaultPlan:
     attacker: tuple[FaultWindow, ...] = ()
     kill_s: float | None = None
     restart_s: float | None = None
+    stalls: tuple[FaultWindow, ...] = ()
 
     def __bool__(self) -> bool:
         return bool(self.windows)
@@ -80,6 +91,11 @@ class FaultPlan:
     @property
     def sensor_specs(self) -> tuple[str, ...]:
         return tuple(f.window.text for f in self.sensor)
+
+    @property
+    def stalls_s(self) -> tuple[tuple[float, float], ...]:
+        """The gateway-stall windows, ``(START, END)`` [s], for both nodes."""
+        return tuple((w.start_s, w.end_s) for w in self.stalls)
 
 
 def _check_attacker(window: FaultWindow) -> None:
@@ -123,6 +139,7 @@ def parse_faults(specs: Sequence[str]) -> FaultPlan:
     attacker: list[FaultWindow] = []
     kill_s: float | None = None
     restart_s: float | None = None
+    stalls: list[FaultWindow] = []
     for spec in specs:
         window = parse_window(spec, kinds)
         windows.append(window)
@@ -131,6 +148,14 @@ def parse_faults(specs: Sequence[str]) -> FaultPlan:
         elif window.kind in ATTACKER_KINDS:
             _check_attacker(window)
             attacker.append(window)
+        elif window.kind == "gateway-stall":
+            if not math.isfinite(window.end_s):
+                raise FaultSpecError(
+                    f"--inject {spec!r}: expected an END (gateway-stall@START-END, say "
+                    f"{window.start_s:g}-{window.start_s + 0.3:g}); a gateway that never goes "
+                    f"on is gateway-kill"
+                )
+            stalls.append(window)
         else:
             if window.kind == "gateway-kill":
                 if kill_s is not None:
@@ -149,7 +174,31 @@ def parse_faults(specs: Sequence[str]) -> FaultPlan:
         )
     if restart_s is not None:  # the kill's window lasts until the restart
         windows = [replace(w, end_s=restart_s) if w.kind == "gateway-kill" else w for w in windows]
-    return FaultPlan(tuple(windows), tuple(sensor), tuple(attacker), kill_s, restart_s)
+    _check_stalls(stalls, kill_s, restart_s)
+    return FaultPlan(
+        tuple(windows), tuple(sensor), tuple(attacker), kill_s, restart_s, tuple(stalls)
+    )
+
+
+def _check_stalls(
+    stalls: Sequence[FaultWindow], kill_s: float | None, restart_s: float | None
+) -> None:
+    """No two stalls overlap, and none overlaps the time the gateway is dead."""
+    spans = sorted(stalls, key=lambda w: w.start_s)
+    for a, b in itertools.pairwise(spans):
+        if b.start_s < a.end_s:
+            raise FaultSpecError(
+                f"--inject {b.text!r}: expected gateway stalls that do not overlap, but it "
+                f"overlaps {a.text!r}"
+            )
+    if kill_s is not None:
+        dead_until = math.inf if restart_s is None else restart_s
+        for w in spans:
+            if w.start_s < dead_until and kill_s < w.end_s:
+                raise FaultSpecError(
+                    f"--inject {w.text!r}: expected a gateway stall while the gateway runs, "
+                    f"but it overlaps its kill"
+                )
 
 
 def help_text(width: int = 88) -> str:
@@ -159,6 +208,7 @@ def help_text(width: int = 88) -> str:
         "  SPEC = KIND@START[-END][:KEY=VALUE,...]   window [START, END), open-ended without END",
         "  e.g.   camera-dropout@5.0-5.5   counter-jump@3-3.5:id=VehicleSpeed,by=5",
         "         spoof@2-3:angle=3   gateway-kill@9.5   gateway-restart@10.5",
+        "         gateway-stall@6.0-6.3",
         "  ID   = SteeringAngle | CameraLane | VehicleSpeed | ActuatorStatus",
         "",
         "  KIND[:OPTIONS=DEFAULTS]",

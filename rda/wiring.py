@@ -52,6 +52,9 @@ class NodePlan:
     #: the gateway's deadline supervision, (M, W): more than M of W cycles skipped is a fault
     #: (:mod:`gateway.deadlines`; None: its default)
     deadline_fault: tuple[int, int] | None = None
+    #: lock step: windows (START, END) [s] of an injected gateway stall, told to both nodes
+    #: (``--inject gateway-stall``, :class:`dbc.lockstep.Stalls`)
+    gateway_stalls: tuple[tuple[float, float], ...] = ()
 
 
 def build_plan_gateway(
@@ -61,7 +64,7 @@ def build_plan_gateway(
     return build_gateway(
         bus, codec, method=plan.method, controller=plan.controller, clock=clock,
         clock_mode=plan.clock, freshness_file=plan.freshness_file,
-        deadline_fault=plan.deadline_fault,
+        deadline_fault=plan.deadline_fault, stalls=plan.gateway_stalls,
     )  # fmt: skip
 
 
@@ -83,6 +86,7 @@ def build_nodes(
         duration_s=plan.duration_s, sync_timeout_s=plan.sync_timeout_s,
         gateway_wait_s=plan.gateway_wait_s,
         faults=[parse_sensor_fault(spec) for spec in plan.inject],
+        gateway_stalls=plan.gateway_stalls,
     )  # fmt: skip
     return gateway, vehicle
 
@@ -96,6 +100,9 @@ def node_argv(
 ) -> list[str]:
     """The command line that runs ``node`` of ``plan`` as its own process."""
     argv = [python, "-m", "rda.cli", node, *bus_args, "--clock", plan.clock]
+    stall = "--stall" if node == "gateway" else "--gateway-stall"
+    for start_s, end_s in plan.gateway_stalls:
+        argv += [stall, f"{start_s!r}-{end_s!r}"]  # repr: the same float on the other side
     if node == "gateway":
         argv += ["--method", plan.method]
         if plan.controller:

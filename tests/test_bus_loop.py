@@ -290,3 +290,35 @@ def test_the_one_thread_run_in_process_logs_what_two_processes_over_the_hub_log(
     g_one, g_two = (results[t].gateway_stats for t in ("virtual", "remote"))
     for key in ("cycles", "mode_cycles", "spontaneous_statuses", "max_abs_correction_rad"):
         assert g_one[key] == g_two[key], key
+
+
+def test_a_gateway_stall_is_the_same_in_one_process_and_in_two_over_the_hub(
+    tmp_path: Path,
+) -> None:
+    """``--inject gateway-stall@6.0-6.3`` on fig10, told to both nodes (the two processes get
+    it on their command lines). Expected in both transports: the same frames in the same
+    order, no answer over the stall's 30 cycles and no wait for one (no sync timeout), and
+    then the deadline supervision's FAULT for 80 cycles and the restart to ACTIVE."""
+    from rda.orchestrate import RunConfig, run
+    from rda.wiring import NodePlan
+
+    codec = Codec.default()
+    plan = NodePlan(scenario="fig10", duration_s=8.0, gateway_stalls=((6.0, 6.3),))
+    results = {
+        transport: run(RunConfig(plan, transport, log_path=tmp_path / f"{transport}.log"))
+        for transport in ("virtual", "remote")
+    }
+    virtual, remote = (
+        lockstep_sequence(tmp_path / f"{t}.log", codec) for t in ("virtual", "remote")
+    )
+    assert virtual == remote
+    for result in results.values():
+        g, v = result.gateway_stats, result.vehicle_stats
+        assert g["deadlines"]["stalled_cycles"] == v["stalled_cycles"] == 30
+        assert g["deadlines"]["fault_cycles"] == 80
+        assert v["sync_timeouts"] == 0 and v["commands_missing"] == 30
+        assert g["cycles"] == 800 - 30
+        assert g["mode_cycles"]["FAULT"] == 80 and g["mode_cycles"]["ACTIVE"] > 0
+    correction_id = codec.frame_id(GatewayCorrection)
+    answers = sum(fid == correction_id for fid, _ in virtual)
+    assert answers == 800 - 30 + 1  # and the last words

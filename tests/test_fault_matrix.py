@@ -34,6 +34,7 @@ import pytest
 
 from dbc.codec import FRAME_TYPES, CameraLane, Codec, GatewayStatus, SteeringAngle, VehicleSpeed
 from dbc.secoc import load_key
+from gateway.deadlines import MAX_MISSED, WINDOW_CYCLES
 from gateway.inputs import TIMEOUT_CYCLES
 from gateway.limits import max_angle_rad, max_rate_rad_s
 from gateway.plausibility import DEFAULT_PLAUSIBILITY
@@ -172,6 +173,14 @@ MATRIX: tuple[Expect, ...] = (
     Expect("gateway-kill@1.5-2.0", ("ACTIVE", "OFF", "INIT", "STANDBY", "ACTIVE"),
            frozenset({"CAMERA_TIMEOUT", "STEERING_TIMEOUT", "SPEED_TIMEOUT", "ACTUATOR_TIMEOUT"}),
            0.0, ZERO, ACTUATOR_ZERO_S, True),
+    # stalled for 50 cycles, then going on: no answer in the window (the actuator times out
+    # to zero on its own); then the deadline supervision's FAULT (more than 20 of 100 cycles
+    # skipped), which lasts until the stall has left its window (0.8 s, past this row's
+    # view). FAULT's fade starts from the wheel the actuator reports, already at zero: the
+    # gateway releases it (GWC_Active 0) and does not take it up again. The backlog it reads
+    # on resuming (every frame of the stall at once) is no jump for the camera's plausibility
+    Expect("gateway-stall@1.5-2.0", ("ACTIVE", "FAULT"), NONE, 0.0,
+           ("ACTIVE", "TIMEOUT_ZERO", "IDLE"), ACTUATOR_ZERO_S, True, reason="INTERNAL_FAULT"),
 )  # fmt: skip
 
 
@@ -186,6 +195,7 @@ def run_with(specs: list[str], tmp: Path) -> Run:
     faults = parse_faults(specs)
     plan = NodePlan(
         scenario=SCENARIO, duration_s=DURATION_S, inject=faults.sensor_specs,
+        gateway_stalls=faults.stalls_s,
         freshness_file=tmp / "freshness" if faults.kill_s is not None else None,
     )  # fmt: skip
     config = RunConfig(plan, "virtual", log_path=tmp / "run.log", faults=faults)
@@ -272,7 +282,8 @@ def test_baseline_loses_nothing(baseline: Run) -> None:
 @pytest.mark.parametrize(
     "spec",
     ["camera@1", "camera-dropout@x", "camera-dropout@2-1", "crc-burst@1:id=Foo",
-     "gateway-restart@3", "flood@1-2:n=0", "spoof@1-2:angle=nan", "counter-jump@1:by=16"],
+     "gateway-restart@3", "flood@1-2:n=0", "spoof@1-2:angle=nan", "counter-jump@1:by=16",
+     "gateway-stall@3"],
 )  # fmt: skip
 def test_bad_specs_are_one_line_usage_errors(spec: str) -> None:
     from rda_base.errors import FaultSpecError, UsageError
@@ -280,6 +291,27 @@ def test_bad_specs_are_one_line_usage_errors(spec: str) -> None:
     with pytest.raises(FaultSpecError) as info:
         parse_faults([spec])
     assert isinstance(info.value, UsageError) and "\n" not in str(info.value)
+
+
+@pytest.mark.parametrize(
+    ("specs", "needle"),
+    [
+        (["gateway-stall@2-3", "gateway-stall@2.5-4"], "do not overlap"),
+        (["gateway-kill@2-3", "gateway-stall@2.5-4"], "overlaps its kill"),
+        (["gateway-kill@2", "gateway-stall@5-6"], "overlaps its kill"),
+    ],
+)
+def test_stalls_that_overlap_are_one_line_usage_errors(specs: list[str], needle: str) -> None:
+    from rda_base.errors import FaultSpecError
+
+    with pytest.raises(FaultSpecError, match=needle):
+        parse_faults(specs)
+
+
+def test_a_stall_is_told_to_both_nodes_and_a_kill_after_it_is_fine() -> None:
+    plan = parse_faults(["gateway-stall@1-1.3", "gateway-kill@2-3", "gateway-stall@3-3.2"])
+    assert plan.stalls_s == ((1.0, 1.3), (3.0, 3.2))
+    assert plan.kill_s == 2.0 and plan.restart_s == 3.0
 
 
 def test_cli_rejects_a_bad_spec_in_one_line() -> None:
@@ -316,10 +348,11 @@ def test_cli_faults_over_the_remote_hub(tmp_path: Path) -> None:
 
 # --- several faults in one run, the same expectations ----------------------------------------
 
-#: fig9 (the gateway corrects from ~4 s), run on to 24 s, with every fault of the car's sensors
+#: fig9 (the gateway corrects from ~4 s), run on to 26 s, with every fault of the car's sensors
 #: in turn, 2 s apart (each window followed by the gateway's recovery, and the car by its
-#: correction); tests/hil/test_hil_faults.py runs the same on vcan0 with the two nodes as
-#: processes. The frozen camera comes first, while y_la still moves (at ~1.8 m/s): the check of
+#: correction), and last a stall of the gateway (its deadline supervision's FAULT and restart);
+#: tests/hil/test_hil_faults.py runs the same on vcan0 with the two nodes as processes. The
+#: frozen camera comes first, while y_la still moves (at ~1.8 m/s): the check of
 #: gateway/stuck_camera.py needs motion to see it. The attacks, the flood and the gateway's
 #: kill and restart are the can-utils tests of tests/hil/test_hil_nodes.py on vcan0.
 SEQUENCE_FAULTS = (
@@ -333,18 +366,19 @@ SEQUENCE_FAULTS = (
     "steering-loss@18.0-18.3",
     "speed-loss@20.0-20.3",
     "counter-jump@22.0-22.3:id=VehicleSpeed,by=5",
+    "gateway-stall@24.0-24.3",
 )
 SEQUENCE_ARGS = (
-    "--scenario", "fig9", "--duration", "24", "--quiet",
+    "--scenario", "fig9", "--duration", "26", "--quiet",
     *(arg for spec in SEQUENCE_FAULTS for arg in ("--inject", spec)),
 )  # fmt: skip
 
 
-def test_the_sequence_covers_every_fault_of_the_car() -> None:
+def test_the_sequence_covers_every_fault_of_the_car_and_a_gateway_stall() -> None:
     from vehicle_sim.faults import SENSOR_KINDS
 
     kinds = {parse_faults([spec]).windows[0].kind for spec in SEQUENCE_FAULTS}
-    assert kinds == set(SENSOR_KINDS)
+    assert kinds == {*SENSOR_KINDS, "gateway-stall"}
 
 
 def _row_for(spec: str) -> Expect:
@@ -369,6 +403,12 @@ def check_sequence_run(summary: dict[str, Any]) -> None:
         assert output["max_abs_correction_deg"] <= MAX_DEG + 1e-9, spec
         assert output["max_rate_deg_s"] <= MAX_RATE_DEG_S + 1e-6, spec
         assert got["road"]["on_road"] is row.on_road, spec
+    # the stall's 30 cycles skipped, and its FAULT until no more than 20 of them are left in
+    # the supervision's window of 100 cycles: 80 cycles after it
+    deadlines = summary["gateway_deadlines"]
+    assert (deadlines["max_missed"], deadlines["window_cycles"]) == (MAX_MISSED, WINDOW_CYCLES)
+    assert deadlines["stalled_cycles"] == 30
+    assert deadlines["fault_cycles"] == WINDOW_CYCLES - MAX_MISSED
     counts = summary["frames_per_id"]
     sent = {**summary["gateway_sent"], **summary["vehicle_sent"]}
     for name, n in sent.items():

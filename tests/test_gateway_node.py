@@ -541,7 +541,8 @@ def test_wall_mode_overrunning_for_good_is_an_internal_fault(
     assert node.cycles == 20  # at 0, 35, 65, ..., 575 ms
     assert node.mode_cycles[GatewayMode.FAULT] == node.cycles - 12
     assert node.stats()["deadlines"] == {
-        "max_missed": 20, "window_cycles": 100, "fault_cycles": node.cycles - 12
+        "max_missed": 20, "window_cycles": 100, "fault_cycles": node.cycles - 12,
+        "stalled_cycles": 0,
     }  # fmt: skip
     assert statuses[-1].mode is GatewayMode.OFF
 
@@ -615,6 +616,136 @@ def test_a_deadline_fault_fades_an_active_correction_out_then_the_gateway_restar
     assert outputs[faulted_cycles] == 0.0  # faded out long before
     assert modes[faulted_cycles + 1] is GatewayMode.STANDBY and modes[-1] is GatewayMode.ACTIVE
     assert node.stats()["deadlines"]["fault_cycles"] == faulted_cycles
+
+
+def lockstep(
+    node: GatewayNode, send: Sender, cycles: range, frames_at: Any
+) -> dict[int, tuple[GatewayMode, ModeReason, float] | None]:
+    """Drive ``node`` in lock step without a bus: each cycle ``frames_at(k)`` and
+    ``SimSync(k)``, as the car sends them; per cycle its mode, reason and correction, or None
+    when it did not answer."""
+    pending: list[can.Message] = []
+    out: dict[int, tuple[GatewayMode, ModeReason, float] | None] = {}
+    for k in cycles:
+        for frame in frames_at(k):
+            assert node.on_sync_stream(send(frame), pending) is None
+        answer = node.on_sync_stream(send(SimSync(k)), pending)
+        out[k] = None if answer is None else (node.mode, node.reason, node.last_correction_rad)
+    return out
+
+
+def test_a_lock_step_stall_skips_its_cycles_and_is_the_deadline_fault_of_a_wall_stall() -> None:
+    """Stalled over cycles 100..124 (25 cycles) while ACTIVE and correcting: no answer in the
+    stall, the frames sent in it kept and latched when it goes on, at that cycle's time; the
+    camera's backlog, read at once, is no jump (its frames are a camera cycle apart however
+    they arrive). The supervision then sees 25 of 100 cycles skipped: FAULT from the cycle it
+    goes on for 80 cycles, as ``test_a_deadline_fault_fades_...`` has it on the wall clock."""
+    node = GatewayNode(
+        None, CODEC, law(), FakeClock(), clock_mode="sync", stalls=[(1.0, 1.25)]
+    )
+    send = Sender()
+
+    def frames_at(k: int) -> list[Frame]:  # y_la 6.0 and 6.2 in turn: 0.2 m between frames
+        return inputs_at(y_la_m=6.0 + 0.2 * (k % 2))
+
+    out = lockstep(node, send, range(300), frames_at)
+    assert [k for k, a in out.items() if a is None] == list(range(100, 125))
+    assert out[99] is not None and out[99][0] is GatewayMode.ACTIVE and out[99][2] != 0.0
+    assert out[125] is not None and out[125][:2] == (GatewayMode.FAULT, ModeReason.INTERNAL_FAULT)
+    faulted = [k for k, a in out.items() if a is not None and a[0] is GatewayMode.FAULT]
+    assert faulted == list(range(125, 205))
+    assert out[205] is not None and out[205][0] is GatewayMode.INIT
+    assert out[299] is not None and out[299][0] is GatewayMode.ACTIVE
+    assert node.inputs.states[CameraLane].counts[E2EStatus.OK] == 300  # none lost
+    assert node.inputs.states[CameraLane].implausible == 0
+    stats = node.stats()
+    assert stats["deadlines"]["stalled_cycles"] == 25 and stats["deadlines"]["fault_cycles"] == 80
+    assert stats["cycles"] == 300 - 25
+
+
+def test_the_backlog_is_latched_at_the_time_the_stall_ends() -> None:
+    """Stalled over cycles 10..14: nothing latched in them; at cycle 15 every frame of the
+    stall, in order (none is a counter jump), and the latest one is the value."""
+    node = GatewayNode(None, CODEC, law(), FakeClock(), clock_mode="sync", stalls=[(0.1, 0.15)])
+    state = node.inputs.states[VehicleSpeed]
+    latched_before: dict[int, float] = {}
+
+    def frames_at(k: int) -> list[Frame]:
+        latched_before[k] = state.received_s
+        return [VehicleSpeed(20.0 + 0.1 * k)]
+
+    lockstep(node, Sender(), range(16), frames_at)
+    assert latched_before[10] == latched_before[15] == pytest.approx(0.09)
+    assert state.received_s == pytest.approx(0.15)
+    assert isinstance(state.value, VehicleSpeed)
+    assert state.value.speed_mps == pytest.approx(21.5, abs=0.01)
+    assert state.counts[E2EStatus.OK] == 16
+
+
+def _with_actuator(k: int, state: ActuatorState, applied_rad: float) -> list[Frame]:
+    """Cycle ``k``'s inputs, y_la 6.0 and 6.2 in turn (a camera that moves is no frozen one),
+    with the actuator's report."""
+    return [*inputs_at(y_la_m=6.0 + 0.2 * (k % 2))[:3], ActuatorStatus(applied_rad, state)]
+
+
+def test_after_a_stall_the_gateway_starts_from_the_wheel_the_actuator_reports() -> None:
+    """ACTIVE at about 1 deg, stalled 25 cycles; the actuator times out and reports
+    TIMEOUT_ZERO at 0.0 in the stall. FAULT then releases at once (0.0, GWC_Active 0) instead
+    of taking the wheel back up to its last output to fade it (docs/safety.md H17)."""
+    node = GatewayNode(None, CODEC, law(), FakeClock(), clock_mode="sync", stalls=[(1.0, 1.25)])
+    applied = [0.0]
+
+    def frames_at(k: int) -> list[Frame]:
+        if 100 <= k <= 125:  # no commands since cycle 99 (cycle k reports period k - 1)
+            return _with_actuator(k, ActuatorState.TIMEOUT_ZERO, 0.0)
+        state = ActuatorState.ACTIVE if node.last_correction_rad else ActuatorState.IDLE
+        applied[0] = node.last_correction_rad
+        return _with_actuator(k, state, applied[0])
+
+    out = lockstep(node, Sender(), range(126), frames_at)
+    before, after = out[99], out[125]
+    assert before is not None and before[0] is GatewayMode.ACTIVE and abs(before[2]) > 0.005
+    assert after is not None and after[:2] == (GatewayMode.FAULT, ModeReason.INTERNAL_FAULT)
+    assert after[2] == 0.0 and node.ecu.last is not None and node.ecu.last.active is False
+
+
+def test_without_a_gap_a_timeout_report_cuts_nothing() -> None:
+    """The same report while the gateway's commands never stopped (an actuator's false
+    TIMEOUT_ZERO) changes nothing: the output moves on from the last one, within the rate
+    limit, as it does when the actuator reports ACTIVE."""
+    runs = {}
+    for state in (ActuatorState.ACTIVE, ActuatorState.TIMEOUT_ZERO):
+        node = GatewayNode(None, CODEC, law(), FakeClock(), clock_mode="sync")
+
+        def frames_at(
+            k: int, node: GatewayNode = node, state: ActuatorState = state
+        ) -> list[Frame]:
+            if k < 100:
+                s = ActuatorState.ACTIVE if node.last_correction_rad else ActuatorState.IDLE
+                return _with_actuator(k, s, node.last_correction_rad)
+            return _with_actuator(k, state, 0.0)
+
+        runs[state] = lockstep(node, Sender(), range(110), frames_at)
+    assert runs[ActuatorState.ACTIVE] == runs[ActuatorState.TIMEOUT_ZERO]
+
+
+def test_a_stall_of_200_ms_is_no_deadline_fault() -> None:
+    """20 cycles skipped of 100 is within the bound: the gateway goes on ACTIVE."""
+    node = GatewayNode(None, CODEC, law(), FakeClock(), clock_mode="sync", stalls=[(1.0, 1.2)])
+    out = lockstep(node, Sender(), range(200), lambda k: inputs_at(y_la_m=6.0))
+    assert sum(a is None for a in out.values()) == 20
+    modes = {a[0] for k, a in out.items() if a is not None and k >= 100}
+    assert modes == {GatewayMode.ACTIVE}
+    assert node.stats()["deadlines"] == {
+        "max_missed": 20, "window_cycles": 100, "fault_cycles": 0, "stalled_cycles": 20
+    }  # fmt: skip
+
+
+def test_stalls_are_for_lock_step_only() -> None:
+    with pytest.raises(ValueError, match="lock step"):
+        GatewayNode(None, CODEC, law(), FakeClock(), stalls=[(1.0, 1.2)])
+    with pytest.raises(ValueError, match="START < END"):
+        GatewayNode(None, CODEC, law(), FakeClock(), clock_mode="sync", stalls=[(1.0, 1.0)])
 
 
 def test_wall_mode_drains_the_bus_and_latches_at_the_clock_time(

@@ -434,6 +434,41 @@ def test_random_sequences_never_make_the_output_jump(
             previous_out, previous_mode = out.correction_rad, out.mode
 
 
+@settings(max_examples=200, deadline=None)
+@given(
+    mode=st.sampled_from(list(Mode)),
+    previous=st.floats(-0.05, 0.05),
+    wheel=st.floats(-0.05, 0.05),
+    request=st.floats(-0.05, 0.05),
+)
+def test_an_actuator_that_let_go_is_the_output_rule_s_start(
+    mode: Mode, previous: float, wheel: float, request: float
+) -> None:
+    """Told the wheel (the actuator's commands timed out, and it let go on its own), every
+    mode's output moves by at most one rate step from the wheel taken between zero and the
+    last output, and a fade never goes back above it: a gateway back from a stall neither
+    re-applies what the actuator dropped nor steps up to it at once; and no report of the
+    wheel can take the output farther from zero than the last output, or past zero."""
+    start = min(max(wheel, min(0.0, previous)), max(0.0, previous))
+    before = ModeState(mode=mode, valid_cycles=CFG.arm_cycles, output_rad=previous)
+    _, out = step(before, replace(GOOD, command_rad=request, wheel_rad=wheel))
+    step_max = max_rate_rad_s(25.0) * DT
+    assert abs(out.correction_rad - start) <= step_max + EPS
+    if out.mode is not Mode.ACTIVE or out.reset_law:
+        assert abs(out.correction_rad) <= abs(start)
+    assert abs(out.correction_rad) <= abs(previous) + step_max + EPS
+
+
+def test_a_fault_after_a_stall_does_not_take_the_wheel_up_again() -> None:
+    """FAULT while the gateway's last output was 1 deg, the actuator at 0 after its timeout:
+    the output is 0 at once, and GWC_Active 0 (nothing to fade)."""
+    before = ModeState(mode=Mode.ACTIVE, output_rad=math.radians(1.0))
+    _, out = step(before, replace(GOOD, internal_fault=True, wheel_rad=0.0))
+    assert (out.mode, out.correction_rad, out.active) == (Mode.FAULT, 0.0, False)
+    _, following = step(before, replace(GOOD, internal_fault=True))  # actuator following
+    assert following.correction_rad == pytest.approx(math.radians(1.0) - max_rate_rad_s(25.0) * DT)
+
+
 def test_a_long_random_walk_visits_every_mode_within_the_limits() -> None:
     """A seeded walk biased toward good inputs, so that ACTIVE is reached and left often."""
     import random
@@ -515,6 +550,7 @@ _CYCLE_INPUTS = st.builds(
     speed_mps=st.sampled_from([10.0, 14.9, 15.0, 15.3, 20.0, 25.0, 34.7, 35.0, 40.0, math.nan]),
     command_rad=st.one_of(st.floats(-0.2, 0.2), st.sampled_from([0.0, 0.0, math.nan, math.inf])),
     internal_fault=st.just(False),
+    wheel_rad=st.one_of(st.none(), st.none(), st.floats(-0.1, 0.1), st.just(math.nan)),
 )
 
 
@@ -571,6 +607,7 @@ def test_the_batch_machine_follows_the_scalar_machine_vehicle_by_vehicle(
             speed_mps=column("speed_mps", float),
             command_rad=column("command_rad", float),
             internal_fault=column("internal_fault", bool),
+            wheel_rad=column("wheel_rad", float),
         )  # type: ignore[arg-type]
         correction, active, reset_law, limited = batch.step(inputs)
         for i, w in enumerate(want):

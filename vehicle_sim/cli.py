@@ -10,7 +10,9 @@ from typing import Any
 from busnode.cli import (
     CLOCKS,
     add_node_arguments,
+    add_stall_argument,
     check_duration,
+    check_stalls,
     check_stats_path,
     run_node,
     standalone_main,
@@ -134,6 +136,12 @@ def configure(parser: argparse.ArgumentParser) -> None:
         help="inject a sensor fault KIND@START[-END][:KEY=VALUE,...] (simulated seconds); "
         "repeatable. Kinds: " + ", ".join(SENSOR_KINDS) + " (see `rda run --help`)",
     )
+    add_stall_argument(
+        parser,
+        "--gateway-stall",
+        "--clock sync: the gateway is stalled over this window of simulated time (`rda "
+        "gateway --stall`): send as always, but do not wait for its answers. Repeatable",
+    )
     add_node_arguments(parser)
     parser.set_defaults(func=run, command="vehicle")
 
@@ -149,6 +157,7 @@ def run(args: argparse.Namespace) -> int:
 
     check_duration(args.duration)
     check_stats_path(args.stats_json)
+    check_stalls(args.gateway_stall, args.clock, "--gateway-stall")
     if not args.sync_timeout > 0:
         raise ConfigError(f"expected --sync-timeout > 0 s, but got {args.sync_timeout:g}")
     if not args.gateway_wait >= 0:
@@ -185,7 +194,7 @@ def run(args: argparse.Namespace) -> int:
             actuator=actuator, clock_mode=args.clock, duration_s=args.duration,
             sync_timeout_s=args.sync_timeout, gateway_wait_s=args.gateway_wait,
             key_file=args.secoc_key_file, secoc_state_file=args.secoc_state_file,
-            faults=faults, sensors=chain,
+            faults=faults, sensors=chain, gateway_stalls=args.gateway_stall,
         )  # fmt: skip
 
     def describe(stats: dict[str, Any]) -> str:

@@ -25,7 +25,9 @@ Clocks (``clock_mode``):
     cycle's answer: the first E2E-good GatewayCorrection after the sync (a WRONG_SEQUENCE one
     is an answer too, but not a usable command). Frames failing CRC, length or repetition are
     not answers: the wait goes on. No answer in time: ``advance(None)``, counted in
-    ``sync_timeouts``.
+    ``sync_timeouts``. Over an injected stall of the gateway (``gateway_stalls``, the windows
+    the gateway is told too) the node sends as always but does not wait: ``advance(None)``,
+    counted in ``stalled_cycles``.
 ``wall``
     Real time at the gateway period (:class:`timing.ratekeeper.RateKeeper`): each period
     drains the bus and applies the latest usable command received since the previous period.
@@ -56,7 +58,7 @@ from dbc.codec import (
 from dbc.e2e import Counter, E2EReceiver, E2EStatus
 from dbc.frames import RELEASE_RAD
 from dbc.freshness import FreshnessFile
-from dbc.lockstep import answers
+from dbc.lockstep import Stalls, answers
 from dbc.secoc import Authenticator, SecOCReceiver, VerifyStatus, load_key
 from timing.clock import Clock
 from timing.ratekeeper import RateKeeper
@@ -99,6 +101,9 @@ class VehicleNode(CanNode):
         Sync mode: how long to wait for the gateway before cycle 0 [s, wall]; 0 to not wait.
     faults
         Sensor faults to inject (:mod:`vehicle_sim.faults`), applied in :meth:`frames_for`.
+    gateway_stalls
+        Sync mode: windows ``[START, END)`` of simulated time [s] over which the gateway is
+        stalled (:class:`dbc.lockstep.Stalls`): no wait for its answers there.
     """
 
     def __init__(
@@ -115,6 +120,7 @@ class VehicleNode(CanNode):
         secoc: SecOCReceiver | None = None,
         secoc_state: FreshnessFile | None = None,
         faults: SensorFaults | None = None,
+        gateway_stalls: Sequence[tuple[float, float]] = (),
     ) -> None:
         if clock_mode not in ("wall", "sync"):
             raise ValueError(f"expected clock_mode 'wall' or 'sync', but got {clock_mode!r}")
@@ -124,6 +130,8 @@ class VehicleNode(CanNode):
             raise ValueError(f"expected a sync timeout > 0 s, but got {sync_timeout_s!r}")
         if not gateway_wait_s >= 0:
             raise ValueError(f"expected a gateway wait >= 0 s, but got {gateway_wait_s!r}")
+        if gateway_stalls and clock_mode != "sync":
+            raise ValueError("expected gateway stalls only in lock step (clock_mode 'sync')")
         super().__init__(bus, {codec.frame_id(t): t.__name__ for t in _SENT_TYPES})
         self.bus: can.BusABC = bus
         self.codec = codec
@@ -153,6 +161,9 @@ class VehicleNode(CanNode):
         self.commands_missing = 0  #: periods advanced with None
         self.stale_corrections = 0  #: sync mode: answers that came after their cycle ended
         self.sync_timeouts = 0
+        #: sync mode: the gateway's stalls, and the periods advanced in them without waiting
+        self.gateway_stalls = Stalls(gateway_stalls, sim.dt_s)
+        self.stalled_cycles = 0
         self.overruns = 0
         self.gateway_modes: dict[GatewayMode, int] = dict.fromkeys(GatewayMode, 0)
         self.gateway_seen = False
@@ -254,9 +265,13 @@ class VehicleNode(CanNode):
             self.send(self.frames_for(sim.measure(), k))
             if self.bus_lost is not None:
                 return
-            answered, command = self._await_answer(k)
-            if not answered:
-                self.sync_timeouts += 1
+            if self.gateway_stalls and self.gateway_stalls.holds(k):
+                self.stalled_cycles += 1  # no answer will come: none is waited for
+                command = None
+            else:
+                answered, command = self._await_answer(k)
+                if not answered:
+                    self.sync_timeouts += 1
             self._advance(command)
 
     def run_wall(self, stop: threading.Event) -> None:
@@ -352,6 +367,7 @@ class VehicleNode(CanNode):
             "commands_missing": self.commands_missing,
             "stale_corrections": self.stale_corrections,
             "sync_timeouts": self.sync_timeouts,
+            "stalled_cycles": self.stalled_cycles,
             "overruns": self.overruns,
             "gateway_modes": {m.name: n for m, n in self.gateway_modes.items()},
             "max_abs_y_cg_m": self.sim.max_abs_y_cg_m,
@@ -378,6 +394,7 @@ def build_vehicle(
     secoc_state_file: str | Path | None = None,
     sensors: SensorChain | None = None,
     faults: Sequence[SensorFault] = (),
+    gateway_stalls: Sequence[tuple[float, float]] = (),
 ) -> VehicleNode:
     """The vehicle node as ``rda vehicle``, ``rda run`` and the tests build it: ``scenario``
     on the nominal car with ``--param`` style ``params`` overrides, at the DBC's period."""
@@ -405,4 +422,5 @@ def build_vehicle(
         secoc=SecOCReceiver(Authenticator(load_key(key_file))),
         secoc_state=FreshnessFile(secoc_state_file, -1) if secoc_state_file else None,
         faults=SensorFaults(faults, codec),
+        gateway_stalls=gateway_stalls,
     )

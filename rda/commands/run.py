@@ -125,6 +125,7 @@ def run(args: argparse.Namespace) -> int:
             duration_s=args.duration, params=tuple(args.param), plant=args.plant,
             controller=args.controller, inject=faults.sensor_specs,
             sensors=tuple(args.sensor), deadline_fault=args.deadline_fault,
+            gateway_stalls=faults.stalls_s,
         )  # fmt: skip
         plan = fault_plan(plan, faults, args.transport, Path(tmp))
         config = RunConfig(plan, args.transport, args.channel, args.log, faults)

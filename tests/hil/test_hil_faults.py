@@ -1,10 +1,11 @@
 """The fault matrix on SocketCAN vcan0: ``rda run --inject`` with the two nodes as processes.
 
-One run of fig9 (the gateway corrects from ~4 s), 24 s long, with every fault of the car's
+One run of fig9 (the gateway corrects from ~4 s), 26 s long, with every fault of the car's
 sensors in turn, 2 s apart, each window followed by the gateway's recovery: a frozen camera, a
 camera dropout, a camera quality of none, a speed outside the certified range, a CRC burst on
 the steering angle, an out-of-range and a not-available camera value, steering and speed
-loss, a counter jump (tests.test_fault_matrix.SEQUENCE_FAULTS). The expectations are the
+loss, a counter jump; and last a stall of the gateway process, which its deadline supervision
+answers with FAULT (tests.test_fault_matrix.SEQUENCE_FAULTS). The expectations are the
 in-process fault matrix's rows for the same faults (tests/test_fault_matrix.py): the same
 mode sequence, fault bits and reaction bound, the output within the speed-scheduled
 authority and rate, the car on the road, and every frame each node says it sent in the log.
