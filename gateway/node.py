@@ -209,11 +209,13 @@ class GatewayNode(CanNode):
         self.ecu = GatewayEcu(law, self.inputs, mode_config)
         #: wall mode: too many skipped cycles are an internal fault (FAULT while they last)
         self.deadlines = deadlines or DeadlineMonitor()
-        #: lock step: the injected stalls; the cycles skipped since the last cycle run (a wait
-        #: found them past, or a stall held them)
+        #: lock step: the injected stalls, and the cycles skipped since the last cycle run
         self.stalls = Stalls(stalls, period)
         self.stalled_cycles = 0
         self._skipped = 0
+        #: the time of the last cycle run: how long the commands stopped (a stall, skipped
+        #: cycles) is what the next one measures from it
+        self._last_cycle_s: float | None = None
         #: signs every GatewayCorrection (SecOC); the key comes from the environment if None
         self.secoc = secoc or SecOCSender(Authenticator(load_key()))
         self._freshness_file = freshness_file
@@ -271,8 +273,9 @@ class GatewayNode(CanNode):
         """
         deadline_fault = self.deadlines.faulted
         self.deadline_fault_cycles += deadline_fault
-        gap_s = (self._skipped + 1) * self.period_s  # since the previous command
-        self._skipped = 0
+        last_s = self._last_cycle_s
+        gap_s = now_s - last_s if last_s is not None else 0.0  # since the previous command
+        self._last_cycle_s = now_s
         out = self.ecu.cycle(now_s, enabled=enabled, internal_fault=deadline_fault, gap_s=gap_s)
         mode, correction = out.mode, out.correction_rad
         self.mode = mode
@@ -386,7 +389,6 @@ class GatewayNode(CanNode):
         keeper.wait()
         self.overruns = keeper.overruns
         self.deadlines.record(keeper.missed)
-        self._skipped = keeper.missed  # the next cycle's gap since the previous command
 
     def _fade_out(self, keeper: RateKeeper, now_s: float) -> float:
         """Stopped while correcting: cycle switched off until the output is zero (at most
@@ -487,8 +489,9 @@ class GatewayNode(CanNode):
             self._skipped += 1
             return None
         # the cycle before this one ran, then the stall's cycles were skipped (as RateKeeper's
-        # wait reports them on the wall clock); the cycle takes the gap into account
+        # wait reports them on the wall clock)
         self.deadlines.record(self._skipped)
+        self._skipped = 0
         now_s = k * self.period_s
         for early in pending:
             self.on_frame(early, now_s)
@@ -521,6 +524,7 @@ class GatewayNode(CanNode):
             self.ecu.reset()
             self.deadlines.reset()
             self._skipped = 0
+            self._last_cycle_s = None
         self.last_sync_cycle = frame.cycle
         return frame.cycle
 

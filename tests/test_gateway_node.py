@@ -709,6 +709,23 @@ def test_after_a_stall_the_gateway_starts_from_the_wheel_the_actuator_reports() 
     assert after[2] == 0.0 and node.ecu.last is not None and node.ecu.last.active is False
 
 
+def test_a_gap_in_real_time_is_measured_and_the_wheel_is_taken_up_at_the_rate_limit() -> None:
+    """On the clock of the cycles (the wall loop, a replay): ACTIVE at about 1 deg, then the
+    next cycle 0.3 s later, the actuator having let go meanwhile (TIMEOUT_ZERO at 0.0). Still
+    ACTIVE (nobody told the supervision), the output starts from the wheel: one rate step
+    from 0.0, not the last output again at the actuator's 40 deg/s."""
+    node = GatewayNode(None, CODEC, law(), FakeClock())
+    send = Sender()
+    t_s = correcting(node, send, _with_actuator(0, ActuatorState.IDLE, 0.0), 60)
+    before = node.last_correction_rad
+    assert node.mode is GatewayMode.ACTIVE and abs(before) > 0.5 * RAD_PER_DEG
+    t_s += 0.3 - PERIOD_S
+    feed(node, send, t_s, _with_actuator(0, ActuatorState.TIMEOUT_ZERO, 0.0))
+    node.cycle(t_s)
+    assert node.mode is GatewayMode.ACTIVE
+    assert 0.0 < abs(node.last_correction_rad) <= max_rate_rad_s(25.0) * PERIOD_S * (1 + 1e-9)
+
+
 def test_without_a_gap_a_timeout_report_cuts_nothing() -> None:
     """The same report while the gateway's commands never stopped (an actuator's false
     TIMEOUT_ZERO) changes nothing: the output moves on from the last one, within the rate
