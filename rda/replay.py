@@ -5,6 +5,13 @@ The logged input frames (and SimSync frames) are fed, in log order, to a fresh
 frames are compared byte for byte with the GatewayCorrection and GatewayStatus frames in the
 log. The "hello" status frames a gateway sends before the first SimSync are replayed where
 the log has them (how many there are depends on wall time; what they hold does not).
+
+A SimSync the logged gateway did not answer (no GatewayCorrection before the next SimSync)
+is a cycle it did not run: a log of ``rda run --inject gateway-stall``. The replayed gateway
+is stalled over the same cycles (:func:`stalled_windows`), so such a log replays bit-exactly
+too. A gateway killed and restarted (``gateway-kill``) came back as a new process, with its
+state reset; the replay does not restart one, and reports the cycles after the kill as
+mismatches.
 """
 
 from __future__ import annotations
@@ -14,6 +21,7 @@ from dataclasses import dataclass, field
 import can
 
 from dbc.codec import Codec, GatewayCorrection, GatewayStatus, SimSync
+from dbc.lockstep import wire_cycle
 from dbc.secoc import AUTHENTIC_LENGTH, Authenticator
 from gateway.control_law import ControlLaw, LawConfig, Method
 from gateway.controller import ControllerBank
@@ -71,6 +79,39 @@ def recover_freshness(
     )
 
 
+def stalled_windows(frames: list[can.Message], codec: Codec) -> list[tuple[float, float]]:
+    """The cycles whose good SimSync no GatewayCorrection in the log answers (none carries its
+    cycle, ``GWC_SyncCycle``, before the cycle comes round again 256 cycles on; a late answer
+    is an answer), as windows ``[START, END)`` of simulated time [s]
+    (:class:`dbc.lockstep.Stalls`)."""
+    sync_id, correction_id = codec.frame_id(SimSync), codec.frame_id(GatewayCorrection)
+    period_s = codec.cycle_time_s(GatewayCorrection)
+    waiting: dict[int, int] = {}  # wire cycle -> the cycle of a sync not answered yet
+    unanswered: list[int] = []
+    for msg in frames:
+        if msg.is_extended_id or msg.arbitration_id not in (sync_id, correction_id):
+            continue
+        decoded = codec.decode(msg)
+        if decoded is None or not decoded.ok:
+            continue  # refused by the gateway (a sync) or by the car (a correction)
+        frame = decoded.frame
+        if isinstance(frame, SimSync):
+            old = waiting.pop(wire_cycle(frame.cycle), None)
+            if old is not None:
+                unanswered.append(old)
+            waiting[wire_cycle(frame.cycle)] = frame.cycle
+        elif isinstance(frame, GatewayCorrection):
+            waiting.pop(frame.sync_cycle, None)
+    unanswered.extend(waiting.values())
+    windows: list[tuple[float, float]] = []
+    for k in sorted(unanswered):
+        if windows and round(windows[-1][1] / period_s) == k:
+            windows[-1] = (windows[-1][0], (k + 1) * period_s)
+        else:
+            windows.append((k * period_s, (k + 1) * period_s))
+    return windows
+
+
 def replay(
     frames: list[can.Message], codec: Codec, bank: ControllerBank, method: Method
 ) -> ReplayResult:
@@ -82,7 +123,10 @@ def replay(
         raise UsageError(
             "the log has no SimSync frames: replay needs a lock-step (--clock sync) run"
         )
-    node = GatewayNode(None, codec, ControlLaw(bank, LawConfig(method=method)), FakeClock())
+    node = GatewayNode(
+        None, codec, ControlLaw(bank, LawConfig(method=method)), FakeClock(),
+        clock_mode="sync", stalls=stalled_windows(frames, codec),
+    )  # fmt: skip
     correction_id = codec.frame_id(GatewayCorrection)
     first = next((m for m in frames if m.arbitration_id == correction_id), None)
     if first is not None and codec.secured(GatewayCorrection):

@@ -95,6 +95,45 @@ def test_replay_is_bit_exact(fig10_log: tuple) -> None:
     assert "bit-exact" in out.stdout
 
 
+def test_a_stalled_gateway_s_log_replays_bit_exactly(fig10_log: tuple, tmp_path: Path) -> None:
+    """The replay finds the cycles the logged gateway did not answer and stalls its own
+    gateway over them: its deadline supervision, FAULT and restart come out byte for byte."""
+    from dbc.codec import Codec
+    from rda.logs import read_log
+    from rda.replay import stalled_windows
+
+    log = tmp_path / "stall.log"
+    out = rda(
+        "run", "--transport", "virtual", "--scenario", "fig10", "--duration", "8", "--quiet",
+        "--inject", "gateway-stall@6.0-6.3", "--log", str(log),
+    )  # fmt: skip
+    assert out.returncode == 0, out.stderr
+    codec = Codec.default()
+    assert stalled_windows(read_log(log), codec) == [(6.0, 6.3)]
+    assert stalled_windows(read_log(fig10_log[0]), codec) == []
+    out = rda("replay", str(log))
+    assert out.returncode == 0, out.stdout
+    assert "replayed 770 gateway cycles" in out.stdout and "bit-exact" in out.stdout
+
+
+def test_a_late_answer_is_an_answer_not_a_stall() -> None:
+    """Over a slow link the answer to SimSync(0) may come after SimSync(1): cycle 0 still ran."""
+    from dbc.codec import Codec, GatewayCorrection, SimSync
+    from rda.replay import stalled_windows
+
+    codec = Codec.default()
+    frames = [
+        codec.encode(SimSync(0), 0),
+        codec.encode(SimSync(1), 1),
+        codec.encode(GatewayCorrection(0.0, False, 0), 0),
+        codec.encode(GatewayCorrection(0.0, False, 1), 1),
+        codec.encode(SimSync(2), 2),
+        codec.encode(SimSync(3), 3),
+        codec.encode(GatewayCorrection(0.0, False, 3), 2),
+    ]
+    assert stalled_windows(frames, codec) == [(0.02, 0.03)]
+
+
 def test_replay_finds_a_tampered_correction(fig10_log: tuple, tmp_path: Path) -> None:
     lines = fig10_log[0].read_text().splitlines()
     i = next(k for k, ln in enumerate(lines) if " 100#" in ln and k > 2000)
