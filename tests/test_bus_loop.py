@@ -11,6 +11,7 @@ timeouts only bound how long a broken test hangs.
 
 from __future__ import annotations
 
+import itertools
 import json
 import signal
 import subprocess
@@ -24,7 +25,7 @@ import can
 import pytest
 
 from busnode.bus import open_bus, shutdown_bus
-from dbc.codec import Codec, GatewayCorrection, GatewayMode, GatewayStatus, SimSync
+from dbc.codec import Codec, GatewayCorrection, GatewayMode, GatewayStatus, ModeReason, SimSync
 from gateway.control_law import ControlLaw, LawConfig
 from gateway.controller import load_bank
 from gateway.node import GatewayNode, gateway_receive_ids
@@ -322,3 +323,81 @@ def test_a_gateway_stall_is_the_same_in_one_process_and_in_two_over_the_hub(
     correction_id = codec.frame_id(GatewayCorrection)
     answers = sum(fid == correction_id for fid, _ in virtual)
     assert answers == 800 - 30 + 1  # and the last words
+
+
+def test_a_gateway_stopped_in_real_time_faults_lets_go_and_comes_back(tmp_path: Path) -> None:
+    """Both nodes as processes in real time on the hub (fig2: the gateway corrects at its
+    authority). While it corrects, the gateway process is stopped (SIGSTOP) for 0.5 s and
+    continued. Expected, whatever the machine's timing: its deadline supervision takes it to
+    FAULT (INTERNAL_FAULT) and later through INIT back to ACTIVE; and after the stall, until
+    INIT, neither its corrections nor the actuator's applied angle are ever more than one rate
+    step from zero (the actuator let go during the stall: docs/safety.md H17), where the
+    gateway used to take the wheel back up to its last output and fade it from there."""
+    import os
+    import time
+
+    from dbc.codec import ActuatorStatus
+    from gateway.limits import max_rate_rad_s
+    from tests.wire_util import CORRECTION_HALF_LSB_RAD
+
+    gateway_stats = tmp_path / "gateway.json"
+    seen: list[tuple[float, object]] = []
+    with RemoteHub() as hub:
+        channel = {"interface": "remote", "channel": hub.url}
+        bus = ["--interface", "remote", "--channel", hub.url]
+        monitor = open_bus(channel)
+        done = threading.Event()
+
+        def record() -> None:
+            while not done.is_set():
+                msg = monitor.recv(timeout=0.1)
+                decoded = CODEC.decode(msg) if msg is not None else None
+                if decoded is not None and decoded.ok and decoded.frame is not None:
+                    seen.append((time.monotonic(), decoded.frame))
+
+        recorder = threading.Thread(target=record, name="monitor")
+        recorder.start()
+        try:
+            gateway = node_process(
+                rda("gateway", "--clock", "wall", "--stats-json", str(gateway_stats), *bus)
+            )
+            vehicle = node_process(
+                rda("vehicle", "--clock", "wall", "--scenario", "fig2", "--duration", "5", *bus)
+            )
+            deadline = time.monotonic() + HANG_S
+            while not any(
+                isinstance(f, GatewayCorrection) and f.active and f.delta_correction_rad != 0.0
+                for _, f in seen[-50:]
+            ):
+                assert time.monotonic() < deadline and vehicle.poll() is None, "never corrected"
+                time.sleep(0.02)
+            time.sleep(0.3)
+            os.kill(gateway.pid, signal.SIGSTOP)
+            time.sleep(0.5)
+            os.kill(gateway.pid, signal.SIGCONT)
+            vehicle_status, vehicle_err = finish(vehicle)
+            gateway.send_signal(signal.SIGTERM)
+            gateway_status, gateway_err = finish(gateway)
+        finally:
+            done.set()
+            recorder.join(timeout=HANG_S)
+            shutdown_bus(monitor)
+    assert vehicle_status == 0, vehicle_err
+    assert gateway_status == 0 and "Traceback" not in gateway_err, gateway_err
+    assert json.loads(gateway_stats.read_text())["deadlines"]["fault_cycles"] > 0
+    statuses = [(t, (f.mode, f.reason)) for t, f in seen if isinstance(f, GatewayStatus)]
+    fault_t = next(t for t, s in statuses if s == (GatewayMode.FAULT, ModeReason.INTERNAL_FAULT))
+    init_t = next(t for t, (m, _) in statuses if m is GatewayMode.INIT and t > fault_t)
+    assert any(m is GatewayMode.ACTIVE and t > init_t for t, (m, _) in statuses)
+    corrections = [(t, f) for t, f in seen if isinstance(f, GatewayCorrection)]
+    gaps = [(b[0] - a[0], b[0]) for a, b in itertools.pairwise(corrections)]
+    gap_s, resumed_t = max(gaps)
+    assert gap_s > 0.3  # the stall, as the bus saw it
+    step_rad = max_rate_rad_s(25.0) * 0.01 + 2 * CORRECTION_HALF_LSB_RAD
+    after = [f for t, f in seen if resumed_t <= t < init_t]
+    assert any(isinstance(f, GatewayCorrection) for f in after)
+    for f in after:
+        if isinstance(f, GatewayCorrection):
+            assert abs(f.delta_correction_rad) <= step_rad, f
+        elif isinstance(f, ActuatorStatus):
+            assert abs(f.delta_applied_rad) <= step_rad, f
