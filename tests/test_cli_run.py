@@ -229,6 +229,19 @@ def test_rda_run_hands_the_deadline_supervision_to_its_gateway(
     assert (deadlines["max_missed"], deadlines["window_cycles"]) == (3, 10)
 
 
+def test_rda_run_says_what_a_stall_cost(tmp_path: Path) -> None:
+    out = rda(
+        "run", "--transport", "virtual", "--scenario", "fig10", "--duration", "8", "--quiet",
+        "--inject", "gateway-stall@6.0-6.3", "--log", str(tmp_path / "r.log"),
+    )  # fmt: skip
+    assert out.returncode == 0, out.stderr
+    line = (
+        "gateway deadlines: 30 cycles stalled (injected), 80 cycles in FAULT (more than 20 of 100"
+    )
+    assert line in out.stdout
+    assert "gateway-stall@6.0-6.3" in out.stdout  # its row in the fault report
+
+
 def test_node_argv_passes_the_deadline_supervision_on() -> None:
     from rda.wiring import NodePlan, node_argv
 

@@ -198,6 +198,13 @@ def _run(args: argparse.Namespace, config: Any, total: float) -> int:
         f"({summary['realtime_factor']:.1f}x real time); log {result.log_path}"
     )
     print(format_log_summary(summary))
+    deadlines = summary["gateway_deadlines"]
+    if deadlines.get("stalled_cycles") or deadlines.get("fault_cycles"):
+        print(
+            f"gateway deadlines: {deadlines.get('stalled_cycles', 0)} cycles stalled (injected), "
+            f"{deadlines['fault_cycles']} cycles in FAULT (more than {deadlines['max_missed']} "
+            f"of {deadlines['window_cycles']} skipped)"
+        )
     if config.faults:
         from rda.fault_report import format_fault_summary
 
