@@ -6,12 +6,23 @@ frames are compared byte for byte with the GatewayCorrection and GatewayStatus f
 log. The "hello" status frames a gateway sends before the first SimSync are replayed where
 the log has them (how many there are depends on wall time; what they hold does not).
 
-A SimSync the logged gateway did not answer (no GatewayCorrection before the next SimSync)
-is a cycle it did not run: a log of ``rda run --inject gateway-stall``. The replayed gateway
-is stalled over the same cycles (:func:`stalled_windows`), so such a log replays bit-exactly
-too. A gateway killed and restarted (``gateway-kill``) came back as a new process, with its
-state reset; the replay does not restart one, and reports the cycles after the kill as
-mismatches.
+Faults of the gateway itself replay bit-exactly too:
+
+* a SimSync no GatewayCorrection answers is a cycle the gateway did not run: it was stalled
+  (``rda run --inject gateway-stall``) or dead. The replayed gateway is stalled over the same
+  cycles (:func:`stalled_windows`);
+* a GatewayStatus saying OFF with corrections after it is the first hello of a gateway
+  killed and started again (``gateway-kill@T1-T2``): the replay starts a fresh gateway there,
+  with its SecOC freshness where the log's next correction says it resumed;
+* the last words (a zero correction, a status OFF) are replayed where the log ends with them:
+  a gateway killed for good has none.
+
+In one process (``--transport virtual``) the kill falls between two cycles and the restarted
+gateway reads exactly the frames after its first hello, so these logs replay exactly. Over
+two processes neither holds for sure: a SIGKILL can land between a cycle's status and its
+correction, and a restarted process may read frames that reached its socket just before its
+first hello. Such a log may not replay exactly (one of three fig2 kill logs over the hub did
+not, 2026-12-24: a status sent, its correction not).
 """
 
 from __future__ import annotations
@@ -20,7 +31,7 @@ from dataclasses import dataclass, field
 
 import can
 
-from dbc.codec import Codec, GatewayCorrection, GatewayStatus, SimSync
+from dbc.codec import Codec, GatewayCorrection, GatewayMode, GatewayStatus, SimSync
 from dbc.lockstep import wire_cycle
 from dbc.secoc import AUTHENTIC_LENGTH, Authenticator
 from gateway.control_law import ControlLaw, LawConfig, Method
@@ -112,33 +123,84 @@ def stalled_windows(frames: list[can.Message], codec: Codec) -> list[tuple[float
     return windows
 
 
+def _restarts(frames: list[can.Message], codec: Codec) -> set[int]:
+    """Where in the log a gateway may have come back: a GatewayStatus saying OFF with a
+    GatewayCorrection after it (a gateway's last words come last; a restarted one says OFF
+    in its hellos until its first SimSync)."""
+    status_id, correction_id = codec.frame_id(GatewayStatus), codec.frame_id(GatewayCorrection)
+    last_correction = max(
+        (i for i, m in enumerate(frames) if m.arbitration_id == correction_id), default=-1
+    )
+    found = set()
+    for i, msg in enumerate(frames[:last_correction]):
+        if msg.arbitration_id != status_id or msg.is_extended_id:
+            continue
+        decoded = codec.decode(msg)
+        frame = decoded.frame if decoded is not None and decoded.ok else None
+        if isinstance(frame, GatewayStatus) and frame.mode is GatewayMode.OFF:
+            found.add(i)
+    return found
+
+
+def _ends_with_last_words(frames: list[can.Message], codec: Codec) -> bool:
+    """Whether the log's last gateway frame is a GatewayStatus saying OFF: the last words of
+    a gateway that was stopped, not killed."""
+    status_id, correction_id = codec.frame_id(GatewayStatus), codec.frame_id(GatewayCorrection)
+    last = next(
+        (m for m in reversed(frames) if m.arbitration_id in (status_id, correction_id)), None
+    )
+    if last is None or last.arbitration_id != status_id:
+        return False
+    decoded = codec.decode(last)
+    return (
+        decoded is not None
+        and isinstance(decoded.frame, GatewayStatus)
+        and decoded.frame.mode is GatewayMode.OFF
+    )
+
+
 def replay(
     frames: list[can.Message], codec: Codec, bank: ControllerBank, method: Method
 ) -> ReplayResult:
     sync_id = codec.frame_id(SimSync)
     inputs = set(gateway_receive_ids(codec))
     status_id = codec.frame_id(GatewayStatus)
-    outputs = {codec.frame_id(GatewayCorrection), status_id}
+    correction_id = codec.frame_id(GatewayCorrection)
+    outputs = {correction_id, status_id}
     if not any(m.arbitration_id == sync_id for m in frames):
         raise UsageError(
             "the log has no SimSync frames: replay needs a lock-step (--clock sync) run"
         )
-    node = GatewayNode(
-        None, codec, ControlLaw(bank, LawConfig(method=method)), FakeClock(),
-        clock_mode="sync", stalls=stalled_windows(frames, codec),
-    )  # fmt: skip
-    correction_id = codec.frame_id(GatewayCorrection)
-    first = next((m for m in frames if m.arbitration_id == correction_id), None)
-    if first is not None and codec.secured(GatewayCorrection):
-        # the MACs are recomputed: start where the logged gateway's freshness started
-        node.secoc.freshness = recover_freshness(node.secoc.authenticator, bytes(first.data))
+    stalls = stalled_windows(frames, codec)
+
+    def fresh_gateway(start: int) -> GatewayNode:
+        """A gateway as one started at ``frames[start]`` (a new process: a fresh law and
+        inputs); its SecOC freshness where the log's next correction says it started."""
+        gateway = GatewayNode(
+            None, codec, ControlLaw(bank, LawConfig(method=method)), FakeClock(),
+            clock_mode="sync", stalls=stalls,
+        )  # fmt: skip
+        first = next((m for m in frames[start:] if m.arbitration_id == correction_id), None)
+        if first is not None and codec.secured(GatewayCorrection):
+            # the MACs are recomputed: start where the logged gateway's freshness started
+            gateway.secoc.freshness = recover_freshness(
+                gateway.secoc.authenticator, bytes(first.data)
+            )
+        return gateway
+
+    node = fresh_gateway(0)
+    restarts = _restarts(frames, codec)
+    cycles = 0
     pending: list[can.Message] = []
     expected: list[tuple[int | None, can.Message]] = []
     produced: list[tuple[int | None, can.Message]] = []
     synced = False
-    for msg in frames:
+    for i, msg in enumerate(frames):
         fid = msg.arbitration_id
         if fid in outputs and not msg.is_extended_id:
+            if synced and i in restarts:  # a gateway killed and started again: its first hello
+                cycles += node.cycles
+                node, pending, synced = fresh_gateway(i), [], False
             expected.append((node.last_sync_cycle, msg))
             if not synced and fid == status_id:  # a hello, sent by run_sync until the first sync
                 produced.append((None, node.status_frame(0.0)))
@@ -151,8 +213,9 @@ def replay(
         if out:
             produced.extend((node.last_sync_cycle, m) for m in out)
     last = node.last_sync_cycle or 0
-    produced.extend((last, m) for m in node.shutdown_frames((last + 1) * node.period_s))
-    result = ReplayResult(compared=len(expected), cycles=node.cycles)
+    if _ends_with_last_words(frames, codec):  # a gateway killed for good has none
+        produced.extend((last, m) for m in node.shutdown_frames((last + 1) * node.period_s))
+    result = ReplayResult(compared=len(expected), cycles=cycles + node.cycles)
     for i in range(max(len(expected), len(produced))):
         exp = expected[i] if i < len(expected) else None
         got = produced[i] if i < len(produced) else None

@@ -116,6 +116,21 @@ def test_a_stalled_gateway_s_log_replays_bit_exactly(fig10_log: tuple, tmp_path:
     assert "replayed 770 gateway cycles" in out.stdout and "bit-exact" in out.stdout
 
 
+@pytest.mark.parametrize("kill", ["gateway-kill@1.5-2.0", "gateway-kill@2.5"])
+def test_a_killed_gateway_s_log_replays_bit_exactly(kill: str, tmp_path: Path) -> None:
+    """Killed and restarted: the replay starts a fresh gateway at the new one's first hello
+    (its freshness from the log); killed for good: no last words to replay."""
+    log = tmp_path / "kill.log"
+    out = rda(
+        "run", "--transport", "virtual", "--scenario", "fig2", "--duration", "3", "--quiet",
+        "--inject", kill, "--log", str(log),
+    )  # fmt: skip
+    assert out.returncode == 0, out.stderr
+    out = rda("replay", str(log))
+    assert out.returncode == 0, out.stdout
+    assert "replayed 250 gateway cycles" in out.stdout and "bit-exact" in out.stdout
+
+
 def test_a_late_answer_is_an_answer_not_a_stall() -> None:
     """Over a slow link the answer to SimSync(0) may come after SimSync(1): cycle 0 still ran."""
     from dbc.codec import Codec, GatewayCorrection, SimSync
