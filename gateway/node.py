@@ -207,7 +207,8 @@ class GatewayNode(CanNode):
         self.inputs = inputs or GatewayInputs(codec)
         #: inputs -> law -> mode machine -> limits: what the offline loop runs too
         self.ecu = GatewayEcu(law, self.inputs, mode_config)
-        #: wall mode: too many skipped cycles are an internal fault (FAULT while they last)
+        #: too many skipped cycles (missed deadlines; in lock step, a stall's) are an internal
+        #: fault (FAULT while they last)
         self.deadlines = deadlines or DeadlineMonitor()
         #: lock step: the injected stalls, and the cycles skipped since the last cycle run
         self.stalls = Stalls(stalls, period)
