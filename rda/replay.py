@@ -22,11 +22,15 @@ gateway reads exactly the frames after its first hello, so these logs replay exa
 two processes neither holds for sure: a SIGKILL can land between a cycle's status and its
 correction, and a restarted process may read frames that reached its socket just before its
 first hello. Such a log may not replay exactly (one of three fig2 kill logs over the hub did
-not, 2026-12-24: a status sent, its correction not).
+not, 2026-12-24: a status sent, its correction not, one mismatch).
+
+The logged and the replayed frames are compared as a diff aligns them, so a frame missing
+or extra is one mismatch, not every frame after it.
 """
 
 from __future__ import annotations
 
+import difflib
 from dataclasses import dataclass, field
 
 import can
@@ -58,15 +62,6 @@ class ReplayResult:
     @property
     def ok(self) -> bool:
         return not self.mismatches and self.compared > 0
-
-
-def _same(a: can.Message, b: can.Message) -> bool:
-    return (
-        a.arbitration_id == b.arbitration_id
-        and a.is_extended_id == b.is_extended_id
-        and a.dlc == b.dlc
-        and bytes(a.data) == bytes(b.data)
-    )
 
 
 def recover_freshness(
@@ -216,12 +211,32 @@ def replay(
     if _ends_with_last_words(frames, codec):  # a gateway killed for good has none
         produced.extend((last, m) for m in node.shutdown_frames((last + 1) * node.period_s))
     result = ReplayResult(compared=len(expected), cycles=cycles + node.cycles)
-    for i in range(max(len(expected), len(produced))):
-        exp = expected[i] if i < len(expected) else None
-        got = produced[i] if i < len(produced) else None
-        if exp is None or got is None or not _same(exp[1], got[1]):
-            cycle = (exp or got or (None, None))[0]
-            result.mismatches.append(
-                Mismatch(i, cycle, exp[1] if exp else None, got[1] if got else None)
-            )
+    result.mismatches = _differences(expected, produced)
     return result
+
+
+def _key(msg: can.Message) -> tuple[int, bool, int, bytes]:
+    return msg.arbitration_id, msg.is_extended_id, msg.dlc, bytes(msg.data)
+
+
+def _differences(
+    expected: list[tuple[int | None, can.Message]], produced: list[tuple[int | None, can.Message]]
+) -> list[Mismatch]:
+    """The logged and the replayed frames, aligned as a diff is (difflib), so that one frame
+    missing or extra is one mismatch, not every frame after it: each frame of a replaced run
+    against its counterpart, a frame only in the log or only in the replay against none."""
+    matcher = difflib.SequenceMatcher(
+        None, [_key(m) for _, m in expected], [_key(m) for _, m in produced], autojunk=False
+    )
+    out: list[Mismatch] = []
+    for tag, i1, i2, j1, j2 in matcher.get_opcodes():
+        if tag == "equal":
+            continue
+        for n in range(max(i2 - i1, j2 - j1)):
+            exp = expected[i1 + n] if i1 + n < i2 else None
+            got = produced[j1 + n] if j1 + n < j2 else None
+            cycle = (exp or got or (None, None))[0]
+            out.append(
+                Mismatch(min(i1 + n, i2), cycle, exp[1] if exp else None, got[1] if got else None)
+            )
+    return out

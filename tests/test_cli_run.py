@@ -161,6 +161,18 @@ def test_replay_finds_a_tampered_correction(fig10_log: tuple, tmp_path: Path) ->
     assert "mismatch" in out.stdout and "MISMATCHES" in out.stdout
 
 
+def test_a_frame_missing_from_the_log_is_one_mismatch(fig10_log: tuple, tmp_path: Path) -> None:
+    """The replay aligns the frames as a diff does: one GatewayStatus deleted from the log is
+    reported once, as a frame only the replay has, not as every frame after it."""
+    lines = fig10_log[0].read_text().splitlines()
+    i = next(k for k, ln in enumerate(lines) if " 300#" in ln and k > 2000)
+    bad = tmp_path / "missing.log"
+    bad.write_text("\n".join(lines[:i] + lines[i + 1 :]) + "\n")
+    out = rda("replay", str(bad))
+    assert out.returncode == 1
+    assert ": 1 MISMATCHES" in out.stdout and "logged:   (none)" in out.stdout
+
+
 def test_replay_with_the_wrong_method_mismatches(fig10_log: tuple) -> None:
     assert rda("replay", str(fig10_log[0]), "--method", "direct").returncode == 1
 
