@@ -9,6 +9,8 @@ code needs of them is here:
 * :class:`AnswerPairing`: reading a frame stream in order, which correction answers which
   SimSync: the *first* correction after ``SimSync(k)`` is cycle ``k``'s answer; any further
   one before the next SimSync (the gateway's last words on shutdown, a second answer) is not.
+* :func:`first_cycle_at`: the first cycle at or after a time, as every fault window of
+  simulated time is turned into cycles.
 * :class:`Stalls`: an injected stall of the gateway (``rda run --inject gateway-stall``):
   the cycles over which it neither reads nor answers, and the car does not wait for it.
 """
@@ -19,7 +21,9 @@ import math
 from collections.abc import Sequence
 from typing import Final
 
-__all__ = ["SYNC_CYCLE_MODULO", "AnswerPairing", "Stalls", "answers", "wire_cycle"]
+__all__ = [
+    "SYNC_CYCLE_MODULO", "AnswerPairing", "Stalls", "answers", "first_cycle_at", "wire_cycle",
+]  # fmt: skip
 
 #: GWC_SyncCycle is 8 bits: the answered cycle travels modulo 256
 SYNC_CYCLE_MODULO: Final = 256
@@ -28,6 +32,16 @@ SYNC_CYCLE_MODULO: Final = 256
 def wire_cycle(cycle: int) -> int:
     """The SimSync cycle as a GatewayCorrection carries it (``cycle mod 256``)."""
     return cycle % SYNC_CYCLE_MODULO
+
+
+def first_cycle_at(t_s: float, period_s: float) -> int:
+    """The first cycle ``k`` with ``k * period_s >= t_s``, a time given in decimal seconds
+    (``6.3`` is cycle 630 at 10 ms, however it rounds in binary).
+
+    >>> first_cycle_at(6.3, 0.01), first_cycle_at(6.301, 0.01)
+    (630, 631)
+    """
+    return math.ceil(t_s / period_s - 1e-9)
 
 
 def answers(sync_cycle_on_wire: int, cycle: int) -> bool:
@@ -88,7 +102,7 @@ class Stalls:
         If a window is not ``0 <= START < END`` (both finite), or the period not > 0.
     """
 
-    __slots__ = ("cycles", "windows_s")
+    __slots__ = ("cycles",)
 
     def __init__(self, windows_s: Sequence[tuple[float, float]], period_s: float) -> None:
         if not (math.isfinite(period_s) and period_s > 0):
@@ -98,11 +112,9 @@ class Stalls:
                 raise ValueError(
                     f"expected a stall window with 0 <= START < END, but got {start_s!r}-{end_s!r}"
                 )
-        self.windows_s = tuple((float(a), float(b)) for a, b in windows_s)
         #: each window as ``(first, end)``: its cycles are ``first <= k < end``
         self.cycles = tuple(
-            (math.ceil(a / period_s - 1e-9), math.ceil(b / period_s - 1e-9))
-            for a, b in self.windows_s
+            (first_cycle_at(a, period_s), first_cycle_at(b, period_s)) for a, b in windows_s
         )
 
     def __bool__(self) -> bool:

@@ -485,14 +485,15 @@ class GatewayNode(CanNode):
         k = self._accept_sync(msg)
         if k is None:
             return None
-        if self.stalls and self.stalls.holds(k):  # stopped: what came stays queued
-            self.stalled_cycles += 1
-            self._skipped += 1
-            return None
-        # the cycle before this one ran, then the stall's cycles were skipped (as RateKeeper's
-        # wait reports them on the wall clock)
-        self.deadlines.record(self._skipped)
-        self._skipped = 0
+        if self.stalls:  # lock step has no deadlines but those an injected stall misses
+            if self.stalls.holds(k):  # stopped: what came stays queued
+                self.stalled_cycles += 1
+                self._skipped += 1
+                return None
+            # the cycle before this one ran, then the stall's cycles were skipped (as
+            # RateKeeper's wait reports them on the wall clock)
+            self.deadlines.record(self._skipped)
+            self._skipped = 0
         now_s = k * self.period_s
         for early in pending:
             self.on_frame(early, now_s)

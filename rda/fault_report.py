@@ -51,7 +51,7 @@ from dbc.codec import (
     SimSync,
     SimTruth,
 )
-from dbc.lockstep import answers
+from dbc.lockstep import answers, first_cycle_at
 from dbc.secoc import Authenticator, SecOCReceiver, VerifyStatus
 from rda.logs import decode_frames
 from rda_base.units import DEG_PER_RAD
@@ -177,9 +177,9 @@ def fault_summary(cycles: CycleLog, windows: Sequence[FaultWindow]) -> list[dict
     rows = []
     dt = cycles.period_s
     for window in windows:
-        k0 = math.ceil(window.start_s / dt - 1e-9)
+        k0 = first_cycle_at(window.start_s, dt)
         end_s = min(window.end_s, (cycles.last_cycle + 1) * dt)
-        k_end = math.ceil(end_s / dt - 1e-9)  # the first cycle after the window
+        k_end = first_cycle_at(end_s, dt)  # the first cycle after the window
         k_obs = min(cycles.last_cycle, k_end - 1 + round(AFTER_S / dt))
         before = [s for s in cycles.statuses if s[0] < k0]
         ref = before[-1:]  # the last status before the fault, if any

@@ -19,7 +19,6 @@ at END"):
 
 from __future__ import annotations
 
-import math
 import threading
 from collections.abc import Callable
 from typing import Any, Final
@@ -27,6 +26,7 @@ from typing import Any, Final
 import can
 
 from dbc.codec import Codec, SimSync
+from dbc.lockstep import first_cycle_at
 
 __all__ = ["DEAD_WAIT_S", "InProcessLifecycle", "ProcessLifecycle", "sync_cycle"]
 
@@ -45,7 +45,7 @@ def sync_cycle(msg: can.Message, codec: Codec, sync_id: int) -> int | None:
 
 
 def _cycle_of(t_s: float | None, period_s: float) -> int | None:
-    return None if t_s is None else math.ceil(t_s / period_s - 1e-9)
+    return None if t_s is None else first_cycle_at(t_s, period_s)
 
 
 class _ProxyBus(can.BusABC):

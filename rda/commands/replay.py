@@ -25,7 +25,11 @@ Feed the input frames of logged runs through the gateway's own code.
 
 A lock-step log (rda run --clock sync, or candump -L of one) is checked byte for byte:
 every GatewayCorrection and GatewayStatus it produces must equal the logged one. Prints
-each mismatch; exits 1 if there is any.
+each mismatch (the frames aligned as a diff aligns them: one frame missing or extra is one
+mismatch); exits 1 if there is any. The gateway's own faults replay too: the cycles no
+correction answers are stalled in the replay as in the run (--inject gateway-stall), and a
+gateway killed and started again (gateway-kill@T1-T2) is started afresh where its first
+hello is (exact for runs in one process).
 
 A wall-clock log (rda run --clock wall, or a test bench's candump; no SimSync frames) is
 replayed open loop: the gateway's cycle runs on a 100 Hz grid in the log's time, in
