@@ -10,19 +10,25 @@ Faults of the gateway itself replay bit-exactly too:
 
 * a SimSync no GatewayCorrection answers is a cycle the gateway did not run: it was stalled
   (``rda run --inject gateway-stall``) or dead. The replayed gateway is stalled over the same
-  cycles (:func:`stalled_windows`);
+  cycles (:func:`stalled_windows`). Unless the corrections' own sequence (their SecOC
+  freshness) says the answers were sent and the log lacks them (:func:`unlogged_answers`):
+  then the replay runs those cycles, and each missing answer is one mismatch. A SimSync
+  missing from the log whose answer is there is put back (:func:`restore_syncs`);
 * a GatewayStatus saying OFF with corrections after it is the first hello of a gateway
   killed and started again (``gateway-kill@T1-T2``): the replay starts a fresh gateway there,
   with its SecOC freshness where the log's next correction says it resumed;
 * the last words (a zero correction, a status OFF) are replayed where the log ends with them:
   a gateway killed for good has none.
 
+* a gateway killed in the middle of a cycle, after its status and before its answer (over
+  two processes a SIGKILL can land there), sent a status that no correction follows, and
+  nothing more until a gateway's first hello or the log's end. The replay runs that cycle
+  and keeps what the dying gateway sent of it: all but the answer (:func:`cut_short_cycles`).
+
 In one process (``--transport virtual``) the kill falls between two cycles and the restarted
 gateway reads exactly the frames after its first hello, so these logs replay exactly. Over
-two processes neither holds for sure: a SIGKILL can land between a cycle's status and its
-correction, and a restarted process may read frames that reached its socket just before its
-first hello. Such a log may not replay exactly (one of three fig2 kill logs over the hub did
-not, 2026-12-24: a status sent, its correction not, one mismatch).
+two processes, a restarted process may also read frames that reached its socket just before
+its first hello; such a log may not replay exactly.
 
 The logged and the replayed frames are compared as a diff aligns them, so a frame missing
 or extra is one mismatch, not every frame after it.
@@ -30,11 +36,15 @@ or extra is one mismatch, not every frame after it.
 
 from __future__ import annotations
 
+import bisect
 import difflib
+import itertools
+from collections.abc import Iterable
 from dataclasses import dataclass, field
 
 import can
 
+from dbc import e2e
 from dbc.codec import Codec, GatewayCorrection, GatewayMode, GatewayStatus, SimSync
 from dbc.lockstep import wire_cycle
 from dbc.secoc import AUTHENTIC_LENGTH, Authenticator
@@ -58,6 +68,12 @@ class ReplayResult:
     compared: int
     cycles: int
     mismatches: list[Mismatch] = field(default_factory=list)
+    #: the cycles a logged gateway died in, after its status and before its answer
+    cut_short: list[int] = field(default_factory=list)
+    #: the cycles whose answer the gateway sent but the log lacks (its freshness counts it)
+    unlogged: list[int] = field(default_factory=list)
+    #: the cycles whose SimSync the log lacks but an answer shows (put back: restore_syncs)
+    restored_syncs: list[int] = field(default_factory=list)
 
     @property
     def ok(self) -> bool:
@@ -85,16 +101,14 @@ def recover_freshness(
     )
 
 
-def stalled_windows(frames: list[can.Message], codec: Codec) -> list[tuple[float, float]]:
+def _unanswered(frames: list[can.Message], codec: Codec) -> list[tuple[int, int]]:
     """The cycles whose good SimSync no GatewayCorrection in the log answers (none carries its
     cycle, ``GWC_SyncCycle``, before the cycle comes round again 256 cycles on; a late answer
-    is an answer), as windows ``[START, END)`` of simulated time [s]
-    (:class:`dbc.lockstep.Stalls`)."""
+    is an answer), in order, each with its SimSync's place in the log."""
     sync_id, correction_id = codec.frame_id(SimSync), codec.frame_id(GatewayCorrection)
-    period_s = codec.cycle_time_s(GatewayCorrection)
-    waiting: dict[int, int] = {}  # wire cycle -> the cycle of a sync not answered yet
-    unanswered: list[int] = []
-    for msg in frames:
+    waiting: dict[int, tuple[int, int]] = {}  # wire cycle -> (cycle, place) not answered yet
+    unanswered: list[tuple[int, int]] = []
+    for i, msg in enumerate(frames):
         if msg.is_extended_id or msg.arbitration_id not in (sync_id, correction_id):
             continue
         decoded = codec.decode(msg)
@@ -105,12 +119,136 @@ def stalled_windows(frames: list[can.Message], codec: Codec) -> list[tuple[float
             old = waiting.pop(wire_cycle(frame.cycle), None)
             if old is not None:
                 unanswered.append(old)
-            waiting[wire_cycle(frame.cycle)] = frame.cycle
+            waiting[wire_cycle(frame.cycle)] = (frame.cycle, i)
         elif isinstance(frame, GatewayCorrection):
             waiting.pop(frame.sync_cycle, None)
     unanswered.extend(waiting.values())
+    return sorted(unanswered)
+
+
+def restore_syncs(frames: list[can.Message], codec: Codec) -> tuple[list[can.Message], list[int]]:
+    """The log with the SimSyncs it lacks put back, and their cycles.
+
+    A GatewayCorrection that answers the cycle after the last SimSync in the log answers a
+    SimSync the log lacks (a receiver dropped it): the gateway got it and ran that cycle. It
+    went just before the cycle's first gateway frame, with the next E2E counter of the car's
+    syncs, and holds nothing but those two numbers, so it can be put back exactly.
+    """
+    sync_id = codec.frame_id(SimSync)
+    outputs = (codec.frame_id(GatewayStatus), codec.frame_id(GatewayCorrection))
+    out: list[can.Message] = []
+    restored: list[int] = []
+    last: tuple[int, int] | None = None  # the last good SimSync: its cycle and E2E counter
+    for msg in frames:
+        decoded = codec.decode(msg) if _is(msg, (sync_id, outputs[1])) else None
+        frame = decoded.frame if decoded is not None and decoded.ok else None
+        if isinstance(frame, SimSync) and decoded is not None and decoded.counter is not None:
+            last = (frame.cycle, decoded.counter)
+        elif (
+            isinstance(frame, GatewayCorrection)
+            and last is not None
+            and frame.sync_cycle == wire_cycle(last[0] + 1)
+        ):
+            cycle, counter = last[0] + 1, (last[1] + 1) % e2e.COUNTER_MODULO
+            at = len(out)
+            while at > 0 and _is(out[at - 1], outputs):  # the cycle's status went before it
+                at -= 1
+            out.insert(at, codec.encode(SimSync(cycle), counter))
+            restored.append(cycle)
+            last = (cycle, counter)
+        out.append(msg)
+    return out, restored
+
+
+def cut_short_cycles(frames: list[can.Message], codec: Codec) -> list[int]:
+    """The cycles a logged gateway died in, after its status and before its answer: an
+    unanswered SimSync (:func:`_unanswered`) with a GatewayStatus after it and before the
+    next SimSync, after which the log has no frame of that gateway. The next gateway frame
+    is a restarted gateway's first hello (:func:`_restarts`), or there is none.
+
+    A gateway that lived on after such a status (its correction lost on the way, or missing
+    from the log) is not one of them: its next frames say so.
+    """
+    sync_id = codec.frame_id(SimSync)
+    outputs = (codec.frame_id(GatewayStatus), codec.frame_id(GatewayCorrection))
+    unanswered = {k for k, _ in _unanswered(frames, codec)}
+    restarts = _restarts(frames, codec)
+    found: list[int] = []
+    cycle: int | None = None  # the cycle of the last good SimSync, while it is unanswered
+    for i, msg in enumerate(frames):
+        if msg.is_extended_id:
+            continue
+        fid = msg.arbitration_id
+        if fid == sync_id:
+            decoded = codec.decode(msg)
+            if decoded is not None and decoded.ok and isinstance(decoded.frame, SimSync):
+                cycle = decoded.frame.cycle if decoded.frame.cycle in unanswered else None
+        elif fid in outputs and cycle is not None:
+            if fid == outputs[0]:
+                after = next((j for j in range(i + 1, len(frames)) if _is(frames[j], outputs)), -1)
+                if after == -1 or after in restarts:
+                    found.append(cycle)
+            cycle = None  # a gateway that sent a second frame lived on
+    return found
+
+
+def unlogged_answers(frames: list[can.Message], codec: Codec) -> list[int]:
+    """The unanswered cycles (:func:`_unanswered`) whose answer was sent but is missing from
+    the log (a receiver that dropped it, a frame lost on the bus): the gateway ran them.
+
+    A GatewayCorrection's own sequence counts the corrections sent: its SecOC freshness
+    (byte 4, the low 8 bits), or for an unsecured one its E2E counter (0..15). Between two
+    logged corrections of one gateway (no restart between them), if it went up by one more
+    than the unanswered cycles between them, every one of those cycles was answered. If it
+    went up by one, none was: the gateway did not run them (a stall). Otherwise the log does
+    not say which, and they count as not run.
+    """
+    correction_id = codec.frame_id(GatewayCorrection)
+    secured = codec.secured(GatewayCorrection)
+    modulo = 1 << 8 if secured else e2e.COUNTER_MODULO
+
+    def sequence(msg: can.Message) -> int:
+        return msg.data[AUTHENTIC_LENGTH] if secured else e2e.counter_of(msg.data)
+
+    logged = []
+    for i, msg in enumerate(frames):
+        if _is(msg, (correction_id,)):
+            decoded = codec.decode(msg)
+            if decoded is not None and decoded.ok:
+                logged.append((i, sequence(msg)))
+    unanswered = _unanswered(frames, codec)
+    places = [place for _, place in unanswered]
+    restarts = sorted(_restarts(frames, codec))
+    found: list[int] = []
+    for (i0, seq0), (i1, seq1) in itertools.pairwise(logged):
+        lo, hi = bisect.bisect_right(places, i0), bisect.bisect_left(places, i1)
+        missing = hi - lo
+        if missing == 0 or missing >= modulo:
+            continue
+        if bisect.bisect_right(restarts, i0) != bisect.bisect_left(restarts, i1):
+            continue  # another gateway's sequence after the restart
+        if (seq1 - seq0 - 1) % modulo == missing:
+            found.extend(k for k, _ in unanswered[lo:hi])
+    return found
+
+
+def _is(msg: can.Message, ids: tuple[int, ...]) -> bool:
+    return not msg.is_extended_id and msg.arbitration_id in ids
+
+
+def stalled_windows(
+    frames: list[can.Message], codec: Codec, ran: Iterable[int] = ()
+) -> list[tuple[float, float]]:
+    """The cycles whose good SimSync no GatewayCorrection in the log answers
+    (:func:`_unanswered`), but for those in ``ran`` (:func:`cut_short_cycles`,
+    :func:`unlogged_answers`), as windows ``[START, END)`` of simulated time [s]
+    (:class:`dbc.lockstep.Stalls`)."""
+    period_s = codec.cycle_time_s(GatewayCorrection)
+    skip = set(ran)
     windows: list[tuple[float, float]] = []
-    for k in sorted(unanswered):
+    for k, _ in _unanswered(frames, codec):
+        if k in skip:
+            continue
         if windows and round(windows[-1][1] / period_s) == k:
             windows[-1] = (windows[-1][0], (k + 1) * period_s)
         else:
@@ -166,7 +304,10 @@ def replay(
         raise UsageError(
             "the log has no SimSync frames: replay needs a lock-step (--clock sync) run"
         )
-    stalls = stalled_windows(frames, codec)
+    frames, restored = restore_syncs(frames, codec)
+    cut_short = cut_short_cycles(frames, codec)
+    unlogged = unlogged_answers(frames, codec)
+    stalls = stalled_windows(frames, codec, [*cut_short, *unlogged])
 
     def fresh_gateway(start: int) -> GatewayNode:
         """A gateway as one started at ``frames[start]`` (a new process: a fresh law and
@@ -206,11 +347,16 @@ def replay(
         if fid == sync_id:
             synced = synced or node.last_sync_cycle is not None
         if out:
+            if node.last_sync_cycle in cut_short:  # it died before its answer, the last frame
+                out = out[:-1]
             produced.extend((node.last_sync_cycle, m) for m in out)
     last = node.last_sync_cycle or 0
     if _ends_with_last_words(frames, codec):  # a gateway killed for good has none
         produced.extend((last, m) for m in node.shutdown_frames((last + 1) * node.period_s))
-    result = ReplayResult(compared=len(expected), cycles=cycles + node.cycles)
+    result = ReplayResult(
+        compared=len(expected), cycles=cycles + node.cycles, cut_short=cut_short,
+        unlogged=unlogged, restored_syncs=restored,
+    )  # fmt: skip
     result.mismatches = _differences(expected, produced)
     return result
 

@@ -173,6 +173,90 @@ def test_a_frame_missing_from_the_log_is_one_mismatch(fig10_log: tuple, tmp_path
     assert ": 1 MISMATCHES" in out.stdout and "logged:   (none)" in out.stdout
 
 
+def _without(lines: list[str], drop: list[int], path: Path) -> Path:
+    path.write_text("\n".join(ln for k, ln in enumerate(lines) if k not in drop) + "\n")
+    return path
+
+
+def test_a_correction_missing_from_the_log_is_one_mismatch(
+    fig10_log: tuple, tmp_path: Path
+) -> None:
+    """A missing answer is not taken for a stall: the corrections' SecOC freshness counts
+    the ones sent, so the replay runs those cycles and reports each missing answer once (the
+    replay taking them for stalls gave 1151 mismatches for one of them)."""
+    lines = fig10_log[0].read_text().splitlines()
+    one = next(k for k, ln in enumerate(lines) if " 100#" in ln and k > 2000)
+    five = [k for k, ln in enumerate(lines) if " 100#" in ln and k > 4000][:5]
+    out = rda("replay", str(_without(lines, [one], tmp_path / "one.log")))
+    assert out.returncode == 1
+    assert ": 1 MISMATCHES" in out.stdout and "1 answers missing from the log" in out.stdout
+    assert "replayed 1500 gateway cycles" in out.stdout
+    out = rda("replay", str(_without(lines, five, tmp_path / "five.log")))
+    assert out.returncode == 1
+    assert ": 5 MISMATCHES" in out.stdout and "5 answers missing from the log" in out.stdout
+
+
+def test_a_simsync_missing_from_the_log_is_put_back(fig10_log: tuple, tmp_path: Path) -> None:
+    """Its answer shows the gateway got it; it holds only its cycle and E2E counter, so the
+    replay puts it back and stays bit-exact (without it: 711 mismatches)."""
+    from dbc.codec import Codec
+    from rda.logs import read_log
+    from rda.replay import restore_syncs
+
+    lines = fig10_log[0].read_text().splitlines()
+    gone = next(k for k, ln in enumerate(lines) if " 500#" in ln and k > 5000)
+    log = _without(lines, [gone], tmp_path / "nosync.log")
+    codec = Codec.default()
+    restored, cycles = restore_syncs(read_log(log), codec)
+    original = read_log(fig10_log[0])
+    assert len(cycles) == 1
+    assert [bytes(m.data) for m in restored] == [bytes(m.data) for m in original]
+    assert restore_syncs(original, codec)[1] == []
+    out = rda("replay", str(log))
+    assert out.returncode == 0, out.stdout
+    assert "1 SimSyncs missing from the log" in out.stdout and "bit-exact" in out.stdout
+
+
+def test_a_gateway_killed_between_its_status_and_its_answer_replays(tmp_path: Path) -> None:
+    """Over two processes a SIGKILL can land mid-cycle: the status sent, the correction not.
+    Made here from an in-process kill at 1.51 s by taking the last cycle's (150's, a status
+    cycle) correction out: the replay runs that cycle, keeps all but its answer, names it,
+    and is bit-exact, with the restart after it. The same correction missing while the
+    gateway lived on is a missing answer (a mismatch), not a death."""
+    from dbc.codec import Codec, GatewayCorrection
+    from rda.logs import read_log
+    from rda.replay import cut_short_cycles
+
+    log = tmp_path / "kill.log"
+    out = rda(
+        "run", "--transport", "virtual", "--scenario", "fig2", "--duration", "3", "--quiet",
+        "--inject", "gateway-kill@1.51-2.0", "--log", str(log),
+    )  # fmt: skip
+    assert out.returncode == 0, out.stderr
+    codec = Codec.default()
+    frames = read_log(log)
+    answers = [
+        i for i, m in enumerate(frames)
+        if m.arbitration_id == codec.frame_id(GatewayCorrection)
+        and codec.decode(m).frame.sync_cycle == 150  # type: ignore[union-attr]
+    ]  # fmt: skip
+    assert len(answers) == 1 and frames[answers[0] - 1].arbitration_id == 0x300
+    lines = log.read_text().splitlines()
+    cut = _without(lines, answers, tmp_path / "cut.log")
+    assert cut_short_cycles(read_log(cut), codec) == [150]
+    assert cut_short_cycles(frames, codec) == []
+    out = rda("replay", str(cut))
+    assert out.returncode == 0, out.stdout
+    assert "cycle 150: the logged gateway died after its status" in out.stdout
+    assert "bit-exact" in out.stdout
+    status_cycle = next(k for k, ln in enumerate(lines) if " 100#" in ln and k > 300
+                        and " 300#" in lines[k - 1])  # fmt: skip
+    lived_on = _without(lines, [status_cycle], tmp_path / "lived.log")
+    assert cut_short_cycles(read_log(lived_on), codec) == []
+    out = rda("replay", str(lived_on))
+    assert out.returncode == 1 and ": 1 MISMATCHES" in out.stdout
+
+
 def test_replay_with_the_wrong_method_mismatches(fig10_log: tuple) -> None:
     assert rda("replay", str(fig10_log[0]), "--method", "direct").returncode == 1
 

@@ -29,7 +29,8 @@ each mismatch (the frames aligned as a diff aligns them: one frame missing or ex
 mismatch); exits 1 if there is any. The gateway's own faults replay too: the cycles no
 correction answers are stalled in the replay as in the run (--inject gateway-stall), and a
 gateway killed and started again (gateway-kill@T1-T2) is started afresh where its first
-hello is (exact for runs in one process).
+hello is (exact for runs in one process). A gateway killed between a cycle's status and
+its answer is replayed up to where it stopped, and the cycle is named.
 
 A wall-clock log (rda run --clock wall, or a test bench's candump; no SimSync frames) is
 replayed open loop: the gateway's cycle runs on a 100 Hz grid in the log's time, in
@@ -96,6 +97,11 @@ def _fmt(codec: Any, msg: Any) -> str:
     return f"{msg.arbitration_id:03X}#{bytes(msg.data).hex().upper()} {what}"
 
 
+def _cycles(cycles: list[int], most: int = 5) -> str:
+    shown = ", ".join(map(str, cycles[:most]))
+    return shown + (", ..." if len(cycles) > most else "")
+
+
 def _bit_exact_single(args: argparse.Namespace, codec: Any, frames: list[Any]) -> int:
     """One lock-step log: the detailed bit-exact report."""
     from gateway.control_law import Method
@@ -109,6 +115,22 @@ def _bit_exact_single(args: argparse.Namespace, codec: Any, frames: list[Any]) -
         print(f"  replayed: {_fmt(codec, mm.produced)}")
     if len(result.mismatches) > args.max_report:
         print(f"... and {len(result.mismatches) - args.max_report} more mismatches")
+    for k in result.cut_short:
+        print(
+            f"cycle {k}: the logged gateway died after its status, before its answer "
+            "(killed mid-cycle); replayed up to where it stopped"
+        )
+    if result.restored_syncs:
+        print(
+            f"{len(result.restored_syncs)} SimSyncs missing from the log (cycle "
+            f"{_cycles(result.restored_syncs)}): the gateway's answers show them; put back"
+        )
+    if result.unlogged:
+        print(
+            f"{len(result.unlogged)} answers missing from the log (cycle "
+            f"{_cycles(result.unlogged)}): the corrections' freshness says they were sent; "
+            "replayed as run, one mismatch each"
+        )
     verdict = "bit-exact" if result.ok else f"{len(result.mismatches)} MISMATCHES"
     print(
         f"replayed {result.cycles} gateway cycles; compared {result.compared} gateway frames: "
