@@ -17,6 +17,8 @@ Faults of the gateway itself replay bit-exactly too:
 * a GatewayStatus saying OFF with corrections after it is the first hello of a gateway
   killed and started again (``gateway-kill@T1-T2``): the replay starts a fresh gateway there,
   with its SecOC freshness where the log's next correction says it resumed;
+* corrections the gateway did not send (``--inject spoof``, ``replay``: a SecOC receiver
+  refuses them, as the actuator does) are left out (:func:`without_foreign_corrections`);
 * the last words (a zero correction, a status OFF) are replayed where the log ends with them:
   a gateway killed for good has none.
 
@@ -45,9 +47,27 @@ from dataclasses import dataclass, field
 import can
 
 from dbc import e2e
-from dbc.codec import Codec, GatewayCorrection, GatewayMode, GatewayStatus, SimSync
+from dbc.codec import (
+    ActuatorStatus,
+    CameraLane,
+    Codec,
+    Frame,
+    GatewayCorrection,
+    GatewayMode,
+    GatewayStatus,
+    SimSync,
+    SteeringAngle,
+    VehicleSpeed,
+)
 from dbc.lockstep import wire_cycle
-from dbc.secoc import AUTHENTIC_LENGTH, Authenticator
+from dbc.secoc import (
+    AUTHENTIC_LENGTH,
+    Authenticator,
+    SecOCReceiver,
+    SecOCSender,
+    VerifyStatus,
+    load_key,
+)
 from gateway.control_law import ControlLaw, LawConfig, Method
 from gateway.controller import ControllerBank
 from gateway.node import GatewayNode, gateway_receive_ids
@@ -74,6 +94,11 @@ class ReplayResult:
     unlogged: list[int] = field(default_factory=list)
     #: the cycles whose SimSync the log lacks but an answer shows (put back: restore_syncs)
     restored_syncs: list[int] = field(default_factory=list)
+    #: the log's GatewayCorrection frames the gateway did not send, left out
+    #: (:func:`without_foreign_corrections`)
+    foreign: int = 0
+    #: where the log's inputs skip E2E counters (:func:`input_gaps`)
+    input_gaps: dict[str, list[tuple[int, int]]] = field(default_factory=dict)
 
     @property
     def ok(self) -> bool:
@@ -124,6 +149,48 @@ def _unanswered(frames: list[can.Message], codec: Codec) -> list[tuple[int, int]
             waiting.pop(frame.sync_cycle, None)
     unanswered.extend(waiting.values())
     return sorted(unanswered)
+
+
+def without_foreign_corrections(
+    frames: list[can.Message], codec: Codec, authenticator: Authenticator, tries: int = 3
+) -> tuple[list[can.Message], list[int]]:
+    """The log without the GatewayCorrection frames its gateway did not send, and where they
+    were: a third participant's (``rda run --inject spoof``, ``replay``: forged, or genuine
+    frames sent again), found as the actuator finds them, by a SecOC receiver
+    (:class:`dbc.secoc.SecOCReceiver`) that refuses them.
+
+    Each gateway (the log's start, and each restart: :func:`_restarts`) gets its own
+    receiver, started at the freshness of its first correction whose MAC verifies
+    (:func:`recover_freshness`). LogError if none of a gateway's first ``tries``
+    corrections does: the log was made with another key. Unsecured corrections are all kept.
+    """
+    correction_id = codec.frame_id(GatewayCorrection)
+    if not codec.secured(GatewayCorrection):
+        return frames, []
+    restarts = _restarts(frames, codec)
+    receiver: SecOCReceiver | None = None
+    failed = 0
+    foreign: list[int] = []
+    for i, msg in enumerate(frames):
+        if i in restarts:
+            receiver, failed = None, 0
+        if not _is(msg, (correction_id,)):
+            continue
+        data = bytes(msg.data)
+        if receiver is None:
+            try:
+                freshness = recover_freshness(authenticator, data)
+            except LogError:
+                failed += 1
+                if failed >= tries:
+                    raise
+                foreign.append(i)
+                continue
+            receiver = SecOCReceiver(authenticator, freshness - 1)
+        if receiver.verify(data) is not VerifyStatus.OK:
+            foreign.append(i)
+    gone = set(foreign)
+    return [m for i, m in enumerate(frames) if i not in gone], foreign
 
 
 def restore_syncs(frames: list[can.Message], codec: Codec) -> tuple[list[can.Message], list[int]]:
@@ -232,6 +299,41 @@ def unlogged_answers(frames: list[can.Message], codec: Codec) -> list[int]:
     return found
 
 
+def input_gaps(frames: list[can.Message], codec: Codec) -> dict[str, list[tuple[int, int]]]:
+    """Where the log's input frames skip E2E counters: per frame type, the cycle of the last
+    SimSync before the frame after the gap (None before the first), and how many frames the
+    gap holds (1..15; a 16 is not seen).
+
+    Those frames were lost on the bus, and the gateway did not get them either, or only the
+    logger lost them, and the replay cannot have what the gateway had: its corrections may
+    then differ from the log's. The log does not say which.
+    """
+    types = (SteeringAngle, CameraLane, VehicleSpeed, ActuatorStatus)
+    by_id: dict[int, type[Frame]] = {codec.frame_id(t): t for t in types}
+    sync_id = codec.frame_id(SimSync)
+    last: dict[type[Frame], int] = {}
+    cycle: int | None = None
+    gaps: dict[str, list[tuple[int, int]]] = {}
+    for msg in frames:
+        if msg.is_extended_id or (
+            msg.arbitration_id not in by_id and msg.arbitration_id != sync_id
+        ):
+            continue
+        decoded = codec.decode(msg)
+        if decoded is None or not decoded.ok or decoded.counter is None:
+            continue
+        if isinstance(decoded.frame, SimSync):
+            cycle = decoded.frame.cycle
+            continue
+        frame_type = decoded.frame_type
+        previous = last.get(frame_type)
+        last[frame_type] = decoded.counter
+        lost = 0 if previous is None else (decoded.counter - previous - 1) % e2e.COUNTER_MODULO
+        if lost:
+            gaps.setdefault(frame_type.__name__, []).append((-1 if cycle is None else cycle, lost))
+    return gaps
+
+
 def _is(msg: can.Message, ids: tuple[int, ...]) -> bool:
     return not msg.is_extended_id and msg.arbitration_id in ids
 
@@ -304,6 +406,8 @@ def replay(
         raise UsageError(
             "the log has no SimSync frames: replay needs a lock-step (--clock sync) run"
         )
+    authenticator = Authenticator(load_key())
+    frames, foreign = without_foreign_corrections(frames, codec, authenticator)
     frames, restored = restore_syncs(frames, codec)
     cut_short = cut_short_cycles(frames, codec)
     unlogged = unlogged_answers(frames, codec)
@@ -312,17 +416,15 @@ def replay(
     def fresh_gateway(start: int) -> GatewayNode:
         """A gateway as one started at ``frames[start]`` (a new process: a fresh law and
         inputs); its SecOC freshness where the log's next correction says it started."""
-        gateway = GatewayNode(
-            None, codec, ControlLaw(bank, LawConfig(method=method)), FakeClock(),
-            clock_mode="sync", stalls=stalls,
-        )  # fmt: skip
         first = next((m for m in frames[start:] if m.arbitration_id == correction_id), None)
+        freshness = 0
         if first is not None and codec.secured(GatewayCorrection):
             # the MACs are recomputed: start where the logged gateway's freshness started
-            gateway.secoc.freshness = recover_freshness(
-                gateway.secoc.authenticator, bytes(first.data)
-            )
-        return gateway
+            freshness = recover_freshness(authenticator, bytes(first.data))
+        return GatewayNode(
+            None, codec, ControlLaw(bank, LawConfig(method=method)), FakeClock(),
+            secoc=SecOCSender(authenticator, freshness), clock_mode="sync", stalls=stalls,
+        )  # fmt: skip
 
     node = fresh_gateway(0)
     restarts = _restarts(frames, codec)
@@ -355,7 +457,8 @@ def replay(
         produced.extend((last, m) for m in node.shutdown_frames((last + 1) * node.period_s))
     result = ReplayResult(
         compared=len(expected), cycles=cycles + node.cycles, cut_short=cut_short,
-        unlogged=unlogged, restored_syncs=restored,
+        unlogged=unlogged, restored_syncs=restored, input_gaps=input_gaps(frames, codec),
+        foreign=len(foreign),
     )  # fmt: skip
     result.mismatches = _differences(expected, produced)
     return result

@@ -32,8 +32,10 @@ def rda_processes() -> set[int]:
             cmd = (entry / "cmdline").read_bytes().replace(b"\0", b" ")
         except OSError:
             continue
-        if any(name in cmd for name in (b"can_remote", b"rda.hub_logger", b"rda.cli gateway",
-                                        b"rda.cli vehicle")):
+        if any(
+            name in cmd
+            for name in (b"can_remote", b"rda.hub_logger", b"rda.cli gateway", b"rda.cli vehicle")
+        ):
             pids.add(int(entry.name))
     return pids
 
@@ -255,6 +257,54 @@ def test_a_gateway_killed_between_its_status_and_its_answer_replays(tmp_path: Pa
     assert cut_short_cycles(read_log(lived_on), codec) == []
     out = rda("replay", str(lived_on))
     assert out.returncode == 1 and ": 1 MISMATCHES" in out.stdout
+
+
+@pytest.mark.parametrize("attack", ["spoof@1.5-2.0", "replay@1.5-2.0", "flood@1.5-2.0:id=0x100"])
+def test_a_log_with_a_third_participant_s_corrections_replays_bit_exactly(
+    attack: str, tmp_path: Path
+) -> None:
+    """Forged corrections, genuine ones sent again, a flood on the correction's ID: none is
+    the gateway's, and the replay leaves them out as the actuator does, by SecOC (before,
+    each was a mismatch: 40-1000 of them)."""
+    log = tmp_path / "attack.log"
+    out = rda(
+        "run", "--transport", "virtual", "--scenario", "fig2", "--duration", "3", "--quiet",
+        "--inject", attack, "--log", str(log),
+    )  # fmt: skip
+    assert out.returncode == 0, out.stderr
+    out = rda("replay", str(log))
+    assert out.returncode == 0, out.stdout
+    assert "GatewayCorrection frames not the gateway's" in out.stdout
+    assert "replayed 300 gateway cycles" in out.stdout and "bit-exact" in out.stdout
+
+
+def test_a_log_made_with_another_key_is_a_one_line_error(fig10_log: tuple) -> None:
+    env = {**os.environ, "RDA_SECOC_KEY": "00112233445566778899aabbccddeeff"}
+    out = subprocess.run(
+        [sys.executable, "-m", "rda.cli", "replay", str(fig10_log[0])],
+        capture_output=True, text=True, timeout=300, env=env,
+    )  # fmt: skip
+    assert_usage_error(out, "SecOC key")
+
+
+def test_the_replay_names_the_gaps_in_the_log_s_inputs(fig10_log: tuple, tmp_path: Path) -> None:
+    """One SteeringAngle deleted from the log: the gateway had it, the replay has not. The
+    replay says where the log's inputs skip a counter; a crc-burst's refused frames show
+    there too, and that log still replays bit-exactly (the gateway refused them as well)."""
+    lines = fig10_log[0].read_text().splitlines()
+    gone = next(k for k, ln in enumerate(lines) if " 110#" in ln and k > 3000)
+    out = rda("replay", str(_without(lines, [gone], tmp_path / "nosteer.log")))
+    assert "E2E counter gaps in the log's inputs: SteeringAngle 1" in out.stdout
+    assert "gaps" not in rda("replay", str(fig10_log[0])).stdout
+    log = tmp_path / "crc.log"
+    out = rda(
+        "run", "--transport", "virtual", "--scenario", "fig2", "--duration", "3", "--quiet",
+        "--inject", "crc-burst@1.5-2.0", "--log", str(log),
+    )  # fmt: skip
+    assert out.returncode == 0, out.stderr
+    out = rda("replay", str(log))
+    assert out.returncode == 0, out.stdout
+    assert "gaps in the log's inputs: SteeringAngle" in out.stdout and "bit-exact" in out.stdout
 
 
 def test_replay_with_the_wrong_method_mismatches(fig10_log: tuple) -> None:

@@ -120,6 +120,11 @@ def _bit_exact_single(args: argparse.Namespace, codec: Any, frames: list[Any]) -
             f"cycle {k}: the logged gateway died after its status, before its answer "
             "(killed mid-cycle); replayed up to where it stopped"
         )
+    if result.foreign:
+        print(
+            f"{result.foreign} GatewayCorrection frames not the gateway's (refused by SecOC: "
+            "forged, or sent again): left out, as the actuator leaves them out"
+        )
     if result.restored_syncs:
         print(
             f"{len(result.restored_syncs)} SimSyncs missing from the log (cycle "
@@ -130,6 +135,16 @@ def _bit_exact_single(args: argparse.Namespace, codec: Any, frames: list[Any]) -
             f"{len(result.unlogged)} answers missing from the log (cycle "
             f"{_cycles(result.unlogged)}): the corrections' freshness says they were sent; "
             "replayed as run, one mismatch each"
+        )
+    if result.input_gaps:
+        where = "; ".join(
+            f"{name} {sum(n for _, n in gaps)} (the first seen at cycle {gaps[0][0]})"
+            for name, gaps in result.input_gaps.items()
+        )
+        print(
+            f"E2E counter gaps in the log's inputs: {where}. Frames lost or corrupted on the "
+            "bus, or a counter that jumped, the gateway saw too; frames only the logger lost "
+            "the replay lacks, and its corrections may differ from there"
         )
     verdict = "bit-exact" if result.ok else f"{len(result.mismatches)} MISMATCHES"
     print(
