@@ -34,6 +34,8 @@ import pytest
 
 from dbc.codec import FRAME_TYPES, CameraLane, Codec, GatewayStatus, SteeringAngle, VehicleSpeed
 from dbc.secoc import load_key
+from gateway.control_law import Method
+from gateway.controller import load_bank
 from gateway.deadlines import MAX_MISSED, WINDOW_CYCLES
 from gateway.inputs import TIMEOUT_CYCLES
 from gateway.limits import max_angle_rad, max_rate_rad_s
@@ -42,11 +44,13 @@ from rda.fault_report import CycleLog, fault_summary, read_cycles
 from rda.faults import ALL_KINDS, parse_faults
 from rda.logs import read_log
 from rda.orchestrate import RunConfig, RunResult, run
+from rda.replay import ReplayResult, replay
 from rda.wiring import NodePlan
 from tests.cli_util import assert_usage_error, rda
 from timing import GATEWAY_PERIOD_S
 
 CODEC = Codec.default()
+BANK = load_bank()
 SCENARIO, DURATION_S = "fig2", 3.0
 DT = GATEWAY_PERIOD_S
 
@@ -189,6 +193,7 @@ class Run:
     result: RunResult
     cycles: CycleLog
     log_counts: dict[int, int]
+    replayed: ReplayResult  #: the log through rda replay's bit-exact replay
 
 
 def run_with(specs: list[str], tmp: Path) -> Run:
@@ -204,10 +209,11 @@ def run_with(specs: list[str], tmp: Path) -> Run:
         result = run(config)
         frames = read_log(config.log_path)
         cycles = read_cycles(frames, CODEC, load_key())
+        replayed = replay(frames, CODEC, BANK, Method.PROPOSED)
     counts: dict[int, int] = {}
     for m in frames:
         counts[m.arbitration_id] = counts.get(m.arbitration_id, 0) + 1
-    return Run(result, cycles, counts)
+    return Run(result, cycles, counts, replayed)
 
 
 @pytest.fixture(scope="module")
@@ -258,6 +264,9 @@ def test_fault_matrix(row: Expect, baseline: Run, tmp_path: Path) -> None:
         assert r.cycles.answers == baseline.cycles.answers
         assert r.cycles.actuator == baseline.cycles.actuator
     assert_nothing_lost(r)
+    # every fault's log replays bit-exactly (an attacker's corrections left out by SecOC)
+    assert r.replayed.ok, r.replayed.mismatches[:3]
+    assert (r.replayed.foreign > 0) is row.spec.startswith(("spoof", "replay"))
     attack = _attack_stats(row, r)
     if attack:
         secoc = r.result.vehicle_stats["secoc"]
