@@ -134,6 +134,8 @@ class OpenLoopResult:
     bit_exact: bool | None = None
     compared_frames: int = 0
     mismatches: int = 0
+    #: lock-step logs: what the replay read in the log (:meth:`rda.replay.ReplayResult.notes`)
+    notes: list[str] = field(default_factory=list)
     grid_t0_s: float | None = None  #: the grid's origin (log time), open loop only
 
 

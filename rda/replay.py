@@ -104,6 +104,47 @@ class ReplayResult:
     def ok(self) -> bool:
         return not self.mismatches and self.compared > 0
 
+    def notes(self) -> list[str]:
+        """What the replay found the log to hold beyond the gateway's plain cycles, a line
+        each: how it read the gateway's faults, and the frames the log lacks."""
+        out = [
+            f"cycle {k}: the logged gateway died after its status, before its answer "
+            "(killed mid-cycle); replayed up to where it stopped"
+            for k in self.cut_short
+        ]
+        if self.foreign:
+            out.append(
+                f"{self.foreign} GatewayCorrection frames not the gateway's (refused by SecOC: "
+                "forged, or sent again): left out, as the actuator leaves them out"
+            )
+        if self.restored_syncs:
+            out.append(
+                f"{len(self.restored_syncs)} SimSyncs missing from the log (cycle "
+                f"{_listed(self.restored_syncs)}): the gateway's answers show them; put back"
+            )
+        if self.unlogged:
+            out.append(
+                f"{len(self.unlogged)} answers missing from the log (cycle "
+                f"{_listed(self.unlogged)}): the corrections' freshness says they were sent; "
+                "replayed as run, one mismatch each"
+            )
+        if self.input_gaps:
+            where = "; ".join(
+                f"{name} {sum(n for _, n in gaps)} (the first seen at cycle {gaps[0][0]})"
+                for name, gaps in self.input_gaps.items()
+            )
+            out.append(
+                f"E2E counter gaps in the log's inputs: {where}. Frames lost or corrupted on "
+                "the bus, or a counter that jumped, the gateway saw too; frames only the logger "
+                "lost the replay lacks, and its corrections may differ from there"
+            )
+        return out
+
+
+def _listed(cycles: list[int], most: int = 5) -> str:
+    shown = ", ".join(map(str, cycles[:most]))
+    return shown + (", ..." if len(cycles) > most else "")
+
 
 def recover_freshness(
     authenticator: Authenticator, frame: bytes, search_blocks: int = 1 << 16

@@ -78,6 +78,7 @@ def replay_job(job: LogJob, options: ReplayOptions, with_compare: bool) -> OpenL
             compared_frames=exact.compared,
             mismatches=len(exact.mismatches),
             mode_cycles={"cycles": exact.cycles},
+            notes=exact.notes(),
         )
     result = open_loop(frames, codec, options, job.name)
     if with_compare:

@@ -97,11 +97,6 @@ def _fmt(codec: Any, msg: Any) -> str:
     return f"{msg.arbitration_id:03X}#{bytes(msg.data).hex().upper()} {what}"
 
 
-def _cycles(cycles: list[int], most: int = 5) -> str:
-    shown = ", ".join(map(str, cycles[:most]))
-    return shown + (", ..." if len(cycles) > most else "")
-
-
 def _bit_exact_single(args: argparse.Namespace, codec: Any, frames: list[Any]) -> int:
     """One lock-step log: the detailed bit-exact report."""
     from gateway.control_law import Method
@@ -115,37 +110,8 @@ def _bit_exact_single(args: argparse.Namespace, codec: Any, frames: list[Any]) -
         print(f"  replayed: {_fmt(codec, mm.produced)}")
     if len(result.mismatches) > args.max_report:
         print(f"... and {len(result.mismatches) - args.max_report} more mismatches")
-    for k in result.cut_short:
-        print(
-            f"cycle {k}: the logged gateway died after its status, before its answer "
-            "(killed mid-cycle); replayed up to where it stopped"
-        )
-    if result.foreign:
-        print(
-            f"{result.foreign} GatewayCorrection frames not the gateway's (refused by SecOC: "
-            "forged, or sent again): left out, as the actuator leaves them out"
-        )
-    if result.restored_syncs:
-        print(
-            f"{len(result.restored_syncs)} SimSyncs missing from the log (cycle "
-            f"{_cycles(result.restored_syncs)}): the gateway's answers show them; put back"
-        )
-    if result.unlogged:
-        print(
-            f"{len(result.unlogged)} answers missing from the log (cycle "
-            f"{_cycles(result.unlogged)}): the corrections' freshness says they were sent; "
-            "replayed as run, one mismatch each"
-        )
-    if result.input_gaps:
-        where = "; ".join(
-            f"{name} {sum(n for _, n in gaps)} (the first seen at cycle {gaps[0][0]})"
-            for name, gaps in result.input_gaps.items()
-        )
-        print(
-            f"E2E counter gaps in the log's inputs: {where}. Frames lost or corrupted on the "
-            "bus, or a counter that jumped, the gateway saw too; frames only the logger lost "
-            "the replay lacks, and its corrections may differ from there"
-        )
+    for note in result.notes():
+        print(note)
     verdict = "bit-exact" if result.ok else f"{len(result.mismatches)} MISMATCHES"
     print(
         f"replayed {result.cycles} gateway cycles; compared {result.compared} gateway frames: "
@@ -158,10 +124,11 @@ def format_result(result: Any) -> str:
     """One or two lines for one replayed log."""
     if result.kind == "sync":
         verdict = "bit-exact" if result.bit_exact else f"{result.mismatches} MISMATCHES"
-        return (
+        head = (
             f"{result.name}: lock step, {result.mode_cycles['cycles']} cycles, compared "
             f"{result.compared_frames} gateway frames: {verdict}"
         )
+        return "\n  ".join([head, *result.notes])
     modes = ", ".join(f"{k} {v}" for k, v in result.mode_cycles.items())
     line = f"{result.name}: open loop, {len(result.cycles)} cycles ({modes})"
     c = result.comparison
