@@ -292,7 +292,7 @@ def cut_short_cycles(frames: list[can.Message], codec: Codec) -> list[int]:
             if decoded is not None and decoded.ok and isinstance(decoded.frame, SimSync):
                 cycle = decoded.frame.cycle if decoded.frame.cycle in unanswered else None
         elif fid in outputs and cycle is not None:
-            if fid == outputs[0]:
+            if fid == outputs[0] and not _says_off(msg, codec):  # OFF: a hello, not a cycle's
                 after = next((j for j in range(i + 1, len(frames)) if _is(frames[j], outputs)), -1)
                 if after == -1 or after in restarts:
                     found.append(cycle)
@@ -375,6 +375,14 @@ def input_gaps(frames: list[can.Message], codec: Codec) -> dict[str, list[tuple[
     return gaps
 
 
+def _says_off(msg: can.Message, codec: Codec) -> bool:
+    """Whether a GatewayStatus says OFF: a gateway's hello before its first SimSync, or its
+    last words; never the status of a cycle it ran."""
+    decoded = codec.decode(msg)
+    frame = decoded.frame if decoded is not None and decoded.ok else None
+    return isinstance(frame, GatewayStatus) and frame.mode is GatewayMode.OFF
+
+
 def _is(msg: can.Message, ids: tuple[int, ...]) -> bool:
     return not msg.is_extended_id and msg.arbitration_id in ids
 
@@ -407,15 +415,11 @@ def _restarts(frames: list[can.Message], codec: Codec) -> set[int]:
     last_correction = max(
         (i for i, m in enumerate(frames) if m.arbitration_id == correction_id), default=-1
     )
-    found = set()
-    for i, msg in enumerate(frames[:last_correction]):
-        if msg.arbitration_id != status_id or msg.is_extended_id:
-            continue
-        decoded = codec.decode(msg)
-        frame = decoded.frame if decoded is not None and decoded.ok else None
-        if isinstance(frame, GatewayStatus) and frame.mode is GatewayMode.OFF:
-            found.add(i)
-    return found
+    return {
+        i
+        for i, msg in enumerate(frames[:last_correction])
+        if _is(msg, (status_id,)) and _says_off(msg, codec)
+    }
 
 
 def _ends_with_last_words(frames: list[can.Message], codec: Codec) -> bool:
@@ -425,14 +429,7 @@ def _ends_with_last_words(frames: list[can.Message], codec: Codec) -> bool:
     last = next(
         (m for m in reversed(frames) if m.arbitration_id in (status_id, correction_id)), None
     )
-    if last is None or last.arbitration_id != status_id:
-        return False
-    decoded = codec.decode(last)
-    return (
-        decoded is not None
-        and isinstance(decoded.frame, GatewayStatus)
-        and decoded.frame.mode is GatewayMode.OFF
-    )
+    return last is not None and last.arbitration_id == status_id and _says_off(last, codec)
 
 
 def replay(

@@ -151,6 +151,31 @@ def test_a_late_answer_is_an_answer_not_a_stall() -> None:
     assert stalled_windows(frames, codec) == [(0.02, 0.03)]
 
 
+def test_a_restarted_gateway_s_hello_is_not_a_dying_gateway_s_status() -> None:
+    """A status after a SimSync no correction answers is a death mid-cycle only if it is a
+    cycle's status: an OFF status there is the next gateway's first hello (on vcan0 the HIL
+    restart's hello came right after the dead gateway's last SimSync)."""
+    from dbc.codec import Codec, Faults, GatewayCorrection, GatewayMode, GatewayStatus, SimSync
+    from rda.replay import cut_short_cycles
+
+    codec = Codec.default()
+
+    def status(mode: GatewayMode, counter: int) -> can.Message:
+        return codec.encode(GatewayStatus(mode, Faults.NONE, 0, 0.0), counter)
+
+    head = [codec.encode(SimSync(0), 0), codec.encode(GatewayCorrection(0.0, False, 0), 0)]
+    hello = [
+        *head, codec.encode(SimSync(1), 1), status(GatewayMode.OFF, 0), status(GatewayMode.OFF, 1),
+        codec.encode(SimSync(2), 2), status(GatewayMode.INIT, 2),
+        codec.encode(GatewayCorrection(0.0, False, 2), 0),
+    ]  # fmt: skip
+    assert cut_short_cycles(hello, codec) == []
+    dying = [*head, codec.encode(SimSync(1), 1), status(GatewayMode.ACTIVE, 0)]
+    assert cut_short_cycles(dying, codec) == [1]
+    restarted = [*dying, *hello[3:]]
+    assert cut_short_cycles(restarted, codec) == [1]
+
+
 def test_replay_finds_a_tampered_correction(fig10_log: tuple, tmp_path: Path) -> None:
     lines = fig10_log[0].read_text().splitlines()
     i = next(k for k, ln in enumerate(lines) if " 100#" in ln and k > 2000)

@@ -171,6 +171,38 @@ def test_log_summaries_of_the_runs(name: str, artefacts: Path) -> None:
     assert summary["correction_before_first_unsafe_rad"] == 0.0
 
 
+#: every lock-step log of the tier, what the replay must say of it beyond "bit-exact"
+REPLAYED_ON_THE_HOST = {
+    "fig9": (),
+    "fig10": (),
+    # garbage on the gateway's inputs, a counter jump, spoofed corrections (SecOC drops them)
+    "fig10-injected": ("GatewayCorrection frames not the gateway's",),
+    # the gateway SIGKILLed while it corrects and started again
+    "fig9-restart": (),
+    # canplayer replays fig10's recorded corrections during another drive
+    "gentle-weave-replayed": ("GatewayCorrection frames not the gateway's",),
+    # rda run --inject: every fault of the car, and a gateway stall
+    "rda-run-faults": (),
+}
+
+
+@pytest.mark.parametrize("name", sorted(REPLAYED_ON_THE_HOST))
+def test_every_lock_step_log_of_the_tier_replays_bit_exactly(name: str, artefacts: Path) -> None:
+    """Each log recorded on vcan0, with the nodes as processes, replayed with ``rda replay``:
+    the attacks' corrections left out by SecOC, the killed gateway's silence and the restart
+    read from the log. Expected: exit 0, "bit-exact", and what the replay says it found."""
+    log = artefacts / "candump" / f"{name}.log"
+    assert log.is_file(), f"no {log}: its run did not run, or failed, in the guest"
+    out = subprocess.run(
+        [sys.executable, "-m", "rda.cli", "replay", str(log)],
+        capture_output=True, text=True, timeout=RUN_TIMEOUT_S,
+    )  # fmt: skip
+    assert out.returncode == 0, out.stdout[-2000:] + out.stderr[-2000:]
+    assert "bit-exact" in out.stdout
+    for needle in REPLAYED_ON_THE_HOST[name]:
+        assert needle in out.stdout, out.stdout[-2000:]
+
+
 def test_the_rda_run_log_replays_bit_exactly(artefacts: Path) -> None:
     """The log of the main job on vcan0 (``tests/hil/test_hil_run.py``: ``rda run --transport
     auto``, fig9 for 6 s) replayed with ``rda replay``. Expected: exit 0, "bit-exact"."""
