@@ -41,6 +41,9 @@ Figures (all from this process unless said):
     arrives: the whole start-up (interpreter, imports, DBC, controller bank, bus).
 ``also``: ``cycle_pieces_us``, ``codec_floor_pieces_us``
     The cycle by piece, and the floor's decodes and encodes (:func:`measure_cycle_pieces`).
+``also``: ``library_floor_us_p50``, ``library_floor_over_codec_floor``
+    Every library call of the cycle alone, the project's logic left out
+    (:func:`measure_library_floor`): the least the cycle could cost with these libraries.
 ``also``: ``nodes_us_per_period``, ``thread_round_trip_us``, ``sync_inprocess_ceiling``
     The floor under a lock-step period (:func:`measure_lockstep_floor`).
 ``also``: ``node_start_forked_s``, ``zygote_preload_s``
@@ -83,6 +86,7 @@ __all__ = [
     "measure_cycle_pieces",
     "measure_lateness",
     "measure_law",
+    "measure_library_floor",
     "measure_lockstep_floor",
     "measure_node_start",
     "measure_node_start_forked",
@@ -321,6 +325,79 @@ def measure_cycle_pieces(cycles: int) -> dict[str, dict[str, float]]:
     return {
         "cycle_pieces_us": {name: statistics.median(took[name]) for name in names},
         "codec_floor_pieces_us": floor,
+    }
+
+
+def measure_library_floor(cycles: int) -> dict[str, float]:
+    """Every library call the gateway's cycle makes, and nothing else, on the same payloads:
+    what the cycle would cost if all of the project's own logic cost nothing.
+
+    Per cycle: for each of the four inputs, python-can's payload copied to ``bytes``,
+    cantools' ``decode_simple`` and the E2E CRC (autosar-e2e's C call over the slice and the
+    Data ID byte); the correction's cantools ``encode``, its CRC, its AES-CMAC
+    (cryptography: a copy of the keyed context, ``update``, ``finalize``) and the
+    :class:`dbc.can_frame.CanFrame` (a ``can.Message``); the status's ``encode``, CRC and
+    frame every ``status_every``-th cycle. Left out, as the project's own: the E2E state
+    machines, the plausibility checks, the law, the mode machine and the limits.
+
+    ``library_floor_us_p50``, and ``library_floor_over_codec_floor``: how far above the
+    codec floor (``codec_floor_us_p50``, timed here again beside it) the cycle must stay.
+    """
+    from cryptography.hazmat.primitives import cmac
+    from cryptography.hazmat.primitives.ciphers import algorithms
+    from e2e.crc import calculate_crc8_h2f
+
+    from dbc.can_frame import CanFrame
+    from dbc.codec import Codec, GatewayCorrection, GatewayStatus
+    from dbc.secoc import DEVELOPMENT_KEY
+
+    codec = Codec.default()
+    status_every = round(codec.cycle_time_s(GatewayStatus) / GATEWAY_PERIOD_S)
+    pre = _input_frames(codec, 1024)
+    db = codec.database
+    inputs = [
+        (db.get_message_by_frame_id(m.arbitration_id).decode_simple, codec.data_ids(t)[0])
+        for m, t in zip(pre[0], (codec.frame_type(m.arbitration_id) for m in pre[0]), strict=True)
+        if t is not None
+    ]
+    id_byte = tuple(bytes((data_id,)) for _, data_id in inputs)
+    corr = db.get_message_by_name("GatewayCorrection")
+    status = db.get_message_by_name("GatewayStatus")
+    corr_signals = {sig.name: 0 for sig in corr.signals}
+    status_signals = {sig.name: 0 for sig in status.signals}
+    corr_id, status_id = codec.frame_id(GatewayCorrection), codec.frame_id(GatewayStatus)
+    corr_byte = bytes((codec.data_ids(GatewayCorrection)[0],))
+    status_byte = bytes((codec.data_ids(GatewayStatus)[0],))
+    keyed = cmac.CMAC(algorithms.AES(DEVELOPMENT_KEY))
+    prefix = bytes(2)
+    perf = time.perf_counter_ns
+    warmup = min(200, cycles)
+    took: list[float] = []
+    for i in range(cycles + warmup):
+        frames = pre[i % 1024]
+        t0 = perf()
+        for msg, (decode, _), one in zip(frames, inputs, id_byte, strict=True):
+            payload = bytes(msg.data)
+            decode(payload, decode_choices=False)
+            calculate_crc8_h2f(payload[1:] + one)
+        data = bytearray(corr.encode(corr_signals, scaling=True, strict=False))
+        calculate_crc8_h2f(bytes(data[1:4]) + corr_byte)
+        context = keyed.copy()
+        context.update(prefix + bytes(data[:4]) + i.to_bytes(8, "big"))
+        context.finalize()
+        CanFrame(arbitration_id=corr_id, data=data, is_extended_id=False, dlc=8)
+        if i % status_every == 0:
+            sdata = bytearray(status.encode(status_signals, scaling=True, strict=False))
+            calculate_crc8_h2f(bytes(sdata[1:]) + status_byte)
+            CanFrame(arbitration_id=status_id, data=sdata, is_extended_id=False, dlc=8)
+        dt = perf() - t0
+        if i >= warmup:
+            took.append(dt / 1000.0)
+    floor = _time_codec_floor(codec, pre, cycles, status_every)
+    library_us, floor_us = percentile(took, 50), percentile(floor, 50)
+    return {
+        "library_floor_us_p50": library_us,
+        "library_floor_over_codec_floor": library_us / floor_us,
     }
 
 
@@ -631,6 +708,8 @@ def run_bench(
     out["cycle_over_codec_floor"] = out["cycle_us_p50"] / out["codec_floor_us_p50"]
     say("the cycle by piece, each alone")
     also: dict[str, Any] = dict(measure_cycle_pieces(config.cycles))
+    say("the cycle's library calls alone")
+    also.update(measure_library_floor(config.cycles))
     say("control law alone, scalar and 10 000 vehicles batched")
     also.update(measure_law(config.cycles))
     say("lock-step floor: both nodes' work with no bus, and one thread hand-off")

@@ -56,6 +56,13 @@ def test_the_cycle_is_timed_by_piece_and_the_floor_by_its_decodes_and_encodes(
         assert isinstance(value, float) and math.isfinite(value) and value > 0
 
 
+def test_the_library_floor_is_measured_beside_the_codec_floor(figures: dict) -> None:
+    also = figures["also"]
+    assert isinstance(also["library_floor_us_p50"], float) and also["library_floor_us_p50"] > 0
+    ratio = also["library_floor_over_codec_floor"]
+    assert isinstance(ratio, float) and math.isfinite(ratio) and ratio > 0
+
+
 def test_the_ratios_are_the_ratios_of_the_figures(figures: dict) -> None:
     assert figures["cycle_over_codec_floor"] == pytest.approx(
         figures["cycle_us_p50"] / figures["codec_floor_us_p50"]

@@ -130,6 +130,11 @@ def format_table(figures: dict[str, Any]) -> str:
         f"SecOC {piece['secoc']:.3g}; the rest (bookkeeping, send) {rest:.2g}"
     )
     lines.append(
+        f"also: the cycle's library calls alone (cantools, the CRC, the CMAC, the frames) "
+        f"{also['library_floor_us_p50']:.3g} us, {also['library_floor_over_codec_floor']:.3g} "
+        "times the codec floor: the least the cycle could cost with these libraries"
+    )
+    lines.append(
         f"also: control law step {also['law_step_us']:.3g} us scalar, "
         f"{also['law_batch_ns_per_vehicle']:.3g} ns per vehicle batched (10 000)"
     )
