@@ -332,6 +332,10 @@ def test_the_replay_names_the_gaps_in_the_log_s_inputs(fig10_log: tuple, tmp_pat
     assert "gaps in the log's inputs: SteeringAngle" in out.stdout and "bit-exact" in out.stdout
 
 
+def test_a_negative_max_report_is_a_one_line_error(fig10_log: tuple) -> None:
+    assert_usage_error(rda("replay", str(fig10_log[0]), "--max-report", "-1"), "--max-report")
+
+
 def test_replay_with_the_wrong_method_mismatches(fig10_log: tuple) -> None:
     assert rda("replay", str(fig10_log[0]), "--method", "direct").returncode == 1
 

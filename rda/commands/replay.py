@@ -151,6 +151,8 @@ def format_result(result: Any) -> str:
 def run(args: argparse.Namespace) -> int:
     from dbc.codec import Codec, load_database
 
+    if args.max_report < 0:
+        raise UsageError(f"expected --max-report >= 0, but got {args.max_report}")
     if args.workers is not None and args.workers < 1:
         raise UsageError(f"expected --workers >= 1, but got {args.workers}")
     if args.out is not None and not args.out.is_dir():
