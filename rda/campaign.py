@@ -198,7 +198,7 @@ def run_campaign(
     Raises
     ------
     UsageError
-        ``n`` or ``workers`` below 1, or an unknown scenario or method.
+        ``n`` or ``workers`` below 1, a negative ``seed``, or an unknown scenario or method.
     TransportError
         The Dask scheduler cannot be reached.
     """
@@ -206,6 +206,8 @@ def run_campaign(
         raise UsageError(f"--n must be >= 1, got {n}")
     if workers is not None and workers < 1:
         raise UsageError(f"--workers must be >= 1, got {workers}")
+    if seed < 0:
+        raise UsageError(f"--seed must be >= 0, got {seed}")
     check_names(scenarios, methods)
     _check_chain(base_chain)
     if chunk is not None and chunk < 1:

@@ -229,6 +229,7 @@ def test_ctrl_c_as_an_event_sets_it_and_puts_the_handler_back() -> None:
         (["--sensor", "actuator_latency_s=0.005"], "multiple of"),
         (["--sensor", "camera_noise_m"], "NAME=VALUE"),
         (["--workers", "0"], "--workers must be >= 1"),
+        (["--seed", "-1"], "--seed must be >= 0"),  # once numpy's traceback
         (["--chunk", "0"], "--chunk must be >= 1"),
         (["--scheduler", "tcp://127.0.0.1:9"], "cannot reach the Dask scheduler"),
         # before the campaign runs, not after it (once a traceback at the end)
