@@ -20,6 +20,16 @@ COMMANDS = (
 )  # fmt: skip
 
 
+def _version() -> str:
+    """The installed distribution's version (a checkout run without installing: unknown)."""
+    from importlib import metadata
+
+    try:
+        return metadata.version("rda-gateway")
+    except metadata.PackageNotFoundError:
+        return "(not installed)"
+
+
 def build_parser(only: str | None = None) -> argparse.ArgumentParser:
     """The ``rda`` parser. ``only``: build that subcommand's parser in full and the others as
     one-line entries (their modules' ``HELP``), so ``rda gateway`` does not pay for the other
@@ -40,6 +50,7 @@ def build_parser(only: str | None = None) -> argparse.ArgumentParser:
         ),
     )
     parser.add_argument("--debug", action="store_true", help="show a full traceback on errors")
+    parser.add_argument("--version", action="version", version=f"%(prog)s {_version()}")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND", required=True)
     for name in COMMANDS:
         try:

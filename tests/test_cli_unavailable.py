@@ -26,3 +26,12 @@ def test_an_unloadable_subcommand_says_why(
     err = [ln for ln in capsys.readouterr().err.splitlines() if ln.strip()]
     assert err == ["rda design: unavailable: No module named 'slycot'"]
     assert cli.main(["simulate", "--list"]) == 0
+
+
+def test_version_is_the_installed_distribution_s(capsys: pytest.CaptureFixture[str]) -> None:
+    from importlib import metadata
+
+    with pytest.raises(SystemExit) as stop:
+        cli.main(["--version"])
+    assert stop.value.code == 0
+    assert capsys.readouterr().out.strip() == f"rda {metadata.version('rda-gateway')}"
