@@ -1,5 +1,6 @@
-"""A subcommand whose module cannot load says why, in one line, with exit status 2, whatever
-arguments it was given; the other subcommands keep working."""
+"""The top-level ``rda`` command: a subcommand whose module cannot load says why, in one line,
+with exit status 2, whatever arguments it was given, and the other subcommands keep working;
+``--version`` says the installed version."""
 
 from __future__ import annotations
 
