@@ -54,6 +54,16 @@ def fig10_log(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, dict]:
     return log, json.loads(js.read_text())
 
 
+def fig2_log(log: Path, inject: str) -> Path:
+    """``log``, written by a 3-s fig2 run in one process with the fault ``inject``."""
+    out = rda(
+        "run", "--transport", "virtual", "--scenario", "fig2", "--duration", "3", "--quiet",
+        "--inject", inject, "--log", str(log),
+    )  # fmt: skip
+    assert out.returncode == 0, out.stderr
+    return log
+
+
 def test_run_summary_has_simulate_keys_frame_counts_and_overruns(fig10_log: tuple) -> None:
     _, s = fig10_log
     for key in (*SIMULATE_KEYS, "frames_per_id", "overruns", "gateway_sent", "vehicle_sent"):
@@ -122,12 +132,7 @@ def test_a_stalled_gateway_s_log_replays_bit_exactly(fig10_log: tuple, tmp_path:
 def test_a_killed_gateway_s_log_replays_bit_exactly(kill: str, tmp_path: Path) -> None:
     """Killed and restarted: the replay starts a fresh gateway at the new one's first hello
     (its freshness from the log); killed for good: no last words to replay."""
-    log = tmp_path / "kill.log"
-    out = rda(
-        "run", "--transport", "virtual", "--scenario", "fig2", "--duration", "3", "--quiet",
-        "--inject", kill, "--log", str(log),
-    )  # fmt: skip
-    assert out.returncode == 0, out.stderr
+    log = fig2_log(tmp_path / "kill.log", kill)
     out = rda("replay", str(log))
     assert out.returncode == 0, out.stdout
     assert "replayed 250 gateway cycles" in out.stdout and "bit-exact" in out.stdout
@@ -254,12 +259,7 @@ def test_a_gateway_killed_between_its_status_and_its_answer_replays(tmp_path: Pa
     from rda.logs import read_log
     from rda.replay import cut_short_cycles
 
-    log = tmp_path / "kill.log"
-    out = rda(
-        "run", "--transport", "virtual", "--scenario", "fig2", "--duration", "3", "--quiet",
-        "--inject", "gateway-kill@1.51-2.0", "--log", str(log),
-    )  # fmt: skip
-    assert out.returncode == 0, out.stderr
+    log = fig2_log(tmp_path / "kill.log", "gateway-kill@1.51-2.0")
     codec = Codec.default()
     frames = read_log(log)
     answers = [
@@ -291,12 +291,7 @@ def test_a_log_with_a_third_participant_s_corrections_replays_bit_exactly(
     """Forged corrections, genuine ones sent again, a flood on the correction's ID: none is
     the gateway's, and the replay leaves them out as the actuator does, by SecOC (before,
     each was a mismatch: 40-1000 of them)."""
-    log = tmp_path / "attack.log"
-    out = rda(
-        "run", "--transport", "virtual", "--scenario", "fig2", "--duration", "3", "--quiet",
-        "--inject", attack, "--log", str(log),
-    )  # fmt: skip
-    assert out.returncode == 0, out.stderr
+    log = fig2_log(tmp_path / "attack.log", attack)
     out = rda("replay", str(log))
     assert out.returncode == 0, out.stdout
     assert "GatewayCorrection frames not the gateway's" in out.stdout
@@ -321,12 +316,7 @@ def test_the_replay_names_the_gaps_in_the_log_s_inputs(fig10_log: tuple, tmp_pat
     out = rda("replay", str(_without(lines, [gone], tmp_path / "nosteer.log")))
     assert "E2E counter gaps in the log's inputs: SteeringAngle 1" in out.stdout
     assert "gaps" not in rda("replay", str(fig10_log[0])).stdout
-    log = tmp_path / "crc.log"
-    out = rda(
-        "run", "--transport", "virtual", "--scenario", "fig2", "--duration", "3", "--quiet",
-        "--inject", "crc-burst@1.5-2.0", "--log", str(log),
-    )  # fmt: skip
-    assert out.returncode == 0, out.stderr
+    log = fig2_log(tmp_path / "crc.log", "crc-burst@1.5-2.0")
     out = rda("replay", str(log))
     assert out.returncode == 0, out.stdout
     assert "gaps in the log's inputs: SteeringAngle" in out.stdout and "bit-exact" in out.stdout

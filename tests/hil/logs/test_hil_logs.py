@@ -183,6 +183,8 @@ REPLAYED_ON_THE_HOST = {
     "gentle-weave-replayed": ("GatewayCorrection frames not the gateway's",),
     # rda run --inject: every fault of the car, and a gateway stall
     "rda-run-faults": (),
+    # the main job, rda run --transport auto (tests/hil/test_hil_run.py: fig9 for 6 s)
+    "rda-run-fig9": (),
 }
 
 
@@ -201,16 +203,3 @@ def test_every_lock_step_log_of_the_tier_replays_bit_exactly(name: str, artefact
     assert "bit-exact" in out.stdout
     for needle in REPLAYED_ON_THE_HOST[name]:
         assert needle in out.stdout, out.stdout[-2000:]
-
-
-def test_the_rda_run_log_replays_bit_exactly(artefacts: Path) -> None:
-    """The log of the main job on vcan0 (``tests/hil/test_hil_run.py``: ``rda run --transport
-    auto``, fig9 for 6 s) replayed with ``rda replay``. Expected: exit 0, "bit-exact"."""
-    log = artefacts / "candump" / "rda-run-fig9.log"
-    assert log.is_file(), f"no {log}: the rda run test did not run, or failed, in the guest"
-    out = subprocess.run(
-        [sys.executable, "-m", "rda.cli", "replay", str(log)],
-        capture_output=True, text=True, timeout=RUN_TIMEOUT_S,
-    )  # fmt: skip
-    assert out.returncode == 0, out.stdout[-2000:] + out.stderr[-2000:]
-    assert "bit-exact" in out.stdout
