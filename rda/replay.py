@@ -4,36 +4,42 @@ The logged input frames (and SimSync frames) are fed, in log order, to a fresh
 :class:`gateway.node.GatewayNode` with no bus, exactly as its sync loop feeds them; its output
 frames are compared byte for byte with the GatewayCorrection and GatewayStatus frames in the
 log. The "hello" status frames a gateway sends before the first SimSync are replayed where
-the log has them (how many there are depends on wall time; what they hold does not).
+the log has them (how many there are depends on wall time; what they hold does not). The
+logged and the replayed frames are compared as a diff aligns them, so a frame missing or
+extra is one mismatch, not every frame after it.
 
-Faults of the gateway itself replay bit-exactly too:
+The gateway's own faults replay bit-exactly too:
 
 * a SimSync no GatewayCorrection answers is a cycle the gateway did not run: it was stalled
   (``rda run --inject gateway-stall``) or dead. The replayed gateway is stalled over the same
-  cycles (:func:`stalled_windows`). Unless the corrections' own sequence (their SecOC
-  freshness) says the answers were sent and the log lacks them (:func:`unlogged_answers`):
-  then the replay runs those cycles, and each missing answer is one mismatch. A SimSync
-  missing from the log whose answer is there is put back (:func:`restore_syncs`);
+  cycles (:func:`stalled_windows`);
 * a GatewayStatus saying OFF with corrections after it is the first hello of a gateway
   killed and started again (``gateway-kill@T1-T2``): the replay starts a fresh gateway there,
   with its SecOC freshness where the log's next correction says it resumed;
-* corrections the gateway did not send (``--inject spoof``, ``replay``: a SecOC receiver
-  refuses them, as the actuator does) are left out (:func:`without_foreign_corrections`);
+* a gateway killed in the middle of a cycle, after its status and before its answer (over
+  two processes a SIGKILL can land there), sent a status no correction follows, and nothing
+  more until a gateway's first hello or the log's end. The replay runs that cycle and keeps
+  what the dying gateway sent of it: all but the answer (:func:`cut_short_cycles`);
 * the last words (a zero correction, a status OFF) are replayed where the log ends with them:
   a gateway killed for good has none.
 
-* a gateway killed in the middle of a cycle, after its status and before its answer (over
-  two processes a SIGKILL can land there), sent a status that no correction follows, and
-  nothing more until a gateway's first hello or the log's end. The replay runs that cycle
-  and keeps what the dying gateway sent of it: all but the answer (:func:`cut_short_cycles`).
+Corrections the gateway did not send (``--inject spoof``, ``replay``, a flood on its ID) are
+left out, found as the actuator finds them: a SecOC receiver refuses them
+(:func:`without_foreign_corrections`).
+
+A log that lost frames (a logger that dropped some) is read for what it still says:
+
+* a correction missing from the log is not a stall when the corrections' own sequence, their
+  SecOC freshness, counts it as sent (:func:`unlogged_answers`): the replay runs that cycle,
+  and the missing answer is one mismatch;
+* a SimSync missing from the log whose answer is there is put back (:func:`restore_syncs`);
+* where the inputs skip an E2E counter is reported (:func:`input_gaps`): an input only the
+  logger lost is one the replay cannot have.
 
 In one process (``--transport virtual``) the kill falls between two cycles and the restarted
 gateway reads exactly the frames after its first hello, so these logs replay exactly. Over
 two processes, a restarted process may also read frames that reached its socket just before
 its first hello; such a log may not replay exactly.
-
-The logged and the replayed frames are compared as a diff aligns them, so a frame missing
-or extra is one mismatch, not every frame after it.
 """
 
 from __future__ import annotations
@@ -41,8 +47,10 @@ from __future__ import annotations
 import bisect
 import difflib
 import itertools
+from collections import deque
 from collections.abc import Iterable
 from dataclasses import dataclass, field
+from typing import Final
 
 import can
 
@@ -192,6 +200,10 @@ def _unanswered(frames: list[can.Message], codec: Codec) -> list[tuple[int, int]
     return sorted(unanswered)
 
 
+#: how many SimSyncs back a gateway's first correction may answer (a late answer over a hub)
+ANSWER_LAG: Final = 4
+
+
 def without_foreign_corrections(
     frames: list[can.Message], codec: Codec, authenticator: Authenticator, tries: int = 3
 ) -> tuple[list[can.Message], list[int]]:
@@ -201,24 +213,38 @@ def without_foreign_corrections(
     (:class:`dbc.secoc.SecOCReceiver`) that refuses them.
 
     Each gateway (the log's start, and each restart: :func:`_restarts`) gets its own
-    receiver, started at the freshness of its first correction whose MAC verifies
-    (:func:`recover_freshness`). LogError if none of a gateway's first ``tries``
-    corrections does: the log was made with another key. Unsecured corrections are all kept.
+    receiver, started at the freshness of its first correction (:func:`recover_freshness`):
+    the first whose MAC verifies among those that answer one of the last :data:`ANSWER_LAG`
+    SimSyncs. A frame recorded earlier and sent again answers an old one, and would start
+    the receiver behind the gateway. LogError if none of a gateway's first ``tries`` such
+    corrections verifies: the log was made with another key. Unsecured corrections are all
+    kept.
     """
-    correction_id = codec.frame_id(GatewayCorrection)
+    correction_id, sync_id = codec.frame_id(GatewayCorrection), codec.frame_id(SimSync)
     if not codec.secured(GatewayCorrection):
         return frames, []
     restarts = _restarts(frames, codec)
     receiver: SecOCReceiver | None = None
     failed = 0
+    recent: deque[int] = deque(maxlen=ANSWER_LAG)  # the wire cycles of the last SimSyncs
     foreign: list[int] = []
     for i, msg in enumerate(frames):
         if i in restarts:
             receiver, failed = None, 0
-        if not _is(msg, (correction_id,)):
+        if not _is(msg, (correction_id, sync_id)):
+            continue
+        if msg.arbitration_id == sync_id:
+            sync = codec.decode(msg)
+            if sync is not None and sync.ok and isinstance(sync.frame, SimSync):
+                recent.append(wire_cycle(sync.frame.cycle))
             continue
         data = bytes(msg.data)
         if receiver is None:
+            decoded = codec.decode(msg)
+            frame = decoded.frame if decoded is not None and decoded.ok else None
+            if not isinstance(frame, GatewayCorrection) or frame.sync_cycle not in recent:
+                foreign.append(i)  # no answer to the syncs of now: not this gateway's first
+                continue
             try:
                 freshness = recover_freshness(authenticator, data)
             except LogError:

@@ -298,6 +298,26 @@ def test_a_log_with_a_third_participant_s_corrections_replays_bit_exactly(
     assert "replayed 300 gateway cycles" in out.stdout and "bit-exact" in out.stdout
 
 
+def test_old_frames_sent_again_as_a_restarted_gateway_starts_are_left_out(
+    tmp_path: Path,
+) -> None:
+    """A replay attack of frames recorded 2 s earlier, begun as a restarted gateway says its
+    first hello: the first correction after the hello is an old one. The replay's SecOC
+    receiver starts at the first that answers a SimSync of now, not at that one, which
+    would have put it 200 frames behind the gateway (114 mismatches before)."""
+    log = tmp_path / "attack.log"
+    out = rda(
+        "run", "--transport", "virtual", "--scenario", "fig2", "--duration", "3.5", "--quiet",
+        "--inject", "replay@2.5-3.5:from=0.3", "--inject", "gateway-kill@2.0-2.5",
+        "--log", str(log),
+    )  # fmt: skip
+    assert out.returncode == 0, out.stderr
+    out = rda("replay", str(log))
+    assert out.returncode == 0, out.stdout
+    assert "100 GatewayCorrection frames not the gateway's" in out.stdout
+    assert "bit-exact" in out.stdout
+
+
 def test_a_log_made_with_another_key_is_a_one_line_error(fig10_log: tuple) -> None:
     env = {**os.environ, "RDA_SECOC_KEY": "00112233445566778899aabbccddeeff"}
     out = subprocess.run(
