@@ -171,8 +171,9 @@ def _attacking(attacker: Attacker | None, bus: Callable[[], can.BusABC]) -> Iter
 
 def _merged_gateway_stats(instances: Sequence[dict[str, Any]]) -> dict[str, Any]:
     """One gateway's stats for a run with restarts: the last one's, frames sent summed over
-    every instance that could report (a SIGKILLed process cannot)."""
-    merged = dict(instances[-1])
+    every instance that could report (a SIGKILLed process cannot; a gateway killed for good
+    leaves none, and then there are no stats but an empty ``sent``)."""
+    merged = dict(instances[-1]) if instances else {}
     sent: dict[str, int] = {}
     for stats in instances:
         for name, n in stats.get("sent", {}).items():

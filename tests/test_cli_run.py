@@ -365,6 +365,29 @@ def test_two_process_run_over_the_remote_hub_leaves_nothing_running(tmp_path: Pa
     assert rda_processes() <= before
 
 
+def test_a_gateway_process_killed_for_good_is_reported_and_its_log_replays(
+    tmp_path: Path,
+) -> None:
+    """Over two processes a SIGKILLed gateway leaves no stats: the run still reports, from the
+    log, and exits 0 (it was a traceback), its log replays, and nothing is left running."""
+    before = rda_processes()
+    log, js = tmp_path / "k.log", tmp_path / "s.json"
+    out = rda(
+        "run", "--transport", "remote", "--scenario", "fig2", "--duration", "2", "--quiet",
+        "--inject", "gateway-kill@0.84", "--log", str(log), "--summary-json", str(js),
+    )  # fmt: skip
+    assert out.returncode == 0, out.stderr
+    s = json.loads(js.read_text())
+    answered = s["frames_per_id"]["0x100 GatewayCorrection"]
+    assert s["gateway_sent"] == {}
+    # the SIGKILL goes out as the logger sees SimSync 84, which the gateway may answer first
+    assert answered in (84, 85)
+    assert f"{200 - answered} cycles unanswered" in out.stdout
+    out = rda("replay", str(log))
+    assert out.returncode == 0 and "bit-exact" in out.stdout, out.stdout
+    assert rda_processes() <= before
+
+
 def test_failed_start_of_a_node_is_one_line_and_leaves_no_orphans(tmp_path: Path) -> None:
     bank = json.loads(
         (Path(__file__).parent.parent / "gateway/data/controller_bank.json").read_text()
