@@ -318,6 +318,34 @@ def test_old_frames_sent_again_as_a_restarted_gateway_starts_are_left_out(
     assert "bit-exact" in out.stdout
 
 
+@pytest.mark.parametrize(
+    "faults",
+    [
+        ["flood@0.52-0.98:id=0x100,n=3", "gateway-kill@1.21-1.35"],
+        ["out-of-range@0.75-1.34", "speed-loss@1.86-2.17", "replay@2.31-2.55:from=0.2",
+         "gateway-kill@2.85"],
+        ["nan@0.59-0.71", "crc-burst@1.13-1.43", "replay@1.57-1.94:from=0.2",
+         "gateway-stall@2.02-2.3"],
+        ["spoof@0.78-0.88", "flood@1.36-1.94", "flood@2.25-2.41:id=0x100,n=3",
+         "gateway-kill@2.59-2.71"],
+    ],
+    ids=["flood-kill", "replay-kill-for-good", "replay-stall", "spoof-flood-kill"],
+)  # fmt: skip
+def test_logs_of_several_faults_replay_bit_exactly(faults: list[str], tmp_path: Path) -> None:
+    """Faults of the car, attacks and the gateway's own faults in one run (four of 45 random
+    mixes tried in one process and 22 over the hub on 2026-12-24, every one bit-exact)."""
+    log = tmp_path / "mix.log"
+    inject = [a for spec in faults for a in ("--inject", spec)]
+    out = rda(
+        "run", "--transport", "virtual", "--scenario", "fig2", "--duration", "4", "--quiet",
+        *inject, "--log", str(log),
+    )  # fmt: skip
+    assert out.returncode == 0, out.stderr
+    out = rda("replay", str(log))
+    assert out.returncode == 0, out.stdout
+    assert "bit-exact" in out.stdout
+
+
 def test_a_log_made_with_another_key_is_a_one_line_error(fig10_log: tuple) -> None:
     env = {**os.environ, "RDA_SECOC_KEY": "00112233445566778899aabbccddeeff"}
     out = subprocess.run(
