@@ -111,8 +111,8 @@ class Comparison:
     max_abs_diff_rad: float = 0.0
     max_abs_diff_same_inputs_rad: float = 0.0
     peak_logged_rad: float = 0.0  #: the largest logged correction, for scale
-    logged_active: int = 0
-    replayed_active: int = 0
+    logged_active: int = 0  #: logged corrections that correct (GWC_Active, a non-zero angle)
+    replayed_active: int = 0  #: replayed cycles that correct, over the whole replay
 
     def as_dict(self) -> dict[str, Any]:
         return dict(self.__dict__)

@@ -142,8 +142,8 @@ def format_result(result: Any) -> str:
             f"the first {c.same_history} in step ({c.mismatched_in_history} differ); max diff "
             f"{c.max_abs_diff_rad * DEG_PER_RAD:.4f} deg, with the same inputs "
             f"{c.max_abs_diff_same_inputs_rad * DEG_PER_RAD:.4f} deg (peak "
-            f"{c.peak_logged_rad * DEG_PER_RAD:.3f} deg); ACTIVE cycles logged "
-            f"{c.logged_active}, replayed {c.replayed_active}"
+            f"{c.peak_logged_rad * DEG_PER_RAD:.3f} deg); correcting cycles (GWC_Active, "
+            f"a non-zero angle) logged {c.logged_active}, replayed {c.replayed_active}"
         )
     return line
 
