@@ -62,6 +62,8 @@ class LogStats:
     e2e_errors: Counter[int] = field(default_factory=Counter)
     unknown_ids: Counter[int] = field(default_factory=Counter)
     max_overrun_count: int = 0
+    #: GatewayCorrection frames the gateway did not send, left out (:mod:`rda.genuine`)
+    foreign_corrections: int = 0
     #: the gateway's mode changes as GatewayStatus showed them: (time [s], mode, reason)
     modes: list[tuple[float, str, str]] = field(default_factory=list)
 
@@ -101,15 +103,19 @@ def decode_log(
     """One trace row per gateway correction frame, with the latest value of everything else.
 
     In lock-step logs the time is the SimSync cycle times ``dt_s``; otherwise the frame's
-    timestamp from the start of the log. With the SecOC ``key``, corrections that fail their
-    MAC or freshness (an attacker's, ``rda run --inject spoof``/``replay``) are left out, as
-    the actuator leaves them out. ``decoded`` is :func:`decode_frames` of ``frames``, if the
-    caller has it already.
+    timestamp from the start of the log. With the SecOC ``key``, corrections the gateway did
+    not send (an attacker's, ``rda run --inject spoof``/``replay``) are left out, as the
+    actuator leaves them out (:func:`rda.genuine.without_foreign_corrections`).
+    ``decoded`` is :func:`decode_frames` of ``frames``, if the caller has it already.
     """
-    from dbc.secoc import Authenticator, SecOCReceiver, VerifyStatus
-
-    receiver = SecOCReceiver(Authenticator(key)) if key is not None else None
     stats = LogStats()
+    foreign: set[int] = set()
+    if key is not None and codec.secured(GatewayCorrection):
+        from dbc.secoc import Authenticator
+        from rda.genuine import without_foreign_corrections
+
+        foreign = set(without_foreign_corrections(list(frames), codec, Authenticator(key))[1])
+        stats.foreign_corrections = len(foreign)
     latest: dict[str, float] = {k: math.nan for k in ("dd", "yla", "est", "ycg", "true", "speed")}
     rows: list[tuple[float, ...]] = []
     t0 = frames[0].timestamp if frames else 0.0
@@ -117,7 +123,7 @@ def decode_log(
     last_mode_off = False
     stamps: list[float] = []  # receive time of each row's correction
     truth_span = [math.inf, -math.inf]  # when the simulator was publishing
-    for msg, dec in zip(frames, decode_frames(frames, codec, decoded), strict=True):
+    for i, (msg, dec) in enumerate(zip(frames, decode_frames(frames, codec, decoded), strict=True)):
         stats.frames += 1
         stats.per_id[msg.arbitration_id] += 1
         if dec is None:
@@ -148,8 +154,8 @@ def decode_log(
         elif isinstance(f, SimSync):
             pairing.on_sync(f.cycle)
         elif isinstance(f, GatewayCorrection):
-            if receiver is not None and receiver.verify(bytes(msg.data)) is not VerifyStatus.OK:
-                continue
+            if i in foreign:
+                continue  # not the gateway's: refused by SecOC, as the actuator refuses it
             if pairing.synced:
                 cycle = pairing.on_correction()
                 if cycle is None:
@@ -216,6 +222,7 @@ def frames_summary(
         e2e_errors={f"0x{k:03X}": v for k, v in stats.e2e_errors.items()},
         unknown_ids={f"0x{k:03X}": v for k, v in stats.unknown_ids.items()},
         overruns=stats.max_overrun_count,
+        foreign_corrections=stats.foreign_corrections,
         gateway_modes=[{"t_s": t, "mode": m, "reason": r} for t, m, r in stats.modes],
         duration_s=float(trace.t_s[-1] - trace.t_s[0]) if trace.t_s.size else 0.0,
     )

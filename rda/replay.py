@@ -47,10 +47,8 @@ from __future__ import annotations
 import bisect
 import difflib
 import itertools
-from collections import deque
 from collections.abc import Iterable
 from dataclasses import dataclass, field
-from typing import Final
 
 import can
 
@@ -61,7 +59,6 @@ from dbc.codec import (
     Codec,
     Frame,
     GatewayCorrection,
-    GatewayMode,
     GatewayStatus,
     SimSync,
     SteeringAngle,
@@ -71,15 +68,20 @@ from dbc.lockstep import wire_cycle
 from dbc.secoc import (
     AUTHENTIC_LENGTH,
     Authenticator,
-    SecOCReceiver,
     SecOCSender,
-    VerifyStatus,
     load_key,
 )
 from gateway.control_law import ControlLaw, LawConfig, Method
 from gateway.controller import ControllerBank
 from gateway.node import GatewayNode, gateway_receive_ids
-from rda_base.errors import LogError, UsageError
+from rda.genuine import (
+    gateway_restarts,
+    is_one_of,
+    recover_freshness,
+    says_off,
+    without_foreign_corrections,
+)
+from rda_base.errors import UsageError
 from timing.clock import FakeClock
 
 
@@ -154,27 +156,6 @@ def _listed(cycles: list[int], most: int = 5) -> str:
     return shown + (", ..." if len(cycles) > most else "")
 
 
-def recover_freshness(
-    authenticator: Authenticator, frame: bytes, search_blocks: int = 1 << 16
-) -> int:
-    """The full freshness value a logged secured frame was sent with, found from its MAC.
-
-    The frame carries the value's low 8 bits; the candidates ``low + 256 j`` are tried until
-    one reproduces the frame's MAC (a gateway started with a freshness file does not start at
-    0). Raises LogError if none of the first ``search_blocks`` does: the log was made with
-    another key.
-    """
-    authentic, low, mac = frame[:AUTHENTIC_LENGTH], frame[AUTHENTIC_LENGTH], frame[5:8]
-    for j in range(search_blocks):
-        fv = low + 256 * j
-        if authenticator.truncated_mac(authentic, fv) == mac:
-            return fv
-    raise LogError(
-        "the log's GatewayCorrection MACs do not match this SecOC key: expected the key the "
-        "gateway ran with (--secoc-key-file, $RDA_SECOC_KEY or $RDA_SECOC_KEY_FILE)"
-    )
-
-
 def _unanswered(frames: list[can.Message], codec: Codec) -> list[tuple[int, int]]:
     """The cycles whose good SimSync no GatewayCorrection in the log answers (none carries its
     cycle, ``GWC_SyncCycle``, before the cycle comes round again 256 cycles on; a late answer
@@ -200,66 +181,6 @@ def _unanswered(frames: list[can.Message], codec: Codec) -> list[tuple[int, int]
     return sorted(unanswered)
 
 
-#: how many SimSyncs back a gateway's first correction may answer (a late answer over a hub)
-ANSWER_LAG: Final = 4
-
-
-def without_foreign_corrections(
-    frames: list[can.Message], codec: Codec, authenticator: Authenticator, tries: int = 3
-) -> tuple[list[can.Message], list[int]]:
-    """The log without the GatewayCorrection frames its gateway did not send, and where they
-    were: a third participant's (``rda run --inject spoof``, ``replay``: forged, or genuine
-    frames sent again), found as the actuator finds them, by a SecOC receiver
-    (:class:`dbc.secoc.SecOCReceiver`) that refuses them.
-
-    Each gateway (the log's start, and each restart: :func:`_restarts`) gets its own
-    receiver, started at the freshness of its first correction (:func:`recover_freshness`):
-    the first whose MAC verifies among those that answer one of the last :data:`ANSWER_LAG`
-    SimSyncs. A frame recorded earlier and sent again answers an old one, and would start
-    the receiver behind the gateway. LogError if none of a gateway's first ``tries`` such
-    corrections verifies: the log was made with another key. Unsecured corrections are all
-    kept.
-    """
-    correction_id, sync_id = codec.frame_id(GatewayCorrection), codec.frame_id(SimSync)
-    if not codec.secured(GatewayCorrection):
-        return frames, []
-    restarts = _restarts(frames, codec)
-    receiver: SecOCReceiver | None = None
-    failed = 0
-    recent: deque[int] = deque(maxlen=ANSWER_LAG)  # the wire cycles of the last SimSyncs
-    foreign: list[int] = []
-    for i, msg in enumerate(frames):
-        if i in restarts:
-            receiver, failed = None, 0
-        if not _is(msg, (correction_id, sync_id)):
-            continue
-        if msg.arbitration_id == sync_id:
-            sync = codec.decode(msg)
-            if sync is not None and sync.ok and isinstance(sync.frame, SimSync):
-                recent.append(wire_cycle(sync.frame.cycle))
-            continue
-        data = bytes(msg.data)
-        if receiver is None:
-            decoded = codec.decode(msg)
-            frame = decoded.frame if decoded is not None and decoded.ok else None
-            if not isinstance(frame, GatewayCorrection) or frame.sync_cycle not in recent:
-                foreign.append(i)  # no answer to the syncs of now: not this gateway's first
-                continue
-            try:
-                freshness = recover_freshness(authenticator, data)
-            except LogError:
-                failed += 1
-                if failed >= tries:
-                    raise
-                foreign.append(i)
-                continue
-            receiver = SecOCReceiver(authenticator, freshness - 1)
-        if receiver.verify(data) is not VerifyStatus.OK:
-            foreign.append(i)
-    gone = set(foreign)
-    return [m for i, m in enumerate(frames) if i not in gone], foreign
-
-
 def restore_syncs(frames: list[can.Message], codec: Codec) -> tuple[list[can.Message], list[int]]:
     """The log with the SimSyncs it lacks put back, and their cycles.
 
@@ -274,7 +195,7 @@ def restore_syncs(frames: list[can.Message], codec: Codec) -> tuple[list[can.Mes
     restored: list[int] = []
     last: tuple[int, int] | None = None  # the last good SimSync: its cycle and E2E counter
     for msg in frames:
-        decoded = codec.decode(msg) if _is(msg, (sync_id, outputs[1])) else None
+        decoded = codec.decode(msg) if is_one_of(msg, (sync_id, outputs[1])) else None
         frame = decoded.frame if decoded is not None and decoded.ok else None
         if isinstance(frame, SimSync) and decoded is not None and decoded.counter is not None:
             last = (frame.cycle, decoded.counter)
@@ -285,7 +206,7 @@ def restore_syncs(frames: list[can.Message], codec: Codec) -> tuple[list[can.Mes
         ):
             cycle, counter = last[0] + 1, (last[1] + 1) % e2e.COUNTER_MODULO
             at = len(out)
-            while at > 0 and _is(out[at - 1], outputs):  # the cycle's status went before it
+            while at > 0 and is_one_of(out[at - 1], outputs):  # the cycle's status went before it
                 at -= 1
             out.insert(at, codec.encode(SimSync(cycle), counter))
             restored.append(cycle)
@@ -298,7 +219,7 @@ def cut_short_cycles(frames: list[can.Message], codec: Codec) -> list[int]:
     """The cycles a logged gateway died in, after its status and before its answer: an
     unanswered SimSync (:func:`_unanswered`) with a GatewayStatus after it and before the
     next SimSync, after which the log has no frame of that gateway. The next gateway frame
-    is a restarted gateway's first hello (:func:`_restarts`), or there is none.
+    is a restarted gateway's first hello (:func:`rda.genuine.gateway_restarts`), or there is none.
 
     A gateway that lived on after such a status (its correction lost on the way, or missing
     from the log) is not one of them: its next frames say so.
@@ -306,7 +227,7 @@ def cut_short_cycles(frames: list[can.Message], codec: Codec) -> list[int]:
     sync_id = codec.frame_id(SimSync)
     outputs = (codec.frame_id(GatewayStatus), codec.frame_id(GatewayCorrection))
     unanswered = {k for k, _ in _unanswered(frames, codec)}
-    restarts = _restarts(frames, codec)
+    restarts = gateway_restarts(frames, codec)
     found: list[int] = []
     cycle: int | None = None  # the cycle of the last good SimSync, while it is unanswered
     for i, msg in enumerate(frames):
@@ -318,8 +239,10 @@ def cut_short_cycles(frames: list[can.Message], codec: Codec) -> list[int]:
             if decoded is not None and decoded.ok and isinstance(decoded.frame, SimSync):
                 cycle = decoded.frame.cycle if decoded.frame.cycle in unanswered else None
         elif fid in outputs and cycle is not None:
-            if fid == outputs[0] and not _says_off(msg, codec):  # OFF: a hello, not a cycle's
-                after = next((j for j in range(i + 1, len(frames)) if _is(frames[j], outputs)), -1)
+            if fid == outputs[0] and not says_off(msg, codec):  # OFF: a hello, not a cycle's
+                after = next(
+                    (j for j in range(i + 1, len(frames)) if is_one_of(frames[j], outputs)), -1
+                )
                 if after == -1 or after in restarts:
                     found.append(cycle)
             cycle = None  # a gateway that sent a second frame lived on
@@ -346,13 +269,13 @@ def unlogged_answers(frames: list[can.Message], codec: Codec) -> list[int]:
 
     logged = []
     for i, msg in enumerate(frames):
-        if _is(msg, (correction_id,)):
+        if is_one_of(msg, (correction_id,)):
             decoded = codec.decode(msg)
             if decoded is not None and decoded.ok:
                 logged.append((i, sequence(msg)))
     unanswered = _unanswered(frames, codec)
     places = [place for _, place in unanswered]
-    restarts = sorted(_restarts(frames, codec))
+    restarts = sorted(gateway_restarts(frames, codec))
     found: list[int] = []
     for (i0, seq0), (i1, seq1) in itertools.pairwise(logged):
         lo, hi = bisect.bisect_right(places, i0), bisect.bisect_left(places, i1)
@@ -401,18 +324,6 @@ def input_gaps(frames: list[can.Message], codec: Codec) -> dict[str, list[tuple[
     return gaps
 
 
-def _says_off(msg: can.Message, codec: Codec) -> bool:
-    """Whether a GatewayStatus says OFF: a gateway's hello before its first SimSync, or its
-    last words; never the status of a cycle it ran."""
-    decoded = codec.decode(msg)
-    frame = decoded.frame if decoded is not None and decoded.ok else None
-    return isinstance(frame, GatewayStatus) and frame.mode is GatewayMode.OFF
-
-
-def _is(msg: can.Message, ids: tuple[int, ...]) -> bool:
-    return not msg.is_extended_id and msg.arbitration_id in ids
-
-
 def stalled_windows(
     frames: list[can.Message], codec: Codec, ran: Iterable[int] = ()
 ) -> list[tuple[float, float]]:
@@ -433,21 +344,6 @@ def stalled_windows(
     return windows
 
 
-def _restarts(frames: list[can.Message], codec: Codec) -> set[int]:
-    """Where in the log a gateway may have come back: a GatewayStatus saying OFF with a
-    GatewayCorrection after it (a gateway's last words come last; a restarted one says OFF
-    in its hellos until its first SimSync)."""
-    status_id, correction_id = codec.frame_id(GatewayStatus), codec.frame_id(GatewayCorrection)
-    last_correction = max(
-        (i for i, m in enumerate(frames) if m.arbitration_id == correction_id), default=-1
-    )
-    return {
-        i
-        for i, msg in enumerate(frames[:last_correction])
-        if _is(msg, (status_id,)) and _says_off(msg, codec)
-    }
-
-
 def _ends_with_last_words(frames: list[can.Message], codec: Codec) -> bool:
     """Whether the log's last gateway frame is a GatewayStatus saying OFF: the last words of
     a gateway that was stopped, not killed."""
@@ -455,7 +351,7 @@ def _ends_with_last_words(frames: list[can.Message], codec: Codec) -> bool:
     last = next(
         (m for m in reversed(frames) if m.arbitration_id in (status_id, correction_id)), None
     )
-    return last is not None and last.arbitration_id == status_id and _says_off(last, codec)
+    return last is not None and last.arbitration_id == status_id and says_off(last, codec)
 
 
 def replay(
@@ -491,7 +387,7 @@ def replay(
         )  # fmt: skip
 
     node = fresh_gateway(0)
-    restarts = _restarts(frames, codec)
+    restarts = gateway_restarts(frames, codec)
     cycles = 0
     pending: list[can.Message] = []
     expected: list[tuple[int | None, can.Message]] = []

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import math
 import os
 import subprocess
 import sys
@@ -99,6 +100,26 @@ def test_report_writes_the_simulate_csv_columns(fig10_log: tuple, tmp_path: Path
     assert out.returncode == 0, out.stderr
     assert csv_path.read_text().splitlines()[0].split(",")[: len(CSV_COLUMNS)] == list(CSV_COLUMNS)
     assert len(csv_path.read_text().splitlines()) == 1 + 1500
+
+
+def test_report_leaves_out_the_corrections_the_gateway_did_not_send(tmp_path: Path) -> None:
+    """Spoofed 3-deg corrections in the log: ``rda report`` leaves them out as the actuator
+    does (it reported a 3.000 deg correction, which no gateway sent); with another key it
+    cannot tell genuine from forged, and says so in one line."""
+    log = fig2_log(tmp_path / "spoof.log", "spoof@1.5-2.0:angle=3")
+    js = tmp_path / "s.json"
+    out = rda("report", str(log), "--summary-json", str(js))
+    assert out.returncode == 0, out.stderr
+    s = json.loads(js.read_text())
+    assert s["foreign_corrections"] == 50
+    assert 0 < s["max_abs_correction_rad"] < math.radians(1.5)  # the authority at 25 m/s
+    assert "50 GatewayCorrection frames not the gateway's" in out.stdout
+    env = {**os.environ, "RDA_SECOC_KEY": "00112233445566778899aabbccddeeff"}
+    other = subprocess.run(
+        [sys.executable, "-m", "rda.cli", "report", str(log)],
+        capture_output=True, text=True, timeout=300, env=env,
+    )  # fmt: skip
+    assert_usage_error(other, "SecOC key")
 
 
 def test_replay_is_bit_exact(fig10_log: tuple) -> None:

@@ -24,7 +24,8 @@ from dbc.e2e import Counter
 from dbc.secoc import Authenticator, SecOCReceiver, VerifyStatus, load_key
 from gateway.control_law import Method
 from gateway.controller import load_bank
-from rda.replay import recover_freshness, replay
+from rda.genuine import recover_freshness
+from rda.replay import replay
 from rda.wiring import NodePlan, build_nodes
 from rda_base.units import RAD_PER_DEG
 from tests.cli_util import assert_usage_error, rda

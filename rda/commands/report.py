@@ -16,7 +16,10 @@ def add_subparser(sub: Any) -> None:
         description=(
             "Decode a log written by 'rda run' (or candump -L) with the project's DBC: one row "
             "per gateway correction frame, in the same CSV columns as 'rda simulate', the same "
-            "summary metrics, frame counts per ID and E2E errors."
+            "summary metrics, frame counts per ID and E2E errors. Corrections the gateway did "
+            "not send (forged, or recorded and sent again: refused by SecOC, as the actuator "
+            "refuses them) are left out and counted; the SecOC key is $RDA_SECOC_KEY or "
+            "$RDA_SECOC_KEY_FILE, as for the nodes."
         ),
     )
     p.add_argument("log", type=Path, help="the log file")
@@ -39,6 +42,11 @@ def format_log_summary(s: dict[str, Any]) -> str:
         f"{s['frames']} frames over {s['duration_s']:.2f} s; E2E errors: "
         f"{sum(s['e2e_errors'].values())}; gateway overruns: {s['overruns']}",
     ]
+    if s.get("foreign_corrections"):
+        lines.append(
+            f"{s['foreign_corrections']} GatewayCorrection frames not the gateway's (refused by "
+            "SecOC: forged, or sent again): left out"
+        )
     modes = s.get("gateway_modes") or []
     if modes:
         quiet = ("NONE", "DISABLED")
@@ -53,11 +61,16 @@ def format_log_summary(s: dict[str, Any]) -> str:
 
 
 def run(args: argparse.Namespace) -> int:
-    from rda.logs import log_summary
+    from dbc.codec import Codec, load_database
+    from dbc.secoc import load_key
+    from rda.logs import decode_frames, frames_summary, read_log
     from rda.outputs import check_outputs, write_json, writing
 
     check_outputs(csv=args.csv, summary_json=args.summary_json, plot=args.plot)
-    trace, summary = log_summary(args.log, args.dbc)
+    codec = Codec(load_database(args.dbc)) if args.dbc else Codec.default()
+    frames = read_log(args.log)
+    # the key once the log is known good: a bad log is one line, without the key's warning
+    trace, summary = frames_summary(frames, decode_frames(frames, codec), codec, load_key())
     print(format_log_summary(summary))
     if args.csv:
         with writing("--csv", args.csv):
