@@ -68,15 +68,16 @@ def without_foreign_corrections(
     Each gateway (the log's start, and each restart: :func:`gateway_restarts`) gets its own
     receiver, started at the freshness of its first correction (:func:`recover_freshness`):
     the first whose MAC verifies among those that answer one of the last :data:`ANSWER_LAG`
-    SimSyncs. A frame recorded earlier and sent again answers an old one, and would start
-    the receiver behind the gateway. LogError if none of a gateway's first ``tries`` such
-    corrections verifies: the log was made with another key. Unsecured corrections are all
-    kept.
+    SimSyncs (in a lock-step log; a wall-clock log has none). A frame recorded earlier and
+    sent again answers an old one, and would start the receiver behind the gateway.
+    LogError if none of a gateway's first ``tries`` such corrections verifies: the log was
+    made with another key. Unsecured corrections are all kept.
     """
     correction_id, sync_id = codec.frame_id(GatewayCorrection), codec.frame_id(SimSync)
     if not codec.secured(GatewayCorrection):
         return frames, []
     restarts = gateway_restarts(frames, codec)
+    lock_step = any(is_one_of(m, (sync_id,)) for m in frames)  # else no answers to look at
     receiver: SecOCReceiver | None = None
     failed = 0
     recent: deque[int] = deque(maxlen=ANSWER_LAG)  # the wire cycles of the last SimSyncs
@@ -95,7 +96,9 @@ def without_foreign_corrections(
         if receiver is None:
             decoded = codec.decode(msg)
             frame = decoded.frame if decoded is not None and decoded.ok else None
-            if not isinstance(frame, GatewayCorrection) or frame.sync_cycle not in recent:
+            if not isinstance(frame, GatewayCorrection) or (
+                lock_step and frame.sync_cycle not in recent
+            ):
                 foreign.append(i)  # no answer to the syncs of now: not this gateway's first
                 continue
             try:
