@@ -30,7 +30,7 @@ import os
 import signal
 import threading
 import time
-from collections.abc import Callable, Iterable, Iterator, Sequence
+from collections.abc import Callable, Collection, Iterable, Iterator, Sequence
 from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 from dataclasses import dataclass, field
 from typing import Any
@@ -57,6 +57,8 @@ CAMPAIGN_RANGES: dict[str, tuple[float, float]] = {
     "driver_time_scale": (0.9, 1.1),
 }
 PLANT_NAMES = ("m", "Iz", "Cf", "Cr", "u")
+#: the camera's settings the campaign samples per vehicle, unless ``--sensor`` fixes one
+SAMPLED_CAMERA = ("camera_latency_s", "camera_noise_m", "camera_seed")
 LATENCY_STEP_S = 0.01  #: the gateway period: the chain's times are whole periods
 
 
@@ -96,11 +98,20 @@ class CampaignResult:
     vehicle_seconds: float = 0.0
     workers: str = ""
     extra: dict[str, Any] = field(default_factory=dict)
+    #: the camera settings every vehicle took from ``base_chain`` (not sampled)
+    fixed: tuple[str, ...] = ()
 
 
-def sample_cases(n: int, seed: int, base: SensorChain = DEFAULT_CHAIN) -> list[VehicleCase]:
+def sample_cases(
+    n: int, seed: int, base: SensorChain = DEFAULT_CHAIN, fixed: Collection[str] = ()
+) -> list[VehicleCase]:
     """``n`` vehicles: a Latin hypercube over Table 1, the camera and the driver, the first
-    ``min(n, 16)`` of them on the corners of Table 1's ``(m, Iz, Cf, Cr)`` box."""
+    ``min(n, 16)`` of them on the corners of Table 1's ``(m, Iz, Cf, Cr)`` box.
+
+    The camera settings of :data:`SAMPLED_CAMERA` named in ``fixed`` keep ``base``'s value in
+    every vehicle. The hypercube is the same either way, so the plants and the driver of a
+    seed do not change when a camera setting is fixed.
+    """
     names = [*PLANT_NAMES, *CAMPAIGN_RANGES]
     unit = latin_hypercube(n, len(names), np.random.default_rng(seed))
     for i in range(min(n, 16)):  # corner i: bit j of i picks the low/high end of name j
@@ -116,11 +127,12 @@ def sample_cases(n: int, seed: int, base: SensorChain = DEFAULT_CHAIN) -> list[V
         row = dict(zip(names, unit[i].tolist(), strict=True))
         plant = {k: _scale(row[k], *TABLE1_RANGES[k]) for k in PLANT_NAMES}
         level = min(int(row["camera_latency_s"] * levels), levels - 1)
-        chain = {
+        sampled = {
             "camera_latency_s": round(lo_lat + level * LATENCY_STEP_S, 6),
             "camera_noise_m": _scale(row["camera_noise_m"], *CAMPAIGN_RANGES["camera_noise_m"]),
             "camera_seed": int(seeds[i]),
         }
+        chain = {k: v for k, v in sampled.items() if k not in fixed}
         cases.append(
             VehicleCase(  # built directly: 10 000 validated with_overrides() cost 0.5 s
                 VehicleParams(**{**params0, **plant}),
@@ -192,8 +204,11 @@ def run_campaign(
     scheduler: str | None = None,
     chunk: int | None = None,
     progress: Callable[[int, int], None] | None = None,
+    fixed: Collection[str] = (),
 ) -> CampaignResult:
     """Run the campaign; ``progress(vehicles_done, vehicles_total)`` after each chunk.
+    ``fixed``: the camera settings (:data:`SAMPLED_CAMERA`) every vehicle takes from
+    ``base_chain`` instead of sampling them.
 
     Raises
     ------
@@ -213,7 +228,10 @@ def run_campaign(
     if chunk is not None and chunk < 1:
         raise UsageError(f"--chunk must be >= 1, got {chunk}")
     wall0 = time.perf_counter()
-    cases = sample_cases(n, seed, base_chain)
+    unknown = sorted(set(fixed) - set(SAMPLED_CAMERA))
+    if unknown:
+        raise UsageError(f"expected fixed camera settings among {SAMPLED_CAMERA}, got {unknown}")
+    cases = sample_cases(n, seed, base_chain, fixed)
     k = workers or os.cpu_count() or 1
     # The chunks depend on n alone, not on the workers or the executor: a batch's rounding
     # depends on its members (one expm scaling per stack), so equal chunks give equal bits.
@@ -223,7 +241,7 @@ def run_campaign(
     result = CampaignResult(
         n, seed, tuple(scenarios), tuple(methods), base_chain, tuple(cases),
         {key: {name: np.full(n, np.nan) for name in METRICS} for key in keys},
-        {key: np.zeros(n, dtype=bool) for key in keys},
+        {key: np.zeros(n, dtype=bool) for key in keys}, fixed=tuple(sorted(fixed)),
     )  # fmt: skip
     total = n * len(keys)
     done = 0

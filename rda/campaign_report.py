@@ -144,6 +144,8 @@ def summarize_campaign(res: CampaignResult) -> dict[str, Any]:
             **{k: list(v) for k, v in CAMPAIGN_RANGES.items()},
         },
         "base_sensors": dataclasses.asdict(res.base_chain),
+        #: camera settings every vehicle took from base_sensors instead of sampling them
+        "fixed_sensors": list(res.fixed),
         "confidence": CONFIDENCE,
         "runs": runs,
         "worst": worst,
@@ -160,6 +162,9 @@ def format_report(rep: dict[str, Any]) -> str:
         f"{rep['wall_s']:.1f} s wall on {rep['workers']}, "
         f"{rep['vehicle_seconds']:.0f} vehicle-seconds ({rep['vehicle_seconds_per_s'] or 0:.0f}/s)"
     )
+    if rep.get("fixed_sensors"):
+        fixed = ", ".join(f"{k}={rep['base_sensors'][k]:g}" for k in rep["fixed_sensors"])
+        lines.append(f"fixed for every vehicle (--sensor), not sampled: {fixed}")
     lines.append(
         f"{'scenario':<12} {'method':<9} {'runs':>6} {'departed':>8} {'rate':>8} "
         f"{'95% upper':>9}  {'cbfu p99 deg':>12} {'resid p99 deg':>13} "

@@ -22,6 +22,7 @@ import rda.campaign as campaign_module
 from busnode.cli import stop_on_signals
 from rda.campaign import CAMPAIGN_RANGES, make_tasks, run_campaign, sample_cases
 from rda.campaign_report import clopper_pearson_upper, summarize_campaign
+from rda_base.errors import UsageError
 from tests.cli_util import assert_usage_error, rda
 from vehicle_model.params import TABLE1_RANGES, table1_corners
 
@@ -45,6 +46,36 @@ def test_sampling_covers_the_corners_and_the_ranges() -> None:
     assert len({c.sensors.camera_seed for c in cases}) == 64
     assert sample_cases(64, seed=4) == cases  # reproducible
     assert sample_cases(64, seed=5) != cases
+
+
+def test_a_camera_setting_given_with_sensor_is_fixed_for_every_vehicle() -> None:
+    """``--sensor camera_latency_s=0.1`` once did nothing (the latency was sampled anyway).
+    Fixed, it is every vehicle's; the plants, the driver and the noise stay as sampled."""
+    from vehicle_sim.sensors import parse_sensor
+
+    base = parse_sensor(["camera_latency_s=0.1"])
+    free = sample_cases(64, seed=4, base=base)
+    fixed = sample_cases(64, seed=4, base=base, fixed=["camera_latency_s"])
+    assert len({c.sensors.camera_latency_s for c in free}) > 1
+    assert {c.sensors.camera_latency_s for c in fixed} == {0.1}
+    for a, b in zip(free, fixed, strict=True):
+        assert a.params == b.params and a.driver_gain == b.driver_gain
+        assert a.sensors.camera_noise_m == b.sensors.camera_noise_m
+    with pytest.raises(UsageError, match="fixed camera settings"):
+        run_campaign(4, ["fig10"], ["proposed"], fixed=["actuator_latency_s"])
+
+
+def test_the_campaign_says_which_camera_settings_it_fixed(tmp_path: Path) -> None:
+    js = tmp_path / "s.json"
+    out = rda(
+        "campaign", "--n", "4", "--no-progress", "--sensor", "camera_noise_m=0.01",
+        "--summary-json", str(js),
+    )  # fmt: skip
+    assert out.returncode == 0, out.stderr
+    assert "fixed for every vehicle (--sensor), not sampled: camera_noise_m=0.01" in out.stdout
+    rep = json.loads(js.read_text())
+    assert rep["fixed_sensors"] == ["camera_noise_m"]
+    assert "--sensor camera_noise_m=0.01 " in rep["worst"]["replay"]
 
 
 def test_clopper_pearson_against_reference_values() -> None:

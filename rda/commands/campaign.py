@@ -32,8 +32,9 @@ def add_subparser(sub: Any) -> None:
             "before the driver's path is unsafe, of the residual correction and of the peak "
             "command against the actuator's authority, and the worst case as the 'rda simulate' "
             "command that replays it. Ctrl-C stops and reports what was done. --sensor sets the "
-            "rest of the chain (camera rate, actuator latency and limits); the camera's "
-            "latency, noise and seed are sampled per vehicle.",
+            "rest of the chain (camera rate, actuator latency and limits). The camera's "
+            "latency, noise and seed are sampled per vehicle, unless --sensor sets one: then "
+            "every vehicle has that value, and the rest is sampled as before.",
             width=88,
         ),
         epilog="examples:  rda campaign --n 10000 --scenario fig10 --method proposed\n"
@@ -92,7 +93,7 @@ def run(args: argparse.Namespace) -> int:
     with _Progress(not args.no_progress) as update:
         res = run_campaign(
             args.n, scenarios, methods, args.seed, chain, args.workers, args.scheduler,
-            args.chunk, update,
+            args.chunk, update, fixed=_fixed(args.sensor),
         )  # fmt: skip
     rep = summarize_campaign(res)
     print(format_report(rep))
@@ -108,6 +109,14 @@ def run(args: argparse.Namespace) -> int:
         for path in written:
             print(f"plot written to {path}")
     return 130 if res.interrupted else 0
+
+
+def _fixed(sensor: list[str] | None) -> list[str]:
+    """The sampled camera settings the user set with --sensor: fixed for every vehicle."""
+    from rda.campaign import SAMPLED_CAMERA
+
+    named = {item.partition("=")[0].strip() for item in sensor or []}
+    return [name for name in SAMPLED_CAMERA if name in named]
 
 
 class _Progress:
