@@ -124,7 +124,7 @@ class OpenLoopResult:
     with the recorded gateway's frames replaced by those (``merged``, time-ordered)."""
 
     name: str
-    kind: str  #: "wall" (open loop) or "sync" (lock-step, bit-exact check)
+    kind: str  #: "wall" (open loop), "sync" (lock-step, bit-exact check) or "error"
     cycles: list[CycleRecord] = field(default_factory=list)
     sent: list[RawFrame] = field(default_factory=list)
     merged: list[RawFrame] = field(default_factory=list)

@@ -59,7 +59,16 @@ def _read_job(job: LogJob) -> list[can.Message]:
 def replay_job(job: LogJob, options: ReplayOptions, with_compare: bool) -> OpenLoopResult:
     """Replay one log, whatever its clock: a wall-clock log open loop (and compared with
     its corrections if ``with_compare``), a lock-step log bit-exactly (:mod:`rda.replay`).
-    The task a local process or a Dask worker runs."""
+    The task a local process or a Dask worker runs. A log that cannot be read or replayed
+    (a LogError: not a CAN log, no frames, another SecOC key) is a result of kind "error"
+    with the reason in ``notes``, so that the other logs of a run still replay."""
+    try:
+        return _replay_job(job, options, with_compare)
+    except LogError as exc:
+        return OpenLoopResult(name=job.name, kind="error", notes=[str(exc)])
+
+
+def _replay_job(job: LogJob, options: ReplayOptions, with_compare: bool) -> OpenLoopResult:
     from dbc.codec import load_database
 
     codec = Codec(load_database(options.dbc)) if options.dbc else Codec.default()

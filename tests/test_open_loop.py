@@ -241,6 +241,24 @@ def test_lock_step_and_wall_logs_together(sync_log: Path, wall_log: Path) -> Non
     assert "lock step" in out.stdout and "bit-exact" in out.stdout and "open loop" in out.stdout
 
 
+def test_an_unreadable_log_among_several_is_named_and_the_others_replay(
+    sync_log: Path, wall_log: Path, tmp_path: Path
+) -> None:
+    """One bad log of three: it is named with its reason, the other two still replay, and
+    the exit status is 2 (bad input), with one error line at the end and no traceback."""
+    junk = tmp_path / "junk.log"
+    junk.write_text("not a candump line\n")
+    out = rda("replay", str(sync_log), str(junk), str(wall_log), "--workers", "2")
+    assert out.returncode == 2, out.stdout + out.stderr
+    assert "bit-exact" in out.stdout and "open loop" in out.stdout
+    assert f"{junk}: NOT REPLAYED: log file {junk} is not a readable .log CAN log" in out.stdout
+    errors = [ln for ln in out.stderr.splitlines() if "error" in ln]
+    assert errors == [
+        f"rda replay: error: 1 of 3 logs could not be replayed: {junk} (the reason above each)"
+    ]
+    assert "Traceback" not in out.stderr
+
+
 def test_several_logs_locally_and_on_dask_give_identical_results(
     sync_log: Path, wall_log: Path, tmp_path: Path
 ) -> None:

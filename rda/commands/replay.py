@@ -12,7 +12,7 @@ from pathlib import Path
 from typing import Any
 
 from rda.choices import method_names
-from rda_base.errors import UsageError
+from rda_base.errors import LogError, UsageError
 
 DEG_PER_RAD = 57.29577951308232
 
@@ -40,7 +40,8 @@ the logged ones (a pair has 'the same inputs' when both gateways latched the sam
 frames; while every cycle so far did, the corrections must be identical).
 
 Several logs run in parallel on the local cores, or on a Dask cluster with --scheduler
-(needs the 'scale' extra).
+(needs the 'scale' extra). A log that cannot be read is named with its reason and the
+others still replay; the exit status is then 2.
 """
 
 
@@ -122,6 +123,8 @@ def _bit_exact_single(args: argparse.Namespace, codec: Any, frames: list[Any]) -
 
 def format_result(result: Any) -> str:
     """One or two lines for one replayed log."""
+    if result.kind == "error":
+        return f"{result.name}: NOT REPLAYED: {'; '.join(result.notes)}"
     if result.kind == "sync":
         verdict = "bit-exact" if result.bit_exact else f"{result.mismatches} MISMATCHES"
         head = (
@@ -188,9 +191,13 @@ def run(args: argparse.Namespace) -> int:
         jobs, options, with_compare=args.compare, workers=args.workers,
         scheduler=args.scheduler, progress=progress,
     )  # fmt: skip
+    if len(results) == 1 and results[0].kind == "error":
+        raise LogError(results[0].notes[0])  # one log: its reason is the one line
     status = 0
     for result in results:
         print(format_result(result))
+        if result.kind == "error":
+            continue
         if result.kind == "sync":
             status = status if result.bit_exact else 1
             if wall_options:
@@ -199,4 +206,10 @@ def run(args: argparse.Namespace) -> int:
             with writing("--out", args.out):
                 log_path, csv_path = write_outputs(result, args.out, codec)
             print(f"  wrote {log_path} and {csv_path}")
+    unreadable = [r.name for r in results if r.kind == "error"]
+    if unreadable:  # bad input: the others were replayed all the same
+        raise UsageError(
+            f"{len(unreadable)} of {len(results)} logs could not be replayed: "
+            f"{', '.join(unreadable)} (the reason above each)"
+        )
     return status
