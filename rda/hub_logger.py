@@ -57,6 +57,8 @@ REPORT_S: Final = 0.25  #: how often the counts are printed while frames arrive 
 LINE_PREFIX: Final = "rda-hub-log:"
 #: how often the server's accept loop looks whether it is to stop: what a stop waits for it
 SHUTDOWN_POLL_S: Final = 0.01
+#: the longest wait for a buffered writer (python-can's SqliteWriter) to take its queue [s]
+DRAIN_TIMEOUT_S: Final = 30.0
 
 
 class ProgressListener(can.Listener):
@@ -128,10 +130,26 @@ class GuardedWriter(can.Listener):
         self.lost += 1
 
     def stop(self) -> None:
+        self._drain()
         try:
             self.writer.stop()
         except OSError as exc:  # the last of the buffer, flushed on close
             self.error = self.error or exc
+
+    def _drain(self, timeout_s: float = DRAIN_TIMEOUT_S) -> None:
+        """Wait until a buffered writer's own thread has taken every frame from its queue.
+
+        python-can's SqliteWriter (``.db``) is a ``can.BufferedReader``: its thread takes the
+        frames from a queue and writes them in batches, and once stopped it writes one more
+        batch and ends. Stopped with frames still queued (a one-thread lock step keeps that
+        thread from running), it lost them: 86 of 587 in a 1-s run, 2026-12-24.
+        """
+        buffer = getattr(self.writer, "buffer", None)
+        if not isinstance(self.writer, can.BufferedReader) or buffer is None:
+            return
+        deadline = time.monotonic() + timeout_s
+        while not buffer.empty() and time.monotonic() < deadline:
+            time.sleep(0.005)
 
 
 def _describe_log_error(log_path: Path, writer: GuardedWriter) -> str:
@@ -150,6 +168,10 @@ def log_writer(log_path: Path, channel: str) -> Iterator[GuardedWriter]:
     another exception (Ctrl-C) is already on its way.
     """
     log_path.parent.mkdir(parents=True, exist_ok=True)
+    if log_path.suffix.lower() == ".db" and log_path.is_file():
+        # python-can's SqliteWriter adds to a database that exists; every other writer
+        # starts the file afresh, and so does a run's log
+        log_path.unlink()
     kwargs = {"channel": channel} if log_path.suffix == ".log" else {}
     writer = GuardedWriter(can.Logger(str(log_path), **kwargs))
     try:

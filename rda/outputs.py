@@ -32,8 +32,18 @@ def log_formats(gzipped: bool = False) -> list[str]:
     return sorted(
         suffix
         for suffix, writer in MESSAGE_WRITERS.items()
-        if suffix in MESSAGE_READERS and (not gzipped or issubclass(writer, streams))
+        if suffix in MESSAGE_READERS
+        and (not gzipped or issubclass(writer, streams))
+        and (suffix != ".mf4" or _mf4_available())
     )
+
+
+def _mf4_available() -> bool:
+    """Whether python-can's MF4 writer can run here: it needs the optional asammdf package
+    (python-can's own module says so: ``can.io.mf4.asammdf`` is None without it)."""
+    from can.io import mf4
+
+    return getattr(mf4, "asammdf", None) is not None
 
 
 def plot_formats() -> list[str]:
@@ -108,6 +118,11 @@ def check_outputs(
     """A command's ``--log``, ``--csv``, ``--summary-json`` and ``--plot`` (those given)."""
     if log is not None:
         gzipped = log.suffix.lower() == ".gz"
+        if _format_of(log, compressed=True) == ".mf4" and not _mf4_available():
+            raise UsageError(
+                f"--log {log}: python-can writes MF4 only with the asammdf package (pip "
+                "install 'python-can[mf4]'); expected it installed, or another format"
+            )
         check_output_file("--log", log, log_formats(gzipped), compressed=True)
     check_output_file("--csv", csv)
     check_output_file("--summary-json", summary_json)

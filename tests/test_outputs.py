@@ -107,3 +107,39 @@ def test_only_what_the_machine_refuses_to_store_is_turned_into_one_line(
     assert "Traceback" in capsys.readouterr().err
     with pytest.raises(FileNotFoundError):
         dispatch(raising(errno.ENOENT), [], "x")
+
+
+def test_mf4_without_asammdf_is_a_one_line_error_before_the_run(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """python-can's MF4 writer needs asammdf; without it a run ended in its traceback."""
+    import rda.outputs as outputs
+    from rda.outputs import check_outputs
+
+    monkeypatch.setattr(outputs, "_mf4_available", lambda: False)
+    assert ".mf4" not in log_formats()
+    with pytest.raises(UsageError, match="asammdf"):
+        check_outputs(log=tmp_path / "r.mf4")
+
+
+@pytest.mark.parametrize("suffix", [*log_formats(), ".log.gz"])
+def test_every_log_format_holds_every_frame_and_replays(suffix: str, tmp_path: Path) -> None:
+    """A run logged in each format python-can writes and reads here holds every frame the
+    nodes sent, and replays bit-exactly. SQLite's writer once lost the frames still queued
+    for its thread at the end (86 of 587), and added a second run to the first's file."""
+    import json
+
+    from tests.cli_util import rda
+
+    log, js = tmp_path / f"run{suffix}", tmp_path / "s.json"
+    for _ in range(2):  # twice: the second run's log replaces the first's
+        out = rda(
+            "run", "--transport", "virtual", "--scenario", "fig9", "--duration", "1",
+            "--quiet", "--log", str(log), "--summary-json", str(js),
+        )  # fmt: skip
+        assert out.returncode == 0, out.stderr
+    s = json.loads(js.read_text())
+    sent = sum(s["gateway_sent"].values()) + sum(s["vehicle_sent"].values())
+    assert s["frames"] == sent
+    replayed = rda("replay", str(log))
+    assert replayed.returncode == 0 and "bit-exact" in replayed.stdout, replayed.stdout
