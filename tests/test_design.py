@@ -227,3 +227,20 @@ def test_design_plots(leadlag: DesignReport, tmp_path: Path) -> None:
     ]
     for p in written:
         assert p.read_bytes()[:4] == b"\x89PNG" and p.stat().st_size > 20_000
+
+
+@pytest.mark.parametrize(
+    ("option", "value", "needle"),
+    [("--export", "/proc/no-such/x.json", "--export"), ("--bank", "/proc/no-such/b.json", "--bank"),
+     ("--plot", "/proc/version", "expected a folder")],
+)  # fmt: skip
+def test_an_output_that_cannot_be_written_is_one_line_before_the_design(
+    option: str, value: str, needle: str
+) -> None:
+    """Checked before the design's work: ``--export`` to a folder that cannot be made was a
+    traceback after it."""
+    from tests.cli_util import assert_usage_error, rda
+
+    out = rda("design", option, value, timeout=60)
+    assert_usage_error(out, needle)
+    assert " .. " not in out.stderr  # no design progress: it stopped before the work

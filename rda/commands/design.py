@@ -87,7 +87,7 @@ def run(args: argparse.Namespace) -> int:
         ) from exc
     from controller_design.design import design
     from controller_design.sampled_loop import LoopTiming
-    from rda.outputs import write_json, writing
+    from rda.outputs import check_output_file, check_output_folder, write_json, writing
     from vehicle_model.params import NOMINAL, TABLE1_RANGES
     from vehicle_sim.sensors import parse_sensor, periods
 
@@ -108,6 +108,10 @@ def run(args: argparse.Namespace) -> int:
     lo, hi = TABLE1_RANGES["u"]
     if not lo <= speed <= hi:
         raise UsageError(f"--speed {speed} m/s is outside Table 1's range; expected {lo}..{hi}")
+    # before the design's minute of work, not after it (once a traceback at the end)
+    check_output_file("--export", args.export)
+    check_output_file("--bank", args.bank)
+    check_output_folder("--plot", args.plot)
     progress = None if args.json else (lambda m: print(f"  .. {m}", file=sys.stderr))
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", FutureWarning)
