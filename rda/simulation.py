@@ -17,7 +17,7 @@ import dataclasses
 import functools
 import time
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, Final
 
 import numpy as np
 
@@ -38,6 +38,9 @@ from vehicle_sim.publisher import FramePublisher
 from vehicle_sim.scenarios import Scenario
 from vehicle_sim.sensors import SensorChain
 from vehicle_sim.simulator import PLANT_DT_S, VehicleSimulator
+
+#: the most gateway periods one run keeps a trace of (~28 h at 10 ms, ~0.6 GB)
+MAX_TRACE_STEPS: Final = 10_000_000
 
 
 @functools.cache
@@ -136,6 +139,11 @@ def simulate(
     publisher = FramePublisher(codec, sim)
     counters = {t: Counter() for t in INPUT_TYPES}
     steps = sim.duration_steps(duration)
+    if steps > MAX_TRACE_STEPS:  # the trace is kept in memory, ~60 bytes a period
+        raise UsageError(
+            f"duration {duration:g} s is {steps} gateway periods; expected at most "
+            f"{MAX_TRACE_STEPS} ({MAX_TRACE_STEPS * bank.dt_s:g} s), the trace kept in memory"
+        )
     rec = TraceRecorder(steps)
     for k in range(steps):
         m = sim.measure()
