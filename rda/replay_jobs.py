@@ -89,7 +89,21 @@ def _replay_job(job: LogJob, options: ReplayOptions, with_compare: bool) -> Open
             mode_cycles={"cycles": exact.cycles},
             notes=exact.notes(),
         )
+    from dbc.secoc import Authenticator, load_key
+    from gateway.inputs import INPUT_TYPES
+    from rda.genuine import without_foreign_corrections
+
+    foreign: list[int] = []
+    input_ids = {codec.frame_id(t) for t in INPUT_TYPES}
+    if any(m.arbitration_id in input_ids for m in frames):  # else open_loop says so, in a line
+        # the logged corrections are the gateway's alone: its phase, and what --compare pairs
+        frames, foreign = without_foreign_corrections(frames, codec, Authenticator(load_key()))
     result = open_loop(frames, codec, options, job.name)
+    if foreign:
+        result.notes.append(
+            f"{len(foreign)} GatewayCorrection frames not the gateway's (refused by SecOC: "
+            "forged, or sent again): left out of the grid's phase and of --compare"
+        )
     if with_compare:
         result.comparison = compare(frames, result, codec)
     return result

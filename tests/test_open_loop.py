@@ -40,6 +40,7 @@ from rda.replay_jobs import LogJob, replay_many
 from tests.cli_util import assert_usage_error, rda
 
 PERIOD_S = 0.01
+CORR_ID = Codec.default().frame_id(GatewayCorrection)
 
 
 def _write_log(frames: list[can.Message], path: Path) -> Path:
@@ -257,6 +258,32 @@ def test_an_unreadable_log_among_several_is_named_and_the_others_replay(
         f"rda replay: error: 1 of 3 logs could not be replayed: {junk} (the reason above each)"
     ]
     assert "Traceback" not in out.stderr
+
+
+def test_corrections_sent_again_on_a_wall_clock_bus_are_left_out_of_the_comparison(
+    wall_log: Path, tmp_path: Path
+) -> None:
+    """A bench played 200 recorded corrections onto the bus during the drive (as canplayer
+    does). They are not the gateway's: SecOC refuses them, and --compare pairs what it paired
+    without them. Before, it paired 601 logged corrections, and the in-step stretch ended at
+    the first replayed one."""
+    frames = read_log(wall_log)
+    corr = [m for m in frames if m.arbitration_id == CORR_ID]
+    again = [
+        can.Message(timestamp=m.timestamp + 1.5031, arbitration_id=CORR_ID, data=bytes(m.data),
+                    is_extended_id=False)
+        for m in corr[50:250]
+    ]  # fmt: skip
+    played = _write_log(sorted(frames + again, key=lambda m: m.timestamp), tmp_path / "p.log")
+    clean = rda("replay", str(wall_log), "--compare")
+    out = rda("replay", str(played), "--compare")
+    assert out.returncode == 0, out.stderr
+    assert "200 GatewayCorrection frames not the gateway's" in out.stdout
+    assert _comparison_line(out.stdout) == _comparison_line(clean.stdout)
+
+
+def _comparison_line(stdout: str) -> str:
+    return next(ln for ln in stdout.splitlines() if ln.strip().startswith("compared "))
 
 
 def test_several_logs_locally_and_on_dask_give_identical_results(

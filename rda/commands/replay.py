@@ -134,6 +134,7 @@ def format_result(result: Any) -> str:
         return "\n  ".join([head, *result.notes])
     modes = ", ".join(f"{k} {v}" for k, v in result.mode_cycles.items())
     line = f"{result.name}: open loop, {len(result.cycles)} cycles ({modes})"
+    line += "".join(f"\n  {note}" for note in result.notes)
     c = result.comparison
     if c is not None and c.paired == 0:
         line += "\n  nothing to compare: no logged GatewayCorrection falls on the replayed grid"
