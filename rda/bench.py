@@ -228,6 +228,20 @@ def _time_cycles(node: Any, pre: list[list[can.Message]], cycles: int) -> list[f
     return per_cycle
 
 
+def _cantools_messages(codec: Any, inputs: Sequence[can.Message]) -> tuple[list[Any], Any, Any]:
+    """The cantools calls of the floors: each input's ``decode_simple``, and the correction's
+    and the status's messages (their ``encode``)."""
+    from dbc.codec import GatewayCorrection, GatewayStatus
+
+    db = codec.database
+    decoders = [db.get_message_by_frame_id(m.arbitration_id).decode_simple for m in inputs]
+    corr = db.get_message_by_name("GatewayCorrection")
+    status = db.get_message_by_name("GatewayStatus")
+    assert codec.frame_id(GatewayCorrection) == corr.frame_id
+    assert codec.frame_id(GatewayStatus) == status.frame_id
+    return decoders, corr, status
+
+
 def _time_codec_floor(
     codec: Any,
     pre: list[list[can.Message]],
@@ -237,19 +251,12 @@ def _time_codec_floor(
 ) -> list[float]:
     """The cantools floor: the cycle's decodes and encodes on the same payloads, alone (or
     only the decodes, or only the encodes)."""
-    from dbc.codec import GatewayCorrection, GatewayStatus
-
     perf = time.perf_counter_ns
     warmup = min(200, cycles)
-    db = codec.database
-    decoders = [db.get_message_by_frame_id(m.arbitration_id).decode_simple for m in pre[0]]
-    corr = db.get_message_by_name("GatewayCorrection")
-    status = db.get_message_by_name("GatewayStatus")
+    decoders, corr, status = _cantools_messages(codec, pre[0])
     corr_signals = {s.name: 0 for s in corr.signals}
     status_signals = {s.name: 0 for s in status.signals}
     floor: list[float] = []
-    assert codec.frame_id(GatewayCorrection) == corr.frame_id
-    assert codec.frame_id(GatewayStatus) == status.frame_id
     for i in range(cycles + warmup):
         payloads = [bytes(m.data) for m in pre[i % 1024]]
         t0 = perf()
@@ -350,19 +357,19 @@ def measure_library_floor(cycles: int) -> dict[str, float]:
     from dbc.can_frame import CanFrame
     from dbc.codec import Codec, GatewayCorrection, GatewayStatus
     from dbc.secoc import DEVELOPMENT_KEY
+    from gateway.inputs import INPUT_TYPES
+    from gateway.node import build_gateway
+    from timing.clock import FakeClock
 
     codec = Codec.default()
-    status_every = round(codec.cycle_time_s(GatewayStatus) / GATEWAY_PERIOD_S)
+    bus = NullBus()
+    try:  # its status_every, as the cycle's gateway has it
+        status_every = build_gateway(bus, codec, clock=FakeClock()).status_every
+    finally:
+        bus.shutdown()
     pre = _input_frames(codec, 1024)
-    db = codec.database
-    inputs = [
-        (db.get_message_by_frame_id(m.arbitration_id).decode_simple, codec.data_ids(t)[0])
-        for m, t in zip(pre[0], (codec.frame_type(m.arbitration_id) for m in pre[0]), strict=True)
-        if t is not None
-    ]
-    id_byte = tuple(bytes((data_id,)) for _, data_id in inputs)
-    corr = db.get_message_by_name("GatewayCorrection")
-    status = db.get_message_by_name("GatewayStatus")
+    decoders, corr, status = _cantools_messages(codec, pre[0])
+    id_byte = [bytes((codec.data_ids(t)[0],)) for t in INPUT_TYPES]  # _input_frames' order
     corr_signals = {sig.name: 0 for sig in corr.signals}
     status_signals = {sig.name: 0 for sig in status.signals}
     corr_id, status_id = codec.frame_id(GatewayCorrection), codec.frame_id(GatewayStatus)
@@ -376,7 +383,7 @@ def measure_library_floor(cycles: int) -> dict[str, float]:
     for i in range(cycles + warmup):
         frames = pre[i % 1024]
         t0 = perf()
-        for msg, (decode, _), one in zip(frames, inputs, id_byte, strict=True):
+        for msg, decode, one in zip(frames, decoders, id_byte, strict=True):
             payload = bytes(msg.data)
             decode(payload, decode_choices=False)
             calculate_crc8_h2f(payload[1:] + one)
@@ -693,9 +700,7 @@ def measure_law(steps: int, vehicles: int = 10_000) -> dict[str, float]:
     return {"law_step_us": scalar_us, "law_batch_ns_per_vehicle": per_vehicle_ns}
 
 
-def run_bench(
-    config: BenchConfig, progress: Callable[[str], None] | None = None
-) -> dict[str, Any]:
+def run_bench(config: BenchConfig, progress: Callable[[str], None] | None = None) -> dict[str, Any]:
     """Every figure of :data:`KEYS`, plus how they were measured."""
 
     def say(text: str) -> None:

@@ -23,6 +23,7 @@ from rda_base.errors import LogError
 
 __all__ = [
     "ANSWER_LAG",
+    "foreign_note",
     "gateway_restarts",
     "is_one_of",
     "recover_freshness",
@@ -141,3 +142,11 @@ def says_off(msg: can.Message, codec: Codec) -> bool:
 
 def is_one_of(msg: can.Message, ids: tuple[int, ...]) -> bool:
     return not msg.is_extended_id and msg.arbitration_id in ids
+
+
+def foreign_note(count: int, where: str) -> str:
+    """The one line that says ``count`` corrections were left out, and of what (``where``)."""
+    return (
+        f"{count} GatewayCorrection frames not the gateway's (refused by SecOC: forged, or sent "
+        f"again): left out{where}"
+    )

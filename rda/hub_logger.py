@@ -144,11 +144,10 @@ class GuardedWriter(can.Listener):
         batch and ends. Stopped with frames still queued (a one-thread lock step keeps that
         thread from running), it lost them: 86 of 587 in a 1-s run, 2026-12-24.
         """
-        buffer = getattr(self.writer, "buffer", None)
-        if not isinstance(self.writer, can.BufferedReader) or buffer is None:
+        if not isinstance(self.writer, can.BufferedReader):
             return
         deadline = time.monotonic() + timeout_s
-        while not buffer.empty() and time.monotonic() < deadline:
+        while not self.writer.buffer.empty() and time.monotonic() < deadline:
             time.sleep(0.005)
 
 

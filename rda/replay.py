@@ -54,15 +54,11 @@ import can
 
 from dbc import e2e
 from dbc.codec import (
-    ActuatorStatus,
-    CameraLane,
     Codec,
     Frame,
     GatewayCorrection,
     GatewayStatus,
     SimSync,
-    SteeringAngle,
-    VehicleSpeed,
 )
 from dbc.lockstep import wire_cycle
 from dbc.secoc import (
@@ -73,8 +69,10 @@ from dbc.secoc import (
 )
 from gateway.control_law import ControlLaw, LawConfig, Method
 from gateway.controller import ControllerBank
+from gateway.inputs import INPUT_TYPES
 from gateway.node import GatewayNode, gateway_receive_ids
 from rda.genuine import (
+    foreign_note,
     gateway_restarts,
     is_one_of,
     recover_freshness,
@@ -123,10 +121,7 @@ class ReplayResult:
             for k in self.cut_short
         ]
         if self.foreign:
-            out.append(
-                f"{self.foreign} GatewayCorrection frames not the gateway's (refused by SecOC: "
-                "forged, or sent again): left out, as the actuator leaves them out"
-            )
+            out.append(foreign_note(self.foreign, ", as the actuator leaves them out"))
         if self.restored_syncs:
             out.append(
                 f"{len(self.restored_syncs)} SimSyncs missing from the log (cycle "
@@ -291,15 +286,14 @@ def unlogged_answers(frames: list[can.Message], codec: Codec) -> list[int]:
 
 def input_gaps(frames: list[can.Message], codec: Codec) -> dict[str, list[tuple[int, int]]]:
     """Where the log's input frames skip E2E counters: per frame type, the cycle of the last
-    SimSync before the frame after the gap (None before the first), and how many frames the
+    SimSync before the frame after the gap (-1 before the first), and how many frames the
     gap holds (1..15; a 16 is not seen).
 
     Those frames were lost on the bus, and the gateway did not get them either, or only the
     logger lost them, and the replay cannot have what the gateway had: its corrections may
     then differ from the log's. The log does not say which.
     """
-    types = (SteeringAngle, CameraLane, VehicleSpeed, ActuatorStatus)
-    by_id: dict[int, type[Frame]] = {codec.frame_id(t): t for t in types}
+    by_id: dict[int, type[Frame]] = {codec.frame_id(t): t for t in INPUT_TYPES}
     sync_id = codec.frame_id(SimSync)
     last: dict[type[Frame], int] = {}
     cycle: int | None = None

@@ -91,7 +91,7 @@ def _replay_job(job: LogJob, options: ReplayOptions, with_compare: bool) -> Open
         )
     from dbc.secoc import Authenticator, load_key
     from gateway.inputs import INPUT_TYPES
-    from rda.genuine import without_foreign_corrections
+    from rda.genuine import foreign_note, without_foreign_corrections
 
     foreign: list[int] = []
     input_ids = {codec.frame_id(t) for t in INPUT_TYPES}
@@ -100,10 +100,7 @@ def _replay_job(job: LogJob, options: ReplayOptions, with_compare: bool) -> Open
         frames, foreign = without_foreign_corrections(frames, codec, Authenticator(load_key()))
     result = open_loop(frames, codec, options, job.name)
     if foreign:
-        result.notes.append(
-            f"{len(foreign)} GatewayCorrection frames not the gateway's (refused by SecOC: "
-            "forged, or sent again): left out of the grid's phase and of --compare"
-        )
+        result.notes.append(foreign_note(len(foreign), " of the grid's phase and of --compare"))
     if with_compare:
         result.comparison = compare(frames, result, codec)
     return result

@@ -43,10 +43,9 @@ def format_log_summary(s: dict[str, Any]) -> str:
         f"{sum(s['e2e_errors'].values())}; gateway overruns: {s['overruns']}",
     ]
     if s.get("foreign_corrections"):
-        lines.append(
-            f"{s['foreign_corrections']} GatewayCorrection frames not the gateway's (refused by "
-            "SecOC: forged, or sent again): left out"
-        )
+        from rda.genuine import foreign_note
+
+        lines.append(foreign_note(s["foreign_corrections"], ""))
     modes = s.get("gateway_modes") or []
     if modes:
         quiet = ("NONE", "DISABLED")
