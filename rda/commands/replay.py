@@ -30,7 +30,10 @@ mismatch); exits 1 if there is any. The gateway's own faults replay too: the cyc
 correction answers are stalled in the replay as in the run (--inject gateway-stall), and a
 gateway killed and started again (gateway-kill@T1-T2) is started afresh where its first
 hello is (exact for runs in one process). A gateway killed between a cycle's status and
-its answer is replayed up to where it stopped, and the cycle is named.
+its answer is replayed up to where it stopped, and the cycle is named. A log that lost
+frames is read for what it still says: a missing correction is one mismatch (the
+corrections' SecOC freshness counts the ones sent), a missing SimSync is put back, and gaps
+in the inputs' E2E counters are named.
 
 A wall-clock log (rda run --clock wall, or a test bench's candump; no SimSync frames) is
 replayed open loop: the gateway's cycle runs on a 100 Hz grid in the log's time, in
@@ -38,6 +41,10 @@ phase with the logged corrections, latching each input frame at its logged time,
 as it can. --out writes what it would have sent; --compare sets its corrections against
 the logged ones (a pair has 'the same inputs' when both gateways latched the same input
 frames; while every cycle so far did, the corrections must be identical).
+
+In either kind of log, corrections the gateway did not send (forged, or recorded and sent
+again) are left out, as the actuator's SecOC check leaves them out; that needs the key the
+gateway ran with ($RDA_SECOC_KEY or $RDA_SECOC_KEY_FILE).
 
 Several logs run in parallel on the local cores, or on a Dask cluster with --scheduler
 (needs the 'scale' extra). A log that cannot be read is named with its reason and the
