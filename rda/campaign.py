@@ -18,7 +18,11 @@ every local core (:mod:`concurrent.futures`) or, with ``scheduler``, as tasks on
 distributed cluster: the same chunks and the same function, results reduced as they arrive
 into arrays indexed by vehicle, so the order of arrival changes nothing. Ctrl-C cancels
 the chunks not started, waits for the running ones to end (their results are dropped), and
-keeps every chunk already reduced; the report then covers those vehicles only.
+keeps every chunk already reduced; the report then covers those vehicles only. SIGTERM
+does the same (a test bench's supervisor stopping the run), and so does a lost worker: the
+Dask cluster gone, or a local worker process killed (:class:`rda_base.errors.WorkerLostError`,
+reported after the partial report). The local workers end with the campaign however it ends
+(:func:`rda.workers.die_with_parent`).
 """
 
 from __future__ import annotations
@@ -32,6 +36,7 @@ import threading
 import time
 from collections.abc import Callable, Collection, Iterable, Iterator, Sequence
 from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
+from concurrent.futures.process import BrokenProcessPool
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -41,7 +46,8 @@ from numpy.typing import NDArray
 from busnode.cli import stop_on_signals
 from gateway.control_law import Method
 from rda.batch import METRICS, simulate_batch
-from rda_base.errors import TransportError, UsageError
+from rda.workers import connect, die_with_parent, lost, lost_errors
+from rda_base.errors import UsageError, WorkerLostError
 from vehicle_model.params import NOMINAL, TABLE1_RANGES, VehicleParams
 from vehicle_sim.batch import VehicleCase
 from vehicle_sim.scenarios import get_scenario
@@ -94,6 +100,10 @@ class CampaignResult:
     metrics: dict[tuple[str, str], dict[str, FloatArray]]
     done: dict[tuple[str, str], NDArray[np.bool_]]
     interrupted: bool = False
+    #: the signal that stopped it (SIGINT for Ctrl-C, SIGTERM), when ``interrupted``
+    stop_signal: int = 0
+    #: why it stopped before its end when a worker was lost (:class:`WorkerLostError`)
+    lost: str | None = None
     wall_s: float = 0.0
     vehicle_seconds: float = 0.0
     workers: str = ""
@@ -192,6 +202,10 @@ def check_names(scenarios: Sequence[str], methods: Sequence[str]) -> None:
             raise UsageError(f"unknown method {m!r}; expected one of: {', '.join(known)}")
     if not scenarios or not methods:
         raise UsageError("expected at least one scenario and one method")
+    for option, names in (("--scenario", scenarios), ("--method", methods)):
+        twice = sorted({name for name in names if list(names).count(name) > 1})
+        if twice:
+            raise UsageError(f"{option}: expected each name once, got {', '.join(twice)} twice")
 
 
 def run_campaign(
@@ -215,7 +229,10 @@ def run_campaign(
     UsageError
         ``n`` or ``workers`` below 1, a negative ``seed``, or an unknown scenario or method.
     TransportError
-        The Dask scheduler cannot be reached.
+        The Dask scheduler cannot be reached (:func:`rda.workers.connect`).
+
+    A worker lost while it runs (:class:`WorkerLostError`) does not raise: the result keeps
+    what was done, with the reason in ``lost``.
     """
     if n < 1:
         raise UsageError(f"--n must be >= 1, got {n}")
@@ -245,16 +262,21 @@ def run_campaign(
     )  # fmt: skip
     total = n * len(keys)
     done = 0
-    runner = _dask_results(tasks, scheduler) if scheduler else _local_results(tasks, k)
-    result.workers = f"dask {scheduler}" if scheduler else f"{k} local processes"
+    if scheduler is not None:  # also "": Dask's error, not a silent local run
+        runner, result.workers = _dask_results(tasks, scheduler), f"dask {scheduler}"
+    else:
+        runner, result.workers = _local_results(tasks, k), f"{k} local processes"
     try:
         for chunk_result in runner:
             _reduce(result, chunk_result)
             done += len(next(iter(chunk_result.metrics.values())))
             if progress is not None:
                 progress(done, total)
-    except KeyboardInterrupt:
+    except KeyboardInterrupt as exc:  # Ctrl-C, or SIGTERM (Interrupted)
         result.interrupted = True
+        result.stop_signal = getattr(exc, "signum", int(signal.SIGINT))
+    except WorkerLostError as exc:
+        result.lost = str(exc)
     finally:  # also on any other error: the pool shut down, Ctrl-C's handler put back
         _close(runner)
     result.wall_s = time.perf_counter() - wall0
@@ -301,8 +323,36 @@ def _reduce(result: CampaignResult, r: ChunkResult) -> None:
     result.vehicle_seconds += r.vehicle_seconds
 
 
-def _ignore_sigint() -> None:
+class Interrupted(KeyboardInterrupt):
+    """The campaign was stopped by ``signum`` (SIGTERM; Ctrl-C is a plain KeyboardInterrupt)."""
+
+    def __init__(self, signum: int) -> None:
+        super().__init__(signal.Signals(signum).name)
+        self.signum = signum
+
+
+@contextlib.contextmanager
+def _sigterm_interrupts() -> Iterator[None]:
+    """SIGTERM raises :class:`Interrupted` where it lands, as Ctrl-C raises KeyboardInterrupt
+    (for the loops that run no pool: one process, or Dask). Only in the main thread."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+
+    def handler(signum: int, frame: object) -> None:
+        raise Interrupted(signum)
+
+    previous = signal.signal(signal.SIGTERM, handler)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGTERM, previous)
+
+
+def _start_worker(parent_pid: int) -> None:
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # the parent decides what Ctrl-C means
+    signal.signal(signal.SIGTERM, signal.SIG_DFL)
+    die_with_parent(parent_pid)
 
 
 #: how often the local runner looks whether Ctrl-C was pressed while it waits for chunks [s]
@@ -324,44 +374,59 @@ def _local_results(tasks: Iterable[Task], workers: int) -> Iterator[ChunkResult]
     """
     tasks = list(tasks)
     if workers == 1 or len(tasks) == 1:
-        for t in tasks:
-            yield run_chunk(t)
+        with _sigterm_interrupts():
+            for t in tasks:
+                yield run_chunk(t)
         return
-    interrupted = threading.Event()
-    with stop_on_signals(interrupted, [signal.SIGINT]):  # also a 2nd Ctrl-C during shutdown
-        pool = ProcessPoolExecutor(max_workers=workers, initializer=_ignore_sigint)
+    interrupted, terminated = threading.Event(), threading.Event()
+    # also a 2nd Ctrl-C during shutdown
+    with stop_on_signals(interrupted, [signal.SIGINT]), stop_on_signals(
+        terminated, [signal.SIGTERM]
+    ):
+        pool = ProcessPoolExecutor(
+            max_workers=workers, initializer=_start_worker, initargs=(os.getpid(),)
+        )
         try:
             pending = {pool.submit(run_chunk, t) for t in tasks}
-            while pending and not interrupted.is_set():
+            while pending and not (interrupted.is_set() or terminated.is_set()):
                 finished, pending = wait(
                     pending, timeout=INTERRUPT_POLL_S, return_when=FIRST_COMPLETED
                 )
                 for f in finished:
-                    yield f.result()
+                    try:
+                        chunk = f.result()
+                    except BrokenProcessPool as exc:
+                        raise WorkerLostError(
+                            f"a local worker process ended while it ran (killed?): {exc}"
+                        ) from None
+                    yield chunk
         finally:
             pool.shutdown(wait=True, cancel_futures=True)
+    if terminated.is_set():
+        raise Interrupted(signal.SIGTERM)
     if interrupted.is_set():
         raise KeyboardInterrupt
 
 
 def _dask_results(tasks: Iterable[Task], address: str) -> Iterator[ChunkResult]:
-    """The same chunks as tasks on a Dask distributed cluster, yielded as they arrive."""
-    try:
-        from distributed import Client, as_completed
-    except ImportError as exc:
-        raise UsageError(
-            f"--scheduler needs Dask distributed (pip install 'rda-gateway[scale]'): {exc}"
-        ) from None
-    try:
-        client = Client(address, timeout=10)  # type: ignore[no-untyped-call]
-    except (OSError, TimeoutError) as exc:
-        raise TransportError(f"cannot reach the Dask scheduler at {address}: {exc}") from None
+    """The same chunks as tasks on a Dask distributed cluster, yielded as they arrive. A
+    cluster that goes away raises :class:`WorkerLostError`; a chunk's own error is raised
+    as it is."""
+    client = connect(address)
+    from distributed import as_completed
+
     try:
         futures = client.map(run_chunk, list(tasks), pure=False)
         try:
-            for f in as_completed(futures):  # type: ignore[no-untyped-call]
-                yield f.result()
+            with _sigterm_interrupts():
+                for f in as_completed(futures):  # type: ignore[no-untyped-call]
+                    try:
+                        chunk = f.result()
+                    except lost_errors() as exc:
+                        raise lost(address, exc) from None
+                    yield chunk
         finally:
-            client.cancel(futures)  # type: ignore[no-untyped-call]
+            with contextlib.suppress(*lost_errors()):  # nothing to cancel on a lost cluster
+                client.cancel(futures)  # type: ignore[no-untyped-call]
     finally:
         client.close()  # type: ignore[no-untyped-call]

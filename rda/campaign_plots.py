@@ -51,12 +51,17 @@ def _histogram_values(
 
 
 def plot_campaign(res: CampaignResult, out_dir: str | Path) -> list[Path]:
-    """Write the PNGs into ``out_dir`` (created) and return their paths."""
+    """Write the PNGs into ``out_dir`` (created) and return their paths: one figure of
+    histograms per scenario with any vehicle run, one scatter per (scenario, method) run.
+    After Ctrl-C the titles count the vehicles that ran, not those asked for."""
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     paths = []
     authority = np.array([max_angle_rad(c.params.u) for c in res.cases])
     for scenario in res.scenarios:
+        ran = {m: int(res.done[(scenario, m)].sum()) for m in res.methods}
+        if not any(ran.values()):
+            continue
         fig, axes = plt.subplots(1, 3, figsize=(15, 4.2), layout="constrained")
         for ax, (name, label) in zip(axes, HISTOGRAMS, strict=True):
             values = {m: _histogram_values(res, scenario, m, name, authority) for m in res.methods}
@@ -73,14 +78,21 @@ def plot_campaign(res: CampaignResult, out_dir: str | Path) -> list[Path]:
                 ax.axvline(1.0, color=LIMIT_COLOUR, ls="--", label="authority")
             ax.set_xlabel(label)
             ax.set_ylabel("vehicles [-]")
-            ax.legend(fontsize=8)
-        fig.suptitle(f"{scenario}: {res.n} vehicles, seed {res.seed}")
+            if ax.get_legend_handles_labels()[0]:
+                ax.legend(fontsize=8)
+        if len(set(ran.values())) == 1:
+            counted = f"{next(iter(ran.values()))} vehicles"
+        else:
+            counted = "vehicles run: " + ", ".join(f"{m} {k}" for m, k in ran.items())
+        partial = "" if all(k == res.n for k in ran.values()) else f" of {res.n} asked"
+        fig.suptitle(f"{scenario}: {counted}{partial}, seed {res.seed}")
         path = out / f"campaign-{scenario}-histograms.png"
         fig.savefig(path, dpi=110)
         plt.close(fig)
         paths.append(path)
         for method in res.methods:
-            paths.append(_scatter(res, scenario, method, out))
+            if ran[method]:
+                paths.append(_scatter(res, scenario, method, out))
     return paths
 
 
@@ -112,7 +124,10 @@ def _scatter(res: CampaignResult, scenario: str, method: str, out: Path) -> Path
     if sc is not None:
         fig.colorbar(sc, ax=axes, label="max |y_cg| [m] (road border "
                      f"{HIGHWAY.road_border_m:g} m)")  # fmt: skip
-    fig.suptitle(f"{scenario} / {method}: the worst metric over the sampled space")
+    fig.suptitle(
+        f"{scenario} / {method}: the worst metric over the sampled space "
+        f"({int(done.sum())} vehicles)"
+    )
     path = out / f"campaign-{scenario}-{method}-scatter.png"
     fig.savefig(path, dpi=110)
     plt.close(fig)

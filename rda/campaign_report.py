@@ -80,6 +80,8 @@ def summarize_campaign(res: CampaignResult) -> dict[str, Any]:
     """The campaign's report as a JSON-ready dict."""
     # the gateway's speed-scheduled authority of each vehicle (gateway/limits.py)
     authority = np.array([max_angle_rad(c.params.u) for c in res.cases])
+    # the actuator's own limit (not sampled: every vehicle has the base chain's)
+    actuator_max = np.array([c.sensors.actuator_max_angle_rad for c in res.cases])
     runs: list[dict[str, Any]] = []
     worst: dict[str, Any] | None = None
     for (scenario, method), m in res.metrics.items():
@@ -107,6 +109,11 @@ def summarize_campaign(res: CampaignResult) -> dict[str, Any]:
             "peak_command_over_authority": int(np.count_nonzero(peak > authority[done] + 1e-12)),
             # vehicles whose law asked for more than the authority: the limits acted
             "peak_request_over_authority": int(np.count_nonzero(request > authority[done])),
+            # vehicles whose command the actuator could not follow: it saturated (only when
+            # --sensor actuator_max_angle_rad sets it below the gateway's authority)
+            "peak_command_over_actuator": int(
+                np.count_nonzero(peak > actuator_max[done] + 1e-12)
+            ),
             "max_abs_y_cg_m": _dist(m["max_abs_y_cg_m"][done]),
         }
         if n:
@@ -134,6 +141,13 @@ def summarize_campaign(res: CampaignResult) -> dict[str, Any]:
         "scenarios": list(res.scenarios),
         "methods": list(res.methods),
         "interrupted": res.interrupted,
+        #: why a lost worker stopped it early (the Dask cluster gone, a worker killed)
+        "lost": res.lost,
+        #: the corners of Table 1's (m, Iz, Cf, Cr) box run: the first min(n, 16) vehicles
+        "corners": min(res.n, 16),
+        "authority_range_deg": [float(authority.min() * DEG_PER_RAD),
+                                float(authority.max() * DEG_PER_RAD)],
+        "actuator_max_angle_deg": float(actuator_max.max() * DEG_PER_RAD),
         "complete": all(bool(d.all()) for d in res.done.values()),
         "wall_s": res.wall_s,
         "vehicle_seconds": res.vehicle_seconds,
@@ -155,7 +169,10 @@ def summarize_campaign(res: CampaignResult) -> dict[str, Any]:
 def format_report(rep: dict[str, Any]) -> str:
     """The report as text for the terminal."""
     lines = []
-    state = "INTERRUPTED, partial" if rep["interrupted"] else "complete"
+    if rep.get("lost"):
+        state = "STOPPED by a lost worker, partial"
+    else:
+        state = "INTERRUPTED, partial" if rep["interrupted"] else "complete"
     lines.append(
         f"campaign: {rep['n']} vehicles x {len(rep['scenarios'])} scenario(s) x "
         f"{len(rep['methods'])} method(s), seed {rep['seed']} ({state}); "
@@ -163,8 +180,13 @@ def format_report(rep: dict[str, Any]) -> str:
         f"{rep['vehicle_seconds']:.0f} vehicle-seconds ({rep['vehicle_seconds_per_s'] or 0:.0f}/s)"
     )
     if rep.get("fixed_sensors"):
-        fixed = ", ".join(f"{k}={rep['base_sensors'][k]:g}" for k in rep["fixed_sensors"])
+        fixed = ", ".join(f"{k}={rep['base_sensors'][k]!r}" for k in rep["fixed_sensors"])
         lines.append(f"fixed for every vehicle (--sensor), not sampled: {fixed}")
+    if rep["corners"] < 16:
+        lines.append(
+            f"only {rep['corners']} of the 16 corners of Table 1's (m, Iz, Cf, Cr) box were "
+            "run (the first vehicles): --n 16 or more runs every one"
+        )
     lines.append(
         f"{'scenario':<12} {'method':<9} {'runs':>6} {'departed':>8} {'rate':>8} "
         f"{'95% upper':>9}  {'cbfu p99 deg':>12} {'resid p99 deg':>13} "
@@ -183,12 +205,21 @@ def format_report(rep: dict[str, Any]) -> str:
             f"{r['peak_command_deg']['p100']:>16.3f} "
             f"{r['peak_request_over_authority']:>11} of {n:<5}"
         )
+    low, high = rep["authority_range_deg"]
     lines.append(
         "(rate: departures / runs; 95% upper: one-sided exact Clopper-Pearson bound; cbfu: "
         "|delta_C| before the driver's path first became unsafe; asked > authority: vehicles "
-        "whose law asked for more than its speed's authority, 1.13-2.69 deg, which the gateway "
-        "let out limited)"
+        f"whose law asked for more than its speed's authority, {low:.2f}-{high:.2f} deg here, "
+        "which the gateway let out limited)"
     )
+    for r in rep["runs"]:
+        if r["vehicles"] and r["peak_command_over_actuator"]:
+            lines.append(
+                f"{r['scenario']} / {r['method']}: {r['peak_command_over_actuator']} of "
+                f"{r['vehicles']} vehicles were sent more than the actuator's "
+                f"+-{rep['actuator_max_angle_deg']:.3f} deg (--sensor actuator_max_angle_rad): "
+                "it saturated"
+            )
     for r in rep["runs"]:
         w = r.get("worst")
         if w is None:

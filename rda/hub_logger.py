@@ -118,6 +118,7 @@ class GuardedWriter(can.Listener):
         self.writer = writer
         self.error: OSError | None = None
         self.lost = 0  #: frames not written once the error came
+        self._stopped = False
 
     def on_message_received(self, msg: can.Message) -> None:
         msg.channel = None  # the writer's own channel name
@@ -130,6 +131,11 @@ class GuardedWriter(can.Listener):
         self.lost += 1
 
     def stop(self) -> None:
+        """Stop the writer, once: a ``can.Notifier`` stops its listeners itself, and the log's
+        owner stops it again (python-can's BLF writer raised on a second stop)."""
+        if self._stopped:
+            return
+        self._stopped = True
         self._drain()
         try:
             self.writer.stop()

@@ -35,20 +35,59 @@ from rda_base.errors import LogError
 from timing import GATEWAY_PERIOD_S
 
 
+def _unreadable() -> tuple[type[BaseException], ...]:
+    """What python-can's readers raise on a damaged file: each format its own (a truncated
+    BLF's ``struct.error``, a corrupt one's ``zlib.error`` or ``BLFParseError``, an empty or
+    damaged SQLite file's ``sqlite3.Error``, a truncated ``.gz``'s ``EOFError``)."""
+    import sqlite3
+    import struct
+    import zlib
+
+    from can.io.blf import BLFParseError
+
+    return (
+        ValueError, OSError, IndexError, KeyError, TypeError, EOFError, struct.error,
+        zlib.error, sqlite3.Error, BLFParseError,
+    )  # fmt: skip
+
+
+#: what each log suffix is expected to hold, for the error of a log that cannot be read
+_FORMATS = {
+    ".log": "candump -L lines '(time) channel ID#DATA'",
+    ".asc": "Vector ASCII (ASC) lines",
+    ".blf": "a Vector binary logging file (BLF)",
+    ".csv": "python-can's CSV lines 'timestamp,arbitration_id,extended,remote,error,dlc,data'",
+    ".db": "python-can's SQLite database (table 'messages')",
+    ".trc": "PEAK TRC lines",
+}
+
+
+def _error_name(exc: BaseException) -> str:
+    """``struct.error``, ``sqlite3.DatabaseError``, ``ValueError``: the exception's class by
+    its module, since several are called plain ``error``."""
+    module = type(exc).__module__
+    name = type(exc).__qualname__
+    return name if module == "builtins" else f"{module}.{name}"
+
+
 def read_log(path: str | Path) -> list[can.Message]:
     """All frames of a log file; a missing or corrupt file is a LogError."""
     p = Path(path)
+    if p.is_dir():
+        raise LogError(f"log file {p} is a directory; expected a CAN log file")
     if not p.is_file():
         raise LogError(f"log file {p} does not exist")
     try:
         with can.LogReader(str(p)) as reader:
             frames = [m for m in reader if not m.is_error_frame]
-    except (ValueError, OSError, IndexError, KeyError, TypeError) as exc:
-        kind = p.suffix or "(no suffix)"
+    except _unreadable() as exc:
+        kind = "".join(p.suffixes[-2:]) if p.suffix == ".gz" else (p.suffix or "(no suffix)")
+        inner = p.with_suffix("").suffix if p.suffix == ".gz" else p.suffix
+        expected = _FORMATS.get(inner, f"python-can's format for {kind}")
+        packed = ", gzip-compressed" if p.suffix == ".gz" else ""
         raise LogError(
-            f"log file {p} is not a readable {kind} CAN log: expected python-can's format for "
-            f"{kind} (candump -L lines '(time) channel ID#DATA' for .log), but could not parse "
-            f"it ({type(exc).__name__})"
+            f"log file {p} is not a readable {kind} CAN log: expected {expected}{packed}, but "
+            f"could not parse it ({_error_name(exc)})"
         ) from exc
     if not frames:
         raise LogError(f"log file {p} holds no CAN frames")

@@ -287,7 +287,8 @@ def unlogged_answers(frames: list[can.Message], codec: Codec) -> list[int]:
 def input_gaps(frames: list[can.Message], codec: Codec) -> dict[str, list[tuple[int, int]]]:
     """Where the log's input frames skip E2E counters: per frame type, the cycle of the last
     SimSync before the frame after the gap (-1 before the first), and how many frames the
-    gap holds (1..15; a 16 is not seen).
+    gap holds (1..14; a 15 or a 16 is not seen: the counter comes back to one seen before). A
+    frame repeated, its counter the one before it, is not a gap.
 
     Those frames were lost on the bus, and the gateway did not get them either, or only the
     logger lost them, and the replay cannot have what the gateway had: its corrections may
@@ -312,7 +313,9 @@ def input_gaps(frames: list[can.Message], codec: Codec) -> dict[str, list[tuple[
         frame_type = decoded.frame_type
         previous = last.get(frame_type)
         last[frame_type] = decoded.counter
-        lost = 0 if previous is None else (decoded.counter - previous - 1) % e2e.COUNTER_MODULO
+        # a counter seen twice in a row is a frame repeated (E2E REPEATED), not 15 lost
+        step = 1 if previous is None else (decoded.counter - previous) % e2e.COUNTER_MODULO
+        lost = step - 1 if step else 0
         if lost:
             gaps.setdefault(frame_type.__name__, []).append((-1 if cycle is None else cycle, lost))
     return gaps

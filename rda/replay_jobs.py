@@ -20,7 +20,7 @@ import can
 
 from dbc.codec import Codec, SimSync
 from rda.open_loop import OpenLoopResult, ReplayOptions, compare, open_loop, to_message
-from rda_base.errors import LogError, UsageError
+from rda_base.errors import LogError
 
 __all__ = ["LogJob", "replay_job", "replay_many", "write_outputs"]
 
@@ -36,9 +36,13 @@ class LogJob:
 
     @classmethod
     def from_path(cls, path: Path) -> LogJob:
+        if path.is_dir():
+            raise LogError(f"log file {path} is a directory; expected a CAN log file")
         if not path.is_file():
             raise LogError(f"log file {path} does not exist")
-        return cls(str(path), path.suffix, path.read_bytes())
+        # a gzipped log keeps its format's suffix too (.log.gz): python-can reads by both
+        suffix = "".join(path.suffixes[-2:]) if path.suffix == ".gz" else path.suffix
+        return cls(str(path), suffix, path.read_bytes())
 
 
 def _read_job(job: LogJob) -> list[can.Message]:
@@ -124,8 +128,11 @@ def replay_many(
     Raises
     ------
     UsageError
-        ``scheduler`` is given but the ``distributed`` package is not installed, or cannot
-        be reached.
+        ``scheduler`` is given but the ``distributed`` package is not installed, or it is
+        not an address (:func:`rda.workers.connect`); TransportError: it cannot be reached.
+    WorkerLostError
+        The cluster went away while the logs replayed (those done were passed to
+        ``progress``).
     """
     if scheduler is not None:
         return _on_dask(jobs, options, with_compare, scheduler, progress)
@@ -137,7 +144,11 @@ def replay_many(
             if progress:
                 progress(results[-1])
         return results
-    with ProcessPoolExecutor(max_workers=n) as pool:
+    from rda.workers import die_with_parent
+
+    with ProcessPoolExecutor(
+        max_workers=n, initializer=die_with_parent, initargs=(os.getpid(),)
+    ) as pool:
         futures = [pool.submit(replay_job, job, options, with_compare) for job in jobs]
         out = []
         for fut in futures:
@@ -154,23 +165,19 @@ def _on_dask(
     scheduler: str,
     progress: Callable[[OpenLoopResult], None] | None,
 ) -> list[OpenLoopResult]:
-    try:
-        from distributed import Client
-    except ImportError:
-        raise UsageError(
-            "--scheduler needs the 'distributed' package: pip install 'rda-gateway[scale]'"
-        ) from None
-    try:
-        client = Client(scheduler, timeout=10)  # type: ignore[no-untyped-call]
-    except (OSError, TimeoutError) as exc:
-        raise UsageError(f"cannot reach the Dask scheduler at {scheduler}: {exc}") from None
+    from rda.workers import connect, lost, lost_errors
+
+    client = connect(scheduler)
     try:
         futures = [
             client.submit(replay_job, job, options, with_compare, pure=False) for job in jobs
         ]
         out = []
         for fut in futures:
-            out.append(fut.result())
+            try:
+                out.append(fut.result())
+            except lost_errors() as exc:
+                raise lost(scheduler, exc) from None
             if progress:
                 progress(out[-1])
         return out

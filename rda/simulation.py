@@ -139,6 +139,11 @@ def simulate(
     publisher = FramePublisher(codec, sim)
     counters = {t: Counter() for t in INPUT_TYPES}
     steps = sim.duration_steps(duration)
+    if steps < 1:
+        raise UsageError(
+            f"duration {duration:g} s is shorter than one gateway period; expected at least "
+            f"{bank.dt_s:g} s"
+        )
     if steps > MAX_TRACE_STEPS:  # the trace is kept in memory, ~60 bytes a period
         raise UsageError(
             f"duration {duration:g} s is {steps} gateway periods; expected at most "

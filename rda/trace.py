@@ -59,6 +59,12 @@ def first_time(mask: NDArray[np.bool_], t_s: FloatArray) -> float | None:
     return float(t_s[idx[0]]) if idx.size else None
 
 
+def _max_abs(values: np.ndarray) -> float | None:
+    """The largest finite ``|value|``; None if there is none (a log without that frame)."""
+    finite = values[np.isfinite(values)]
+    return float(np.max(np.abs(finite))) if finite.size else None
+
+
 def summarize(
     trace: Trace,
     y_L_m: float,
@@ -71,10 +77,12 @@ def summarize(
     """
     t = trace.t_s
     dc = np.abs(trace.delta_correction_rad)
-    y_cg_max = float(np.nanmax(np.abs(trace.y_cg_m))) if max_abs_y_cg_m is None else max_abs_y_cg_m
+    y_cg_max = _max_abs(trace.y_cg_m) if max_abs_y_cg_m is None else max_abs_y_cg_m
     true_path = trace.y_la_desired_true_m
-    unsafe_at = first_time(np.abs(true_path) > y_L_m, t) if np.isfinite(true_path).any() else None
+    known = bool(np.isfinite(true_path).any())  # not in a log without SimTruth (a real car's)
+    unsafe_at = first_time(np.abs(true_path) > y_L_m, t) if known else None
     before = dc if unsafe_at is None else dc[t < unsafe_at]
+    before_unsafe = (float(np.max(before)) if before.size else 0.0) if known else None
     acting = dc > 0.0
     dt = float(np.median(np.diff(t))) if t.size > 1 else 0.0
     request = trace.extra.get("delta_request_rad")
@@ -84,11 +92,13 @@ def summarize(
         extra["max_abs_request_rad"] = float(np.nanmax(np.abs(request)))
         extra["limited_s"] = float(np.count_nonzero(trace.delta_correction_rad != request) * dt)
     return {
-        "departed": bool(y_cg_max > road_border_m),
+        # None when the log has no SimTruth (a real car's): its position is not known
+        "departed": None if y_cg_max is None else bool(y_cg_max > road_border_m),
         "max_abs_y_cg_m": y_cg_max,
-        "max_abs_y_la_m": float(np.nanmax(np.abs(trace.y_la_m))),
+        "max_abs_y_la_m": _max_abs(trace.y_la_m),  # None: no CameraLane value in the log
         "max_abs_correction_rad": float(np.max(dc)) if dc.size else 0.0,
-        "correction_before_first_unsafe_rad": float(np.max(before)) if before.size else 0.0,
+        # None when the driver's true path is not known (no SimTruth in the log)
+        "correction_before_first_unsafe_rad": before_unsafe,
         "first_unsafe_s": unsafe_at,
         "residual_correction_rad": float(dc[-1]) if dc.size else 0.0,
         "intervention_time_s": float(np.count_nonzero(acting) * dt),

@@ -61,6 +61,12 @@ class StartupError(RdaError, RuntimeError):
     """A node, hub or VM failed to start. Whatever was started has been stopped."""
 
 
+class WorkerLostError(RdaError, RuntimeError):
+    """A worker went away while it ran: the Dask cluster of ``--scheduler`` (its scheduler
+    stopped, the connection dropped) or a local worker process (killed). What was done
+    before is kept and reported."""
+
+
 class FaultSpecError(UsageError):
     """An ``--inject`` fault specification that cannot be parsed or makes no sense."""
 

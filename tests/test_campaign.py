@@ -4,6 +4,7 @@ Dask against local, Ctrl-C, and bad input."""
 from __future__ import annotations
 
 import concurrent.futures
+import contextlib
 import json
 import os
 import shlex
@@ -161,34 +162,33 @@ def test_worst_case_replays_with_rda_simulate(tmp_path: Path) -> None:
         assert s[name] == pytest.approx(worst[name], rel=1e-9, abs=1e-12), name
 
 
-def test_ctrl_c_reports_what_was_done(tmp_path: Path) -> None:
+@pytest.mark.parametrize(("stop", "status"), [(signal.SIGINT, 130), (signal.SIGTERM, 143)])
+def test_ctrl_c_or_sigterm_reports_what_was_done_and_ends_the_workers(
+    tmp_path: Path, stop: signal.Signals, status: int
+) -> None:
+    """Ctrl-C, or SIGTERM from a test bench's supervisor: the campaign reports what was
+    done, with status 128 + the signal. After SIGTERM its pool's workers used to be left
+    running for good."""
     out = tmp_path / "partial.json"
-    proc = subprocess.Popen(
-        [
-            sys.executable, "-m", "rda.cli", "campaign", "--n", "20000", "--chunk", "100",
-            "--workers", "2", "--scenario", "fig10", "--summary-json", str(out),
-        ],
-        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-    )  # fmt: skip
+    proc = _campaign_running(tmp_path, "--summary-json", str(out))
     try:
-        assert proc.stderr is not None
-        for line in proc.stderr:  # the first finished chunk prints a progress line
-            if line.startswith("campaign: ") and "vehicles" in line:
-                break
-        proc.send_signal(signal.SIGINT)
+        workers = _children(proc.pid)
+        assert len(workers) >= 2, workers
+        proc.send_signal(stop)
         stdout, stderr = proc.communicate(timeout=120)
     finally:
         if proc.poll() is None:
             proc.kill()
             proc.wait()
-    assert proc.returncode == 130, stderr
-    assert "INTERRUPTED, partial" in stdout
+    assert proc.returncode == status, stderr
+    assert "INTERRUPTED, partial" in stdout and "Traceback" not in stderr
     rep = json.loads(out.read_text())
     assert rep["interrupted"] and not rep["complete"]
     done = rep["runs"][0]["vehicles"]
     assert 0 < done < 20000 and done % 100 == 0
     assert rep["runs"][0]["departure_rate_upper_95"] <= 1.0
     assert rep["worst"]["replay"].startswith("rda simulate --scenario fig10")
+    assert _gone(workers), f"workers {workers} outlived the campaign"
 
 
 def test_ctrl_c_inside_the_pools_wait_is_not_raised_there(
@@ -263,6 +263,15 @@ def test_ctrl_c_as_an_event_sets_it_and_puts_the_handler_back() -> None:
         (["--seed", "-1"], "--seed must be >= 0"),  # once numpy's traceback
         (["--chunk", "0"], "--chunk must be >= 1"),
         (["--scheduler", "tcp://127.0.0.1:9"], "cannot reach the Dask scheduler"),
+        # Dask's own tracebacks, once; and "" ran locally without a word
+        (["--scheduler", "not-an-address"], "--scheduler: expected tcp://HOST:PORT"),
+        (["--scheduler", "tcp://127.0.0.1:abc"], "--scheduler: expected tcp://HOST:PORT"),
+        (["--scheduler", "tls://127.0.0.1:8786"], "expected a tcp:// address"),
+        (["--scheduler", "tcp://127.0.0.1:99999"], "expected a port in 1..65535"),
+        (["--scheduler", ""], "--scheduler: expected tcp://HOST:PORT"),
+        # each pair was run once per repeat (4x the work for one row)
+        (["--scenario", "fig10,fig2,fig10"], "--scenario: expected each name once, got fig10"),
+        (["--method", "none,none"], "--method: expected each name once, got none"),
         # before the campaign runs, not after it (once a traceback at the end)
         (["--summary-json", "/proc/no-such-folder/s.json"], "--summary-json"),
         (["--plot", "/proc/no-such-folder"], "--plot /proc/no-such-folder: cannot write in it"),
@@ -281,3 +290,136 @@ def test_latin_hypercube_has_one_point_per_stratum() -> None:
     assert u.shape == (50, 9) and (u >= 0).all() and (u < 1).all()
     for j in range(9):
         assert sorted(np.floor(u[:, j] * 50).astype(int)) == list(range(50))
+
+
+def _children(pid: int) -> list[int]:
+    """The pids of ``pid``'s children (Linux's /proc)."""
+    found: list[int] = []
+    for task in Path(f"/proc/{pid}/task").iterdir():
+        with contextlib.suppress(OSError):
+            found += [int(c) for c in (task / "children").read_text().split()]
+    return found
+
+
+def _gone(pids: list[int], within_s: float = 30.0) -> bool:
+    """Whether every process of ``pids`` has ended (a zombie counts as ended)."""
+    deadline = time.monotonic() + within_s
+    while time.monotonic() < deadline:
+        alive = []
+        for pid in pids:
+            with contextlib.suppress(OSError):
+                if "State:\tZ" not in Path(f"/proc/{pid}/status").read_text():
+                    alive.append(pid)
+        if not alive:
+            return True
+        time.sleep(0.1)
+    return False
+
+
+def _campaign_running(tmp_path: Path, *extra: str) -> subprocess.Popen[str]:
+    """``rda campaign`` with two local workers, once its first chunk has been reduced."""
+    proc = subprocess.Popen(
+        [
+            sys.executable, "-m", "rda.cli", "campaign", "--n", "20000", "--chunk", "100",
+            "--workers", "2", "--scenario", "fig10", *extra,
+        ],
+        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+    )  # fmt: skip
+    assert proc.stderr is not None
+    for line in proc.stderr:  # the first finished chunk prints a progress line
+        if line.startswith("campaign: ") and "vehicles" in line:
+            break
+    return proc
+
+
+def test_the_workers_end_with_a_campaign_killed_outright(tmp_path: Path) -> None:
+    """SIGKILL gives the campaign no chance to stop its pool: the kernel ends the workers
+    (``PR_SET_PDEATHSIG``, rda.workers.die_with_parent)."""
+    proc = _campaign_running(tmp_path)
+    try:
+        workers = _children(proc.pid)
+        assert len(workers) >= 2, workers
+        proc.kill()
+        proc.communicate(timeout=60)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+    assert _gone(workers), f"workers {workers} outlived the campaign"
+
+
+def test_a_lost_dask_cluster_keeps_what_was_done(tmp_path: Path) -> None:
+    """The cluster goes away mid-campaign: the chunks already reduced are reported and
+    written, then one line says what happened, status 2. It was Dask's traceback, status 1,
+    and nothing written."""
+    distributed = pytest.importorskip("distributed")
+    out = tmp_path / "lost.json"
+    cluster_kw = {"n_workers": 1, "threads_per_worker": 1, "processes": False}
+    loopback = {"protocol": "tcp", "host": "127.0.0.1", "dashboard_address": None}
+    with distributed.LocalCluster(**cluster_kw, **loopback) as cluster:
+        proc = _campaign_running(
+            tmp_path, "--scheduler", cluster.scheduler_address, "--summary-json", str(out)
+        )
+        try:
+            cluster.close()
+            stdout, stderr = proc.communicate(timeout=120)
+        finally:
+            if proc.poll() is None:
+                proc.kill()
+                proc.wait()
+    assert proc.returncode == 2, stderr
+    assert "STOPPED by a lost worker, partial" in stdout
+    last = stderr.strip().splitlines()[-1]
+    assert last.startswith("rda campaign: error: lost the Dask scheduler at tcp://127.0.0.1:")
+    assert "Traceback" not in stderr
+    rep = json.loads(out.read_text())
+    assert rep["lost"] and 0 < rep["runs"][0]["vehicles"] < 20000
+
+
+def test_the_report_says_what_it_did_not_cover_exactly() -> None:
+    """Fewer than 16 vehicles run only some corners; a fixed camera seed is printed whole
+    (it was %g: 2.24265e+09); an actuator below the gateway's authority saturates, and the
+    report says so (it said nothing: the authority column is the gateway's)."""
+    from rda.campaign_report import format_report
+    from vehicle_sim.sensors import parse_sensor
+
+    chain = parse_sensor(["camera_seed=2242647588", "actuator_max_angle_rad=0.02"])
+    res = run_campaign(4, ["fig2"], ["direct"], workers=1, base_chain=chain, fixed=["camera_seed"])
+    rep = summarize_campaign(res)
+    text = format_report(rep)
+    assert "camera_seed=2242647588" in text
+    assert rep["corners"] == 4 and "only 4 of the 16 corners" in text
+    run = rep["runs"][0]
+    assert run["peak_command_over_actuator"] == 4  # fig2's direct law asks for ~1.5 deg
+    assert "4 of 4 vehicles were sent more than the actuator's +-1.146 deg" in text
+    full = summarize_campaign(run_campaign(4, ["fig2"], ["direct"], workers=1))
+    assert full["runs"][0]["peak_command_over_actuator"] == 0  # the default 5 deg
+
+
+def test_the_plots_of_an_interrupted_campaign_count_what_ran(tmp_path: Path) -> None:
+    """After Ctrl-C the plots' titles said the vehicles asked for, and empty plots were
+    written for pairs that never ran."""
+    from matplotlib import pyplot as plt
+
+    from rda.campaign_plots import plot_campaign
+
+    res = run_campaign(20, ["fig2", "fig10"], ["proposed", "none"], workers=1)
+    res.done[("fig2", "none")][10:] = False  # as if stopped: half of one pair
+    res.done[("fig10", "proposed")][:] = False  # and none of fig10
+    res.done[("fig10", "none")][:] = False
+    titles: list[str] = []
+    real_savefig = plt.Figure.savefig
+
+    def savefig(fig: Any, *args: Any, **kwargs: Any) -> None:
+        titles.append(fig.get_suptitle())
+        real_savefig(fig, *args, **kwargs)
+
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setattr(plt.Figure, "savefig", savefig)
+        written = sorted(p.name for p in plot_campaign(res, tmp_path))
+    assert written == [
+        "campaign-fig2-histograms.png", "campaign-fig2-none-scatter.png",
+        "campaign-fig2-proposed-scatter.png",
+    ]  # fmt: skip
+    assert titles[0] == "fig2: vehicles run: proposed 20, none 10 of 20 asked, seed 0"
+    assert "(10 vehicles)" in titles[2]

@@ -465,6 +465,18 @@ def test_failed_start_of_a_node_is_one_line_and_leaves_no_orphans(tmp_path: Path
         (["run", "--scenario", "nope"], ["unknown scenario"]),
         (["gateway", "--deadline-fault", "20"], ["--deadline-fault", "M/W", "'20'"]),
         (["gateway", "--deadline-fault", "100/100"], ["--deadline-fault", "0 <= M < W"]),
+        # a window the run never reaches: its report was NaN (not JSON) and "LEFT THE ROAD"
+        (
+            [
+                "run", "--transport", "virtual", "--scenario", "fig2", "--duration", "2",
+                "--inject", "camera-dropout@2.0-3",
+            ],
+            ["camera-dropout@2.0-3", "at or after the run's end", "below the run's 2 s"],
+        ),
+        (
+            ["run", "--transport", "virtual", "--scenario", "fig2", "--inject", "spoof@50"],
+            ["spoof@50", "below the run's 6 s"],
+        ),
     ],
 )
 def test_bad_input_is_one_line_exit_2(args: list[str], needles: list[str]) -> None:
@@ -653,3 +665,49 @@ def test_a_log_the_disk_refuses_mid_run_is_one_line_and_leaves_no_process(
     assert_usage_error(out, "cannot write the log", str(full), "No space left on device")
     assert "bus lost" not in out.stderr
     assert rda_processes() <= before
+
+
+def test_a_log_without_the_cars_truth_or_its_camera_says_what_it_cannot_tell(
+    tmp_path: Path, fig10_log: tuple
+) -> None:
+    """A real car's log has no SimTruth: the report said "stayed on the road" and a
+    correction "before the driver's path was unsafe" it cannot know. Without CameraLane it
+    printed numpy's All-NaN warning and "max |y_la| nan m". And NaN is not JSON."""
+    log, _ = fig10_log
+    lines = log.read_text().splitlines(keepends=True)
+    no_truth, no_camera = tmp_path / "no-truth.log", tmp_path / "no-camera.log"
+    no_truth.write_text("".join(line for line in lines if " 510#" not in line))
+    no_camera.write_text("".join(line for line in lines if " 140#" not in line))
+    js = tmp_path / "s.json"
+    out = rda("report", str(no_truth), "--summary-json", str(js))
+    assert out.returncode == 0, out.stderr
+    assert "the car's position is not in the log (no SimTruth frames)" in out.stdout
+    assert "before the driver's path was unsafe n/a (no SimTruth)" in out.stdout
+    assert "stayed on the road" not in out.stdout
+    s = json.loads(js.read_text(), parse_constant=lambda c: pytest.fail(f"{c} in the JSON"))
+    assert s["departed"] is None and s["max_abs_y_cg_m"] is None
+    assert s["correction_before_first_unsafe_rad"] is None
+    out = rda("report", str(no_camera), "--summary-json", str(js))
+    assert out.returncode == 0, out.stderr
+    assert "no CameraLane value" in out.stdout and "All-NaN" not in out.stderr
+    s = json.loads(js.read_text(), parse_constant=lambda c: pytest.fail(f"{c} in the JSON"))
+    assert s["max_abs_y_la_m"] is None and s["departed"] is False
+
+
+def test_a_repeated_input_frame_is_not_counted_as_fifteen_lost(fig10_log: tuple) -> None:
+    """An input frame logged twice has the counter of the one before it: the replay named
+    that a gap of 15 lost frames."""
+    from dbc.codec import Codec
+    from rda.logs import read_log
+    from rda.replay import input_gaps
+
+    log, _ = fig10_log
+    frames = read_log(log)
+    steering = [i for i, m in enumerate(frames) if m.arbitration_id == 0x110]
+    i = steering[150]
+    assert input_gaps(frames, Codec.default()) == {}
+    repeated = [*frames[: i + 1], frames[i], *frames[i + 1 :]]
+    assert input_gaps(repeated, Codec.default()) == {}
+    gone = set(steering[150:153])  # three in a row
+    gaps = input_gaps([m for j, m in enumerate(frames) if j not in gone], Codec.default())
+    assert list(gaps) == ["SteeringAngle"] and [n for _, n in gaps["SteeringAngle"]] == [3]

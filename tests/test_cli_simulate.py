@@ -110,6 +110,8 @@ def test_compare_with_the_old_controller_at_100_ms(tmp_path: Path) -> None:
         (["--controller", "/nonexistent/k.json"], ["does not exist"]),
         # its trace in memory: 745 GiB was numpy's MemoryError
         (["--duration", "1e9"], ["1e+09 s", "expected at most 10000000"]),
+        # no period to summarise: numpy's "zero-size array" traceback
+        (["--duration", "0.005"], ["0.005 s", "shorter than one gateway period", "0.01 s"]),
     ],
 )
 def test_bad_input_is_one_line_exit_2(args: list[str], needles: list[str]) -> None:

@@ -143,3 +143,68 @@ def test_every_log_format_holds_every_frame_and_replays(suffix: str, tmp_path: P
     assert s["frames"] == sent
     replayed = rda("replay", str(log))
     assert replayed.returncode == 0 and "bit-exact" in replayed.stdout, replayed.stdout
+
+
+@pytest.mark.parametrize("suffix", [*log_formats(), ".log.gz"])
+def test_a_threaded_run_closes_its_log_once_in_every_format(suffix: str, tmp_path: Path) -> None:
+    """A run with a thread per node (here a gateway killed and restarted) logs through a
+    ``can.Notifier``, which stops its listeners itself; the log's owner stopped the writer a
+    second time, and python-can's BLF writer raised on that (a traceback after the run)."""
+    from tests.cli_util import rda
+
+    log = tmp_path / f"run{suffix}"
+    out = rda(
+        "run", "--transport", "virtual", "--scenario", "fig2", "--duration", "1", "--quiet",
+        "--inject", "gateway-kill@0.5-0.7", "--log", str(log),
+    )  # fmt: skip
+    assert out.returncode == 0 and "Traceback" not in out.stderr, out.stderr
+    replayed = rda("replay", str(log))
+    assert replayed.returncode == 0 and "bit-exact" in replayed.stdout, replayed.stdout
+
+
+def _damaged(src: Path, how: str) -> bytes:
+    data = src.read_bytes()
+    if how == "empty":
+        return b""
+    if how == "half":
+        return data[: len(data) // 2]
+    flipped = bytearray(data)  # 20 bytes of the last three quarters, XORed
+    for i in range(20):
+        flipped[len(data) // 4 + (i * 7919) % (3 * len(data) // 4)] ^= 0x5A
+    return bytes(flipped)
+
+
+@pytest.mark.parametrize("suffix", [".blf", ".db", ".log.gz"])
+def test_a_damaged_binary_log_is_one_line_naming_its_format(suffix: str, tmp_path: Path) -> None:
+    """python-can's readers raise their own errors on a damaged file (``struct.error``,
+    ``zlib.error``, ``BLFParseError``, ``sqlite3.DatabaseError``, ``EOFError``): those were
+    tracebacks, and one such log among several stopped the replay of all of them."""
+    from tests.cli_util import assert_usage_error, rda
+
+    src = tmp_path / f"src{suffix}"
+    out = rda("run", "--transport", "virtual", "--scenario", "fig2", "--duration", "1",
+              "--quiet", "--log", str(src))  # fmt: skip
+    assert out.returncode == 0, out.stderr
+    unreadable = []
+    for how in ("empty", "half", "flipped"):
+        bad = tmp_path / f"{how}{suffix}"
+        bad.write_bytes(_damaged(src, how))
+        replay, report = rda("replay", str(bad)), rda("report", str(bad))
+        for result in (replay, report):
+            assert "Traceback" not in result.stderr, result.stderr
+            assert result.returncode in (0, 2), result.stderr  # a half BLF may still be read
+        if replay.returncode == 2:
+            assert_usage_error(replay, bad.name)
+            unreadable.append(bad)
+    assert tmp_path / f"empty{suffix}" in unreadable
+    several = rda("replay", str(src), *map(str, unreadable))
+    assert several.returncode == 2 and "Traceback" not in several.stderr, several.stderr
+    assert f"src{suffix}: lock step" in several.stdout and "bit-exact" in several.stdout
+    assert several.stdout.count("NOT REPLAYED") == len(unreadable)
+
+
+def test_a_folder_given_as_the_log_is_named_a_folder(tmp_path: Path) -> None:
+    from tests.cli_util import assert_usage_error, rda
+
+    for command in ("replay", "report"):
+        assert_usage_error(rda(command, str(tmp_path)), "is a directory; expected a CAN log file")

@@ -24,14 +24,16 @@ def add_subparser(sub: Any) -> None:
         description=textwrap.fill(
             "Simulate N vehicles per scenario and method, all at once as numpy arrays (the "
             "gateway's own control law, the plant exact at 1 kHz): the true plant sampled over "
-            "Table 1 (a Latin hypercube of m, Iz, Cf, Cr, u, plus the 16 corners of the "
-            "(m, Iz, Cf, Cr) box), the camera latency over 0..100 ms in whole 10 ms periods and "
+            "Table 1 (a Latin hypercube of m, Iz, Cf, Cr, u, whose first 16 vehicles are moved "
+            "to the 16 corners of the (m, Iz, Cf, Cr) box: every corner is run once N >= 16), "
+            "the camera latency over 0..100 ms in whole 10 ms periods and "
             "its noise over 0..0.05 m (each vehicle its own noise seed), the driver's steering "
             "x0.8..1.2 in angle and x0.9..1.1 in time. Reports the departure rate with an exact "
             "(Clopper-Pearson) one-sided 95 % upper bound, the distributions of the correction "
             "before the driver's path is unsafe, of the residual correction and of the peak "
             "command against the actuator's authority, and the worst case as the 'rda simulate' "
-            "command that replays it. Ctrl-C stops and reports what was done. --sensor sets the "
+            "command that replays it. Ctrl-C (or SIGTERM) stops and reports what was done, and so "
+            "does a lost Dask cluster (then with exit status 2). --sensor sets the "
             "rest of the chain (camera rate, actuator latency and limits). The camera's "
             "latency, noise and seed are sampled per vehicle, unless --sensor sets one: then "
             "every vehicle has that value, and the rest is sampled as before.",
@@ -108,7 +110,11 @@ def run(args: argparse.Namespace) -> int:
             written = plot_campaign(res, args.plot)
         for path in written:
             print(f"plot written to {path}")
-    return 130 if res.interrupted else 0
+    if res.lost is not None:  # after what was done: the report above covers it
+        from rda_base.errors import WorkerLostError
+
+        raise WorkerLostError(f"{res.lost}; the report above covers the vehicles done before")
+    return 128 + res.stop_signal if res.interrupted else 0  # 130 after Ctrl-C, 143 SIGTERM
 
 
 def _fixed(sensor: list[str] | None) -> list[str]:

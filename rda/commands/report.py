@@ -30,14 +30,27 @@ def add_subparser(sub: Any) -> None:
     p.set_defaults(func=run)
 
 
+def _degrees(rad: float | None, digits: int) -> str:
+    """An angle in deg, or why it is not known (the driver's true path needs SimTruth)."""
+    return "n/a (no SimTruth)" if rad is None else f"{rad * 57.29577951308232:.{digits}f} deg"
+
+
 def format_log_summary(s: dict[str, Any]) -> str:
     deg = 57.29577951308232
-    verdict = "LEFT THE ROAD" if s["departed"] else "stayed on the road"
+    if s["departed"] is None:
+        road = "the car's position is not in the log (no SimTruth frames)"
+    else:
+        verdict = "LEFT THE ROAD" if s["departed"] else "stayed on the road"
+        road = (
+            f"{verdict}: max |y_cg| {s['max_abs_y_cg_m']:.2f} m "
+            f"(border {s['road_border_m']:.2f} m)"
+        )
+    y_la = s["max_abs_y_la_m"]
+    camera = "no CameraLane value" if y_la is None else f"max |y_la| {y_la:.2f} m"
     lines = [
-        f"{verdict}: max |y_cg| {s['max_abs_y_cg_m']:.2f} m (border {s['road_border_m']:.2f} m), "
-        f"max |y_la| {s['max_abs_y_la_m']:.2f} m (y_L {s['y_L_m']:.2f} m)",
+        f"{road}, {camera} (y_L {s['y_L_m']:.2f} m)",
         f"correction: max {s['max_abs_correction_rad'] * deg:.3f} deg, before the driver's path "
-        f"was unsafe {s['correction_before_first_unsafe_rad'] * deg:.4f} deg, residual "
+        f"was unsafe {_degrees(s['correction_before_first_unsafe_rad'], 4)}, residual "
         f"{s['residual_correction_rad'] * deg:.4f} deg, acting {s['intervention_time_s']:.2f} s",
         f"{s['frames']} frames over {s['duration_s']:.2f} s; E2E errors: "
         f"{sum(s['e2e_errors'].values())}; gateway overruns: {s['overruns']}",

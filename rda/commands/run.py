@@ -119,6 +119,12 @@ def run(args: argparse.Namespace) -> int:
     if faults and args.clock != "sync":
         raise FaultSpecError("--inject needs --clock sync (fault windows are in simulated time)")
     total = args.duration or scenario.duration_s
+    for window in faults.windows:  # a window the run never reaches would report nothing
+        if window.start_s >= total - 1e-9:
+            raise FaultSpecError(
+                f"--inject {window.text!r}: starts at {window.start_s:g} s, at or after the "
+                f"run's end; expected START below the run's {total:g} s"
+            )
     with tempfile.TemporaryDirectory(prefix="rda-faults-") as tmp:
         plan = NodePlan(
             scenario=args.scenario, method=args.method, clock=args.clock,
