@@ -94,6 +94,42 @@ def read_log(path: str | Path) -> list[can.Message]:
     return frames
 
 
+#: how far a log's time may go back before it reads as two runs in one file [s]
+TIME_BACK_S = 1.0
+
+
+def another_run_starts(
+    frames: Sequence[can.Message], codec: Codec, by_s: float = TIME_BACK_S
+) -> list[int]:
+    """Where a log starts again: the index of each frame stamped more than ``by_s`` before
+    the one before it, or of each SimSync whose cycle is below the last one's. One run's
+    log never does either (its frames are stamped as they arrive, its cycles count up); two
+    logs in one file (``cat a.log b.log``) do. A lock-step run in one process takes a few
+    milliseconds of wall time a second, so there the cycle tells, not the time."""
+    sync_id = codec.frame_id(SimSync)
+    last_cycle = -1
+    found: list[int] = []
+    for i, msg in enumerate(frames):
+        back = i > 0 and msg.timestamp < frames[i - 1].timestamp - by_s
+        if msg.arbitration_id == sync_id and not msg.is_extended_id:
+            decoded = codec.decode(msg)
+            if decoded is not None and decoded.ok and isinstance(decoded.frame, SimSync):
+                back = back or decoded.frame.cycle < last_cycle
+                last_cycle = decoded.frame.cycle
+        if back:
+            found.append(i)
+    return found
+
+
+def another_run_note(where: list[int]) -> str:
+    """The one line that says a log starts again (:func:`another_run_starts`)."""
+    shown = ", ".join(map(str, where[:3])) + (", ..." if len(where) > 3 else "")
+    return (
+        f"the log starts again at frame {shown} (its time or its SimSync cycle goes back): "
+        "more than one run in one file? It is read as one run, and what it reports mixes them"
+    )
+
+
 @dataclass
 class LogStats:
     frames: int = 0

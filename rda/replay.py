@@ -57,6 +57,7 @@ from dbc.codec import (
     Codec,
     Frame,
     GatewayCorrection,
+    GatewayMode,
     GatewayStatus,
     SimSync,
 )
@@ -79,6 +80,7 @@ from rda.genuine import (
     says_off,
     without_foreign_corrections,
 )
+from rda.logs import another_run_note, another_run_starts
 from rda_base.errors import UsageError
 from timing.clock import FakeClock
 
@@ -107,6 +109,13 @@ class ReplayResult:
     foreign: int = 0
     #: where the log's inputs skip E2E counters (:func:`input_gaps`)
     input_gaps: dict[str, list[tuple[int, int]]] = field(default_factory=dict)
+    #: the cycles where the gateway's counters start again without a hello
+    #: (:func:`unheralded_restarts`)
+    unheralded: list[int] = field(default_factory=list)
+    #: the cycles whose SimSync is in the log twice in a row (:func:`repeated_syncs`)
+    repeated_syncs: list[int] = field(default_factory=list)
+    #: where the log starts again (:func:`rda.logs.another_run_starts`)
+    again: list[int] = field(default_factory=list)
 
     @property
     def ok(self) -> bool:
@@ -133,6 +142,21 @@ class ReplayResult:
                 f"{_listed(self.unlogged)}): the corrections' freshness says they were sent; "
                 "replayed as run, one mismatch each"
             )
+        if self.unheralded:
+            out.append(
+                f"the gateway says INIT again at cycle {_listed(self.unheralded)} with no OFF "
+                "hello before it: a gateway that came back and read a SimSync before its first "
+                "hello (over two processes), or a hello the log lost. The replay does not "
+                "restart it there, and may differ from there"
+            )
+        if self.repeated_syncs:
+            out.append(
+                f"{len(self.repeated_syncs)} SimSyncs twice in a row in the log (cycle "
+                f"{_listed(self.repeated_syncs)}): the replayed gateway runs a cycle for each; "
+                "if only the logger repeated them, its answers are one cycle off from there"
+            )
+        if self.again:
+            out.append(another_run_note(self.again))
         if self.input_gaps:
             where = "; ".join(
                 f"{name} {sum(n for _, n in gaps)} (the first seen at cycle {gaps[0][0]})"
@@ -321,6 +345,60 @@ def input_gaps(frames: list[can.Message], codec: Codec) -> dict[str, list[tuple[
     return gaps
 
 
+def unheralded_restarts(
+    frames: list[can.Message], codec: Codec, restarts: set[int]
+) -> list[int]:
+    """The cycles (of the last SimSync before, -1 before the first) where a GatewayStatus
+    says INIT after one in a later mode, with no OFF hello of a restart before it
+    (``restarts``: :func:`rda.genuine.gateway_restarts`). A gateway is in INIT only after its
+    start, so a gateway came back there and read a SimSync before its first hello (over two
+    processes, a race: python-can-remote's hub gives its receivers no one order), or the
+    log lost its hello."""
+    status_id, sync_id = codec.frame_id(GatewayStatus), codec.frame_id(SimSync)
+    previous: GatewayMode | None = None
+    heralded = False
+    cycle = -1
+    found: list[int] = []
+    for i, msg in enumerate(frames):
+        heralded = heralded or i in restarts
+        if not is_one_of(msg, (status_id, sync_id)):
+            continue
+        decoded = codec.decode(msg)
+        if decoded is None or not decoded.ok:
+            continue
+        if isinstance(decoded.frame, SimSync):
+            cycle = decoded.frame.cycle
+        elif isinstance(decoded.frame, GatewayStatus):
+            mode = decoded.frame.mode
+            started = previous not in (None, GatewayMode.INIT, GatewayMode.OFF)
+            if mode is GatewayMode.INIT and started and not heralded:
+                found.append(cycle)
+            previous, heralded = mode, False
+    return found
+
+
+def repeated_syncs(frames: list[can.Message], codec: Codec) -> list[int]:
+    """The cycles whose SimSync the log holds twice in a row (the same cycle, with nothing
+    of the gateway's between them): a frame logged twice, or sent twice."""
+    sync_id = codec.frame_id(SimSync)
+    outputs = (codec.frame_id(GatewayCorrection), codec.frame_id(GatewayStatus))
+    last: int | None = None
+    found: list[int] = []
+    for msg in frames:
+        if is_one_of(msg, outputs):
+            last = None  # the gateway answered: a SimSync of that cycle again is a new one
+            continue
+        if not is_one_of(msg, (sync_id,)):
+            continue
+        decoded = codec.decode(msg)
+        if decoded is None or not decoded.ok or not isinstance(decoded.frame, SimSync):
+            continue
+        if decoded.frame.cycle == last:
+            found.append(last)
+        last = decoded.frame.cycle
+    return found
+
+
 def stalled_windows(
     frames: list[can.Message], codec: Codec, ran: Iterable[int] = ()
 ) -> list[tuple[float, float]]:
@@ -415,7 +493,8 @@ def replay(
     result = ReplayResult(
         compared=len(expected), cycles=cycles + node.cycles, cut_short=cut_short,
         unlogged=unlogged, restored_syncs=restored, input_gaps=input_gaps(frames, codec),
-        foreign=len(foreign),
+        foreign=len(foreign), unheralded=unheralded_restarts(frames, codec, restarts),
+        repeated_syncs=repeated_syncs(frames, codec), again=another_run_starts(frames, codec),
     )  # fmt: skip
     result.mismatches = _differences(expected, produced)
     return result

@@ -711,3 +711,51 @@ def test_a_repeated_input_frame_is_not_counted_as_fifteen_lost(fig10_log: tuple)
     gone = set(steering[150:153])  # three in a row
     gaps = input_gaps([m for j, m in enumerate(frames) if j not in gone], Codec.default())
     assert list(gaps) == ["SteeringAngle"] and [n for _, n in gaps["SteeringAngle"]] == [3]
+
+
+def test_a_log_of_two_runs_in_one_file_is_named(fig10_log: tuple, tmp_path: Path) -> None:
+    """``cat a.log a.log``: the replay gave 37 mismatches and the report an acting time
+    longer than the log, with no word of why. A lock-step run in one process takes
+    milliseconds of wall time, so its SimSync cycle going back tells, not its time."""
+    text = fig10_log[0].read_text()
+    twice = tmp_path / "twice.log"
+    twice.write_text(text + text)
+    line = "(its time or its SimSync cycle goes back): more than one run in one file?"
+    assert line in rda("replay", str(twice)).stdout
+    assert line in rda("report", str(twice)).stdout
+    assert "starts again" not in rda("report", str(fig10_log[0])).stdout
+
+
+def test_a_simsync_twice_in_a_row_is_named(fig10_log: tuple, tmp_path: Path) -> None:
+    """The replayed gateway runs a cycle for each copy; only the note says why every
+    answer after it is one cycle off (once 166 mismatches and nothing else)."""
+    lines = fig10_log[0].read_text().splitlines()
+    i = [k for k, ln in enumerate(lines) if " 500#" in ln][150]
+    doubled = tmp_path / "doubled.log"
+    doubled.write_text("\n".join([*lines[: i + 1], lines[i], *lines[i + 1 :]]) + "\n")
+    out = rda("replay", str(doubled))
+    assert out.returncode == 1
+    assert "1 SimSyncs twice in a row in the log (cycle 150)" in out.stdout
+
+
+def test_a_restart_without_its_hello_is_named(tmp_path: Path) -> None:
+    """The replay finds a restarted gateway by its OFF hello. Over two processes a gateway
+    may read a SimSync before its first hello and send none (1 run of 13 in a sweep); the
+    replay then gave ~115 mismatches and no word. Here the hello is taken out of the log."""
+    log = fig2_log(tmp_path / "kill.log", "gateway-kill@1.5-2.0")
+    lines = log.read_text().splitlines()
+    hellos = [k for k, ln in enumerate(lines) if " 300#" in ln and ln.split("#")[1][4:6] == "0F"]
+    assert len(hellos) == 2  # the first gateway's, the restarted one's
+    out = rda("replay", str(_without(lines, [hellos[1]], tmp_path / "no-hello.log")))
+    assert "the gateway says INIT again at cycle 200 with no OFF hello before it" in out.stdout
+    assert "INIT again" not in rda("replay", str(log)).stdout
+
+
+def test_the_mismatches_are_numbered_in_order(fig10_log: tuple, tmp_path: Path) -> None:
+    """Two mismatches can share a place in the logged frames (a frame missing against one
+    sent, and the next against none): numbered by place, one read "mismatch #1" twice."""
+    short = tmp_path / "short.log"
+    short.write_text("".join(fig10_log[0].read_text().splitlines(keepends=True)[:7]))
+    out = rda("replay", str(short))
+    numbers = [ln.split()[1] for ln in out.stdout.splitlines() if ln.startswith("mismatch ")]
+    assert numbers == [str(n) for n in range(1, len(numbers) + 1)], out.stdout

@@ -165,11 +165,18 @@ def test_the_history_ends_where_the_recorded_gateway_was_switched_off(sync_log: 
     assert cmp.mismatched_in_history == 0
 
 
-def test_a_wrong_method_is_seen(sync_log: Path) -> None:
+def test_a_wrong_method_is_seen(sync_log: Path, tmp_path: Path) -> None:
+    """And ``rda replay --compare`` fails on it: the same code on the same inputs must give
+    the same corrections (it exited 0 whatever it found)."""
     codec = Codec.default()
     frames = retimed_as_wall_clock(read_log(sync_log), codec)
     cmp = compare(frames, open_loop(frames, codec, ReplayOptions(method="direct")), codec)
     assert cmp.mismatched_in_history > 0 and cmp.identical < cmp.paired
+    log = _write_log(frames, tmp_path / "regular.log")
+    assert rda("replay", str(log), "--compare").returncode == 0
+    out = rda("replay", str(log), "--compare", "--method", "direct")
+    assert out.returncode == 1, out.stdout
+    assert f"DIFFERENT: {cmp.mismatched_in_history} corrections differ" in out.stdout
 
 
 def test_a_late_cycle_breaks_the_history_only_from_there(sync_log: Path) -> None:

@@ -40,7 +40,8 @@ replayed open loop: the gateway's cycle runs on a 100 Hz grid in the log's time,
 phase with the logged corrections, latching each input frame at its logged time, as fast
 as it can. --out writes what it would have sent; --compare sets its corrections against
 the logged ones (a pair has 'the same inputs' when both gateways latched the same input
-frames; while every cycle so far did, the corrections must be identical).
+frames; while every cycle so far did, the corrections must be identical: exits 1 if they
+are not).
 
 In either kind of log, corrections the gateway did not send (forged, or recorded and sent
 again) are left out, as the actuator's SecOC check leaves them out; that needs the key the
@@ -68,7 +69,13 @@ def add_subparser(sub: Any) -> None:
     )
     p.add_argument("--controller", type=Path, help="controller JSON (default: packaged bank)")
     p.add_argument("--dbc", type=Path, help="DBC file (default: the packaged dbc/rda.dbc)")
-    p.add_argument("--max-report", type=int, default=10, help="mismatches to print (default 10)")
+    p.add_argument(
+        "--max-report",
+        type=int,
+        default=10,
+        help="mismatches to print, for one lock-step log (default 10; with several logs each "
+        "gets its count)",
+    )
     p.add_argument(
         "--out",
         type=Path,
@@ -112,8 +119,10 @@ def _bit_exact_single(args: argparse.Namespace, codec: Any, frames: list[Any]) -
     from rda.replay import replay
 
     result = replay(frames, codec, load_bank(args.controller), Method(args.method))
-    for mm in result.mismatches[: args.max_report]:
-        print(f"mismatch #{mm.index} (cycle {mm.cycle}):")
+    for n, mm in enumerate(result.mismatches[: args.max_report], start=1):
+        # mm.index: where in the gateway's logged frames (two may share one: a frame
+        # missing from the log against one the replay sent, and the next against none)
+        print(f"mismatch {n} (the gateway's logged frame #{mm.index}, cycle {mm.cycle}):")
         print(f"  logged:   {_fmt(codec, mm.expected)}")
         print(f"  replayed: {_fmt(codec, mm.produced)}")
     if len(result.mismatches) > args.max_report:
@@ -156,6 +165,12 @@ def format_result(result: Any) -> str:
             f"{c.peak_logged_rad * DEG_PER_RAD:.3f} deg); correcting cycles (GWC_Active, "
             f"a non-zero angle) logged {c.logged_active}, replayed {c.replayed_active}"
         )
+        if c.mismatched_in_history:
+            line += (
+                f"\n  DIFFERENT: {c.mismatched_in_history} corrections differ while every cycle "
+                "so far latched the same inputs (a log without GatewayStatus frames does not "
+                "show where the gateway was switched off, and its fade-out counts here)"
+            )
     return line
 
 
@@ -210,7 +225,10 @@ def run(args: argparse.Namespace) -> int:
             status = status if result.bit_exact else 1
             if wall_options:
                 print("  (a lock-step log: --out and --compare are for wall-clock logs)")
-        elif args.out is not None:
+            continue
+        if result.comparison is not None and result.comparison.mismatched_in_history:
+            status = 1  # the same code on the same inputs gave another correction
+        if args.out is not None:
             with writing("--out", args.out):
                 log_path, csv_path = write_outputs(result, args.out, codec)
             print(f"  wrote {log_path} and {csv_path}")

@@ -75,7 +75,13 @@ def format_log_summary(s: dict[str, Any]) -> str:
 def run(args: argparse.Namespace) -> int:
     from dbc.codec import Codec, load_database
     from dbc.secoc import load_key
-    from rda.logs import decode_frames, frames_summary, read_log
+    from rda.logs import (
+        another_run_note,
+        another_run_starts,
+        decode_frames,
+        frames_summary,
+        read_log,
+    )
     from rda.outputs import check_outputs, write_json, writing
 
     check_outputs(csv=args.csv, summary_json=args.summary_json, plot=args.plot)
@@ -84,6 +90,9 @@ def run(args: argparse.Namespace) -> int:
     # the key once the log is known good: a bad log is one line, without the key's warning
     trace, summary = frames_summary(frames, decode_frames(frames, codec), codec, load_key())
     print(format_log_summary(summary))
+    again = another_run_starts(frames, codec)
+    if again:
+        print(another_run_note(again))
     if args.csv:
         with writing("--csv", args.csv):
             trace.write_csv(args.csv)
