@@ -8,6 +8,7 @@ from __future__ import annotations
 import argparse
 import contextlib
 import json
+import math
 import signal
 import sys
 import threading
@@ -132,8 +133,10 @@ def check_stalls(stalls: Sequence[tuple[float, float]], clock: str, flag: str) -
 
 
 def check_duration(duration_s: float | None) -> None:
-    if duration_s is not None and not duration_s > 0:
-        raise UsageError(f"expected --duration > 0 s, but got {duration_s:g}")
+    """A run's ``--duration``: a finite time above 0 (``inf`` overflowed into a traceback;
+    a run without end is one without ``--duration``)."""
+    if duration_s is not None and not (duration_s > 0 and math.isfinite(duration_s)):
+        raise UsageError(f"expected --duration > 0 s and finite, but got {duration_s:g}")
 
 
 def check_stats_path(path: Path | None) -> None:

@@ -19,7 +19,12 @@ from __future__ import annotations
 import os
 from pathlib import Path
 
+from dbc.secoc import FRESHNESS_BITS
 from rda_base.errors import ConfigError
+
+#: the highest freshness a file may start a run at: 2^40 values before the 64 bits run out
+#: (3.5e2 years of frames at 100 Hz), so that no run ends in an exhausted counter
+FRESHNESS_LIMIT = (1 << FRESHNESS_BITS) - (1 << 40)
 
 
 class FreshnessFile:
@@ -40,6 +45,11 @@ class FreshnessFile:
             ) from exc
         if self.start < min(default, 0):
             raise ConfigError(f"freshness file {self.path}: expected >= 0, got {self.start}")
+        if self.start >= FRESHNESS_LIMIT:  # a 64-bit counter used up: only a new key helps
+            raise ConfigError(
+                f"freshness file {self.path}: expected a value below 2^64 - 2^40, but got "
+                f"{self.start}: the 64-bit freshness is used up, change the key"
+            )
         try:
             self._fd = os.open(self.path, os.O_WRONLY | os.O_CREAT, 0o600)
         except OSError as exc:

@@ -144,8 +144,10 @@ class DevelopmentKeyWarning(UserWarning):
 _development_key_warned = False
 
 
-def _parse_key(text_or_raw: bytes, where: str) -> bytes:
-    if len(text_or_raw) == 16 and not _is_hex(text_or_raw):
+def _parse_key(text_or_raw: bytes, where: str, raw: bool = True) -> bytes:
+    """``raw``: 16 bytes may be the key itself (a key file), unless they read as text: a
+    mistyped hex key (15 digits and a newline, ``passwordpassword``) was taken as one."""
+    if raw and len(text_or_raw) == 16 and not _is_text(text_or_raw):
         return bytes(text_or_raw)
     text = text_or_raw.decode("ascii", errors="replace").strip()
     if len(text) != 32 or not _is_hex(text.encode()):
@@ -162,12 +164,18 @@ def _is_hex(data: bytes) -> bool:
     return all(c in b"0123456789abcdefABCDEF" for c in data)
 
 
+def _is_text(data: bytes) -> bool:
+    """Printable ASCII and whitespace only (a random 16-byte key is that once in ~10^7)."""
+    return all(0x20 <= c < 0x7F or c in b"\t\n\r" for c in data)
+
+
 def load_key(path: str | Path | None = None, environ: Mapping[str, str] | None = None) -> bytes:
     """The 128-bit SecOC key: from ``path``, else ``RDA_SECOC_KEY``, else the file named by
     ``RDA_SECOC_KEY_FILE``, else :data:`DEVELOPMENT_KEY` (warning once per process).
 
-    A key file holds 32 hex digits (whitespace around them is ignored) or 16 raw bytes (read
-    as text if all 16 happen to be hex digits, and then rejected as too short).
+    ``RDA_SECOC_KEY`` holds 32 hex digits. A key file holds 32 hex digits (whitespace around
+    them is ignored) or 16 raw bytes; 16 bytes that read as text (printable ASCII) are taken
+    as a mistyped hex key and rejected.
 
     Raises
     ------
@@ -177,7 +185,7 @@ def load_key(path: str | Path | None = None, environ: Mapping[str, str] | None =
     global _development_key_warned
     env = os.environ if environ is None else environ
     if path is None and env.get(KEY_ENV):
-        return _parse_key(env[KEY_ENV].encode(), KEY_ENV)
+        return _parse_key(env[KEY_ENV].encode(), KEY_ENV, raw=False)  # text: hex only
     if path is None and env.get(KEY_FILE_ENV):
         path = env[KEY_FILE_ENV]
     if path is not None:

@@ -116,7 +116,7 @@ def add_deadline_fault_argument(parser: argparse.ArgumentParser) -> None:
 
 def parse_deadline_fault(text: str) -> tuple[int, int]:
     """``M/W`` -> (M, W), checked as :class:`gateway.deadlines.DeadlineMonitor` checks them."""
-    from gateway.deadlines import DeadlineMonitor
+    from gateway.deadlines import MAX_WINDOW_CYCLES, DeadlineMonitor
 
     m, _, w = text.partition("/")
     try:
@@ -128,7 +128,9 @@ def parse_deadline_fault(text: str) -> tuple[int, int]:
     try:
         DeadlineMonitor(window, max_missed)
     except ValueError:
-        raise argparse.ArgumentTypeError(f"expected 0 <= M < W, but got {text!r}") from None
+        raise argparse.ArgumentTypeError(
+            f"expected 0 <= M < W <= {MAX_WINDOW_CYCLES}, but got {text!r}"
+        ) from None
     return max_missed, window
 
 

@@ -99,6 +99,29 @@ def band_from_export(obj: dict[str, Any]) -> BandController:
     )
 
 
+def _band_problem(band: BandController) -> str | None:
+    """What makes a loaded band unusable, or None: the discrete controller's shapes (one
+    input, ``e``; one output, ``delta_C``), a value that is not finite, a sample time or a
+    speed band that is not one."""
+    d = band.discrete
+    n = d.A.shape[0]
+    shapes = {"A": (n, n), "B": (n, 1), "C": (1, n), "D": (1, 1)}
+    for name, shape in shapes.items():
+        got = getattr(d, name).shape
+        if got != shape:
+            return f"expected discrete {name} of shape {shape} (order {n}), but got {got}"
+        if not np.isfinite(getattr(d, name)).all():
+            return f"discrete {name} holds a value that is not finite"
+    if not (band.dt_s > 0 and np.isfinite(band.dt_s)):
+        return f"expected a sample time dt > 0 s, but got {band.dt_s:g}"
+    if not (0 <= band.u_lo_mps < band.u_hi_mps and np.isfinite(band.u_hi_mps)):
+        return (
+            f"expected a speed band 0 <= low < high, but got [{band.u_lo_mps:g}, "
+            f"{band.u_hi_mps:g}] m/s"
+        )
+    return None
+
+
 def load_bank(path: str | Path | None = None) -> ControllerBank:
     """Load a controller bank (the packaged default when ``path`` is None, a packaged bank when
     ``path`` is one of :data:`PACKAGED_BANKS`' names).
@@ -115,7 +138,11 @@ def load_bank(path: str | Path | None = None) -> ControllerBank:
             text = Path(path).read_text()
             where = str(path)
         obj = json.loads(text)
+        if not isinstance(obj, dict):
+            raise TypeError(f"expected a JSON object, got {type(obj).__name__}")
         bands_json = obj.get("bands", [obj])
+        if not isinstance(bands_json, list) or not bands_json:
+            raise ValueError("expected 'bands': a list of at least one band")
         bands = tuple(band_from_export(b) for b in bands_json)
     except FileNotFoundError as exc:
         raise ControllerFileError(f"controller file {exc.filename or path} does not exist") from exc
@@ -123,6 +150,17 @@ def load_bank(path: str | Path | None = None) -> ControllerBank:
         raise ControllerFileError(
             f"controller file {path or DEFAULT_BANK} is not a valid controller JSON: {exc!r}"
         ) from exc
+    for i, band in enumerate(bands):
+        problem = _band_problem(band)
+        if problem:
+            raise ControllerFileError(f"controller file {where}: band {i}: {problem}")
+    for i in range(1, len(bands)):
+        if not bands[i].u_lo_mps >= bands[i - 1].u_hi_mps - 1e-9:
+            raise ControllerFileError(
+                f"controller file {where}: expected speed bands in increasing order without "
+                f"overlap, but band {i} starts at {bands[i].u_lo_mps:g} m/s, below band "
+                f"{i - 1}'s end {bands[i - 1].u_hi_mps:g} m/s"
+            )
     dts = {b.dt_s for b in bands}
     if len(dts) != 1:
         raise ControllerFileError(

@@ -26,12 +26,14 @@ from __future__ import annotations
 
 from typing import Final
 
-__all__ = ["MAX_MISSED", "WINDOW_CYCLES", "DeadlineMonitor"]
+__all__ = ["MAX_MISSED", "MAX_WINDOW_CYCLES", "WINDOW_CYCLES", "DeadlineMonitor"]
 
 #: the window: 100 cycles of the grid, 1 s at 100 Hz
 WINDOW_CYCLES: Final = 100
 #: more skipped cycles than this within the window is a fault (one in five)
 MAX_MISSED: Final = 20
+#: the longest window that can be set: 100 s at 100 Hz (its history is one bit a cycle)
+MAX_WINDOW_CYCLES: Final = 10_000
 
 
 class DeadlineMonitor:
@@ -64,8 +66,10 @@ class DeadlineMonitor:
     )
 
     def __init__(self, window_cycles: int = WINDOW_CYCLES, max_missed: int = MAX_MISSED) -> None:
-        if not (isinstance(window_cycles, int) and window_cycles >= 1):
-            raise ValueError(f"expected window_cycles >= 1, but got {window_cycles!r}")
+        if not (isinstance(window_cycles, int) and 1 <= window_cycles <= MAX_WINDOW_CYCLES):
+            raise ValueError(
+                f"expected 1 <= window_cycles <= {MAX_WINDOW_CYCLES}, but got {window_cycles!r}"
+            )
         if not (isinstance(max_missed, int) and 0 <= max_missed < window_cycles):
             raise ValueError(
                 f"expected 0 <= max_missed < window_cycles = {window_cycles}, "

@@ -236,6 +236,8 @@ def run_campaign(
     """
     if n < 1:
         raise UsageError(f"--n must be >= 1, got {n}")
+    if n > MAX_VEHICLES:  # every vehicle's case and metrics are held in this process
+        raise UsageError(f"--n must be <= {MAX_VEHICLES}, got {n}")
     if workers is not None and workers < 1:
         raise UsageError(f"--workers must be >= 1, got {workers}")
     if seed < 0:
@@ -249,11 +251,12 @@ def run_campaign(
     if unknown:
         raise UsageError(f"expected fixed camera settings among {SAMPLED_CAMERA}, got {unknown}")
     cases = sample_cases(n, seed, base_chain, fixed)
-    k = workers or os.cpu_count() or 1
     # The chunks depend on n alone, not on the workers or the executor: a batch's rounding
     # depends on its members (one expm scaling per stack), so equal chunks give equal bits.
     size = chunk or default_chunk(n)
     tasks = make_tasks(cases, scenarios, methods, size)
+    # no more processes than tasks: each costs a fork and an interpreter's memory
+    k = min(workers or os.cpu_count() or 1, len(tasks))
     keys = [(s, m) for s in scenarios for m in methods]
     result = CampaignResult(
         n, seed, tuple(scenarios), tuple(methods), base_chain, tuple(cases),
@@ -281,6 +284,11 @@ def run_campaign(
         _close(runner)
     result.wall_s = time.perf_counter() - wall0
     return result
+
+
+#: the most vehicles of one campaign: their cases and metrics are held in the caller's
+#: process (~2 kB a vehicle with four pairs)
+MAX_VEHICLES = 10_000_000
 
 
 #: the most vehicles per task by default: a batch's per-period cost is mostly numpy's call

@@ -82,6 +82,11 @@ def check_output_file(
             )
     if path.is_dir():
         raise UsageError(f"{option} {path}: expected a file, but it is a folder")
+    if not str(path).strip():
+        raise UsageError(f"{option}: expected a file name, but got an empty one")
+    blocking = next((p for p in path.parents if p.exists() and not p.is_dir()), None)
+    if blocking is not None:  # mkdir said "File exists"
+        raise UsageError(f"{option} {path}: cannot write it: {blocking} is a file, not a folder")
     existed = path.exists()
     try:
         path.parent.mkdir(parents=True, exist_ok=True)
@@ -114,8 +119,15 @@ def check_outputs(
     csv: Path | None = None,
     summary_json: Path | None = None,
     plot: Path | None = None,
+    reads: Path | None = None,
 ) -> None:
-    """A command's ``--log``, ``--csv``, ``--summary-json`` and ``--plot`` (those given)."""
+    """A command's ``--log``, ``--csv``, ``--summary-json`` and ``--plot`` (those given):
+    each one a file that can be written, no two the same file, and none the file the
+    command ``reads`` (``rda report``'s log: ``--csv LOG`` replaced it with the CSV)."""
+    _distinct(
+        [("--log", log), ("--csv", csv), ("--summary-json", summary_json), ("--plot", plot)],
+        reads,
+    )
     if log is not None:
         gzipped = log.suffix.lower() == ".gz"
         if _format_of(log, compressed=True) == ".mf4" and not _mf4_available():
@@ -127,6 +139,21 @@ def check_outputs(
     check_output_file("--csv", csv)
     check_output_file("--summary-json", summary_json)
     check_output_file("--plot", plot, plot_formats() if plot else None)
+
+
+def _distinct(outputs: list[tuple[str, Path | None]], reads: Path | None) -> None:
+    seen: dict[Path, str] = {}
+    if reads is not None:
+        seen[reads.resolve()] = "the log it reads"
+    for option, path in outputs:
+        if path is None:
+            continue
+        where = path.resolve()
+        if where in seen:
+            raise UsageError(
+                f"{option} {path} is also {seen[where]}; expected a file of its own"
+            )
+        seen[where] = option
 
 
 @contextlib.contextmanager

@@ -80,10 +80,11 @@ def _replay_job(job: LogJob, options: ReplayOptions, with_compare: bool) -> Open
     sync_id = codec.frame_id(SimSync)
     if any(m.arbitration_id == sync_id for m in frames):
         from gateway.control_law import Method
-        from gateway.controller import load_bank
+        from gateway.node import checked_bank
         from rda.replay import replay
 
-        exact = replay(frames, codec, load_bank(options.controller), Method(options.method))
+        bank = checked_bank(codec, options.controller)
+        exact = replay(frames, codec, bank, Method(options.method))
         return OpenLoopResult(
             name=job.name,
             kind="sync",

@@ -21,6 +21,7 @@ from typing import Any, Final
 
 import numpy as np
 
+from busnode.cli import check_duration
 from dbc.codec import Codec, Decoded, GatewayCorrection
 from dbc.e2e import Counter
 from dbc.frames import RELEASE_RAD
@@ -129,8 +130,7 @@ def simulate(
     bank = bank or load_bank()
     method = Method(method)
     duration = scenario.duration_s if duration_s is None else duration_s
-    if not duration > 0:
-        raise UsageError(f"duration must be > 0 s, got {duration}")
+    check_duration(duration)
     sim = VehicleSimulator(scenario, params, bank.dt_s, plant, plant_dt_s, actuator, sensors)
     law = ControlLaw(bank, LawConfig(method=method, y_L_m=y_L_m, anti_windup=anti_windup))
     codec = packaged_codec()

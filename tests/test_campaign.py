@@ -423,3 +423,9 @@ def test_the_plots_of_an_interrupted_campaign_count_what_ran(tmp_path: Path) -> 
     ]  # fmt: skip
     assert titles[0] == "fig2: vehicles run: proposed 20, none 10 of 20 asked, seed 0"
     assert "(10 vehicles)" in titles[2]
+
+
+def test_no_more_worker_processes_than_tasks() -> None:
+    """``--workers 100000`` forked 2100 processes for two tasks, and hung."""
+    res = run_campaign(20, ["fig2"], ["none"], workers=100_000)
+    assert res.workers == "2 local processes" and all(d.all() for d in res.done.values())

@@ -465,6 +465,11 @@ def test_failed_start_of_a_node_is_one_line_and_leaves_no_orphans(tmp_path: Path
         (["run", "--scenario", "nope"], ["unknown scenario"]),
         (["gateway", "--deadline-fault", "20"], ["--deadline-fault", "M/W", "'20'"]),
         (["gateway", "--deadline-fault", "100/100"], ["--deadline-fault", "0 <= M < W"]),
+        (["gateway", "--deadline-fault", "20/10000000000000000000000"], ["W <= 10000"]),
+        (["run", "--transport", "virtual", "--duration", "inf"], ["--duration > 0 s and finite"]),
+        (["design", "--dt", "inf"], ["--dt in (0, 1] s", "inf"]),
+        (["bench", "--quick", "--cycles-seconds", "inf"], ["--cycles-seconds > 0 and finite"]),
+        (["campaign", "--n", "10000000000000"], ["--n must be <= 10000000"]),
         # a window the run never reaches: its report was NaN (not JSON) and "LEFT THE ROAD"
         (
             [
@@ -759,3 +764,50 @@ def test_the_mismatches_are_numbered_in_order(fig10_log: tuple, tmp_path: Path) 
     out = rda("replay", str(short))
     numbers = [ln.split()[1] for ln in out.stdout.splitlines() if ln.startswith("mismatch ")]
     assert numbers == [str(n) for n in range(1, len(numbers) + 1)], out.stdout
+
+
+def test_an_output_never_replaces_the_log_or_another_output(
+    tmp_path: Path, fig10_log: tuple
+) -> None:
+    """``rda report LOG --summary-json LOG`` replaced the log with its JSON, and ``rda run
+    --log X --summary-json X`` the log just written."""
+    log = tmp_path / "copy.log"
+    log.write_bytes(fig10_log[0].read_bytes())
+    for option in ("--csv", "--summary-json"):
+        out = rda("report", str(log), option, str(log))
+        assert_usage_error(out, option, "is also the log it reads")
+    assert log.read_bytes() == fig10_log[0].read_bytes()
+    twice = str(tmp_path / "x.log")
+    out = rda("run", "--transport", "virtual", "--duration", "0.1", "--log", twice,
+              "--summary-json", twice)  # fmt: skip
+    assert_usage_error(out, "--summary-json", "is also --log")
+
+
+def test_a_run_over_the_hub_says_it_uses_the_development_key(tmp_path: Path) -> None:
+    """Its nodes used the public key out of sight: only an in-process run said so."""
+    env = {k: v for k, v in os.environ.items() if not k.startswith("RDA_SECOC_KEY")}
+    out = subprocess.run(
+        [sys.executable, "-m", "rda.cli", "run", "--transport", "remote", "--scenario", "fig2",
+         "--duration", "0.2", "--quiet", "--log", str(tmp_path / "r.log")],
+        capture_output=True, text=True, timeout=120, env=env,
+    )  # fmt: skip
+    assert out.returncode == 0, out.stderr
+    assert out.stderr.count("SecOC uses the built-in development key") == 1, out.stderr
+
+
+def test_a_missing_log_among_several_is_named_and_the_others_replay(
+    tmp_path: Path, fig10_log: tuple
+) -> None:
+    out = rda("replay", str(fig10_log[0]), str(tmp_path / "missing.log"), str(tmp_path))
+    assert out.returncode == 2 and "Traceback" not in out.stderr, out.stderr
+    assert "fig10.log: lock step, 1500 cycles" in out.stdout and "bit-exact" in out.stdout
+    assert f"{tmp_path / 'missing.log'}: NOT REPLAYED: log file" in out.stdout
+    assert f"{tmp_path}: NOT REPLAYED: log file {tmp_path} is a directory" in out.stdout
+    assert "2 of 3 logs could not be replayed" in out.stderr
+
+
+def test_replay_out_is_a_folder_it_can_write_in(tmp_path: Path, fig10_log: tuple) -> None:
+    """Checked before the replay: /proc was a FileNotFoundError after it."""
+    log = str(fig10_log[0])
+    assert_usage_error(rda("replay", log, "--out", "/proc"), "--out /proc: cannot write in it")
+    assert_usage_error(rda("replay", log, "--out", log), "expected an existing folder", "is a file")

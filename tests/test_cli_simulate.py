@@ -112,10 +112,58 @@ def test_compare_with_the_old_controller_at_100_ms(tmp_path: Path) -> None:
         (["--duration", "1e9"], ["1e+09 s", "expected at most 10000000"]),
         # no period to summarise: numpy's "zero-size array" traceback
         (["--duration", "0.005"], ["0.005 s", "shorter than one gateway period", "0.01 s"]),
+        (["--duration", "inf"], ["--duration > 0 s and finite", "inf"]),  # an OverflowError
+        (["--driver-gain", "1e300"], ["--driver-gain in [0, 10]"]),  # a 300-digit max |y_cg|
+        (["--driver-time-scale", "1e-300"], ["--driver-time-scale in [0.1, 10]"]),
+        (["--compare", "fig2", "--profile", "/nonexistent/p.csv"], ["--profile and --compare"]),
     ],
 )
 def test_bad_input_is_one_line_exit_2(args: list[str], needles: list[str]) -> None:
     assert_usage_error(rda("simulate", *args), *needles)
+
+
+def _packaged_bank() -> dict:
+    import json
+    from importlib import resources
+
+    text = resources.files("gateway").joinpath("data", "controller_bank.json").read_text()
+    return json.loads(text)
+
+
+def _broken_banks() -> list[tuple[str, object, str]]:
+    """Controller files a hand edit or another tool could leave, and what each must say:
+    they were tracebacks (AttributeError, a broadcast ValueError, the mode machine's dt
+    check), or were taken (a NaN controller that never corrects, reversed bands)."""
+    import copy
+
+    bank = _packaged_bank()
+    shape, nan, reverse, slow = (copy.deepcopy(bank) for _ in range(4))
+    shape["bands"][0]["discrete"]["B"] = [[1.0], [2.0], *bank["bands"][0]["discrete"]["B"]]
+    nan["bands"][1]["discrete"]["A"][0][0] = float("nan")
+    reverse["bands"].reverse()
+    for band in slow["bands"]:
+        band["discrete"]["dt"] = 0.02
+    return [
+        ("null", None, "expected a JSON object, got NoneType"),
+        ("list", [], "expected a JSON object, got list"),
+        ("no-bands", {**bank, "bands": []}, "a list of at least one band"),
+        ("shape", shape, "band 0: expected discrete B of shape (1, 1)"),
+        ("nan", nan, "band 1: discrete A holds a value that is not finite"),
+        ("reversed", reverse, "expected speed bands in increasing order without overlap"),
+        ("slow", slow, "expected a controller with sample time 0.01 s"),
+    ]
+
+
+@pytest.mark.parametrize(("name", "content", "needle"), _broken_banks(), ids=lambda v: str(v))
+def test_a_broken_controller_file_is_one_line_for_every_command(
+    tmp_path: Path, name: str, content: object, needle: str
+) -> None:
+    import json
+
+    path = tmp_path / f"{name}.json"
+    path.write_text(json.dumps(content))
+    assert_usage_error(rda("simulate", "--controller", str(path)), needle)
+    assert_usage_error(rda("gateway", "--controller", str(path), timeout=60), needle)
 
 
 @pytest.mark.parametrize(

@@ -350,6 +350,24 @@ def test_a_bad_key_says_what_was_expected_without_showing_it(tmp_path: Path) -> 
         load_key(tmp_path / "missing")
 
 
+def test_sixteen_characters_of_text_are_not_taken_for_a_raw_key(tmp_path: Path) -> None:
+    """A mistyped hex key (15 digits and a newline) and a 16-letter word were each taken
+    as 16 raw bytes, silently. The environment's key is text: hex only."""
+    typo = tmp_path / "typo.hex"
+    typo.write_text(KEY.hex()[:15] + "\n")
+    with pytest.raises(SecOCKeyError, match=r"expected 32 hex digits .* but got 15 characters"):
+        load_key(typo)
+    with pytest.raises(SecOCKeyError, match="not all hex digits"):
+        load_key(environ={KEY_ENV: "passwordpassword"})
+    word = tmp_path / "word.key"
+    word.write_bytes(b"passwordpassword")
+    with pytest.raises(SecOCKeyError, match="not all hex digits"):
+        load_key(word)
+    raw = tmp_path / "raw.key"  # random bytes: not text
+    raw.write_bytes(bytes(range(0x80, 0x90)))
+    assert load_key(raw) == bytes(range(0x80, 0x90))
+
+
 def test_the_development_key_warns_once_per_process(monkeypatch: pytest.MonkeyPatch) -> None:
     monkeypatch.setattr(secoc, "_development_key_warned", False)
     with warnings.catch_warnings(record=True) as caught:

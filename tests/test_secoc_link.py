@@ -270,3 +270,20 @@ def test_a_recording_of_an_earlier_drive_is_refused_by_a_restarted_car(tmp_path:
         if (d := CODEC.decode(m)) is not None and isinstance(d.frame, ActuatorStatus)
     }
     assert applied == {0.0}
+
+
+@pytest.mark.parametrize("node", ["gateway", "vehicle"])
+def test_a_freshness_file_at_the_end_of_its_64_bits_is_one_line(
+    tmp_path: Path, node: str, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """2^64 - 1 in the gateway's file sent one frame and then died in two tracebacks (the
+    counter exhausted); above 2^64 the car's state file was a traceback too. A run now
+    starts only with 2^40 values left, centuries of frames at 100 Hz."""
+    monkeypatch.setenv("RDA_SECOC_KEY", "00112233445566778899aabbccddeeff")  # no key warning
+    option = "--freshness-file" if node == "gateway" else "--secoc-state-file"
+    for value in (2**64 - 1, 10**29):
+        path = tmp_path / f"{node}-{value}.txt"
+        path.write_text(f"{value}\n")
+        out = rda(node, "-i", "virtual", "-c", f"f-{uuid.uuid4().hex[:8]}", "--duration", "0.1",
+                  option, str(path), timeout=60)  # fmt: skip
+        assert_usage_error(out, str(path), "below 2^64 - 2^40", "change the key")

@@ -427,6 +427,11 @@ def test_receive_ids_are_the_gateways_frames() -> None:
         (["--scenario", "nope"], "nope"),
         (["--sync-timeout", "0"], "--sync-timeout"),
         (["--actuator-latency-periods", "-1"], "latency"),
+        # not finite, or without a bound: tracebacks, and 24 GB of latency FIFO
+        (["--duration", "inf"], "--duration > 0 s and finite"),
+        (["--sync-timeout", "inf"], "--sync-timeout > 0 s and finite"),
+        (["--gateway-wait", "inf"], "--gateway-wait >= 0 s and finite"),
+        (["--actuator-latency-periods", "1000000000"], "in 0..10 (0..100 ms)"),
     ],
 )
 def test_usage_errors_are_one_line_and_exit_2(
@@ -446,6 +451,11 @@ def test_cli_sync_without_gateway_exits_1(
     assert cli.main(argv) == 1
     assert "no gateway answered" in capsys.readouterr().err
     assert json.loads(stats_path.read_text())["failure"]
+    # not waiting for a hello first (--gateway-wait 0): still no answer at all, still 1
+    argv = ["vehicle", "-i", "virtual", "-c", f"v-{uuid.uuid4().hex[:8]}", "--clock", "sync"]
+    argv += ["--gateway-wait", "0", "--duration", "0.1", "--sync-timeout", "0.005"]
+    assert cli.main(argv) == 1
+    assert "no gateway answered any of the 10 SimSyncs" in capsys.readouterr().err
 
 
 def test_cli_wall_run_with_overrides(tmp_path: Path) -> None:

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import math
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
@@ -18,6 +19,7 @@ from busnode.cli import (
     standalone_main,
 )
 from rda_base.errors import ConfigError
+from timing import GATEWAY_PERIOD_S
 
 DESCRIPTION = """\
 Run the vehicle simulator (Table 1 car, 1 kHz plant, a driver scenario, camera, actuator) as a
@@ -153,20 +155,28 @@ def run(args: argparse.Namespace) -> int:
     from vehicle_sim.faults import parse_sensor_fault
     from vehicle_sim.node import VehicleNode, build_vehicle, vehicle_receive_ids
     from vehicle_sim.scenarios import get_scenario
-    from vehicle_sim.sensors import parse_sensor, periods
+    from vehicle_sim.sensors import SENSOR_RANGES, parse_sensor, periods
 
     check_duration(args.duration)
     check_stats_path(args.stats_json)
     check_stalls(args.gateway_stall, args.clock, "--gateway-stall")
-    if not args.sync_timeout > 0:
-        raise ConfigError(f"expected --sync-timeout > 0 s, but got {args.sync_timeout:g}")
-    if not args.gateway_wait >= 0:
-        raise ConfigError(f"expected --gateway-wait >= 0 s, but got {args.gateway_wait:g}")
-    if args.actuator_latency_periods is not None and args.actuator_latency_periods < 0:
+    if not (args.sync_timeout > 0 and math.isfinite(args.sync_timeout)):
         raise ConfigError(
-            f"expected --actuator-latency-periods >= 0, but got {args.actuator_latency_periods}"
+            f"expected --sync-timeout > 0 s and finite, but got {args.sync_timeout:g}"
         )
-    if not args.actuator_timeout > 0:
+    if not (args.gateway_wait >= 0 and math.isfinite(args.gateway_wait)):
+        raise ConfigError(
+            f"expected --gateway-wait >= 0 s and finite, but got {args.gateway_wait:g}"
+        )
+    # the sensor chain's own range for actuator_latency_s, in gateway periods
+    most = round(SENSOR_RANGES["actuator_latency_s"][1] / GATEWAY_PERIOD_S)
+    latency = args.actuator_latency_periods
+    if latency is not None and not 0 <= latency <= most:
+        raise ConfigError(
+            f"expected --actuator-latency-periods in 0..{most} (0..{most * 10} ms), but got "
+            f"{latency}"
+        )
+    if not (args.actuator_timeout > 0 and math.isfinite(args.actuator_timeout)):
         raise ConfigError(f"expected --actuator-timeout > 0 s, but got {args.actuator_timeout:g}")
     codec = Codec.default()
     chain = parse_sensor(args.sensor)

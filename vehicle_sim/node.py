@@ -273,6 +273,13 @@ class VehicleNode(CanNode):
                 if not answered:
                     self.sync_timeouts += 1
             self._advance(command)
+        waited = self.cycles - self.stalled_cycles
+        if waited and self.sync_timeouts == waited and self.failure is None:
+            # not one answer (--gateway-wait 0 does not wait for the gateway's hello first)
+            self.failure = (
+                f"no gateway answered any of the {waited} SimSyncs "
+                f"(is `rda gateway --clock sync` running on this bus?)"
+            )
 
     def run_wall(self, stop: threading.Event) -> None:
         """Real time at the simulator's period; the latest usable command is applied."""

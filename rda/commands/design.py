@@ -91,8 +91,8 @@ def run(args: argparse.Namespace) -> int:
     from vehicle_model.params import NOMINAL, TABLE1_RANGES
     from vehicle_sim.sensors import parse_sensor, periods
 
-    if not args.dt > 0:
-        raise UsageError(f"--dt must be > 0 s, got {args.dt}")
+    if not 0 < args.dt <= 1.0:
+        raise UsageError(f"expected --dt in (0, 1] s, but got {args.dt:g}")
     if not 0.0 <= args.latency_max <= 0.25:
         raise UsageError(f"--latency-max must be in [0, 0.25] s, got {args.latency_max}")
     periods(args.latency_max, args.dt, "--latency-max")

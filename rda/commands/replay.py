@@ -115,10 +115,10 @@ def _fmt(codec: Any, msg: Any) -> str:
 def _bit_exact_single(args: argparse.Namespace, codec: Any, frames: list[Any]) -> int:
     """One lock-step log: the detailed bit-exact report."""
     from gateway.control_law import Method
-    from gateway.controller import load_bank
+    from gateway.node import checked_bank
     from rda.replay import replay
 
-    result = replay(frames, codec, load_bank(args.controller), Method(args.method))
+    result = replay(frames, codec, checked_bank(codec, args.controller), Method(args.method))
     for n, mm in enumerate(result.mismatches[: args.max_report], start=1):
         # mm.index: where in the gateway's logged frames (two may share one: a frame
         # missing from the log against one the replay sent, and the next against none)
@@ -181,8 +181,13 @@ def run(args: argparse.Namespace) -> int:
         raise UsageError(f"expected --max-report >= 0, but got {args.max_report}")
     if args.workers is not None and args.workers < 1:
         raise UsageError(f"expected --workers >= 1, but got {args.workers}")
-    if args.out is not None and not args.out.is_dir():
-        raise UsageError(f"--out: folder {args.out} does not exist")
+    if args.out is not None:
+        from rda.outputs import check_output_folder
+
+        if not args.out.is_dir():
+            what = "is a file" if args.out.exists() else "does not exist"
+            raise UsageError(f"--out: expected an existing folder, but {args.out} {what}")
+        check_output_folder("--out", args.out)  # before the replay: a folder it can write in
     codec = Codec(load_database(args.dbc)) if args.dbc else Codec.default()
     wall_options = args.out is not None or args.compare or args.scheduler is not None
     if len(args.log) == 1 and not wall_options:
@@ -193,11 +198,19 @@ def run(args: argparse.Namespace) -> int:
         sync_id = codec.frame_id(SimSync)
         if any(m.arbitration_id == sync_id for m in frames):
             return _bit_exact_single(args, codec, frames)
-    from rda.open_loop import ReplayOptions
+    from rda.open_loop import OpenLoopResult, ReplayOptions
     from rda.outputs import writing
     from rda.replay_jobs import LogJob, replay_many, write_outputs
 
-    jobs = [LogJob.from_path(p) for p in args.log]
+    jobs: list[LogJob] = []
+    missing: dict[int, OpenLoopResult] = {}  # by place among the logs: a file not there
+    for place, path in enumerate(args.log):
+        try:
+            jobs.append(LogJob.from_path(path))
+        except LogError as exc:
+            if len(args.log) == 1:
+                raise
+            missing[place] = OpenLoopResult(name=str(path), kind="error", notes=[str(exc)])
     options = ReplayOptions(
         method=args.method,
         controller=str(args.controller) if args.controller else None,
@@ -214,6 +227,8 @@ def run(args: argparse.Namespace) -> int:
         jobs, options, with_compare=args.compare, workers=args.workers,
         scheduler=args.scheduler, progress=progress,
     )  # fmt: skip
+    for place in sorted(missing):  # in the order the logs were given
+        results.insert(place, missing[place])
     if len(results) == 1 and results[0].kind == "error":
         raise LogError(results[0].notes[0])  # one log: its reason is the one line
     status = 0

@@ -84,7 +84,7 @@ def run(args: argparse.Namespace) -> int:
     )
     from rda.outputs import check_outputs, write_json, writing
 
-    check_outputs(csv=args.csv, summary_json=args.summary_json, plot=args.plot)
+    check_outputs(csv=args.csv, summary_json=args.summary_json, plot=args.plot, reads=args.log)
     codec = Codec(load_database(args.dbc)) if args.dbc else Codec.default()
     frames = read_log(args.log)
     # the key once the log is known good: a bad log is one line, without the key's warning

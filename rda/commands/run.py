@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import os
 import sys
 import tempfile
 import textwrap
@@ -94,12 +95,13 @@ def describe_transport(transport: str, channel: str) -> str:
 
 
 def run(args: argparse.Namespace) -> int:
+    from busnode.cli import check_duration
     from rda.commands.simulate import parse_params
     from rda.faults import parse_faults
     from rda.orchestrate import RunConfig
     from rda.outputs import check_outputs
     from rda.wiring import NodePlan
-    from rda_base.errors import FaultSpecError, UsageError
+    from rda_base.errors import FaultSpecError
     from vehicle_sim.scenarios import get_scenario
     from vehicle_sim.sensors import parse_sensor, periods
 
@@ -112,9 +114,12 @@ def run(args: argparse.Namespace) -> int:
         ("actuator_latency_s", chain.actuator_latency_s),
     ):
         periods(value_s, 0.01, what)  # the nodes' period: fail before anything starts
-    if args.duration is not None and not args.duration > 0:
-        raise UsageError(f"--duration must be > 0 s, got {args.duration}")
+    check_duration(args.duration)
     check_outputs(log=args.log, summary_json=args.summary_json, plot=args.plot)
+    from dbc.secoc import KEY_ENV, KEY_FILE_ENV, load_key
+
+    if os.environ.get(KEY_ENV) or os.environ.get(KEY_FILE_ENV):
+        load_key()  # a bad key fails here, before anything starts
     faults = parse_faults(args.inject)
     if faults and args.clock != "sync":
         raise FaultSpecError("--inject needs --clock sync (fault windows are in simulated time)")
@@ -162,10 +167,13 @@ def _run(args: argparse.Namespace, config: Any, total: float) -> int:
             print(f"  .. {t_s:6.2f} / {total:g} s {what}", file=sys.stderr, flush=True)
 
     result = run_nodes(config, progress=progress)
+    from dbc.secoc import load_key
+
+    # the development key's warning, for every transport: the nodes of a remote run said it
+    # out of sight (once a process: a run in this process has said it already)
+    load_key()
     key = None
     if config.faults:  # an attacker's corrections are in the log too: only genuine ones count
-        from dbc.secoc import load_key
-
         key = load_key()
     codec = Codec.default()
     frames = read_log(result.log_path)

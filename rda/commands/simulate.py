@@ -8,6 +8,7 @@ from pathlib import Path
 from typing import Any
 
 from rda.choices import method_names
+from rda_base.errors import UsageError
 
 HELP = "offline closed-loop simulation of a scenario (no bus)"
 
@@ -94,8 +95,14 @@ def add_subparser(sub: Any) -> None:
     p.set_defaults(func=run)
 
 
+#: the driver's variations ``rda simulate`` takes (the campaign samples x0.8..1.2, x0.9..1.1)
+MAX_DRIVER_GAIN = 10.0
+MAX_DRIVER_TIME_SCALE = 10.0
+
+
 def run(args: argparse.Namespace) -> int:
-    from gateway.controller import load_bank
+    from dbc.codec import Codec
+    from gateway.node import checked_bank
     from rda.simulation import simulate
     from vehicle_sim.driver import load_profile
     from vehicle_sim.scenarios import SCENARIOS, get_scenario, profile_scenario
@@ -112,7 +119,20 @@ def run(args: argparse.Namespace) -> int:
     params = parse_params(args.param)
     sensors = parse_sensor(args.sensor)
     check_outputs(csv=args.csv, summary_json=args.summary_json, plot=args.plot)
-    bank = load_bank(args.controller)
+    bank = checked_bank(Codec.default(), args.controller)  # as the gateway node checks it
+    if args.profile and args.compare:  # each names the drive: --compare was ignored
+        raise UsageError(
+            "--profile and --compare each choose the drive to simulate; expected one of them"
+        )
+    if not 0.0 <= args.driver_gain <= MAX_DRIVER_GAIN:
+        raise UsageError(
+            f"expected --driver-gain in [0, {MAX_DRIVER_GAIN:g}], but got {args.driver_gain:g}"
+        )
+    if not 1.0 / MAX_DRIVER_TIME_SCALE <= args.driver_time_scale <= MAX_DRIVER_TIME_SCALE:
+        raise UsageError(
+            f"expected --driver-time-scale in [{1.0 / MAX_DRIVER_TIME_SCALE:g}, "
+            f"{MAX_DRIVER_TIME_SCALE:g}], but got {args.driver_time_scale:g}"
+        )
     if args.profile:
         scenario = profile_scenario(load_profile(args.profile), args.duration)
     else:
@@ -132,7 +152,7 @@ def run(args: argparse.Namespace) -> int:
         for m in methods
     }
     if args.compare and args.compare_with != "none":
-        other = load_bank(args.compare_with)
+        other = checked_bank(Codec.default(), args.compare_with)
         results[f"proposed, {other.variant}"] = simulate(
             scenario, "proposed", params, other, args.plant, duration_s=args.duration,
             sensors=sensors,
