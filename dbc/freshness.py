@@ -38,11 +38,17 @@ class FreshnessFile:
         self.path = Path(path)
         try:
             text = self.path.read_text().strip() if self.path.exists() else str(default)
-            self.start = int(text or str(default))
-        except (OSError, ValueError) as exc:
+        except (OSError, ValueError) as exc:  # ValueError: not text (UnicodeDecodeError)
             raise ConfigError(
                 f"freshness file {self.path}: expected one non-negative integer ({exc})"
             ) from exc
+        try:
+            self.start = int(text or str(default))
+        except ValueError:  # its message would show the file: never echo what it holds
+            raise ConfigError(
+                f"freshness file {self.path}: expected one non-negative integer, but it holds "
+                f"{len(text)} characters that are not one"
+            ) from None
         if self.start < min(default, 0):
             raise ConfigError(f"freshness file {self.path}: expected >= 0, got {self.start}")
         if self.start >= FRESHNESS_LIMIT:  # a 64-bit counter used up: only a new key helps

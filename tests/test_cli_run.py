@@ -470,6 +470,7 @@ def test_failed_start_of_a_node_is_one_line_and_leaves_no_orphans(tmp_path: Path
         (["design", "--dt", "inf"], ["--dt in (0, 1] s", "inf"]),
         (["bench", "--quick", "--cycles-seconds", "inf"], ["--cycles-seconds > 0 and finite"]),
         (["campaign", "--n", "10000000000000"], ["--n must be <= 10000000"]),
+        (["run", "--inject", "camera-dropout@-1"], ["START as seconds >= 0", "negative"]),
         # a window the run never reaches: its report was NaN (not JSON) and "LEFT THE ROAD"
         (
             [

@@ -60,7 +60,12 @@ def test_a_steady_one_in_five_is_no_fault_and_one_in_four_is() -> None:
 
 @pytest.mark.parametrize(
     ("window", "max_missed", "match"),
-    [(0, 0, "window_cycles >= 1"), (10, 10, "max_missed < window_cycles"), (10, -1, "0 <=")],
+    [
+        (0, 0, "1 <= window_cycles <= 10000"),
+        (10**22, 20, "1 <= window_cycles <= 10000"),  # OverflowError once, in --deadline-fault
+        (10, 10, "max_missed < window_cycles"),
+        (10, -1, "0 <="),
+    ],
 )
 def test_bad_settings_are_refused(window: int, max_missed: int, match: str) -> None:
     with pytest.raises(ValueError, match=match):

@@ -287,3 +287,16 @@ def test_a_freshness_file_at_the_end_of_its_64_bits_is_one_line(
         out = rda(node, "-i", "virtual", "-c", f"f-{uuid.uuid4().hex[:8]}", "--duration", "0.1",
                   option, str(path), timeout=60)  # fmt: skip
         assert_usage_error(out, str(path), "below 2^64 - 2^40", "change the key")
+
+
+def test_a_freshness_file_that_is_not_a_number_is_not_echoed(tmp_path: Path) -> None:
+    """``--freshness-file /etc/passwd`` printed the file's first line in its error."""
+    from dbc.freshness import FreshnessFile
+    from rda_base.errors import ConfigError
+
+    path = tmp_path / "not-a-number"
+    path.write_text("root:x:0:0:root:/root:/bin/bash\n")
+    with pytest.raises(ConfigError, match="expected one non-negative integer") as err:
+        FreshnessFile(path)
+    assert "root" not in str(err.value).replace(str(path), "")
+    assert path.read_text().startswith("root:x")  # and the file is left as it was

@@ -148,6 +148,10 @@ def parse_window(spec: str, kinds: Mapping[str, dict[str, str]]) -> FaultWindow:
         raise FaultSpecError(
             f"--inject {spec!r}: expected KIND@START[-END][:KEY=VALUE,...], e.g. {kind}@5.0-5.5"
         )
+    if when.strip().startswith("-"):  # "-1" would split as START '' and END 1
+        raise FaultSpecError(
+            f"--inject {spec!r}: expected START as seconds >= 0, but got a negative time"
+        )
     start_text, dash, end_text = when.strip().partition("-")
     start = _number(start_text, "START", spec)
     end = _number(end_text, "END", spec) if dash else math.inf
