@@ -148,6 +148,7 @@ def open_bus(
     if receive_ids is not None:
         extra["can_filters"] = receive_filters(receive_ids)
     interface, channel = _resolve_interface(config, prefix)
+    _check_bitrates(config, prefix)
     if interface == "socketcan":
         problem = _socketcan_problem(None if channel is None else str(channel))
         if problem is not None:
@@ -165,6 +166,19 @@ def open_bus(
     if interface == "socketcan":
         enlarge_receive_buffer(getattr(bus, "socket", None))
     return bus
+
+
+def _check_bitrates(config: argparse.Namespace | Mapping[str, Any], prefix: str | None) -> None:
+    """``-b/--bitrate`` and ``--data-bitrate``, when given, are positive: python-can takes
+    ``-b -5`` without a word (the virtual and SocketCAN buses ignore it)."""
+    for name in ("bitrate", "data_bitrate"):
+        key = f"{prefix}_{name}" if prefix else name
+        value = getattr(config, key, None) if isinstance(config, argparse.Namespace) else (
+            config.get(name)
+        )
+        if value is not None and not (isinstance(value, int) and value > 0):
+            option = "--" + (f"{prefix}-" if prefix else "") + name.replace("_", "-")
+            raise TransportError(f"expected {option} a positive bit rate [bit/s], but got {value}")
 
 
 #: a SocketCAN node's receive queue [bytes]: some 5000 frames, so that a node descheduled for

@@ -31,14 +31,26 @@ class ArgumentParser(argparse.ArgumentParser):
         self.exit(2, f"{self.prog}: error: {message} (see '{self.prog} --help')\n")
 
 
-def dispatch(parser: argparse.ArgumentParser, argv: Sequence[str] | None, prog: str) -> int:
-    """Parse, run ``args.func``, and turn the project's errors into one line and status 2."""
+def dispatch(
+    parser: argparse.ArgumentParser,
+    argv: Sequence[str] | None,
+    prog: str,
+    *,
+    standalone: bool = False,
+) -> int:
+    """Parse, run ``args.func``, and turn the project's errors into one line and status 2.
+    ``standalone``: ``prog`` names the command already (``python -m gateway``)."""
     args, extra = parser.parse_known_args(list(sys.argv[1:] if argv is None else argv))
-    one_line_warnings(prog if not getattr(args, "command", None) else f"{prog} {args.command}")
-    if extra and not getattr(args, "accepts_any_arguments", False):
-        parser.error(f"unrecognized arguments: {' '.join(extra)}")
-    if getattr(args, "command", None):
+    if getattr(args, "command", None) and not standalone:
         prog = f"{prog} {args.command}"
+    one_line_warnings(prog)
+    if extra and not getattr(args, "accepts_any_arguments", False):
+        hint = " (--debug goes before the command: rda --debug COMMAND ...)" * ("--debug" in extra)
+        parser.exit(
+            2,
+            f"{prog}: error: unrecognized arguments: {' '.join(extra)}{hint} "
+            f"(see '{prog} --help')\n",
+        )
     try:
         return int(args.func(args) or 0)
     except RdaError as exc:
@@ -112,7 +124,6 @@ def add_stall_argument(parser: argparse.ArgumentParser, flag: str, help_text: st
 
 def parse_stall(text: str) -> tuple[float, float]:
     """``START-END`` [s] -> ``(START, END)``, with ``0 <= START < END``."""
-    import math
 
     start, dash, end = text.partition("-")
     try:
@@ -132,16 +143,36 @@ def check_stalls(stalls: Sequence[tuple[float, float]], clock: str, flag: str) -
         raise UsageError(f"{flag} needs --clock sync (its window is in simulated time)")
 
 
+#: the longest ``--duration`` [s]: 1e7 s, 116 days
+MAX_DURATION_S = 1e7
+
+
 def check_duration(duration_s: float | None) -> None:
     """A run's ``--duration``: a finite time above 0 (``inf`` overflowed into a traceback;
-    a run without end is one without ``--duration``)."""
-    if duration_s is not None and not (duration_s > 0 and math.isfinite(duration_s)):
-        raise UsageError(f"expected --duration > 0 s and finite, but got {duration_s:g}")
+    a run without end is one without ``--duration``, where the node takes one)."""
+    if duration_s is not None and not 0 < duration_s <= MAX_DURATION_S:  # also inf and nan
+        raise UsageError(f"expected --duration in (0, {MAX_DURATION_S:g}] s, got {duration_s:g}")
 
 
 def check_stats_path(path: Path | None) -> None:
-    if path is not None and not path.parent.is_dir():
+    """``--stats-json``, before the run (it was found unwritable only after it): a file, in
+    a folder that exists, that can be written. The file itself is left as it was."""
+    if path is None:
+        return
+    if not str(path).strip() or path.is_dir():
+        raise UsageError(f"--stats-json {path}: expected a file, but it is a folder")
+    if path.parent.exists() and not path.parent.is_dir():
+        raise UsageError(f"--stats-json {path}: {path.parent} is a file, not a folder")
+    if not path.parent.is_dir():
         raise UsageError(f"--stats-json: folder {path.parent} does not exist")
+    existed = path.exists()
+    try:
+        with path.open("ab"):  # appends nothing: only proves the file can be written
+            pass
+    except OSError as exc:
+        raise UsageError(f"--stats-json {path}: cannot write it: {exc.strerror or exc}") from exc
+    if not existed:
+        path.unlink()
 
 
 def write_stats(path: Path | None, stats: dict[str, Any]) -> None:
@@ -188,7 +219,7 @@ def standalone_main(
         prog=prog, description=description, formatter_class=argparse.RawDescriptionHelpFormatter
     )
     configure_parser(parser)
-    return dispatch(parser, argv, prog)
+    return dispatch(parser, argv, prog, standalone=True)
 
 
 def run_node(

@@ -84,7 +84,11 @@ def _unavailable(name: str, exc: Exception):  # type: ignore[no-untyped-def]
 
 def main(argv: Sequence[str] | None = None) -> int:
     args = list(sys.argv[1:] if argv is None else argv)
-    return dispatch(build_parser(only=_command_of(args)), args, "rda")
+    try:
+        parser = build_parser(only=_command_of(args))  # imports the command's modules
+    except KeyboardInterrupt:  # Ctrl-C while they load: as during the command, no traceback
+        return 130
+    return dispatch(parser, args, "rda")
 
 
 if __name__ == "__main__":

@@ -16,7 +16,8 @@ from pathlib import Path
 from rda_base.errors import NO_ROOM_ERRNOS, OutputError, UsageError
 
 __all__ = [
-    "check_output_file", "check_output_folder", "check_outputs", "log_formats", "plot_formats",
+    "check_distinct", "check_output_file", "check_output_folder", "check_outputs",
+    "log_formats", "plot_formats",
     "write_json", "writing",
 ]
 
@@ -124,7 +125,7 @@ def check_outputs(
     """A command's ``--log``, ``--csv``, ``--summary-json`` and ``--plot`` (those given):
     each one a file that can be written, no two the same file, and none the file the
     command ``reads`` (``rda report``'s log: ``--csv LOG`` replaced it with the CSV)."""
-    _distinct(
+    check_distinct(
         [("--log", log), ("--csv", csv), ("--summary-json", summary_json), ("--plot", plot)],
         reads,
     )
@@ -141,7 +142,9 @@ def check_outputs(
     check_output_file("--plot", plot, plot_formats() if plot else None)
 
 
-def _distinct(outputs: list[tuple[str, Path | None]], reads: Path | None) -> None:
+def check_distinct(outputs: list[tuple[str, Path | None]], reads: Path | None = None) -> None:
+    """UsageError if two of ``outputs`` (option, path) are one file, or one is ``reads``:
+    one would replace the other's work (``rda design --export X --bank X``)."""
     seen: dict[Path, str] = {}
     if reads is not None:
         seen[reads.resolve()] = "the log it reads"

@@ -466,11 +466,18 @@ def test_failed_start_of_a_node_is_one_line_and_leaves_no_orphans(tmp_path: Path
         (["gateway", "--deadline-fault", "20"], ["--deadline-fault", "M/W", "'20'"]),
         (["gateway", "--deadline-fault", "100/100"], ["--deadline-fault", "0 <= M < W"]),
         (["gateway", "--deadline-fault", "20/10000000000000000000000"], ["W <= 10000"]),
-        (["run", "--transport", "virtual", "--duration", "inf"], ["--duration > 0 s and finite"]),
+        (["run", "--transport", "virtual", "--duration", "inf"], ["--duration in (0, 1e+07] s"]),
         (["design", "--dt", "inf"], ["--dt in (0, 1] s", "inf"]),
         (["bench", "--quick", "--cycles-seconds", "inf"], ["--cycles-seconds > 0 and finite"]),
         (["campaign", "--n", "10000000000000"], ["--n must be <= 10000000"]),
         (["run", "--inject", "camera-dropout@-1"], ["START as seconds >= 0", "negative"]),
+        # checked after the run, its summary lost
+        (["gateway", "-i", "virtual", "--stats-json", "/tmp"], ["--stats-json /tmp", "a folder"]),
+        (["vehicle", "-i", "virtual", "--stats-json", "/etc/passwd/x"], ["is a file, not a"]),
+        (["gateway", "-i", "virtual", "-b", "-5"], ["--bitrate a positive bit rate", "-5"]),
+        # where --debug goes, and which command's help
+        (["design", "--debug"], ["rda design:", "--debug goes before the command"]),
+        (["hil", "--bogus"], ["rda hil: error: unrecognized arguments: --bogus", "hil --help"]),
         # a window the run never reaches: its report was NaN (not JSON) and "LEFT THE ROAD"
         (
             [

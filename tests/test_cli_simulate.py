@@ -112,7 +112,7 @@ def test_compare_with_the_old_controller_at_100_ms(tmp_path: Path) -> None:
         (["--duration", "1e9"], ["1e+09 s", "expected at most 10000000"]),
         # no period to summarise: numpy's "zero-size array" traceback
         (["--duration", "0.005"], ["0.005 s", "shorter than one gateway period", "0.01 s"]),
-        (["--duration", "inf"], ["--duration > 0 s and finite", "inf"]),  # an OverflowError
+        (["--duration", "inf"], ["--duration in (0, 1e+07] s", "inf"]),  # an OverflowError
         (["--driver-gain", "1e300"], ["--driver-gain in [0, 10]"]),  # a 300-digit max |y_cg|
         (["--driver-time-scale", "1e-300"], ["--driver-time-scale in [0.1, 10]"]),
         (["--compare", "fig2", "--profile", "/nonexistent/p.csv"], ["--profile and --compare"]),

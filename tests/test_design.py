@@ -244,3 +244,27 @@ def test_an_output_that_cannot_be_written_is_one_line_before_the_design(
     out = rda("design", option, value, timeout=60)
     assert_usage_error(out, needle)
     assert " .. " not in out.stderr  # no design progress: it stopped before the work
+
+
+@pytest.mark.parametrize(
+    ("args", "needle"),
+    [
+        (["--dt", "1e-300"], "--dt >= 0.001 s"),  # numpy's dimension error; 1e-8: 728 TiB
+        (["--export", "SAME", "--bank", "SAME"], "--bank SAME is also --export"),
+        (["--export", "SAME", "--plot", "SAME"], "--plot SAME is also --export"),
+        (["--sensor", "camera_noise_m=0.3"], "--sensor camera_noise_m: the design's loop takes"),
+        (["--sensor", "camera_latency_s=0.2", "--latency-max", "0.1"], "above --latency-max"),
+    ],
+)
+def test_a_design_it_cannot_do_as_asked_is_one_line_before_the_work(
+    args: list[str], needle: str, tmp_path: Path
+) -> None:
+    """Each was taken: a design that ran for minutes and then one output replaced the
+    other (or a traceback: --plot made --export's file a folder), or settings the design
+    does not model, ignored."""
+    from tests.cli_util import assert_usage_error, rda
+
+    same = str(tmp_path / "x.json")
+    out = rda("design", *[same if a == "SAME" else a for a in args], timeout=60)
+    assert_usage_error(out, needle.replace("SAME", same))
+    assert " .. " not in out.stderr and not (tmp_path / "x.json").exists()

@@ -281,9 +281,16 @@ def test_no_vm_insists_on_host_vcan(tmp_path: Path, capsys: pytest.CaptureFixtur
 
 
 @pytest.mark.parametrize(
-    "argv", [["--pytest-args", "-k 'unclosed"], ["--timeout", "0"], ["--workers", "0"]]
+    "argv",
+    [
+        ["--pytest-args", "-k 'unclosed"], ["--timeout", "0"], ["--workers", "0"],
+        ["--timeout", "nan"], ["--timeout", "inf"],  # both passed the check
+        ["--out", "FILE"], ["--out", "FILE/sub"],  # FileExistsError, NotADirectoryError
+    ],
 )
 def test_bad_options_are_usage_errors(tmp_path: Path, argv: list[str]) -> None:
+    (tmp_path / "file").write_text("")
+    argv = [a.replace("FILE", str(tmp_path / "file")) for a in argv]
     with pytest.raises(UsageError):
         hil.execute(parse("--out", str(tmp_path), *argv), vm_probes(), {})
 

@@ -428,7 +428,8 @@ def test_receive_ids_are_the_gateways_frames() -> None:
         (["--sync-timeout", "0"], "--sync-timeout"),
         (["--actuator-latency-periods", "-1"], "latency"),
         # not finite, or without a bound: tracebacks, and 24 GB of latency FIFO
-        (["--duration", "inf"], "--duration > 0 s and finite"),
+        (["--duration", "inf"], "--duration in (0, 1e+07] s"),
+        (["--duration", "1e300"], "--duration in (0, 1e+07] s"),  # a 300-digit cycle count
         (["--sync-timeout", "inf"], "--sync-timeout > 0 s and finite"),
         (["--gateway-wait", "inf"], "--gateway-wait >= 0 s and finite"),
         (["--actuator-latency-periods", "1000000000"], "in 0..10 (0..100 ms)"),

@@ -31,8 +31,9 @@ zeroes the correction by itself when valid commands stop (--actuator-timeout).
 --clock sync: lock step with `rda gateway --clock sync`. It waits for the gateway (its
 GatewayStatus) before cycle 0, then per cycle sends its frames and SimSync(k) and waits up to
 --sync-timeout for the correction. --clock wall: real time at 10 ms, applying the latest valid
-correction. The run stops after the scenario (or --duration). Exit status: 0 when the run
-completed, 1 if the bus was lost or no gateway answered, 2 on a usage error.
+correction. The run stops after the scenario (or --duration), or on SIGINT/SIGTERM (a clean
+stop: its summary says how many cycles ran). Exit status: 0 when the run completed or was
+stopped so, 1 if the bus was lost or no gateway answered, 2 on a usage error.
 
 The bus comes from --interface/--channel/--bitrate, else python-can's configuration
 (CAN_INTERFACE, CAN_CHANNEL, ~/.canrc, ...).

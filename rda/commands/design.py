@@ -12,6 +12,10 @@ from typing import Any
 from rda_base.errors import UsageError
 
 HELP = "design and certify the H-infinity controller (needs slycot)"
+#: the shortest --dt [s]: the plant's own 1 kHz step
+MIN_DT_S = 1e-3
+#: the --sensor settings the design's sampled-data loop takes (controller_design.sampled_loop)
+DESIGN_SENSORS = ("camera_rate_hz", "camera_latency_s", "actuator_latency_s")
 
 
 def add_subparser(sub: Any) -> None:
@@ -87,16 +91,37 @@ def run(args: argparse.Namespace) -> int:
         ) from exc
     from controller_design.design import design
     from controller_design.sampled_loop import LoopTiming
-    from rda.outputs import check_output_file, check_output_folder, write_json, writing
+    from rda.outputs import (
+        check_distinct,
+        check_output_file,
+        check_output_folder,
+        write_json,
+        writing,
+    )
     from vehicle_model.params import NOMINAL, TABLE1_RANGES
     from vehicle_sim.sensors import parse_sensor, periods
 
     if not 0 < args.dt <= 1.0:
         raise UsageError(f"expected --dt in (0, 1] s, but got {args.dt:g}")
+    if args.dt < MIN_DT_S:  # 1e-8 s asked numpy for 728 TiB
+        raise UsageError(f"expected --dt >= {MIN_DT_S:g} s (the plant's own step), got {args.dt:g}")
     if not 0.0 <= args.latency_max <= 0.25:
         raise UsageError(f"--latency-max must be in [0, 0.25] s, got {args.latency_max}")
     periods(args.latency_max, args.dt, "--latency-max")
+    unused = sorted(
+        {item.partition("=")[0].strip() for item in args.sensor or []} - set(DESIGN_SENSORS)
+    )
+    if unused:  # the design does not model them: silently ignored before
+        raise UsageError(
+            f"--sensor {', '.join(unused)}: the design's loop takes only "
+            f"{', '.join(DESIGN_SENSORS)}"
+        )
     chain = parse_sensor(args.sensor)
+    if chain.camera_latency_s > args.latency_max + 1e-12:
+        raise UsageError(
+            f"--sensor camera_latency_s={chain.camera_latency_s:g} is above --latency-max "
+            f"{args.latency_max:g} s; expected the chain within what is certified"
+        )
     timing = LoopTiming(
         dt_s=args.dt,
         camera_period_s=periods(chain.camera_period_s, args.dt, "camera_rate_hz") * args.dt,
@@ -109,6 +134,7 @@ def run(args: argparse.Namespace) -> int:
     if not lo <= speed <= hi:
         raise UsageError(f"--speed {speed} m/s is outside Table 1's range; expected {lo}..{hi}")
     # before the design's minute of work, not after it (once a traceback at the end)
+    check_distinct([("--export", args.export), ("--bank", args.bank), ("--plot", args.plot)])
     check_output_file("--export", args.export)
     check_output_file("--bank", args.bank)
     check_output_folder("--plot", args.plot)

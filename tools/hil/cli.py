@@ -25,6 +25,7 @@ the tier is skipped with one line, and the exit status is 0.
 from __future__ import annotations
 
 import argparse
+import math
 import os
 import shlex
 import shutil
@@ -176,8 +177,8 @@ def host_channels(probes: Probes, wanted: int) -> list[str]:
 
 def execute(args: argparse.Namespace, probes: Probes, environ: Mapping[str, str]) -> int:
     """The decision logic of ``rda hil``, with the machine behind ``probes``."""
-    if args.timeout <= 0:
-        raise UsageError(f"expected --timeout > 0 seconds, but got {args.timeout}")
+    if not (args.timeout > 0 and math.isfinite(args.timeout)):  # nan and inf passed
+        raise UsageError(f"expected --timeout > 0 seconds and finite, but got {args.timeout}")
     if args.workers < 1:
         raise UsageError(f"expected --workers >= 1, but got {args.workers}")
     try:
@@ -186,7 +187,12 @@ def execute(args: argparse.Namespace, probes: Probes, environ: Mapping[str, str]
         raise UsageError(f"--pytest-args is not valid shell quoting: {exc}") from None
     ci = is_ci(environ)
     out = args.out.expanduser().resolve()
-    out.mkdir(parents=True, exist_ok=True)
+    if out.exists() and not out.is_dir():
+        raise UsageError(f"--out {out}: expected a folder, but it is a file")
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:  # a file in the way, /proc, no permission: was a traceback
+        raise UsageError(f"--out {out}: cannot make the folder: {exc.strerror or exc}") from None
     log_path = out / "pytest.log"
     # the runs' records of an earlier tier run must never be checked as this one's
     shutil.rmtree(out / "runs", ignore_errors=True)
