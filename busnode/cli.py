@@ -154,25 +154,32 @@ def check_duration(duration_s: float | None) -> None:
         raise UsageError(f"expected --duration in (0, {MAX_DURATION_S:g}] s, got {duration_s:g}")
 
 
-def check_stats_path(path: Path | None) -> None:
-    """``--stats-json``, before the run (it was found unwritable only after it): a file, in
-    a folder that exists, that can be written. The file itself is left as it was."""
-    if path is None:
-        return
-    if not str(path).strip() or path.is_dir():
-        raise UsageError(f"--stats-json {path}: expected a file, but it is a folder")
-    if path.parent.exists() and not path.parent.is_dir():
-        raise UsageError(f"--stats-json {path}: {path.parent} is a file, not a folder")
-    if not path.parent.is_dir():
-        raise UsageError(f"--stats-json: folder {path.parent} does not exist")
+def check_writable_file(option: str, path: Path, *, make_folders: bool = False) -> None:
+    """UsageError unless ``option``'s ``path`` is a file that can be written: not a folder,
+    under folders (made if ``make_folders``, else they must exist), none of them a file. The
+    file itself is left as it was. ``rda``'s outputs and a node's ``--stats-json`` alike."""
+    if path.is_dir():
+        raise UsageError(f"{option} {path}: expected a file, but it is a folder")
+    blocking = next((p for p in path.parents if p.exists() and not p.is_dir()), None)
+    if blocking is not None:  # mkdir would say "File exists"
+        raise UsageError(f"{option} {path}: cannot write it: {blocking} is a file, not a folder")
+    if not make_folders and not path.parent.is_dir():
+        raise UsageError(f"{option}: folder {path.parent} does not exist")
     existed = path.exists()
     try:
+        path.parent.mkdir(parents=True, exist_ok=True)
         with path.open("ab"):  # appends nothing: only proves the file can be written
             pass
     except OSError as exc:
-        raise UsageError(f"--stats-json {path}: cannot write it: {exc.strerror or exc}") from exc
+        raise UsageError(f"{option} {path}: cannot write it: {exc.strerror or exc}") from exc
     if not existed:
         path.unlink()
+
+
+def check_stats_path(path: Path | None) -> None:
+    """``--stats-json``, before the run (it was found unwritable only after it)."""
+    if path is not None:
+        check_writable_file("--stats-json", path)
 
 
 def write_stats(path: Path | None, stats: dict[str, Any]) -> None:

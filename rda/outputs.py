@@ -81,22 +81,9 @@ def check_output_file(
                 f"{option} {path}: expected a file ending in {', '.join(formats)}{gz}, "
                 f"but got {fmt or 'no suffix'}"
             )
-    if path.is_dir():
-        raise UsageError(f"{option} {path}: expected a file, but it is a folder")
-    if not str(path).strip():
-        raise UsageError(f"{option}: expected a file name, but got an empty one")
-    blocking = next((p for p in path.parents if p.exists() and not p.is_dir()), None)
-    if blocking is not None:  # mkdir said "File exists"
-        raise UsageError(f"{option} {path}: cannot write it: {blocking} is a file, not a folder")
-    existed = path.exists()
-    try:
-        path.parent.mkdir(parents=True, exist_ok=True)
-        with path.open("ab"):  # appends nothing: only proves the file can be written
-            pass
-    except OSError as exc:
-        raise UsageError(f"{option} {path}: cannot write it: {exc.strerror or exc}") from exc
-    if not existed:
-        path.unlink()
+    from busnode.cli import check_writable_file
+
+    check_writable_file(option, path, make_folders=True)
 
 
 def check_output_folder(option: str, path: Path | None) -> None:
