@@ -109,7 +109,8 @@ def test_compare_with_the_old_controller_at_100_ms(tmp_path: Path) -> None:
         (["--profile", "/nonexistent/p.csv"], ["does not exist"]),
         (["--controller", "/nonexistent/k.json"], ["does not exist"]),
         # its trace in memory: 745 GiB was numpy's MemoryError
-        (["--duration", "1e9"], ["1e+09 s", "expected at most 10000000"]),
+        (["--duration", "1e6"], ["1e+06 s", "expected at most 10000000"]),
+        (["--duration", "1e9"], ["--duration in (0, 1e+07] s, got 1e+09"]),
         # no period to summarise: numpy's "zero-size array" traceback
         (["--duration", "0.005"], ["0.005 s", "shorter than one gateway period", "0.01 s"]),
         (["--duration", "inf"], ["--duration in (0, 1e+07] s", "inf"]),  # an OverflowError
