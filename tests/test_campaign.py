@@ -13,6 +13,7 @@ import subprocess
 import sys
 import threading
 import time
+from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
@@ -170,16 +171,11 @@ def test_ctrl_c_or_sigterm_reports_what_was_done_and_ends_the_workers(
     done, with status 128 + the signal. After SIGTERM its pool's workers used to be left
     running for good."""
     out = tmp_path / "partial.json"
-    proc = _campaign_running(tmp_path, "--summary-json", str(out))
-    try:
+    with _campaign_running(tmp_path, "--summary-json", str(out)) as proc:
         workers = _children(proc.pid)
         assert len(workers) >= 2, workers
         proc.send_signal(stop)
         stdout, stderr = proc.communicate(timeout=120)
-    finally:
-        if proc.poll() is None:
-            proc.kill()
-            proc.wait()
     assert proc.returncode == status, stderr
     assert "INTERRUPTED, partial" in stdout and "Traceback" not in stderr
     rep = json.loads(out.read_text())
@@ -316,8 +312,10 @@ def _gone(pids: list[int], within_s: float = 30.0) -> bool:
     return False
 
 
-def _campaign_running(tmp_path: Path, *extra: str) -> subprocess.Popen[str]:
-    """``rda campaign`` with two local workers, once its first chunk has been reduced."""
+@contextlib.contextmanager
+def _campaign_running(tmp_path: Path, *extra: str) -> Iterator[subprocess.Popen[str]]:
+    """``rda campaign`` with two local workers, once its first chunk has been reduced; killed
+    if it is still running at the end."""
     proc = subprocess.Popen(
         [
             sys.executable, "-m", "rda.cli", "campaign", "--n", "20000", "--chunk", "100",
@@ -325,26 +323,26 @@ def _campaign_running(tmp_path: Path, *extra: str) -> subprocess.Popen[str]:
         ],
         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
     )  # fmt: skip
-    assert proc.stderr is not None
-    for line in proc.stderr:  # the first finished chunk prints a progress line
-        if line.startswith("campaign: ") and "vehicles" in line:
-            break
-    return proc
+    try:
+        assert proc.stderr is not None
+        for line in proc.stderr:  # the first finished chunk prints a progress line
+            if line.startswith("campaign: ") and "vehicles" in line:
+                break
+        yield proc
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
 
 
 def test_the_workers_end_with_a_campaign_killed_outright(tmp_path: Path) -> None:
     """SIGKILL gives the campaign no chance to stop its pool: the kernel ends the workers
     (``PR_SET_PDEATHSIG``, rda.workers.die_with_parent)."""
-    proc = _campaign_running(tmp_path)
-    try:
+    with _campaign_running(tmp_path) as proc:
         workers = _children(proc.pid)
         assert len(workers) >= 2, workers
         proc.kill()
         proc.communicate(timeout=60)
-    finally:
-        if proc.poll() is None:
-            proc.kill()
-            proc.wait()
     assert _gone(workers), f"workers {workers} outlived the campaign"
 
 
@@ -356,17 +354,11 @@ def test_a_lost_dask_cluster_keeps_what_was_done(tmp_path: Path) -> None:
     out = tmp_path / "lost.json"
     cluster_kw = {"n_workers": 1, "threads_per_worker": 1, "processes": False}
     loopback = {"protocol": "tcp", "host": "127.0.0.1", "dashboard_address": None}
-    with distributed.LocalCluster(**cluster_kw, **loopback) as cluster:
-        proc = _campaign_running(
-            tmp_path, "--scheduler", cluster.scheduler_address, "--summary-json", str(out)
-        )
-        try:
-            cluster.close()
-            stdout, stderr = proc.communicate(timeout=120)
-        finally:
-            if proc.poll() is None:
-                proc.kill()
-                proc.wait()
+    with distributed.LocalCluster(**cluster_kw, **loopback) as cluster, _campaign_running(
+        tmp_path, "--scheduler", cluster.scheduler_address, "--summary-json", str(out)
+    ) as proc:
+        cluster.close()
+        stdout, stderr = proc.communicate(timeout=120)
     assert proc.returncode == 2, stderr
     assert "STOPPED by a lost worker, partial" in stdout
     last = stderr.strip().splitlines()[-1]
@@ -429,3 +421,22 @@ def test_no_more_worker_processes_than_tasks() -> None:
     """``--workers 100000`` forked 2100 processes for two tasks, and hung."""
     res = run_campaign(20, ["fig2"], ["none"], workers=100_000)
     assert res.workers == "2 local processes" and all(d.all() for d in res.done.values())
+
+
+def test_a_killed_worker_process_keeps_what_was_done(tmp_path: Path) -> None:
+    """A local worker killed (the OOM killer, a user's kill -9): the pool breaks; the chunks
+    already reduced are reported and written, then one line, status 2."""
+    out = tmp_path / "lost.json"
+    with _campaign_running(tmp_path, "--summary-json", str(out)) as proc:
+        workers = _children(proc.pid)
+        assert workers, "no worker process"
+        os.kill(workers[0], signal.SIGKILL)
+        stdout, stderr = proc.communicate(timeout=120)
+    assert proc.returncode == 2, stderr
+    assert "STOPPED by a lost worker, partial" in stdout and "Traceback" not in stderr
+    assert stderr.strip().splitlines()[-1].startswith(
+        "rda campaign: error: a local worker process ended while it ran"
+    )
+    rep = json.loads(out.read_text())
+    assert rep["lost"] and 0 < rep["runs"][0]["vehicles"] < 20000
+    assert _gone(workers), f"workers {workers} outlived the campaign"
