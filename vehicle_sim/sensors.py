@@ -128,10 +128,13 @@ def parse_sensor(items: Iterable[str] | None, base: SensorChain = DEFAULT_CHAIN)
 
 
 def periods(value_s: float, dt_s: float, what: str) -> int:
-    """``value_s`` as a whole number of periods ``dt_s``; a ConfigError if it is not one."""
+    """``value_s`` as a whole number of periods ``dt_s``; a ConfigError if it is not one.
+    ``what`` names it: a sensor setting (``camera_latency_s``) or an option (``--latency-max``)."""
     n = round(value_s / dt_s)
     if abs(n * dt_s - value_s) > 1e-9:
-        raise ConfigError(f"sensor setting {what}={value_s:g} s must be a multiple of {dt_s:g} s")
+        option = what.startswith("--")
+        named = f"{what} {value_s:g} s" if option else f"sensor setting {what}={value_s:g} s"
+        raise ConfigError(f"{named} must be a multiple of {dt_s:g} s")
     return n
 
 

@@ -124,7 +124,8 @@ def run(args: argparse.Namespace) -> int:
         )
     timing = LoopTiming(
         dt_s=args.dt,
-        camera_period_s=periods(chain.camera_period_s, args.dt, "camera_rate_hz") * args.dt,
+        camera_period_s=periods(chain.camera_period_s, args.dt, "camera_rate_hz (its period)")
+        * args.dt,
         camera_latency_s=periods(chain.camera_latency_s, args.dt, "camera_latency_s") * args.dt,
         actuator_latency_s=periods(chain.actuator_latency_s, args.dt, "actuator_latency_s")
         * args.dt,
