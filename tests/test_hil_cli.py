@@ -667,3 +667,23 @@ def test_a_hang_in_the_checks_of_the_logs_fails_with_one_line(
     err = capsys.readouterr().err
     assert "HIL tier failed: the checks of the logs: pytest ran longer" in err
     assert "Traceback" not in err
+
+
+def test_the_help_explains_itself_in_a_checkout_and_outside_one(tmp_path: Path) -> None:
+    """In a checkout it showed the module's reST (``rda hil``, :mod:`tools.hil.vm`); outside
+    one it showed only "usage: rda hil [-h]"."""
+    root = Path(__file__).resolve().parents[1]
+    inside = subprocess.run(
+        [sys.executable, "-m", "rda.cli", "hil", "--help"], cwd=root,
+        capture_output=True, text=True, timeout=60,
+    )  # fmt: skip
+    assert inside.returncode == 0, inside.stderr
+    assert "--workers" in inside.stdout and "run the tests marked hil" in inside.stdout
+    assert "``" not in inside.stdout and ":mod:" not in inside.stdout
+    env = {**os.environ, "PYTHONPATH": str(root)}
+    outside = subprocess.run(
+        [sys.executable, "-m", "rda.cli", "hil", "--help"], cwd=tmp_path,
+        capture_output=True, text=True, timeout=60, env=env,
+    )  # fmt: skip
+    assert outside.returncode == 0, outside.stderr
+    assert "It runs from a checkout of the project" in " ".join(outside.stdout.split())

@@ -28,7 +28,13 @@ def find_checkout(start: Path) -> Path | None:
 def add_subparser(sub: Any) -> None:
     root = find_checkout(Path.cwd().resolve())
     if root is None:
-        parser = sub.add_parser("hil", help=f"{HELP} (from a checkout)")
+        parser = sub.add_parser(
+            "hil",
+            help=f"{HELP} (from a checkout)",
+            description=f"{HELP}. It runs from a checkout of the project, whose tools/hil and "
+            "tests/hil it needs (they are not in the wheel): cd into one and run `rda hil` or "
+            "`make hil` there; its --help lists the options.",
+        )
         parser.set_defaults(func=_not_in_checkout, accepts_any_arguments=True)
         return
     if str(root) not in sys.path:

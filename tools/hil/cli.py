@@ -69,11 +69,18 @@ class Probes:
     precompute_references: Callable[[Path, Path], tuple[float, str | None]] = precompute_references
 
 
+def plain_text(doc: str) -> str:
+    """A docstring as ``--help`` shows it: without reST's markup (````x````, ``:mod:`x```)."""
+    import re
+
+    return re.sub(r"``([^`]+)``", r"\1", re.sub(r":[a-z]+:`([^`]+)`", r"\1", doc))
+
+
 def add_subparser(subparsers: Any) -> None:
     parser = subparsers.add_parser(
         "hil",
         help="run the HIL tests on a real SocketCAN vcan0 (in a VM when the host has none)",
-        description=__doc__,
+        description=plain_text(__doc__ or ""),
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
     parser.add_argument(
