@@ -19,7 +19,7 @@ from pathlib import Path
 from types import FrameType
 from typing import Any, NoReturn
 
-from rda_base.errors import NO_ROOM_ERRNOS, RdaError, UsageError
+from rda_base.errors import NO_ROOM_ERRNOS, ConfigError, RdaError, UsageError
 
 CLOCKS = ("wall", "sync")
 
@@ -152,6 +152,15 @@ def check_duration(duration_s: float | None) -> None:
     a run without end is one without ``--duration``, where the node takes one)."""
     if duration_s is not None and not 0 < duration_s <= MAX_DURATION_S:  # also inf and nan
         raise UsageError(f"expected --duration in (0, {MAX_DURATION_S:g}] s, got {duration_s:g}")
+
+
+def check_seconds(option: str, value_s: float, *, zero: bool = False) -> None:
+    """``option`` a finite time above 0 s (or at 0, if ``zero``): ``inf`` overflowed into
+    tracebacks in the waits it sets."""
+    above = value_s >= 0 if zero else value_s > 0
+    if not (above and math.isfinite(value_s)):
+        relation = ">=" if zero else ">"
+        raise ConfigError(f"expected {option} {relation} 0 s and finite, but got {value_s:g}")
 
 
 def check_writable_file(option: str, path: Path, *, make_folders: bool = False) -> None:

@@ -104,8 +104,11 @@ def signal_group(proc: ChildProcess, sig: signal.Signals) -> None:
 _PR_SET_PDEATHSIG = 1
 
 
-def parent_death_signal(parent_pid: int) -> Callable[[], None] | None:
-    """A ``preexec_fn`` asking Linux to SIGTERM the child when its parent dies; None elsewhere.
+def parent_death_signal(
+    parent_pid: int, sig: signal.Signals = signal.SIGTERM
+) -> Callable[[], None] | None:
+    """A ``preexec_fn`` asking Linux to send the child ``sig`` when its parent dies; None
+    elsewhere. (SIGTERM lets a node say its last words; a campaign's worker takes SIGKILL.)
 
     The signal comes when the *thread* that started the child exits: start hubs from the main
     thread, or from a thread that outlives them.
@@ -118,7 +121,7 @@ def parent_death_signal(parent_pid: int) -> Callable[[], None] | None:
         return None
 
     def preexec() -> None:
-        prctl(_PR_SET_PDEATHSIG, int(signal.SIGTERM))
+        prctl(_PR_SET_PDEATHSIG, int(sig))
         if os.getppid() != parent_pid:  # the parent died before prctl took effect
             os.kill(os.getpid(), signal.SIGKILL)
 

@@ -12,9 +12,8 @@ process.
 from __future__ import annotations
 
 import logging
-import os
 import signal
-from typing import TYPE_CHECKING, Any, Final
+from typing import TYPE_CHECKING, Final
 
 from rda_base.errors import TransportError, UsageError, WorkerLostError
 
@@ -93,23 +92,16 @@ def lost_errors() -> tuple[type[BaseException], ...]:
     return (CancelledError, OSError, TimeoutError)  # Dask's CommClosedError is an OSError
 
 
-_PR_SET_PDEATHSIG: Final = 1
-
-
 def die_with_parent(parent_pid: int) -> None:
     """In a worker process: be killed when ``parent_pid`` dies, however it dies.
 
     A ``ProcessPoolExecutor``'s workers wait on a pipe whose writing end they hold too, so
     they never see its end: a parent killed by SIGTERM or SIGKILL left them running for good.
-    Linux's ``PR_SET_PDEATHSIG`` has the kernel send SIGKILL instead. A parent already gone
-    by the time this runs ends the worker at once. Elsewhere (no ``prctl``) it does nothing.
+    Linux's ``PR_SET_PDEATHSIG`` (:func:`rda.child.parent_death_signal`, as the node
+    processes have it) has the kernel send SIGKILL instead. Elsewhere it does nothing.
     """
-    try:
-        import ctypes
+    from rda.child import parent_death_signal
 
-        prctl: Any = ctypes.CDLL(None, use_errno=True).prctl
-    except (OSError, AttributeError):
-        return
-    prctl(_PR_SET_PDEATHSIG, int(signal.SIGKILL))
-    if os.getppid() != parent_pid:
-        os._exit(1)
+    hook = parent_death_signal(parent_pid, signal.SIGKILL)
+    if hook is not None:
+        hook()

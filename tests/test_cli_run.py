@@ -467,8 +467,8 @@ def test_failed_start_of_a_node_is_one_line_and_leaves_no_orphans(tmp_path: Path
         (["gateway", "--deadline-fault", "100/100"], ["--deadline-fault", "0 <= M < W"]),
         (["gateway", "--deadline-fault", "20/10000000000000000000000"], ["W <= 10000"]),
         (["run", "--transport", "virtual", "--duration", "inf"], ["--duration in (0, 1e+07] s"]),
-        (["design", "--dt", "inf"], ["--dt in (0, 1] s", "inf"]),
-        (["bench", "--quick", "--cycles-seconds", "inf"], ["--cycles-seconds > 0 and finite"]),
+        (["design", "--dt", "inf"], ["--dt in [0.001, 1] s", "inf"]),
+        (["bench", "--quick", "--cycles-seconds", "inf"], ["--cycles-seconds > 0 s and finite"]),
         (["campaign", "--n", "10000000000000"], ["--n must be <= 10000000"]),
         (["run", "--inject", "camera-dropout@-1"], ["START as seconds >= 0", "negative"]),
         # checked after the run, its summary lost

@@ -249,7 +249,7 @@ def test_an_output_that_cannot_be_written_is_one_line_before_the_design(
 @pytest.mark.parametrize(
     ("args", "needle"),
     [
-        (["--dt", "1e-300"], "--dt >= 0.001 s"),  # numpy's dimension error; 1e-8: 728 TiB
+        (["--dt", "1e-300"], "--dt in [0.001, 1] s"),  # numpy's dimension error; 1e-8: 728 TiB
         (["--export", "SAME", "--bank", "SAME"], "--bank SAME is also --export"),
         (["--export", "SAME", "--plot", "SAME"], "--plot SAME is also --export"),
         (["--sensor", "camera_noise_m=0.3"], "--sensor camera_noise_m: the design's loop takes"),

@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import argparse
-import math
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
@@ -13,6 +12,7 @@ from busnode.cli import (
     add_node_arguments,
     add_stall_argument,
     check_duration,
+    check_seconds,
     check_stalls,
     check_stats_path,
     run_node,
@@ -161,24 +161,17 @@ def run(args: argparse.Namespace) -> int:
     check_duration(args.duration)
     check_stats_path(args.stats_json)
     check_stalls(args.gateway_stall, args.clock, "--gateway-stall")
-    if not (args.sync_timeout > 0 and math.isfinite(args.sync_timeout)):
-        raise ConfigError(
-            f"expected --sync-timeout > 0 s and finite, but got {args.sync_timeout:g}"
-        )
-    if not (args.gateway_wait >= 0 and math.isfinite(args.gateway_wait)):
-        raise ConfigError(
-            f"expected --gateway-wait >= 0 s and finite, but got {args.gateway_wait:g}"
-        )
+    check_seconds("--sync-timeout", args.sync_timeout)
+    check_seconds("--gateway-wait", args.gateway_wait, zero=True)
+    check_seconds("--actuator-timeout", args.actuator_timeout)
     # the sensor chain's own range for actuator_latency_s, in gateway periods
     most = round(SENSOR_RANGES["actuator_latency_s"][1] / GATEWAY_PERIOD_S)
     latency = args.actuator_latency_periods
     if latency is not None and not 0 <= latency <= most:
         raise ConfigError(
-            f"expected --actuator-latency-periods in 0..{most} (0..{most * 10} ms), but got "
-            f"{latency}"
+            f"expected --actuator-latency-periods in 0..{most} "
+            f"(0..{most * GATEWAY_PERIOD_S * 1e3:g} ms), but got {latency}"
         )
-    if not (args.actuator_timeout > 0 and math.isfinite(args.actuator_timeout)):
-        raise ConfigError(f"expected --actuator-timeout > 0 s, but got {args.actuator_timeout:g}")
     codec = Codec.default()
     chain = parse_sensor(args.sensor)
     dt_s = codec.cycle_time_s(GatewayCorrection)

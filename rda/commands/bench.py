@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import math
 import sys
 from typing import Any
 
@@ -76,11 +75,11 @@ def config_from(args: argparse.Namespace) -> Any:
     for name in ("cycles", "sync_runs", "start_runs"):
         if name in changes and changes[name] < 1:
             raise UsageError(f"expected --{name.replace('_', '-')} >= 1, but got {changes[name]}")
+    from busnode.cli import check_seconds
+
     for name in ("cycles_seconds", "bare_seconds"):
-        if name in changes and not (changes[name] > 0 and math.isfinite(changes[name])):
-            raise UsageError(
-                f"expected --{name.replace('_', '-')} > 0 and finite, but got {changes[name]}"
-            )
+        if name in changes:
+            check_seconds(f"--{name.replace('_', '-')}", changes[name])
     if "sync_scenario" in changes:
         from vehicle_sim.scenarios import get_scenario
 

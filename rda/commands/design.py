@@ -101,10 +101,11 @@ def run(args: argparse.Namespace) -> int:
     from vehicle_model.params import NOMINAL, TABLE1_RANGES
     from vehicle_sim.sensors import parse_sensor, periods
 
-    if not 0 < args.dt <= 1.0:
-        raise UsageError(f"expected --dt in (0, 1] s, but got {args.dt:g}")
-    if args.dt < MIN_DT_S:  # 1e-8 s asked numpy for 728 TiB
-        raise UsageError(f"expected --dt >= {MIN_DT_S:g} s (the plant's own step), got {args.dt:g}")
+    if not MIN_DT_S <= args.dt <= 1.0:  # also nan and inf; 1e-8 s asked numpy for 728 TiB
+        raise UsageError(
+            f"expected --dt in [{MIN_DT_S:g}, 1] s (the plant's own step at least), but got "
+            f"{args.dt:g}"
+        )
     if not 0.0 <= args.latency_max <= 0.25:
         raise UsageError(f"--latency-max must be in [0, 0.25] s, got {args.latency_max}")
     periods(args.latency_max, args.dt, "--latency-max")

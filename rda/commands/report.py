@@ -6,6 +6,8 @@ import argparse
 from pathlib import Path
 from typing import Any
 
+from rda_base.units import DEG_PER_RAD
+
 HELP = "decode a CAN log (candump .log, .asc, .blf, ...) into CSV, summary and plot"
 
 
@@ -32,11 +34,11 @@ def add_subparser(sub: Any) -> None:
 
 def _degrees(rad: float | None, digits: int) -> str:
     """An angle in deg, or why it is not known (the driver's true path needs SimTruth)."""
-    return "n/a (no SimTruth)" if rad is None else f"{rad * 57.29577951308232:.{digits}f} deg"
+    return "n/a (no SimTruth)" if rad is None else f"{rad * DEG_PER_RAD:.{digits}f} deg"
 
 
 def format_log_summary(s: dict[str, Any]) -> str:
-    deg = 57.29577951308232
+    deg = DEG_PER_RAD
     if s["departed"] is None:
         road = "the car's position is not in the log (no SimTruth frames)"
     else:

@@ -169,12 +169,11 @@ def _run(args: argparse.Namespace, config: Any, total: float) -> int:
     result = run_nodes(config, progress=progress)
     from dbc.secoc import load_key
 
-    # the development key's warning, for every transport: the nodes of a remote run said it
-    # out of sight (once a process: a run in this process has said it already)
-    load_key()
-    key = None
-    if config.faults:  # an attacker's corrections are in the log too: only genuine ones count
-        key = load_key()
+    # here for every transport, and so its warning if it is the development key: the nodes of
+    # a remote run said it out of sight (once a process: one here has said it already)
+    run_key = load_key()
+    # an attacker's corrections are in the log too: only genuine ones count
+    key = run_key if config.faults else None
     codec = Codec.default()
     frames = read_log(result.log_path)
     decoded = decode_frames(frames, codec)  # once, for the summary and the fault report
