@@ -46,7 +46,7 @@ from numpy.typing import NDArray
 from busnode.cli import stop_on_signals
 from gateway.control_law import Method
 from rda.batch import METRICS, simulate_batch
-from rda.workers import connect, die_with_parent, lost, lost_errors
+from rda.workers import connect, die_with_parent, lost, lost_errors, lost_locally
 from rda_base.errors import UsageError, WorkerLostError
 from vehicle_model.params import NOMINAL, TABLE1_RANGES, VehicleParams
 from vehicle_sim.batch import VehicleCase
@@ -404,9 +404,7 @@ def _local_results(tasks: Iterable[Task], workers: int) -> Iterator[ChunkResult]
                     try:
                         chunk = f.result()
                     except BrokenProcessPool as exc:
-                        raise WorkerLostError(
-                            f"a local worker process ended while it ran (killed?): {exc}"
-                        ) from None
+                        raise lost_locally(exc) from None
                     yield chunk
         finally:
             pool.shutdown(wait=True, cancel_futures=True)

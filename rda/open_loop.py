@@ -124,7 +124,9 @@ class OpenLoopResult:
     with the recorded gateway's frames replaced by those (``merged``, time-ordered)."""
 
     name: str
-    kind: str  #: "wall" (open loop), "sync" (lock-step, bit-exact check) or "error"
+    #: "wall" (open loop), "sync" (lock-step, bit-exact check), "error" (the log could not be
+    #: replayed) or "lost" (its worker went away first: :func:`rda.replay_jobs.replay_many`)
+    kind: str
     cycles: list[CycleRecord] = field(default_factory=list)
     sent: list[RawFrame] = field(default_factory=list)
     merged: list[RawFrame] = field(default_factory=list)

@@ -13,8 +13,10 @@ import os
 import tempfile
 from collections.abc import Callable, Sequence
 from concurrent.futures import ProcessPoolExecutor
+from concurrent.futures.process import BrokenProcessPool
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import can
 
@@ -131,9 +133,10 @@ def replay_many(
     UsageError
         ``scheduler`` is given but the ``distributed`` package is not installed, or it is
         not an address (:func:`rda.workers.connect`); TransportError: it cannot be reached.
-    WorkerLostError
-        The cluster went away while the logs replayed (those done were passed to
-        ``progress``).
+
+    A worker that goes away while the logs replay (the Dask cluster lost, a local worker
+    process killed) raises nothing: the logs done keep their results, and each log not done
+    is a result of kind ``"lost"`` whose note says why.
     """
     if scheduler is not None:
         return _on_dask(jobs, options, with_compare, scheduler, progress)
@@ -145,18 +148,39 @@ def replay_many(
             if progress:
                 progress(results[-1])
         return results
-    from rda.workers import die_with_parent
+    from rda.workers import die_with_parent, lost_locally
 
     with ProcessPoolExecutor(
         max_workers=n, initializer=die_with_parent, initargs=(os.getpid(),)
     ) as pool:
         futures = [pool.submit(replay_job, job, options, with_compare) for job in jobs]
-        out = []
-        for fut in futures:
-            out.append(fut.result())
+        return _collect(jobs, futures, BrokenProcessPool, lost_locally, progress)
+
+
+def _collect(
+    jobs: Sequence[LogJob],
+    futures: Sequence[Any],
+    lost_errors: type[BaseException] | tuple[type[BaseException], ...],
+    lost: Callable[[BaseException], BaseException],
+    progress: Callable[[OpenLoopResult], None] | None,
+) -> list[OpenLoopResult]:
+    """The futures' results in order; from the first whose worker was lost (``lost_errors``,
+    described by ``lost``), a ``"lost"`` result for every job not done."""
+    out: list[OpenLoopResult] = []
+    why: str | None = None
+    for job, fut in zip(jobs, futures, strict=True):
+        if why is None or fut.done():  # a task done before the loss keeps its result
+            try:
+                out.append(fut.result())
+            except lost_errors as exc:
+                why = why or str(lost(exc))
+                out.append(OpenLoopResult(name=job.name, kind="lost", notes=[why]))
+                continue
             if progress:
                 progress(out[-1])
-        return out
+        else:
+            out.append(OpenLoopResult(name=job.name, kind="lost", notes=[why]))
+    return out
 
 
 def _on_dask(
@@ -173,15 +197,9 @@ def _on_dask(
         futures = [
             client.submit(replay_job, job, options, with_compare, pure=False) for job in jobs
         ]
-        out = []
-        for fut in futures:
-            try:
-                out.append(fut.result())
-            except lost_errors() as exc:
-                raise lost(scheduler, exc) from None
-            if progress:
-                progress(out[-1])
-        return out
+        return _collect(
+            jobs, futures, lost_errors(), lambda exc: lost(scheduler, exc), progress
+        )
     finally:
         client.close()  # type: ignore[no-untyped-call]
 

@@ -27,6 +27,7 @@ __all__ = [
     "die_with_parent",
     "lost",
     "lost_errors",
+    "lost_locally",
 ]
 
 #: how long connecting to a scheduler may take before it counts as unreachable [s, wall]
@@ -83,6 +84,12 @@ def lost(address: str, exc: BaseException) -> WorkerLostError:
     logging.getLogger("distributed.client").setLevel(logging.CRITICAL)
     detail = " ".join(str(exc).split()) or type(exc).__name__  # Dask's has several lines
     return WorkerLostError(f"lost the Dask scheduler at {address} while it ran: {detail}")
+
+
+def lost_locally(exc: BaseException) -> WorkerLostError:
+    """The error for a task whose local worker process ended while it ran (killed, or out of
+    memory): ``ProcessPoolExecutor``'s ``BrokenProcessPool``."""
+    return WorkerLostError(f"a local worker process ended while it ran (killed?): {exc}")
 
 
 def lost_errors() -> tuple[type[BaseException], ...]:

@@ -34,6 +34,7 @@ from dbc.codec import (
     SimSync,
 )
 from gateway.inputs import INPUT_TYPES
+from rda import replay_jobs
 from rda.logs import read_log
 from rda.open_loop import ReplayOptions, compare, open_loop
 from rda.replay_jobs import LogJob, replay_many
@@ -265,6 +266,53 @@ def test_an_unreadable_log_among_several_is_named_and_the_others_replay(
         f"rda replay: error: 1 of 3 logs could not be replayed: {junk} (the reason above each)"
     ]
     assert "Traceback" not in out.stderr
+
+
+_REPLAY_JOB = replay_jobs.replay_job
+
+
+def _replay_or_die(job: LogJob, options: ReplayOptions, with_compare: bool) -> object:
+    """A worker's task that kills its own process on a log named ``die.log`` (a worker
+    killed, or out of memory, while it ran); every other log replays as usual."""
+    if job.name.endswith("die.log"):
+        os._exit(9)
+    return _REPLAY_JOB(job, options, with_compare)
+
+
+def test_a_killed_local_worker_keeps_the_logs_done_and_names_those_lost(
+    sync_log: Path, wall_log: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch,
+    capsys: pytest.CaptureFixture[str],
+) -> None:  # fmt: skip
+    """A local worker process that dies mid-replay (``BrokenProcessPool``): the logs done
+    keep their results, each other log is ``"lost"`` with the reason, and ``rda replay``
+    prints what was done, then one line, exit status 2, no traceback. Before, it was
+    ``BrokenProcessPool``'s traceback and nothing of what was done."""
+    from rda.cli import main
+
+    die = tmp_path / "die.log"
+    die.write_bytes(sync_log.read_bytes())
+    monkeypatch.setattr(replay_jobs, "replay_job", _replay_or_die)  # the workers are forked
+    jobs = [LogJob.from_path(p) for p in (sync_log, wall_log, die)]
+    results = replay_many(jobs, ReplayOptions(), workers=2)
+    assert [r.name for r in results] == [str(sync_log), str(wall_log), str(die)]
+    assert results[2].kind == "lost"
+    assert "a local worker process ended while it ran" in results[2].notes[0]
+    done = [r for r in results if r.kind != "lost"]
+    assert done, "the task before the killer's, in the same worker, was done"
+    serial = {r.name: r for r in replay_many(jobs[:2], ReplayOptions(), workers=1)}
+    for r in done:
+        assert r == serial[r.name]
+    for r in results:
+        assert r.kind in ("lost", "sync" if r.name == str(sync_log) else "wall")
+
+    status = main(["replay", str(sync_log), str(wall_log), str(die), "--workers", "2"])
+    out, err = capsys.readouterr()
+    assert status == 2
+    assert f"{die}: NOT REPLAYED: a local worker process ended" in out
+    assert "bit-exact" in out or "open loop" in out  # what was done is printed
+    lines = [ln for ln in err.splitlines() if "error" in ln]
+    assert len(lines) == 1 and "logs were not replayed" in lines[0], err
+    assert "Traceback" not in err
 
 
 def test_corrections_sent_again_on_a_wall_clock_bus_are_left_out_of_the_comparison(

@@ -139,7 +139,7 @@ def _bit_exact_single(args: argparse.Namespace, codec: Any, frames: list[Any]) -
 
 def format_result(result: Any) -> str:
     """One or two lines for one replayed log."""
-    if result.kind == "error":
+    if result.kind in ("error", "lost"):
         return f"{result.name}: NOT REPLAYED: {'; '.join(result.notes)}"
     if result.kind == "sync":
         verdict = "bit-exact" if result.bit_exact else f"{result.mismatches} MISMATCHES"
@@ -234,7 +234,7 @@ def run(args: argparse.Namespace) -> int:
     status = 0
     for result in results:
         print(format_result(result))
-        if result.kind == "error":
+        if result.kind in ("error", "lost"):
             continue
         if result.kind == "sync":
             status = status if result.bit_exact else 1
@@ -247,6 +247,14 @@ def run(args: argparse.Namespace) -> int:
             with writing("--out", args.out):
                 log_path, csv_path = write_outputs(result, args.out, codec)
             print(f"  wrote {log_path} and {csv_path}")
+    lost = [r for r in results if r.kind == "lost"]
+    if lost:  # after the logs done, which are printed (and written) above
+        from rda_base.errors import WorkerLostError
+
+        raise WorkerLostError(
+            f"{len(lost)} of {len(results)} logs were not replayed: {lost[0].notes[0]}; "
+            "those above were"
+        )
     unreadable = [r.name for r in results if r.kind == "error"]
     if unreadable:  # bad input: the others were replayed all the same
         raise UsageError(
