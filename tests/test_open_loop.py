@@ -315,6 +315,40 @@ def test_a_killed_local_worker_keeps_the_logs_done_and_names_those_lost(
     assert "Traceback" not in err
 
 
+def test_a_lost_dask_cluster_keeps_the_logs_done() -> None:
+    """The futures of a cluster that went away: one done before, one cancelled by the loss
+    (Dask's ``CancelledError``), one never done. The first keeps its result, the others are
+    ``"lost"`` with Dask's reason in one line; a task's own error is still raised."""
+    from concurrent.futures import CancelledError, Future
+
+    from rda.open_loop import OpenLoopResult
+    from rda.workers import lost, lost_errors
+
+    def future(result: object = None, error: BaseException | None = None) -> Future[object]:
+        fut: Future[object] = Future()
+        if error is not None:
+            fut.set_exception(error)
+        elif result is not None:
+            fut.set_result(result)
+        return fut
+
+    jobs = [LogJob(name, ".log", b"") for name in ("a.log", "b.log", "c.log")]
+    done = OpenLoopResult(name="a.log", kind="wall")
+    futures = [future(done), future(error=CancelledError("b's key\nlost")), future()]
+    seen: list[str] = []
+    results = replay_jobs._collect(
+        jobs, futures, lost_errors(), lambda exc: lost("tcp://127.0.0.1:1", exc),
+        lambda r: seen.append(r.name),
+    )  # fmt: skip
+    assert results[0] is done and seen == ["a.log"]
+    assert [r.kind for r in results[1:]] == ["lost", "lost"]
+    why = "lost the Dask scheduler at tcp://127.0.0.1:1 while it ran: b's key lost"
+    assert results[1].notes == results[2].notes == [why]
+    with pytest.raises(ZeroDivisionError):  # the code's own error is not a lost worker
+        replay_jobs._collect(jobs[:1], [future(error=ZeroDivisionError())], lost_errors(),
+                             lambda exc: exc, None)  # fmt: skip
+
+
 def test_corrections_sent_again_on_a_wall_clock_bus_are_left_out_of_the_comparison(
     wall_log: Path, tmp_path: Path
 ) -> None:
