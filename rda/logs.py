@@ -7,9 +7,12 @@ the nodes' own reports.
 
 from __future__ import annotations
 
+import contextlib
+import logging
 import math
+import warnings
 from collections import Counter
-from collections.abc import Sequence
+from collections.abc import Iterator, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -70,6 +73,44 @@ def _error_name(exc: BaseException) -> str:
     return name if module == "builtins" else f"{module}.{name}"
 
 
+class SkippedLinesWarning(UserWarning):
+    """A log's reader skipped lines it could not parse (python-can's TRC reader does, with
+    one logged warning per line, where the other text readers raise)."""
+
+
+class _Collect(logging.Handler):
+    def __init__(self) -> None:
+        super().__init__(logging.WARNING)
+        self.lines: list[str] = []
+
+    def emit(self, record: logging.LogRecord) -> None:
+        self.lines.append(" ".join(record.getMessage().split()))
+
+
+@contextlib.contextmanager
+def _skipped_lines(path: Path) -> Iterator[None]:
+    """While a log is read: python-can's warnings of lines it skipped, kept from stderr, and
+    then said once, in one line (a :class:`SkippedLinesWarning`: how many, and the first)."""
+    readers = logging.getLogger("can.io")
+    collect = _Collect()
+    propagate = readers.propagate
+    readers.addHandler(collect)
+    readers.propagate = False
+    try:
+        yield
+    finally:
+        readers.removeHandler(collect)
+        readers.propagate = propagate
+    if collect.lines:
+        n = len(collect.lines)
+        warnings.warn(
+            f"log file {path}: {n} line{'s' if n > 1 else ''} python-can could not parse "
+            f"{'were' if n > 1 else 'was'} skipped; the first: {collect.lines[0]}",
+            SkippedLinesWarning,
+            stacklevel=3,
+        )
+
+
 def read_log(path: str | Path) -> list[can.Message]:
     """All frames of a log file; a missing or corrupt file is a LogError."""
     p = Path(path)
@@ -78,7 +119,7 @@ def read_log(path: str | Path) -> list[can.Message]:
     if not p.is_file():
         raise LogError(f"log file {p} does not exist")
     try:
-        with can.LogReader(str(p)) as reader:
+        with _skipped_lines(p), can.LogReader(str(p)) as reader:
             frames = [m for m in reader if not m.is_error_frame]
     except _unreadable() as exc:
         kind = "".join(p.suffixes[-2:]) if p.suffix == ".gz" else (p.suffix or "(no suffix)")

@@ -208,3 +208,31 @@ def test_a_folder_given_as_the_log_is_named_a_folder(tmp_path: Path) -> None:
 
     for command in ("replay", "report"):
         assert_usage_error(rda(command, str(tmp_path)), "is a directory; expected a CAN log file")
+
+
+def test_lines_a_trc_reader_skips_are_one_warning_and_the_rest_replays(tmp_path: Path) -> None:
+    """python-can's TRC reader skips a line it cannot parse and logs a warning of its own,
+    which reached stderr as a stray line per skipped line. Now the log is read all the same,
+    and one warning of ours says how many lines were skipped."""
+    import warnings
+
+    from rda.logs import SkippedLinesWarning, read_log
+    from tests.cli_util import rda
+
+    log = tmp_path / "run.trc"
+    out = rda("run", "--transport", "virtual", "--scenario", "fig2", "--duration", "1",
+              "--quiet", "--log", str(log))  # fmt: skip
+    assert out.returncode == 0, out.stderr
+    whole = read_log(log)
+    lines = log.read_text().splitlines(keepends=True)
+    cut = tmp_path / "cut.trc"
+    cut.write_text("".join([*lines, "   77 x\n", "   78 y\n"]))  # two lines python-can skips
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        assert len(read_log(cut)) == len(whole)
+    said = [str(w.message) for w in caught if w.category is SkippedLinesWarning]
+    assert len(said) == 1 and "2 lines python-can could not parse were skipped" in said[0]
+    replayed = rda("replay", str(cut))
+    assert replayed.returncode == 0 and "bit-exact" in replayed.stdout, replayed.stdout
+    skipped = [ln for ln in replayed.stderr.splitlines() if "skipped" in ln]
+    assert len(skipped) == 1 and "TRCReader" not in replayed.stderr.replace(skipped[0], "")
