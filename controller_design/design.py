@@ -28,7 +28,7 @@ from __future__ import annotations
 
 import importlib.metadata
 import itertools
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -37,7 +37,13 @@ import numpy as np
 
 from controller_design.leadlag import LEAD_RATIO, LEADLAG_BANDS, leadlag
 from controller_design.reduction import discretise, residualise_fast_modes
-from controller_design.sampled_loop import CornerMargins, LoopTiming, certify_plant, worst
+from controller_design.sampled_loop import (
+    CornerMargins,
+    DiscreteController,
+    LoopTiming,
+    certify_plant,
+    worst,
+)
 from controller_design.synthesis import generalized_plant, sensitivity_peaks, synthesize
 from controller_design.uncertainty import (
     OMEGA,
@@ -384,17 +390,27 @@ def design_leadlag_band(
     )
 
 
+#: how the certification maps :func:`certify_plant` over its plants, in order: the builtin
+#: ``map`` in this process, or a pool's (``rda design`` passes one over the local cores, and
+#: counts the plants as they come back)
+PlantMap = Callable[..., Iterable[CornerMargins]]
+
+
 def check_sampled(
     report: DesignReport,
     speeds_mps: tuple[float, ...] = CERTIFY_SPEEDS_MPS,
     latency_sweep_s: float = CAMERA_LATENCY_SWEEP_S,
+    map_plants: PlantMap = map,
 ) -> list[CornerMargins]:
     """The lifted sampled-data loop at every Table 1 corner x ``speeds_mps``, each with the
-    band controller the gateway would run at that speed."""
-    return [
-        certify_plant(p, report.band_for_speed(p.u).K_d, report.timing, latency_sweep_s)
-        for p in table1_corners(speeds_mps)
-    ]
+    band controller the gateway would run at that speed. Each plant is certified on its own
+    (``map_plants(certify_plant, plants, controllers, timings, sweeps)``), so any order
+    preserving map gives the same list."""
+    plants = list(table1_corners(speeds_mps))
+    n = len(plants)
+    controllers = [DiscreteController.of(report.band_for_speed(p.u).K_d) for p in plants]
+    timing = report.timing
+    return list(map_plants(certify_plant, plants, controllers, [timing] * n, [latency_sweep_s] * n))
 
 
 def check_corners(
@@ -421,11 +437,13 @@ def design(
     timing: LoopTiming | None = None,
     camera_latency_max_s: float = CAMERA_LATENCY_MAX_S,
     sampled_speeds_mps: tuple[float, ...] = CERTIFY_SPEEDS_MPS,
+    map_plants: PlantMap = map,
 ) -> DesignReport:
     """Run the whole design for ``variant`` and certify it.
 
     ``timing`` is the chain the sampled-data loop is certified for (the default chain of
-    :mod:`vehicle_sim.sensors` when None, at period ``dt_s``).
+    :mod:`vehicle_sim.sensors` when None, at period ``dt_s``). ``map_plants``: how its
+    plants are certified (:func:`check_sampled`).
     """
     say = progress or (lambda _msg: None)
     if timing is None:
@@ -474,5 +492,5 @@ def design(
         f"certifying the sampled-data loop: {len(sampled_speeds_mps)} speeds x 16 corners, "
         f"camera latency 0..{CAMERA_LATENCY_SWEEP_S:g} s"
     )
-    report.sampled = check_sampled(report, sampled_speeds_mps)
+    report.sampled = check_sampled(report, sampled_speeds_mps, map_plants=map_plants)
     return report

@@ -107,6 +107,10 @@ class DiscreteController:
         mats = [np.atleast_2d(np.asarray(M, dtype=float)) for M in (K.A, K.B, K.C, K.D)]
         return cls(*mats)
 
+    def ss(self, dt_s: float) -> ct.StateSpace:
+        """The same controller as python-control's discrete system of sample time ``dt_s``."""
+        return ct.ss(self.A, self.B, self.C, self.D, dt_s)
+
 
 def monodromy(
     p: VehicleParams,
@@ -297,15 +301,15 @@ class CornerMargins:
 
 def certify_plant(
     p: VehicleParams,
-    K_d: ct.StateSpace,
+    K: DiscreteController,
     timing: LoopTiming,
     latency_max_s: float,
 ) -> CornerMargins:
-    """Every figure of one plant (one corner at one speed) with this controller."""
-    K = DiscreteController.of(K_d)
+    """Every figure of one plant (one corner at one speed) with this controller (plain
+    arrays, so that a pool's worker process can be sent both)."""
     rho = spectral_radius(monodromy(p, K, timing))
     poles = lifted_poles(p, K, timing)
-    pm, wc = phase_margin(p, K_d, timing)
+    pm, wc = phase_margin(p, K.ss(timing.dt_s), timing)
     max_ok = -timing.dt_s
     for k in range(round(latency_max_s / timing.dt_s) + 1):
         if not stable(p, K, timing.with_camera_latency(k * timing.dt_s)):

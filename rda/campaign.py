@@ -46,7 +46,7 @@ from numpy.typing import NDArray
 from busnode.cli import stop_on_signals
 from gateway.control_law import Method
 from rda.batch import METRICS, simulate_batch
-from rda.workers import connect, die_with_parent, lost, lost_errors, lost_locally
+from rda.workers import connect, lost, lost_errors, lost_locally, start_worker
 from rda_base.errors import UsageError, WorkerLostError
 from vehicle_model.params import NOMINAL, TABLE1_RANGES, VehicleParams
 from vehicle_sim.batch import VehicleCase
@@ -357,12 +357,6 @@ def _sigterm_interrupts() -> Iterator[None]:
         signal.signal(signal.SIGTERM, previous)
 
 
-def _start_worker(parent_pid: int) -> None:
-    signal.signal(signal.SIGINT, signal.SIG_IGN)  # the parent decides what Ctrl-C means
-    signal.signal(signal.SIGTERM, signal.SIG_DFL)
-    die_with_parent(parent_pid)
-
-
 #: how often the local runner looks whether Ctrl-C was pressed while it waits for chunks [s]
 INTERRUPT_POLL_S = 0.05
 
@@ -392,7 +386,7 @@ def _local_results(tasks: Iterable[Task], workers: int) -> Iterator[ChunkResult]
         terminated, [signal.SIGTERM]
     ):
         pool = ProcessPoolExecutor(
-            max_workers=workers, initializer=_start_worker, initargs=(os.getpid(),)
+            max_workers=workers, initializer=start_worker, initargs=(os.getpid(),)
         )
         try:
             pending = {pool.submit(run_chunk, t) for t in tasks}

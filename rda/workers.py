@@ -1,6 +1,7 @@
-"""Where ``rda campaign`` and ``rda replay`` run their work: the one way both reach a Dask
-cluster (``--scheduler ADDRESS``), the one error for a cluster lost while they run, and local
-worker processes that end with their parent.
+"""Where ``rda campaign``, ``rda replay`` and ``rda design`` run their work: the one way the
+first two reach a Dask cluster (``--scheduler ADDRESS``), the one error for a worker lost
+while they run, local worker processes that end with their parent, and an ordered map over
+them (:func:`local_map`).
 
 An address is checked before anything is dialled (Dask's own parser, then the port's range),
 so a typing error is a usage error of one line, not Dask's traceback. Only ``tcp://`` (Dask's
@@ -11,9 +12,14 @@ process.
 
 from __future__ import annotations
 
+import contextlib
 import logging
+import os
 import signal
-from typing import TYPE_CHECKING, Final
+from collections.abc import Callable, Iterator, Sequence
+from concurrent.futures import ProcessPoolExecutor
+from concurrent.futures.process import BrokenProcessPool
+from typing import TYPE_CHECKING, Any, Final
 
 from rda_base.errors import TransportError, UsageError, WorkerLostError
 
@@ -25,9 +31,11 @@ __all__ = [
     "check_address",
     "connect",
     "die_with_parent",
+    "local_map",
     "lost",
     "lost_errors",
     "lost_locally",
+    "start_worker",
 ]
 
 #: how long connecting to a scheduler may take before it counts as unreachable [s, wall]
@@ -112,3 +120,43 @@ def die_with_parent(parent_pid: int) -> None:
     hook = parent_death_signal(parent_pid, signal.SIGKILL)
     if hook is not None:
         hook()
+
+
+def start_worker(parent_pid: int) -> None:
+    """A local pool's ``initializer``: the worker ignores Ctrl-C (the parent decides what it
+    means, and a worker's own KeyboardInterrupt traceback would only be noise), ends on
+    SIGTERM, and dies with its parent (:func:`die_with_parent`)."""
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    signal.signal(signal.SIGTERM, signal.SIG_DFL)
+    die_with_parent(parent_pid)
+
+
+@contextlib.contextmanager
+def local_map(
+    workers: int, update: Callable[[int, int], None] | None = None
+) -> Iterator[Callable[..., Iterator[Any]]]:
+    """An order-preserving ``map`` over ``workers`` local processes (one: this process, the
+    builtin ``map``), each result counted as it comes back (``update(done, total)``). The
+    workers leave Ctrl-C to this process and die with it (:func:`start_worker`); one that is
+    killed ends the map with :func:`lost_locally`'s error. ``rda design`` certifies its
+    plants with it."""
+    pool = None
+    if workers > 1:
+        pool = ProcessPoolExecutor(workers, initializer=start_worker, initargs=(os.getpid(),))
+
+    def counted(fn: Callable[..., Any], *iterables: Sequence[Any]) -> Iterator[Any]:
+        total = len(iterables[0])
+        results = map(fn, *iterables) if pool is None else pool.map(fn, *iterables)
+        try:
+            for done, result in enumerate(results, 1):
+                if update is not None:
+                    update(done, total)
+                yield result
+        except BrokenProcessPool as exc:
+            raise lost_locally(exc) from None
+
+    try:
+        yield counted
+    finally:
+        if pool is not None:
+            pool.shutdown(wait=True, cancel_futures=True)

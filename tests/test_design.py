@@ -35,8 +35,12 @@ def _design(variant: str, **kw: object) -> DesignReport:
 
 @pytest.fixture(scope="module")
 def leadlag() -> DesignReport:
-    """The default, certified on the full grid (16 corners x 15..35 m/s in 1 m/s steps)."""
-    return _design("leadlag")
+    """The default, certified on the full grid (16 corners x 15..35 m/s in 1 m/s steps), on
+    two local processes as ``rda design`` certifies it."""
+    from rda.workers import local_map
+
+    with local_map(2) as map_plants:
+        return _design("leadlag", map_plants=map_plants)
 
 
 @pytest.fixture(scope="module")
@@ -141,6 +145,39 @@ def test_leadlag_sampled_loop_targets(leadlag: DesignReport) -> None:
     assert j["stable_at_all_corners"] and j["corners_checked"] == 48
     for key in ("gamma", "robust_stability_peak", "controller_order", "uncertainty_bound_holds"):
         assert key in j
+
+
+def test_the_certification_on_a_pool_is_the_one_in_this_process(leadlag: DesignReport) -> None:
+    """Each plant is certified on its own: the pool's results (the fixture's) are the ones
+    this process gives, exactly and in the same order, and each is counted as it comes."""
+    from controller_design.design import check_sampled
+    from rda.workers import local_map
+
+    speeds = (15.0, 35.0)
+    here = check_sampled(leadlag, speeds)
+    pooled = [r for r in leadlag.sampled if r.params.u in speeds]
+    assert len(here) == 32 and here == pooled
+    counted: list[tuple[int, int]] = []
+    with local_map(2, lambda done, total: counted.append((done, total))) as map_plants:
+        assert check_sampled(leadlag, (35.0,), map_plants=map_plants) == here[16:]
+    assert counted == [(k, 16) for k in range(1, 17)]
+
+
+def test_a_worker_killed_in_the_certification_is_one_line() -> None:
+    """A pool worker that dies (killed, out of memory) ends the map with one error naming
+    it, not ``BrokenProcessPool``'s traceback, and leaves no worker behind."""
+    import multiprocessing
+
+    from rda.workers import local_map
+    from rda_base.errors import WorkerLostError
+
+    before = set(multiprocessing.active_children())
+    with (
+        pytest.raises(WorkerLostError, match="a local worker process ended while it ran"),
+        local_map(2) as map_plants,
+    ):
+        list(map_plants(os._exit, [3, 3]))
+    assert set(multiprocessing.active_children()) <= before
 
 
 def test_leadlag_export_states_its_design_latency(leadlag: DesignReport) -> None:

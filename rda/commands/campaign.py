@@ -3,10 +3,7 @@
 from __future__ import annotations
 
 import argparse
-import math
-import sys
 import textwrap
-import time
 from pathlib import Path
 from typing import Any
 
@@ -92,7 +89,9 @@ def run(args: argparse.Namespace) -> int:
     scenarios, methods = _names(args.scenario), _names(args.method)
     check_outputs(summary_json=args.summary_json)  # before the campaign, not after it
     check_output_folder("--plot", args.plot)
-    with _Progress(not args.no_progress) as update:
+    from rda.progress import Progress
+
+    with Progress(not args.no_progress, "campaign", "vehicles") as update:
         res = run_campaign(
             args.n, scenarios, methods, args.seed, chain, args.workers, args.scheduler,
             args.chunk, update, fixed=_fixed(args.sensor),
@@ -123,44 +122,3 @@ def _fixed(sensor: list[str] | None) -> list[str]:
 
     named = {item.partition("=")[0].strip() for item in sensor or []}
     return [name for name in SAMPLED_CAMERA if name in named]
-
-
-class _Progress:
-    """A rich progress bar on stderr; when stderr is not a terminal (CI logs), a plain line
-    after the first chunk and then at most one a second."""
-
-    def __init__(self, show: bool) -> None:
-        self.show = show
-        self._bar: Any = None
-        self._task: Any = None
-        self._last = -math.inf
-
-    def _line(self, done: int, total: int) -> None:
-        now = time.monotonic()
-        if now - self._last >= 1.0 or done == total:
-            self._last = now
-            print(f"campaign: {done}/{total} vehicles", file=sys.stderr, flush=True)
-
-    def __enter__(self) -> Any:
-        if not self.show:
-            return None
-        if not sys.stderr.isatty():
-            return self._line
-        from rich.console import Console
-        from rich.progress import BarColumn, MofNCompleteColumn, Progress, TimeRemainingColumn
-
-        self._bar = Progress(
-            "[progress.description]{task.description}", BarColumn(), MofNCompleteColumn(),
-            TimeRemainingColumn(), console=Console(stderr=True),
-        )  # fmt: skip
-        self._bar.start()
-        self._task = self._bar.add_task("vehicles", total=None)
-
-        def update(done: int, total: int) -> None:
-            self._bar.update(self._task, completed=done, total=total)
-
-        return update
-
-    def __exit__(self, *exc: object) -> None:
-        if self._bar is not None:
-            self._bar.stop()

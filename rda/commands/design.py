@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import sys
 import warnings
 from pathlib import Path
@@ -78,6 +79,15 @@ def add_subparser(sub: Any) -> None:
         metavar="PATH.json",
         help="write all speed bands (the gateway's format)",
     )
+    p.add_argument(
+        "--workers",
+        type=int,
+        default=None,
+        metavar="N",
+        help="local processes that certify the sampled-data loop's plants (default: every "
+        "core; 1 runs them in this process)",
+    )
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.set_defaults(func=run)
 
 
@@ -140,8 +150,18 @@ def run(args: argparse.Namespace) -> int:
     check_output_file("--export", args.export)
     check_output_file("--bank", args.bank)
     check_output_folder("--plot", args.plot)
+    if args.workers is not None and args.workers < 1:
+        raise UsageError(f"expected --workers >= 1, but got {args.workers}")
+    workers = args.workers or os.cpu_count() or 1
+    from rda.progress import Progress
+    from rda.workers import local_map
+
     progress = None if args.json else (lambda m: print(f"  .. {m}", file=sys.stderr))
-    with warnings.catch_warnings():
+    with (
+        warnings.catch_warnings(),
+        Progress(not (args.json or args.no_progress), "design", "plants") as update,
+        local_map(workers, update) as map_plants,
+    ):
         warnings.simplefilter("ignore", FutureWarning)
         report = design(
             args.variant,
@@ -149,6 +169,7 @@ def run(args: argparse.Namespace) -> int:
             progress=progress,
             timing=timing,
             camera_latency_max_s=args.latency_max,
+            map_plants=map_plants,
         )
     summary = report.to_json()
     if args.plot:
