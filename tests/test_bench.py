@@ -195,3 +195,12 @@ def test_the_overruns_causes_are_consistent(figures: dict) -> None:
     assert m["lateness_us_max"] >= figures["lateness_us_p99"]
     assert m["bare_loop_lateness_us_max"] >= figures["bare_loop_lateness_us_p99"]
     assert m["bare_loop_overruns"] >= 0
+
+
+def test_percentile_interpolates_between_ranks() -> None:
+    """Between two ranks the figure is interpolated (a p99 of 300 cycles falls between
+    two), as numpy's default does."""
+    values = [3.0, 1.0, 4.0, 1.5, 9.0, 2.6]
+    assert percentile(values, 50) == pytest.approx(2.8)  # halfway between 2.6 and 3.0
+    for q in (10, 25, 90, 95, 99):
+        assert percentile(values, q) == pytest.approx(float(np.percentile(values, q)))

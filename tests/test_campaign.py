@@ -440,3 +440,197 @@ def test_a_killed_worker_process_keeps_what_was_done(tmp_path: Path) -> None:
     rep = json.loads(out.read_text())
     assert rep["lost"] and 0 < rep["runs"][0]["vehicles"] < 20000
     assert _gone(workers), f"workers {workers} outlived the campaign"
+
+
+def test_the_seed_drives_every_sampled_setting() -> None:
+    """Two seeds are two campaigns: the plants (but the corners' box), the camera (its
+    latency, noise and noise seed) and the driver all change with the seed."""
+    a, b = sample_cases(64, seed=4), sample_cases(64, seed=5)
+    for name in TABLE1_RANGES:
+        rows = slice(0, 64) if name == "u" else slice(16, 64)  # the corners are every seed's
+        assert [getattr(c.params, name) for c in a[rows]] != [
+            getattr(c.params, name) for c in b[rows]
+        ], name
+    for name in ("camera_latency_s", "camera_noise_m", "camera_seed"):
+        assert [getattr(c.sensors, name) for c in a] != [getattr(c.sensors, name) for c in b]
+    for name in ("driver_gain", "driver_time_scale"):
+        assert [getattr(c, name) for c in a] != [getattr(c, name) for c in b], name
+
+
+def test_each_chunk_is_reduced_once_and_the_progress_counts_vehicles() -> None:
+    """Three chunks a pair (8, 8 and 4 vehicles): the progress after each chunk counts its
+    vehicles, ending at every vehicle of every pair, and the vehicle-seconds are those run."""
+    from vehicle_sim.scenarios import get_scenario
+
+    calls: list[tuple[int, int]] = []
+    res = run_campaign(
+        20, ["fig2"], ["none", "proposed"], workers=1, chunk=8,
+        progress=lambda done, total: calls.append((done, total)),
+    )  # fmt: skip
+    done = [d for d, _ in calls]
+    assert {t for _, t in calls} == {40} and done[-1] == 40
+    assert sorted(np.diff([0, *done]).tolist()) == [4, 4, 8, 8, 8, 8]
+    assert res.vehicle_seconds == pytest.approx(40 * get_scenario("fig2").duration_s)
+    assert summarize_campaign(res)["vehicle_seconds"] == pytest.approx(res.vehicle_seconds)
+
+
+def test_a_dask_connection_closed_while_a_chunk_is_awaited_is_a_lost_worker(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    """Dask's CommClosedError (an OSError) from a chunk's result: the cluster went away. The
+    campaign keeps the chunk already reduced and names the loss (WorkerLostError's line),
+    it does not end in Dask's traceback."""
+    import logging
+
+    distributed = pytest.importorskip("distributed")
+    from distributed.comm.core import CommClosedError
+
+    class Future:
+        def __init__(self, task: campaign_module.Task) -> None:
+            self.task = task
+
+        def result(self) -> campaign_module.ChunkResult:
+            if self.task.start > 0:
+                raise CommClosedError("in <TCP (closed)>: Stream is closed")
+            return campaign_module.run_chunk(self.task)
+
+    class Client:
+        def map(self, fn: Any, tasks: list[campaign_module.Task], pure: bool) -> list[Future]:
+            return [Future(t) for t in tasks]
+
+        def cancel(self, futures: list[Future]) -> None:
+            pass
+
+        def close(self) -> None:
+            pass
+
+    monkeypatch.setattr(campaign_module, "connect", lambda address: Client())
+    monkeypatch.setattr(distributed, "as_completed", iter)
+    logger = logging.getLogger("distributed.client")
+    level = logger.level
+    try:
+        res = run_campaign(32, ["fig2"], ["none"], scheduler="tcp://127.0.0.1:8786", chunk=16)
+    finally:
+        logger.setLevel(level)
+    assert res.lost is not None
+    assert res.lost.startswith("lost the Dask scheduler at tcp://127.0.0.1:8786 while it ran")
+    done = res.done[("fig2", "none")]
+    assert done[:16].all() and not done[16:].any()
+
+
+@pytest.fixture(scope="module")
+def two_pairs() -> campaign_module.CampaignResult:
+    """fig2 and fig10 with the gateway: on fig2 some vehicles leave the road, on fig10 none."""
+    return run_campaign(20, ["fig2", "fig10"], ["proposed"], workers=1)
+
+
+def _stopped_after(
+    res: campaign_module.CampaignResult, key: tuple[str, str], rows: slice
+) -> campaign_module.CampaignResult:
+    """``res`` as if those vehicles of ``key`` had not run (Ctrl-C): not done, NaN metrics."""
+    import copy
+
+    out = copy.deepcopy(res)
+    out.done[key][rows] = False
+    for values in out.metrics[key].values():
+        values[rows] = np.nan
+    return out
+
+
+def test_the_worst_case_is_the_largest_excursion_among_the_vehicles_run(
+    two_pairs: campaign_module.CampaignResult,
+) -> None:
+    """Per pair, the vehicle of the largest max |y_cg| among those run, and its replay; over
+    the campaign, the pair's worst of the largest. Also after Ctrl-C left some not run."""
+    from rda.campaign_report import replay_command
+
+    for res in (two_pairs, _stopped_after(two_pairs, ("fig2", "proposed"), slice(0, 10))):
+        rep = summarize_campaign(res)
+        for run in rep["runs"]:
+            key = (run["scenario"], run["method"])
+            y = np.where(res.done[key], res.metrics[key]["max_abs_y_cg_m"], -np.inf)
+            i = int(np.argmax(y))
+            worst = run["worst"]
+            assert worst["vehicle"] == i and res.done[key][i]
+            assert worst["max_abs_y_cg_m"] == y[i]
+            assert worst["replay"] == replay_command(*key, res.cases[i])
+        top = max(rep["runs"], key=lambda r: r["worst"]["max_abs_y_cg_m"])
+        assert rep["worst"]["scenario"] == top["scenario"] == "fig2"
+        assert rep["worst"]["max_abs_y_cg_m"] == top["worst"]["max_abs_y_cg_m"]
+
+
+def test_departures_are_counted_with_their_bound(
+    two_pairs: campaign_module.CampaignResult,
+) -> None:
+    """The departures are the vehicles the batch saw leave the road (some of fig2's, none of
+    fig10's), their rate and its exact bound."""
+    rep = summarize_campaign(two_pairs)
+    by_pair = {(r["scenario"], r["method"]): r for r in rep["runs"]}
+    departed = {key: int(m["departed"].sum()) for key, m in two_pairs.metrics.items()}
+    assert 0 < departed[("fig2", "proposed")] < 20 and departed[("fig10", "proposed")] == 0
+    for key, k in departed.items():
+        run = by_pair[key]
+        assert (run["vehicles"], run["departures"]) == (20, k)
+        assert run["departure_rate"] == k / 20
+        assert run["departure_rate_upper_95"] == clopper_pearson_upper(k, 20)
+    assert by_pair[("fig2", "proposed")]["worst"]["departed"] is True
+    assert by_pair[("fig10", "proposed")]["worst"]["departed"] is False
+
+
+def test_a_pair_stopped_early_is_neither_complete_nor_safe(
+    two_pairs: campaign_module.CampaignResult,
+) -> None:
+    """Half of one pair run: not complete. None of a pair run: no rate, nothing worst, and
+    the bound on its departure rate is 1 (nothing is known), not 0."""
+    from rda.campaign_report import format_report
+
+    assert summarize_campaign(two_pairs)["complete"] is True
+    half = _stopped_after(two_pairs, ("fig10", "proposed"), slice(10, 20))
+    rep = summarize_campaign(half)
+    assert rep["complete"] is False and rep["runs"][1]["vehicles"] == 10
+    none = _stopped_after(half, ("fig2", "proposed"), slice(0, 20))
+    rep = summarize_campaign(none)
+    run = rep["runs"][0]
+    assert (run["vehicles"], run["departures"], run["departure_rate"]) == (0, 0, None)
+    assert run["departure_rate_upper_95"] == 1.0 and "worst" not in run
+    assert rep["worst"]["scenario"] == "fig10" and rep["complete"] is False
+    assert "fig2         proposed       0  (none run)" in format_report(rep)
+
+
+def test_the_distributions_are_the_percentiles_of_the_vehicles_run(
+    two_pairs: campaign_module.CampaignResult,
+) -> None:
+    from rda_base.units import DEG_PER_RAD
+
+    res = _stopped_after(two_pairs, ("fig2", "proposed"), slice(0, 5))
+    for run in summarize_campaign(res)["runs"]:
+        key = (run["scenario"], run["method"])
+        peak = res.metrics[key]["max_abs_correction_rad"][res.done[key]] * DEG_PER_RAD
+        y = res.metrics[key]["max_abs_y_cg_m"][res.done[key]]
+        for q in (50.0, 95.0, 99.0, 100.0):
+            assert run["peak_command_deg"][f"p{q:g}"] == pytest.approx(np.percentile(peak, q))
+            assert run["max_abs_y_cg_m"][f"p{q:g}"] == pytest.approx(np.percentile(y, q))
+        assert run["max_abs_y_cg_m"]["p100"] == run["worst"]["max_abs_y_cg_m"] == y.max()
+
+
+def test_every_vehicles_replay_command_gives_back_its_case() -> None:
+    """The replay command, read as ``rda simulate`` reads it, is the vehicle's case: plant,
+    sensor chain and driver variation (also a driver gain or time scale below 1)."""
+    from rda.campaign_report import replay_command
+    from rda.cli import build_parser
+    from rda.commands.simulate import parse_params
+    from vehicle_sim.batch import VehicleCase
+    from vehicle_sim.sensors import parse_sensor
+
+    parser = build_parser("simulate")
+    cases = sample_cases(64, seed=4)
+    assert min(c.driver_gain for c in cases) < 1.0 < max(c.driver_gain for c in cases)
+    assert min(c.driver_time_scale for c in cases) < 1.0 < max(c.driver_time_scale for c in cases)
+    for case in cases:
+        args = parser.parse_args(shlex.split(replay_command("fig9", "direct", case))[1:])
+        assert (args.command, args.scenario, args.method) == ("simulate", "fig9", "direct")
+        got = VehicleCase(
+            parse_params(args.param), parse_sensor(args.sensor), args.driver_gain,
+            args.driver_time_scale,
+        )  # fmt: skip
+        assert got == case

@@ -37,7 +37,7 @@ from gateway.inputs import INPUT_TYPES
 from rda import replay_jobs
 from rda.logs import read_log
 from rda.open_loop import ReplayOptions, compare, open_loop
-from rda.replay_jobs import LogJob, replay_many
+from rda.replay_jobs import LogJob, replay_job, replay_many
 from tests.cli_util import assert_usage_error, rda
 
 PERIOD_S = 0.01
@@ -213,6 +213,57 @@ def test_an_input_just_before_a_logged_correction_is_uncertain(sync_log: Path) -
     cmp = compare(frames, open_loop(frames, codec), codec)
     assert cmp.uncertain == 1 and cmp.same_history == 200
     assert compare(frames, open_loop(frames, codec), codec, guard_s=0.0).uncertain == 0
+
+
+def test_a_late_first_cycle_does_not_shift_the_grid(sync_log: Path) -> None:
+    """The recorded gateway's first cycle ran 3 ms late: the grid stays in phase with its
+    other cycles (their median phase), and every pair stays in step."""
+    codec = Codec.default()
+    frames = retimed_as_wall_clock(read_log(sync_log), codec)
+    regular = open_loop(frames, codec).grid_t0_s
+    assert regular is not None
+    out_ids = {codec.frame_id(GatewayCorrection), codec.frame_id(GatewayStatus)}
+    first = min(m.timestamp for m in frames if m.arbitration_id in out_ids)
+    for m in frames:
+        if m.arbitration_id in out_ids and m.timestamp < first + 1e-3:
+            m.timestamp += 3e-3
+    frames.sort(key=lambda m: m.timestamp)
+    result = open_loop(frames, codec)
+    assert result.grid_t0_s == pytest.approx(regular, abs=1e-5)
+    cmp = compare(frames, result, codec)
+    assert cmp.paired == cmp.same_history == cmp.identical == 600
+
+
+def test_a_skipped_live_cycle_ends_the_history(sync_log: Path) -> None:
+    """The recorded gateway skipped cycle 300 (an overrun: no correction in its period). Its
+    law then did not run a cycle the replay ran, so the pairs after it are not in step with
+    it any more, whatever they latched: the history ends there, and no later difference is
+    called a mismatch within it."""
+    codec = Codec.default()
+    frames = retimed_as_wall_clock(read_log(sync_log), codec)
+    t_cut = 100.0 + 300 * PERIOD_S
+    skipped = [
+        m for m in frames
+        if not (m.arbitration_id == CORR_ID and t_cut < m.timestamp < t_cut + 1e-3)
+    ]  # fmt: skip
+    assert len(skipped) == len(frames) - 1
+    cmp = compare(skipped, open_loop(skipped, codec), codec)
+    assert cmp.paired == cmp.same_inputs == 599
+    assert cmp.same_history == 300
+
+
+def test_a_gzipped_log_replays_as_the_plain_one(sync_log: Path, tmp_path: Path) -> None:
+    """``drive.log.gz`` is read as the candump log it holds (by both its suffixes), as the
+    plain ``drive.log`` is; it was read as an unknown ``.gz`` format."""
+    codec = Codec.default()
+    frames = retimed_as_wall_clock(read_log(sync_log), codec)
+    plain = _write_log(frames, tmp_path / "drive.log")
+    packed = _write_log(frames, tmp_path / "drive.log.gz")
+    assert packed.read_bytes()[:2] == b"\x1f\x8b"  # gzip's magic
+    a, b = (replay_job(LogJob.from_path(p), ReplayOptions(), True) for p in (plain, packed))
+    assert (a.kind, b.kind) == ("wall", "wall"), b.notes
+    assert (b.cycles, b.sent, b.comparison) == (a.cycles, a.sent, a.comparison)
+    assert a.comparison is not None and a.comparison.same_history == 600
 
 
 def test_a_wall_clock_run_replays_in_step_with_its_recording(
@@ -474,3 +525,25 @@ def test_a_drive_played_with_can_player_into_a_wall_clock_gateway(
     cmp = compare(played, open_loop(played, codec), codec)
     assert abs(cmp.replayed_active - live) <= tolerance
     assert os.path.getsize(recorded) > 0
+
+
+def test_a_log_done_before_the_loss_keeps_its_result_whatever_its_place() -> None:
+    """The worker of the first log was lost, but the second log's task had finished by then
+    (another worker): its result is kept, only the first log is ``"lost"``."""
+    from concurrent.futures import CancelledError, Future
+
+    from rda.open_loop import OpenLoopResult
+    from rda.workers import lost, lost_errors
+
+    lost_first: Future[object] = Future()
+    lost_first.set_exception(CancelledError("a's key lost"))
+    finished: Future[object] = Future()
+    done = OpenLoopResult(name="b.log", kind="wall")
+    finished.set_result(done)
+    jobs = [LogJob(name, ".log", b"") for name in ("a.log", "b.log")]
+    seen: list[str] = []
+    results = replay_jobs._collect(
+        jobs, [lost_first, finished], lost_errors(), lambda exc: lost("tcp://127.0.0.1:1", exc),
+        lambda r: seen.append(r.name),
+    )  # fmt: skip
+    assert results[0].kind == "lost" and results[1] is done and seen == ["b.log"]
