@@ -21,11 +21,11 @@ from busnode.cli import (
 DESCRIPTION = """\
 Run the road-departure avoidance gateway (Alirezaei et al., IFAC 2011) as a CAN node. It reads
 SteeringAngle, CameraLane, VehicleSpeed and ActuatorStatus (E2E-checked, with timeouts of 3 DBC
-cycle times), runs the Driver Decision Estimator and the H-infinity controller every 10 ms, and
-sends GatewayCorrection every cycle and GatewayStatus every 10th. A stale or invalid input makes
-it DEGRADED: the correction fades to zero at the rate limit. With --clock wall, more than 20 of
-the last 100 cycles skipped (missed deadlines) is an internal fault: FAULT until they have left
-the window, then a restart through INIT (--deadline-fault).
+cycle times), runs the Driver Decision Estimator and the robust controller (a bank scheduled on
+speed) every 10 ms, and sends GatewayCorrection every cycle and GatewayStatus every 10th. A
+stale or invalid input makes it DEGRADED: the correction fades to zero at the rate limit. With
+--clock wall, more than 20 of the last 100 cycles skipped (missed deadlines) is an internal
+fault: FAULT until they have left the window, then a restart through INIT (--deadline-fault).
 
 --clock wall runs on the monotonic clock. --clock sync runs one cycle per SimSync frame of
 `rda vehicle --clock sync` (lock step, simulation time) and announces itself with GatewayStatus
@@ -60,8 +60,8 @@ def configure(parser: argparse.ArgumentParser) -> None:
         type=Path,
         metavar="PATH.json",
         default=None,
-        help="controller bank (`rda design --bank`) or one exported band "
-        "(default: the packaged bank)",
+        help="controller bank (`rda design --bank`) or one exported band, or a packaged "
+        "bank's name: leadlag (the default), hinf-2026",
     )
     parser.add_argument(
         "--duration",

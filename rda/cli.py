@@ -38,8 +38,9 @@ def build_parser(only: str | None = None) -> argparse.ArgumentParser:
         prog="rda",
         description=(
             "Road-departure avoidance: a CAN gateway running the Driver Decision Estimator and a "
-            "robust H-infinity controller (Alirezaei et al., IFAC 2011), a vehicle simulator, "
-            "and the tools to design, simulate, run, log and replay them."
+            "robust controller (Alirezaei et al., IFAC 2011; by default a speed-scheduled "
+            "lead-lag certified for the camera's latency, or the H-infinity designs), a vehicle "
+            "simulator, and the tools to design, simulate, run, log and replay them."
         ),
         epilog=(
             "environment: RDA_SECOC_KEY or RDA_SECOC_KEY_FILE, the SecOC key (else the public "

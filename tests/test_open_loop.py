@@ -450,6 +450,25 @@ def test_several_logs_locally_and_on_dask_give_identical_results(
     assert codec.frame_id(GatewayCorrection) in {f[1] for f in serial[0].sent}
 
 
+def test_a_lock_step_log_on_dask_is_not_told_of_options_it_was_not_given(
+    sync_log: Path, wall_log: Path
+) -> None:
+    """``--scheduler`` is where the logs run, not an option of the wall-clock replay: the
+    lock-step log's note on ``--out`` and ``--compare`` was printed for it all the same."""
+    distributed = pytest.importorskip("distributed")
+    note = "(a lock-step log: --out and --compare are for wall-clock logs)"
+    with distributed.LocalCluster(
+        n_workers=1, threads_per_worker=1, host="127.0.0.1", dashboard_address=None,
+        protocol="tcp", processes=False,
+    ) as cluster:  # fmt: skip
+        plain = rda("replay", str(sync_log), "--scheduler", cluster.scheduler_address)
+        both = rda("replay", str(sync_log), str(wall_log), "--compare",
+                   "--scheduler", cluster.scheduler_address)  # fmt: skip
+    assert plain.returncode == 0 and "bit-exact" in plain.stdout, plain.stdout + plain.stderr
+    assert note not in plain.stdout
+    assert both.returncode == 0 and note in both.stdout, both.stdout + both.stderr
+
+
 def test_bad_input_is_one_line(tmp_path: Path, wall_log: Path) -> None:
     assert_usage_error(rda("replay", str(wall_log), "--out", str(tmp_path / "no")), "--out")
     assert_usage_error(rda("replay", str(wall_log), "--workers", "0"), "--workers")

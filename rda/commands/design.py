@@ -12,7 +12,7 @@ from typing import Any
 
 from rda_base.errors import UsageError
 
-HELP = "design and certify the H-infinity controller (needs slycot)"
+HELP = "design and certify the controller: lead-lag or H-infinity bands (needs slycot)"
 #: the shortest --dt [s]: the plant's own 1 kHz step
 MIN_DT_S = 1e-3
 #: the --sensor settings the design's sampled-data loop takes (controller_design.sampled_loop)

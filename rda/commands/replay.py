@@ -67,7 +67,12 @@ def add_subparser(sub: Any) -> None:
         default="proposed",
         help="the method the logged gateway ran (default proposed)",
     )
-    p.add_argument("--controller", type=Path, help="controller JSON (default: packaged bank)")
+    p.add_argument(
+        "--controller",
+        type=Path,
+        help="the controller the logged gateway ran: a JSON, or a packaged bank's name: "
+        "leadlag (the default), hinf-2026",
+    )
     p.add_argument("--dbc", type=Path, help="DBC file (default: the packaged dbc/rda.dbc)")
     p.add_argument(
         "--max-report",
@@ -189,8 +194,8 @@ def run(args: argparse.Namespace) -> int:
             raise UsageError(f"--out: expected an existing folder, but {args.out} {what}")
         check_output_folder("--out", args.out)  # before the replay: a folder it can write in
     codec = Codec(load_database(args.dbc)) if args.dbc else Codec.default()
-    wall_options = args.out is not None or args.compare or args.scheduler is not None
-    if len(args.log) == 1 and not wall_options:
+    wall_options = args.out is not None or args.compare  # what a lock-step log cannot take
+    if len(args.log) == 1 and not wall_options and args.scheduler is None:
         from dbc.codec import SimSync
         from rda.logs import read_log
 

@@ -65,7 +65,11 @@ def add_subparser(sub: Any) -> None:
         "nodes in this process",
     )  # fmt: skip
     p.add_argument("--channel", default="vcan0", help="SocketCAN channel (default vcan0)")
-    p.add_argument("--controller", type=Path, help="controller JSON (default: packaged bank)")
+    p.add_argument(
+        "--controller",
+        type=Path,
+        help="controller JSON, or a packaged bank's name: leadlag (the default), hinf-2026",
+    )
     p.add_argument(
         "--log",
         type=Path,
