@@ -406,11 +406,20 @@ def check_sampled(
     band controller the gateway would run at that speed. Each plant is certified on its own
     (``map_plants(certify_plant, plants, controllers, timings, sweeps)``), so any order
     preserving map gives the same list."""
+    from threadpoolctl import threadpool_limits
+
     plants = list(table1_corners(speeds_mps))
     n = len(plants)
     controllers = [DiscreteController.of(report.band_for_speed(p.u).K_d) for p in plants]
     timing = report.timing
-    return list(map_plants(certify_plant, plants, controllers, [timing] * n, [latency_sweep_s] * n))
+    # One BLAS thread: the lifted loops are small dense problems, on which OpenBLAS's threads
+    # only spin. On 2 cores the default ran this 2.4 times slower (74 s against 31 s), and 2.0
+    # times slower again on a pool of 2 processes, each with its threads. A pool's workers
+    # start inside (forked on its first task) and keep the limit.
+    with threadpool_limits(limits=1, user_api="blas"):
+        return list(
+            map_plants(certify_plant, plants, controllers, [timing] * n, [latency_sweep_s] * n)
+        )
 
 
 def check_corners(
