@@ -275,6 +275,15 @@ def test_a_forged_correction_with_a_valid_crc_and_counter_is_ignored(
     stats = node.stats()
     assert stats["secoc"]["auth_failed"] == 30 and stats["secoc"]["ok"] == 30
     assert node.sync_timeouts == 0 and node.commands_applied == 30
+    # and rda vehicle's last line says so: a gateway of one's own whose every frame fails a
+    # check showed only "sync timeouts 60, commands applied 0", the reason in --stats-json
+    from vehicle_sim.cli import refused_corrections
+
+    assert refused_corrections(stats) == ", corrections refused: SecOC auth_failed 30"
+    stats["e2e"]["GatewayCorrection"]["crc_error"] = 2
+    assert refused_corrections(stats) == (
+        ", corrections refused: E2E crc_error 2, SecOC auth_failed 30"
+    )
 
 
 def test_on_frame_accepts_only_e2e_good_active_corrections(

@@ -202,13 +202,24 @@ def run(args: argparse.Namespace) -> int:
         )  # fmt: skip
 
     def describe(stats: dict[str, Any]) -> str:
-        return (
+        line = (
             f"{scenario.name}, {stats['cycles']}/{stats['steps_planned']} cycles, sync timeouts "
             f"{stats['sync_timeouts']}, commands applied {stats['commands_applied']}, "
             f"sent {stats['sent']}"
         )
+        return line + refused_corrections(stats)
 
     return run_node("rda vehicle", args, vehicle_receive_ids(codec), make_node, describe)
+
+
+def refused_corrections(stats: dict[str, Any]) -> str:
+    """``", corrections refused: E2E crc_error 60"``: the GatewayCorrection frames the car's
+    receivers refused, by reason (its E2E check, then SecOC's), or "" when none was. Without
+    it a gateway whose every frame fails a check showed only its sync timeouts."""
+    e2e = stats["e2e"]["GatewayCorrection"]
+    reasons = [f"E2E {k} {n}" for k, n in e2e.items() if k != "ok" and n]
+    reasons += [f"SecOC {k} {n}" for k, n in stats["secoc"].items() if k != "ok" and n]
+    return f", corrections refused: {', '.join(reasons)}" if reasons else ""
 
 
 def main(argv: Sequence[str] | None = None) -> int:

@@ -94,9 +94,11 @@ def add_subparser(sub: Any) -> None:
 def run(args: argparse.Namespace) -> int:
     try:
         import slycot  # noqa: F401
+        import threadpoolctl  # noqa: F401
     except ImportError as exc:
         raise UsageError(
-            "rda design needs slycot for H-infinity synthesis; install it with "
+            f"rda design needs {exc.name or 'slycot'} (slycot for H-infinity synthesis, "
+            "threadpoolctl for the certification's one BLAS thread); install them with "
             "pip install 'rda-gateway[design]'"
         ) from exc
     from controller_design.design import design
