@@ -341,6 +341,12 @@ class GatewayNode(CanNode):
         """The SimSync cycle (mod 256) a correction now answers; 0 in real time."""
         return wire_cycle(self.last_sync_cycle or 0)
 
+    def start_status_counter(self, counter: int) -> None:
+        """The E2E alive counter (0..15) of the next GatewayStatus. A replay starts its gateway
+        where the log's first status says the logged one stood: a logger started after the
+        first hellos (each advances the counter) has missed them."""
+        self._counters[GatewayStatus] = Counter(counter)
+
     def _encode(self, frame: GatewayCorrection | GatewayStatus) -> can.Message:
         msg = self.codec.encode(frame, self._counters[type(frame)].next())
         if self._secured and type(frame) is GatewayCorrection:

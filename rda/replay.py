@@ -450,16 +450,21 @@ def replay(
 
     def fresh_gateway(start: int) -> GatewayNode:
         """A gateway as one started at ``frames[start]`` (a new process: a fresh law and
-        inputs); its SecOC freshness where the log's next correction says it started."""
+        inputs); its SecOC freshness where the log's next correction says it started, and
+        its status's alive counter where the log's next status says it stood."""
         first = next((m for m in frames[start:] if m.arbitration_id == correction_id), None)
         freshness = 0
         if first is not None and codec.secured(GatewayCorrection):
             # the MACs are recomputed: start where the logged gateway's freshness started
             freshness = recover_freshness(authenticator, bytes(first.data))
-        return GatewayNode(
+        node = GatewayNode(
             None, codec, ControlLaw(bank, LawConfig(method=method)), FakeClock(),
             secoc=SecOCSender(authenticator, freshness), clock_mode="sync", stalls=stalls,
         )  # fmt: skip
+        status = next((m for m in frames[start:] if m.arbitration_id == status_id), None)
+        if status is not None and len(status.data) >= 2:
+            node.start_status_counter(e2e.counter_of(status.data))
+        return node
 
     node = fresh_gateway(0)
     restarts = gateway_restarts(frames, codec)

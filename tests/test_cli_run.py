@@ -764,6 +764,26 @@ def test_a_restart_without_its_hello_is_named(tmp_path: Path) -> None:
     assert "INIT again" not in rda("replay", str(log)).stdout
 
 
+def test_a_log_whose_first_hellos_were_not_logged_replays_bit_exactly(
+    fig10_log: tuple, tmp_path: Path
+) -> None:
+    """A logger started a little after the gateway misses its first hellos, and each of them
+    advanced the status's alive counter: every status of the replay then differed from the
+    log's by one (34 mismatches in fig2). The replay now starts its gateway's counter where
+    the log's first status says it stood."""
+    lines = fig10_log[0].read_text().splitlines()
+    statuses = [k for k, ln in enumerate(lines) if " 300#" in ln]
+    first_sync = next(k for k, ln in enumerate(lines) if " 500#" in ln)
+    hellos = [k for k in statuses if k < first_sync]
+    assert hellos, "a lock-step log starts with the gateway's hellos"
+    late = _without(lines, hellos[:1], tmp_path / "late-logger.log")
+    out = rda("replay", str(late))
+    assert out.returncode == 0 and "bit-exact" in out.stdout, out.stdout
+    if len(hellos) > 1:  # and with none of its hellos at all
+        out = rda("replay", str(_without(lines, hellos, tmp_path / "later.log")))
+        assert out.returncode == 0 and "bit-exact" in out.stdout, out.stdout
+
+
 def test_the_mismatches_are_numbered_in_order(fig10_log: tuple, tmp_path: Path) -> None:
     """Two mismatches can share a place in the logged frames (a frame missing against one
     sent, and the next against none): numbered by place, one read "mismatch #1" twice."""
