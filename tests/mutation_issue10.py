@@ -13,13 +13,7 @@ gone from its file.
 
 from __future__ import annotations
 
-import os
-import subprocess
-import sys
-import time
-from pathlib import Path
-
-ROOT = Path(__file__).resolve().parent.parent
+from mutation_run import run_mutants  # run as a script: tests/ is on sys.path
 
 BATCH = "tests/test_batch.py"
 CAMPAIGN = "tests/test_campaign.py::"
@@ -332,40 +326,7 @@ MUTANTS: list[tuple[str, str, str, str]] = [
 
 
 def main() -> int:
-    env = {**os.environ, "RDA_COMPILED": "0"}  # the sources, not a compiled build
-    survivors = 0
-    start = time.monotonic()
-    for name, original, mutated, tests in MUTANTS:
-        path = ROOT / name
-        source = path.read_text()
-        if original not in source:
-            print(f"STALE    {name}: the original text is gone: {original[:60]!r}")
-            survivors += 1
-            continue
-        path.write_text(source.replace(original, mutated, 1))
-        try:
-            result = subprocess.run(
-                [sys.executable, "-m", "pytest", "-q", "-x", "-p", "no:cacheprovider",
-                 *tests.split()],
-                cwd=ROOT,
-                env=env,
-                capture_output=True,
-                text=True,
-                check=False,
-            )  # fmt: skip
-        finally:
-            path.write_text(source)
-        killed = result.returncode == 1  # tests failed (not a collection or usage error)
-        survivors += not killed
-        status = "killed  " if killed else "SURVIVED"
-        if result.returncode not in (0, 1):
-            status = f"ERROR {result.returncode}"
-        print(f"{status} {name}: {mutated.strip()[:70]}", flush=True)
-    print(
-        f"{len(MUTANTS) - survivors} of {len(MUTANTS)} mutants killed "
-        f"in {time.monotonic() - start:.0f} s"
-    )
-    return 1 if survivors else 0
+    return run_mutants(MUTANTS)
 
 
 if __name__ == "__main__":

@@ -9,11 +9,7 @@ survives.
 
 from __future__ import annotations
 
-import subprocess
-import sys
-from pathlib import Path
-
-ROOT = Path(__file__).resolve().parent.parent
+from mutation_run import run_mutants  # run as a script: tests/ is on sys.path
 
 #: (file, original text, mutated text, the tests that must catch it); the first occurrence
 MUTANTS: list[tuple[str, str, str, str]] = [
@@ -80,7 +76,7 @@ MUTANTS: list[tuple[str, str, str, str]] = [
     ),
     (
         "gateway/modes.py",
-        "correction = ramp_to_zero(state.output_rad, speed_for_limits, config.dt_s, config.limits)",
+        "correction = ramp_to_zero(previous, speed_for_limits, config.dt_s, config.limits)",
         "correction = 0.0",
         "tests/test_modes.py",
     ),
@@ -100,30 +96,7 @@ MUTANTS: list[tuple[str, str, str, str]] = [
 
 
 def main() -> int:
-    survivors = 0
-    for name, original, mutated, tests in MUTANTS:
-        path = ROOT / name
-        source = path.read_text()
-        if original not in source:
-            print(f"STALE    {name}: the original text is gone: {original[:60]!r}")
-            survivors += 1
-            continue
-        path.write_text(source.replace(original, mutated, 1))
-        try:
-            result = subprocess.run(
-                [sys.executable, "-m", "pytest", "-q", "-x", "-p", "no:cacheprovider", tests],
-                cwd=ROOT,
-                capture_output=True,
-                text=True,
-                check=False,
-            )
-        finally:
-            path.write_text(source)
-        killed = result.returncode != 0
-        survivors += not killed
-        print(f"{'killed  ' if killed else 'SURVIVED'} {name}: {mutated.strip()[:70]}")
-    print(f"{len(MUTANTS) - survivors} of {len(MUTANTS)} mutants killed")
-    return 1 if survivors else 0
+    return run_mutants(MUTANTS)
 
 
 if __name__ == "__main__":
