@@ -84,8 +84,8 @@ def add_subparser(sub: Any) -> None:
         type=int,
         default=None,
         metavar="N",
-        help="local processes that certify the sampled-data loop's plants (default: every "
-        "core; 1 runs them in this process)",
+        help="local processes that certify the sampled-data loop's plants (default and at "
+        "most: one per core; 1 runs them in this process)",
     )
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.set_defaults(func=run)
@@ -154,7 +154,8 @@ def run(args: argparse.Namespace) -> int:
     check_output_folder("--plot", args.plot)
     if args.workers is not None and args.workers < 1:
         raise UsageError(f"expected --workers >= 1, but got {args.workers}")
-    workers = args.workers or os.cpu_count() or 1
+    cores = os.cpu_count() or 1
+    workers = min(args.workers or cores, cores)  # more would only share the cores
     from rda.progress import Progress
     from rda.workers import local_map
 
