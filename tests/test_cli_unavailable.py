@@ -36,3 +36,32 @@ def test_version_is_the_installed_distribution_s(capsys: pytest.CaptureFixture[s
         cli.main(["--version"])
     assert stop.value.code == 0
     assert capsys.readouterr().out.strip() == f"rda {metadata.version('rda-gateway')}"
+
+
+def test_ctrl_c_while_the_cli_itself_loads_is_130_and_no_traceback() -> None:
+    """The console script imports ``rda.cli`` (~40 ms) before anything can catch Ctrl-C, and
+    a Ctrl-C then was a traceback. Its entry (``rda.entry``) now catches it. The Ctrl-C is
+    made to land there by a finder that raises it when ``rda.cli`` is looked up."""
+    import subprocess
+    import sys
+
+    probe = (
+        "import sys\n"
+        "class Interrupt:\n"
+        "    def find_spec(self, name, path=None, target=None):\n"
+        "        if name == 'rda.cli':\n"
+        "            raise KeyboardInterrupt\n"
+        "sys.meta_path.insert(0, Interrupt())\n"
+        "from rda.entry import main\n"
+        "sys.exit(main())\n"
+    )
+    out = subprocess.run([sys.executable, "-c", probe], capture_output=True, text=True,
+                         timeout=60)  # fmt: skip
+    assert out.returncode == 130 and "Traceback" not in out.stderr, out.stderr
+
+
+def test_the_console_script_is_the_entry_that_catches_it() -> None:
+    from importlib.metadata import entry_points
+
+    (script,) = [e for e in entry_points(group="console_scripts") if e.name == "rda"]
+    assert script.value == "rda.entry:main"
