@@ -140,6 +140,11 @@ class OpenLoopResult:
     notes: list[str] = field(default_factory=list)
     grid_t0_s: float | None = None  #: the grid's origin (log time), open loop only
 
+    @property
+    def replayed(self) -> bool:
+        """False for a log that was not replayed ("error", "lost"): its notes say why."""
+        return self.kind not in ("error", "lost")
+
 
 def _raw(msg: can.Message) -> RawFrame:
     return (float(msg.timestamp), int(msg.arbitration_id), bytes(msg.data))

@@ -144,7 +144,7 @@ def _bit_exact_single(args: argparse.Namespace, codec: Any, frames: list[Any]) -
 
 def format_result(result: Any) -> str:
     """One or two lines for one replayed log."""
-    if result.kind in ("error", "lost"):
+    if not result.replayed:
         return f"{result.name}: NOT REPLAYED: {'; '.join(result.notes)}"
     if result.kind == "sync":
         verdict = "bit-exact" if result.bit_exact else f"{result.mismatches} MISMATCHES"
@@ -239,7 +239,7 @@ def run(args: argparse.Namespace) -> int:
     status = 0
     for result in results:
         print(format_result(result))
-        if result.kind in ("error", "lost"):
+        if not result.replayed:
             continue
         if result.kind == "sync":
             status = status if result.bit_exact else 1
